@@ -1,0 +1,554 @@
+//! Configuration: `config/fishloc.toml` parsed with serde + toml and then validated.
+//!
+//! Input: TOML text (and the folder it came from, for a relative template path).
+//! Output: a [`Config`] whose every value has been checked, or a [`ConfigError`] that names the
+//! offending key and the problem. Every section and key is required and unknown keys are refused,
+//! so a typo never silently falls back to a default.
+
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+/// The default configuration shipped in `config/fishloc.toml`: the authors' tank.
+pub const DEFAULT_TOML: &str = include_str!("../config/fishloc.toml");
+
+/// Smallest distance (m) two speakers may be apart before they count as coincident.
+const MIN_SPEAKER_SEPARATION_M: f64 = 0.05;
+/// Smallest rms distance (m) of the speakers from their best-fit plane.
+const MIN_OUT_OF_PLANE_M: f64 = 0.05;
+
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    #[error("cannot read config {path}: {source}")]
+    Io { path: PathBuf, source: std::io::Error },
+    #[error("config {path}: {message}")]
+    Parse { path: String, message: String },
+    #[error("config {path}: key `{key}`: {problem}")]
+    Invalid { path: String, key: String, problem: String },
+    #[error("config {path}: key `chirp.template_wav`: {message}")]
+    Template { path: String, message: String },
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Config {
+    pub sound_speed_m_s: f64,
+    pub sample_rate_hz: u32,
+    pub chirp: ChirpConfig,
+    pub sequence: SequenceConfig,
+    pub speakers: Vec<SpeakerConfig>,
+    pub tank: Tank,
+    pub capture: CaptureConfig,
+    pub detection: DetectionConfig,
+    pub solver: SolverConfig,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ChirpConfig {
+    pub start_hz: f64,
+    pub end_hz: f64,
+    pub duration_s: f64,
+    /// Path of a recorded template; empty for the synthetic chirp.
+    pub template_wav: String,
+    /// The template's samples, loaded by [`Config::load`] when `template_wav` is set.
+    #[serde(skip)]
+    pub template: Option<Vec<f32>>,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SequenceConfig {
+    pub first_chirp_s: f64,
+    pub stagger_s: f64,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SpeakerConfig {
+    pub name: String,
+    pub position_m: [f64; 3],
+    pub sigma_m: f64,
+}
+
+/// The water volume; fixes outside it (less the margin) are rejected.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(tag = "shape", rename_all = "lowercase", deny_unknown_fields)]
+pub enum Tank {
+    /// Vertical cylinder centred on the origin, floor at z = 0.
+    Cylinder { radius_m: f64, depth_m: f64, margin_m: f64 },
+    /// Box centred on the origin in x and y, floor at z = 0.
+    Box { size_m: [f64; 3], margin_m: f64 },
+}
+
+impl Tank {
+    /// Water depth: the surface is at z = depth.
+    pub fn depth_m(&self) -> f64 {
+        match self {
+            Tank::Cylinder { depth_m, .. } => *depth_m,
+            Tank::Box { size_m, .. } => size_m[2],
+        }
+    }
+
+    pub fn margin_m(&self) -> f64 {
+        match self {
+            Tank::Cylinder { margin_m, .. } | Tank::Box { margin_m, .. } => *margin_m,
+        }
+    }
+
+    /// Whether `p` lies inside the tank by at least `margin` (a negative margin admits points
+    /// just outside).
+    pub fn contains_with_margin(&self, p: [f64; 3], margin: f64) -> bool {
+        if !p.iter().all(|v| v.is_finite()) {
+            return false;
+        }
+        let z_ok = p[2] >= -margin && p[2] <= self.depth_m() + margin;
+        match self {
+            Tank::Cylinder { radius_m, .. } => z_ok && p[0].hypot(p[1]) <= radius_m + margin,
+            Tank::Box { size_m, .. } => {
+                z_ok && p[0].abs() <= size_m[0] / 2.0 + margin && p[1].abs() <= size_m[1] / 2.0 + margin
+            }
+        }
+    }
+
+    /// Whether a fix at `p` is acceptable: inside the walls, allowing `margin_m` of slack for
+    /// the solution's own error.
+    pub fn admits_fix(&self, p: [f64; 3]) -> bool {
+        self.contains_with_margin(p, self.margin_m())
+    }
+}
+
+/// Which channel of a multi-channel recording holds the microphone.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(untagged)]
+pub enum ChannelChoice {
+    /// `"auto"`: the channel with the most energy.
+    Auto(AutoKeyword),
+    /// A 0-based channel index.
+    Index(usize),
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum AutoKeyword {
+    Auto,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CaptureConfig {
+    pub window_s: f64,
+    pub pre_roll_s: f64,
+    pub channel: ChannelChoice,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DetectionConfig {
+    pub threshold_db: f64,
+    pub first_path_fraction: f64,
+    pub max_paths: usize,
+    pub max_range_m: f64,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SolverConfig {
+    pub gdop_limit: f64,
+    pub max_iterations: usize,
+    pub convergence_m: f64,
+    pub false_alarm_probability: f64,
+}
+
+impl Default for Config {
+    fn default() -> Self {
+        Config::from_toml_str(DEFAULT_TOML, "<built-in default>").expect("the built-in default configuration is valid")
+    }
+}
+
+impl Config {
+    /// Reads, parses and validates a config file, loading the chirp template it names.
+    pub fn load(path: &Path) -> Result<Config, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        let label = path.display().to_string();
+        let mut config = Config::from_toml_str(&text, &label)?;
+        if !config.chirp.template_wav.is_empty() {
+            let base = path.parent().unwrap_or_else(|| Path::new("."));
+            let template_path = base.join(&config.chirp.template_wav);
+            let template = crate::wav::read_template(&template_path, config.sample_rate_hz).map_err(|e| {
+                ConfigError::Template {
+                    path: label.clone(),
+                    message: e.to_string(),
+                }
+            })?;
+            config.chirp.template = Some(template);
+        }
+        Ok(config)
+    }
+
+    /// Parses and validates TOML text; `label` names the source in errors. A `template_wav`
+    /// is not loaded here (see [`Config::load`]).
+    pub fn from_toml_str(text: &str, label: &str) -> Result<Config, ConfigError> {
+        let config: Config = toml::from_str(text).map_err(|e| ConfigError::Parse {
+            path: label.to_string(),
+            message: e.to_string().trim_end().to_string(),
+        })?;
+        config.validate().map_err(|(key, problem)| ConfigError::Invalid {
+            path: label.to_string(),
+            key,
+            problem,
+        })?;
+        Ok(config)
+    }
+
+    /// Speaker positions in play order.
+    pub fn speaker_positions(&self) -> Vec<[f64; 3]> {
+        self.speakers.iter().map(|s| s.position_m).collect()
+    }
+
+    /// Samples per second as a float.
+    pub fn fs(&self) -> f64 {
+        f64::from(self.sample_rate_hz)
+    }
+
+    /// Samples in one capture window.
+    pub fn window_samples(&self) -> usize {
+        (self.capture.window_s * self.fs()).round() as usize
+    }
+
+    fn validate(&self) -> Result<(), (String, String)> {
+        let bad = |key: &str, problem: String| Err((key.to_string(), problem));
+        positive("sound_speed_m_s", self.sound_speed_m_s)?;
+        if self.sample_rate_hz == 0 {
+            return bad("sample_rate_hz", "must be positive".into());
+        }
+        let nyquist = self.fs() / 2.0;
+
+        positive("chirp.start_hz", self.chirp.start_hz)?;
+        positive("chirp.end_hz", self.chirp.end_hz)?;
+        positive("chirp.duration_s", self.chirp.duration_s)?;
+        if self.chirp.end_hz <= self.chirp.start_hz {
+            return bad(
+                "chirp.end_hz",
+                format!(
+                    "{} must be above chirp.start_hz {}",
+                    self.chirp.end_hz, self.chirp.start_hz
+                ),
+            );
+        }
+        if self.chirp.end_hz >= nyquist {
+            return bad(
+                "chirp.end_hz",
+                format!(
+                    "{} Hz is not below the Nyquist frequency {nyquist} Hz",
+                    self.chirp.end_hz
+                ),
+            );
+        }
+        if self.chirp.duration_s * self.fs() < 16.0 {
+            return bad("chirp.duration_s", "is shorter than 16 samples".into());
+        }
+
+        non_negative("sequence.first_chirp_s", self.sequence.first_chirp_s)?;
+        positive("sequence.stagger_s", self.sequence.stagger_s)?;
+
+        if self.speakers.len() < 4 {
+            return bad(
+                "speakers",
+                format!(
+                    "{} speaker(s) configured; a 3D fix with clock bias needs at least 4",
+                    self.speakers.len()
+                ),
+            );
+        }
+        for (i, s) in self.speakers.iter().enumerate() {
+            if s.name.trim().is_empty() {
+                return bad(&format!("speakers[{i}].name"), "is empty".into());
+            }
+            if self.speakers[..i].iter().any(|o| o.name == s.name) {
+                return bad(
+                    &format!("speakers[{i}].name"),
+                    format!("`{}` is used by another speaker", s.name),
+                );
+            }
+            if !s.position_m.iter().all(|v| v.is_finite()) {
+                return bad(
+                    &format!("speakers[{i}].position_m"),
+                    "must be three finite numbers".into(),
+                );
+            }
+            positive(&format!("speakers[{i}].sigma_m"), s.sigma_m)?;
+            for (j, o) in self.speakers[..i].iter().enumerate() {
+                let d = distance(s.position_m, o.position_m);
+                if d < MIN_SPEAKER_SEPARATION_M {
+                    return bad(
+                        &format!("speakers[{i}].position_m"),
+                        format!("coincides with speakers[{j}] ({d:.3} m apart): speakers must be distinct"),
+                    );
+                }
+            }
+        }
+        let out_of_plane = rms_distance_from_best_plane(&self.speaker_positions());
+        if out_of_plane < MIN_OUT_OF_PLANE_M {
+            return bad(
+                "speakers",
+                format!(
+                    "the speakers are coplanar or collinear (rms {out_of_plane:.3} m from their best-fit plane): \
+                     the position is ambiguous; move at least one speaker out of the plane of the others"
+                ),
+            );
+        }
+
+        match &self.tank {
+            Tank::Cylinder {
+                radius_m,
+                depth_m,
+                margin_m,
+            } => {
+                positive("tank.radius_m", *radius_m)?;
+                positive("tank.depth_m", *depth_m)?;
+                non_negative("tank.margin_m", *margin_m)?;
+            }
+            Tank::Box { size_m, margin_m } => {
+                for (axis, v) in ["x", "y", "z"].iter().zip(size_m) {
+                    positive(&format!("tank.size_m ({axis})"), *v)?;
+                }
+                non_negative("tank.margin_m", *margin_m)?;
+            }
+        }
+
+        positive("capture.window_s", self.capture.window_s)?;
+        non_negative("capture.pre_roll_s", self.capture.pre_roll_s)?;
+        let sequence_end = self.capture.pre_roll_s
+            + self.sequence.first_chirp_s
+            + (self.speakers.len() - 1) as f64 * self.sequence.stagger_s
+            + self.chirp.duration_s;
+        if sequence_end > self.capture.window_s {
+            return bad(
+                "capture.window_s",
+                format!(
+                    "{} s cannot hold pre-roll plus the whole sequence ({sequence_end:.3} s)",
+                    self.capture.window_s
+                ),
+            );
+        }
+
+        if !self.detection.threshold_db.is_finite() || self.detection.threshold_db < 3.0 {
+            return bad(
+                "detection.threshold_db",
+                format!("{} must be at least 3 dB", self.detection.threshold_db),
+            );
+        }
+        let f = self.detection.first_path_fraction;
+        if !(f > 0.0 && f <= 1.0) {
+            return bad("detection.first_path_fraction", format!("{f} must be in (0, 1]"));
+        }
+        if !(1..=16).contains(&self.detection.max_paths) {
+            return bad(
+                "detection.max_paths",
+                format!("{} must be between 1 and 16", self.detection.max_paths),
+            );
+        }
+        positive("detection.max_range_m", self.detection.max_range_m)?;
+        let max_flight_s = self.detection.max_range_m / self.sound_speed_m_s;
+        if 2.0 * max_flight_s + self.chirp.duration_s >= self.sequence.stagger_s {
+            return bad(
+                "detection.max_range_m",
+                format!(
+                    "{} m of flight time lets one speaker's chirp reach into the next one's slot; \
+                     lower it or raise sequence.stagger_s",
+                    self.detection.max_range_m
+                ),
+            );
+        }
+
+        positive("solver.gdop_limit", self.solver.gdop_limit)?;
+        if self.solver.max_iterations == 0 {
+            return bad("solver.max_iterations", "must be at least 1".into());
+        }
+        positive("solver.convergence_m", self.solver.convergence_m)?;
+        let p = self.solver.false_alarm_probability;
+        if !(p > 0.0 && p < 1.0) {
+            return bad("solver.false_alarm_probability", format!("{p} must be in (0, 1)"));
+        }
+        Ok(())
+    }
+}
+
+fn positive(key: &str, v: f64) -> Result<(), (String, String)> {
+    if v.is_finite() && v > 0.0 {
+        Ok(())
+    } else {
+        Err((key.to_string(), format!("{v} must be a positive finite number")))
+    }
+}
+
+fn non_negative(key: &str, v: f64) -> Result<(), (String, String)> {
+    if v.is_finite() && v >= 0.0 {
+        Ok(())
+    } else {
+        Err((key.to_string(), format!("{v} must be a finite number >= 0")))
+    }
+}
+
+pub fn distance(a: [f64; 3], b: [f64; 3]) -> f64 {
+    ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
+}
+
+/// Rms distance of the points from their least-squares plane: the square root of the smallest
+/// eigenvalue of their scatter matrix, per point. Zero for coplanar (or collinear) points.
+fn rms_distance_from_best_plane(points: &[[f64; 3]]) -> f64 {
+    let n = points.len() as f64;
+    let mut mean = [0.0; 3];
+    for p in points {
+        for k in 0..3 {
+            mean[k] += p[k] / n;
+        }
+    }
+    let mut m = [[0.0; 3]; 3];
+    for p in points {
+        let d = [p[0] - mean[0], p[1] - mean[1], p[2] - mean[2]];
+        for r in 0..3 {
+            for c in 0..3 {
+                m[r][c] += d[r] * d[c];
+            }
+        }
+    }
+    (smallest_symmetric_eigenvalue(m).max(0.0) / n).sqrt()
+}
+
+/// Smallest eigenvalue of a symmetric 3x3 matrix (closed form, trigonometric).
+fn smallest_symmetric_eigenvalue(m: [[f64; 3]; 3]) -> f64 {
+    let p1 = m[0][1].powi(2) + m[0][2].powi(2) + m[1][2].powi(2);
+    let q = (m[0][0] + m[1][1] + m[2][2]) / 3.0;
+    if p1 == 0.0 {
+        return m[0][0].min(m[1][1]).min(m[2][2]);
+    }
+    let p2 = (m[0][0] - q).powi(2) + (m[1][1] - q).powi(2) + (m[2][2] - q).powi(2) + 2.0 * p1;
+    let p = (p2 / 6.0).sqrt();
+    let mut b = m;
+    for (i, row) in b.iter_mut().enumerate() {
+        for v in row.iter_mut() {
+            *v /= p;
+        }
+        row[i] -= q / p;
+    }
+    let det = b[0][0] * (b[1][1] * b[2][2] - b[1][2] * b[2][1]) - b[0][1] * (b[1][0] * b[2][2] - b[1][2] * b[2][0])
+        + b[0][2] * (b[1][0] * b[2][1] - b[1][1] * b[2][0]);
+    let phi = (det / 2.0).clamp(-1.0, 1.0).acos() / 3.0;
+    q + 2.0 * p * (phi + 2.0 * std::f64::consts::PI / 3.0).cos()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn with(edit: impl Fn(&str) -> String) -> Result<Config, ConfigError> {
+        Config::from_toml_str(&edit(DEFAULT_TOML), "test.toml")
+    }
+
+    fn err_text(r: Result<Config, ConfigError>) -> String {
+        r.expect_err("config should be refused").to_string()
+    }
+
+    #[test]
+    fn default_is_the_authors_tank() {
+        let c = Config::default();
+        assert_eq!(c.speakers.len(), 4);
+        assert_eq!(c.speakers[2].position_m, [2.42, 2.42, 0.20144]);
+        assert_eq!(c.sample_rate_hz, 48000);
+        assert_eq!(c.solver.gdop_limit, 20.0);
+        assert_eq!(c.capture.channel, ChannelChoice::Auto(AutoKeyword::Auto));
+        assert!(matches!(c.tank, Tank::Cylinder { radius_m, .. } if radius_m == 3.65));
+    }
+
+    #[test]
+    fn unknown_key_is_named() {
+        let e = err_text(with(|t| {
+            t.replace("stagger_s = 0.2", "stagger_s = 0.2\nstager_s = 0.2")
+        }));
+        assert!(e.contains("stager_s"), "{e}");
+    }
+
+    #[test]
+    fn missing_key_is_named() {
+        let e = err_text(with(|t| t.replace("gdop_limit = 20.0", "")));
+        assert!(e.contains("gdop_limit"), "{e}");
+    }
+
+    #[test]
+    fn non_positive_rate_is_refused() {
+        let e = err_text(with(|t| t.replace("sample_rate_hz = 48000", "sample_rate_hz = 0")));
+        assert!(e.contains("sample_rate_hz"), "{e}");
+        let e = err_text(with(|t| {
+            t.replace("sound_speed_m_s = 1480.0", "sound_speed_m_s = -1480.0")
+        }));
+        assert!(e.contains("sound_speed_m_s"), "{e}");
+    }
+
+    #[test]
+    fn nan_is_refused() {
+        let e = err_text(with(|t| t.replace("sound_speed_m_s = 1480.0", "sound_speed_m_s = nan")));
+        assert!(e.contains("sound_speed_m_s") && e.contains("NaN"), "{e}");
+    }
+
+    #[test]
+    fn too_few_speakers_is_refused() {
+        let cut = DEFAULT_TOML.rfind("[[speakers]]").unwrap();
+        let tail = &DEFAULT_TOML[cut..];
+        let tank = tail.find("[tank]").unwrap();
+        let text = format!("{}{}", &DEFAULT_TOML[..cut], &tail[tank..]);
+        let e = err_text(Config::from_toml_str(&text, "t"));
+        assert!(e.contains("`speakers`") && e.contains("at least 4"), "{e}");
+    }
+
+    #[test]
+    fn coincident_speakers_are_refused() {
+        let e = err_text(with(|t| t.replace("[3.42, 0.0, 1.5494]", "[-2.42, 2.42, 2.0]")));
+        assert!(e.contains("speakers[3].position_m") && e.contains("coincides"), "{e}");
+    }
+
+    #[test]
+    fn coplanar_speakers_are_refused() {
+        let e = err_text(with(|t| {
+            t.replace("2.1376]", "1.0]")
+                .replace("2.0]", "1.0]")
+                .replace("0.20144]", "1.0]")
+                .replace("1.5494]", "1.0]")
+        }));
+        assert!(e.contains("coplanar"), "{e}");
+    }
+
+    #[test]
+    fn box_tank_parses_and_contains() {
+        let c = with(|t| {
+            t.replace(
+                "shape = \"cylinder\"\nradius_m = 3.65\ndepth_m = 2.7",
+                "shape = \"box\"\nsize_m = [8.0, 8.0, 3.0]",
+            )
+        })
+        .unwrap();
+        assert!(c.tank.contains_with_margin([3.9, -3.9, 2.9], 0.0));
+        assert!(!c.tank.contains_with_margin([4.1, 0.0, 1.0], 0.0));
+    }
+
+    #[test]
+    fn channel_index_parses() {
+        let c = with(|t| t.replace("channel = \"auto\"", "channel = 1")).unwrap();
+        assert_eq!(c.capture.channel, ChannelChoice::Index(1));
+        let e = err_text(with(|t| t.replace("channel = \"auto\"", "channel = \"left\"")));
+        assert!(e.contains("channel"), "{e}");
+    }
+
+    #[test]
+    fn cylinder_contains() {
+        let t = Config::default().tank;
+        assert!(t.admits_fix([0.0, 0.0, 1.0]));
+        assert!(!t.admits_fix([3.8, 0.0, 1.0]));
+        assert!(!t.admits_fix([0.0, 0.0, 3.0]));
+        assert!(!t.admits_fix([f64::NAN, 0.0, 1.0]));
+    }
+}

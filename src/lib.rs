@@ -1,0 +1,20 @@
+//! fishloc: acoustic self-localization for small robot fish.
+//!
+//! The pure core turns one recording into a position fix, one module per stage:
+//! [`capture`] (frames → mono samples) → [`signal::matched_filter`] (samples → correlation
+//! envelope) → [`arrivals`] (envelope → each speaker's first arrival) → [`pseudorange`]
+//! (arrivals → pseudoranges) → [`solution`] (pseudoranges → position, clock bias, integrity) →
+//! [`report`] (→ one JSON record). [`pipeline`] chains them with buffers made once;
+//! [`sim`] synthesises recordings of a tank. The edges (files, devices, the clock) live in
+//! [`wav`] and the daemon modules.
+
+pub mod arrivals;
+pub mod capture;
+pub mod config;
+pub mod pipeline;
+pub mod pseudorange;
+pub mod report;
+pub mod signal;
+pub mod sim;
+pub mod solution;
+pub mod wav;
