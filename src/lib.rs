@@ -9,6 +9,7 @@
 //! [`wav`] and the daemon modules.
 
 pub mod arrivals;
+pub mod audio;
 pub mod capture;
 pub mod config;
 pub mod pipeline;
