@@ -1,1 +1,520 @@
-//! (in progress)
+//! Arrivals: correlation → each speaker's direct-path arrival, to a fraction of a sample.
+//!
+//! Input: the recording and its [`MatchedFilter`]; the protocol (speakers in play order,
+//! first-chirp time and stagger) and detection settings; hints (where the transmission is
+//! expected, the receiver's sample-clock error).
+//! Output: [`Arrivals`]: for each speaker either `Heard` (fractional sample where its direct
+//! chirp starts, post-correlation SNR, paths resolved) or `Missing` — never a substitute.
+//!
+//! 1. *Sequence*: a comb with one tooth per speaker slides over the coarse envelope; each tooth
+//!    takes the envelope's maximum over the flight times a speaker can have. The alignment that
+//!    detects the most chirps (then has the most energy) wins. With an end speaker silent, the
+//!    alignments one stagger apart detect equally many; the one nearest the expected start wins.
+//! 2. *Paths*: around each detected chirp, the full-rate analytic correlation is decomposed into
+//!    up to `max_paths` delayed copies of the known path kernel (RELAX: add the strongest
+//!    residual peak, then re-estimate every path with the others removed). Modelling whole paths
+//!    removes the strong path's side lobes (−13 dB, ~19 samples early) and separates the surface
+//!    and wall images (5–30 samples late, often stronger) from the direct path.
+//! 3. *First arrival*: the earliest path of at least `first_path_fraction` of the strongest one
+//!    and above the detection threshold.
+
+use num_complex::Complex32;
+
+use crate::config::Config;
+use crate::signal::matched_filter::MatchedFilter;
+
+/// Full-rate samples searched before the coarse peak for an earlier (direct) path.
+const LOOKBACK_SAMPLES: i64 = 56;
+/// Full-rate samples kept after the coarse peak.
+const LOOKAHEAD_SAMPLES: i64 = 40;
+/// Coarse samples of slack on each side of a slot (sample-clock error over the sequence).
+const SLOT_TOLERANCE: usize = 2;
+/// Refinement sweeps over all paths after each new path, at most, and the largest delay
+/// change (samples) at which the paths count as settled.
+const RELAX_MAX_SWEEPS: usize = 40;
+const RELAX_CONVERGED_SAMPLES: f64 = 0.002;
+/// Paths closer than this (samples) are one path.
+const MIN_PATH_SEPARATION: f64 = 1.5;
+/// Rayleigh noise: rms / median of the envelope.
+const RAYLEIGH_RMS_PER_MEDIAN: f32 = 1.201_122_4;
+
+/// Where the transmission should be and how the receiver's sample clock runs.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LocateHints {
+    /// Expected transmission start, seconds after the first sample.
+    pub expected_start_s: f64,
+    /// Receiver sample-clock error (positive: more samples per second than nominal).
+    pub sample_clock_ppm: f64,
+}
+
+impl LocateHints {
+    /// The configured expectation: the transmission starts `capture.pre_roll_s` into the window.
+    pub fn from_config(config: &Config) -> LocateHints {
+        LocateHints { expected_start_s: config.capture.pre_roll_s, sample_clock_ppm: 0.0 }
+    }
+}
+
+/// One speaker's direct-path arrival.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Arrival {
+    /// Fractional recording sample where the direct-path chirp starts.
+    pub sample: f64,
+    /// Post-correlation SNR of the direct path (dB, power).
+    pub snr_db: f64,
+    /// Paths resolved in this chirp (direct + reflections).
+    pub paths: usize,
+    /// Where the strongest path starts (often a reflection).
+    pub strongest_sample: f64,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum SpeakerArrival {
+    Heard(Arrival),
+    /// Nothing above the threshold in this speaker's slot; `peak_snr_db` is the best seen there.
+    Missing { peak_snr_db: f64 },
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct Arrivals {
+    pub speakers: Vec<SpeakerArrival>,
+    /// Coarse estimate of the transmission start, seconds after the first sample.
+    pub sequence_start_s: f64,
+    /// Noise rms of the fine correlation (the unit of every SNR here).
+    pub noise_rms: f32,
+}
+
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum NoSignal {
+    #[error("recording is silent")]
+    Silent,
+    #[error("recording too short: {samples} samples, a sequence needs {needed}")]
+    TooShort { samples: usize, needed: usize },
+    #[error("no chirp stands {threshold_db} dB above the noise (best {best_snr_db:.1} dB)")]
+    NoChirp { threshold_db: f64, best_snr_db: f64 },
+}
+
+#[derive(Debug, Clone, Copy)]
+struct Path {
+    delay: f64,
+    amplitude: Complex32,
+}
+
+/// Finds arrivals; owns every buffer it needs, sized once.
+pub struct ArrivalDetector {
+    fs: f64,
+    first_chirp_s: f64,
+    stagger_s: f64,
+    speakers: usize,
+    threshold_db: f64,
+    first_path_fraction: f32,
+    max_paths: usize,
+    max_flight_s: f64,
+    sorted: Vec<f32>,
+    prefix_max: Vec<f32>,
+    suffix_max: Vec<f32>,
+    window: Vec<Complex32>,
+    resolver: PathResolver,
+    result: Arrivals,
+}
+
+impl ArrivalDetector {
+    pub fn new(config: &Config, max_samples: usize, decimation: usize) -> ArrivalDetector {
+        let coarse = max_samples.div_ceil(decimation);
+        let fine = (LOOKBACK_SAMPLES + LOOKAHEAD_SAMPLES) as usize + 1;
+        ArrivalDetector {
+            fs: config.fs(),
+            first_chirp_s: config.sequence.first_chirp_s,
+            stagger_s: config.sequence.stagger_s,
+            speakers: config.speakers.len(),
+            threshold_db: config.detection.threshold_db,
+            first_path_fraction: config.detection.first_path_fraction as f32,
+            max_paths: config.detection.max_paths,
+            max_flight_s: config.detection.max_range_m / config.sound_speed_m_s,
+            sorted: Vec::with_capacity(coarse),
+            prefix_max: Vec::with_capacity(coarse),
+            suffix_max: Vec::with_capacity(coarse),
+            window: vec![Complex32::new(0.0, 0.0); fine],
+            resolver: PathResolver::new(config.detection.max_paths, fine),
+            result: Arrivals {
+                speakers: Vec::with_capacity(config.speakers.len()),
+                sequence_start_s: 0.0,
+                noise_rms: 0.0,
+            },
+        }
+    }
+
+    /// Finds every speaker's arrival in `x`.
+    pub fn detect(&mut self, mf: &mut MatchedFilter, x: &[f32], hints: &LocateHints) -> Result<&Arrivals, NoSignal> {
+        let d = mf.decimation();
+        let fs = self.fs * (1.0 + hints.sample_clock_ppm * 1e-6);
+        let coarse_rate = fs / d as f64;
+        let needed = (mf.template_len() + 2 * d).max(64);
+        if x.len() < needed {
+            return Err(NoSignal::TooShort { samples: x.len(), needed });
+        }
+        if x.iter().all(|&v| v == 0.0) {
+            return Err(NoSignal::Silent);
+        }
+        mf.coarse(x);
+        let mf: &MatchedFilter = mf;
+        let envelope = mf.envelope();
+        let coarse_noise = median(envelope, &mut self.sorted) * RAYLEIGH_RMS_PER_MEDIAN;
+        if !(coarse_noise > 0.0) {
+            return Err(NoSignal::Silent);
+        }
+        let threshold = coarse_noise * db_to_amplitude(self.threshold_db);
+        let width = (self.max_flight_s * coarse_rate).ceil() as usize + 2 * SLOT_TOLERANCE + 1;
+        sliding_max(envelope, width, &mut self.prefix_max, &mut self.suffix_max);
+        let slot_max = |i: i64| -> f32 {
+            let n = envelope.len() as i64;
+            if i < 0 || i >= n {
+                return 0.0;
+            }
+            let (i, end) = (i as usize, (i + width as i64 - 1).min(n - 1) as usize);
+            window_max(&self.prefix_max, &self.suffix_max, width, i, end)
+        };
+        let offset = |k: usize| -> i64 {
+            ((self.first_chirp_s + k as f64 * self.stagger_s) * coarse_rate).round() as i64 - SLOT_TOLERANCE as i64
+        };
+        let score = |t: i64| -> (usize, f32) {
+            (0..self.speakers).fold((0, 0.0), |(count, sum), k| {
+                let m = slot_max(t + offset(k));
+                (count + usize::from(m >= threshold), sum + m)
+            })
+        };
+        let (t_min, t_max) = (-offset(self.speakers - 1) - width as i64, envelope.len() as i64);
+        let mut best = (t_min, (0usize, 0.0f32));
+        for t in t_min..t_max {
+            let s = score(t);
+            if s.0 > best.1 .0 || (s.0 == best.1 .0 && s.1 > best.1 .1) {
+                best = (t, s);
+            }
+        }
+        let (mut start, (count, _)) = best;
+        if count == 0 {
+            let peak = envelope.iter().fold(0.0f32, |m, &v| m.max(v));
+            return Err(NoSignal::NoChirp { threshold_db: self.threshold_db, best_snr_db: amplitude_to_db(peak / coarse_noise) });
+        }
+        // An end speaker silent: alignments a whole stagger apart explain the same chirps.
+        let stagger = (self.stagger_s * coarse_rate).round() as i64;
+        let expected = (hints.expected_start_s * coarse_rate).round() as i64;
+        let base = start;
+        for j in -(self.speakers as i64 - 1)..self.speakers as i64 {
+            let t = base + j * stagger;
+            if j != 0 && score(t).0 == count && (t - expected).abs() < (start - expected).abs() {
+                start = t;
+            }
+        }
+
+        let noise_rms = mf.fine_noise_from_coarse(coarse_noise);
+        let path_threshold = noise_rms * db_to_amplitude(self.threshold_db);
+        let kernel_peak = mf.kernel_peak();
+        self.result.speakers.clear();
+        self.result.sequence_start_s = (start + SLOT_TOLERANCE as i64) as f64 / coarse_rate;
+        self.result.noise_rms = noise_rms;
+        for k in 0..self.speakers {
+            let lo = (start + offset(k)).max(0) as usize;
+            let hi = ((start + offset(k) + width as i64) as usize).min(envelope.len());
+            let peak = (lo..hi).fold((lo, 0.0f32), |b, i| if envelope[i] > b.1 { (i, envelope[i]) } else { b });
+            if lo >= hi || peak.1 < threshold {
+                let snr = amplitude_to_db(peak.1 / coarse_noise);
+                self.result.speakers.push(SpeakerArrival::Missing { peak_snr_db: snr });
+                continue;
+            }
+            let first_lag = (peak.0 * d) as i64 - LOOKBACK_SAMPLES;
+            mf.fine(x, first_lag, &mut self.window);
+            let resolver = &mut self.resolver;
+            let arrival = resolver.resolve(mf, &self.window, first_lag, self.max_paths, path_threshold).and_then(|()| {
+                let paths = &mut resolver.paths;
+                let strongest = paths.iter().fold(0.0f32, |m, p| m.max(p.amplitude.norm()));
+                paths.sort_by(|a, b| a.delay.total_cmp(&b.delay));
+                let direct = paths.iter().find(|p| p.amplitude.norm() >= self.first_path_fraction * strongest)?;
+                let strongest_sample = paths.iter().find(|p| p.amplitude.norm() == strongest)?.delay;
+                Some(Arrival {
+                    sample: direct.delay,
+                    snr_db: amplitude_to_db(direct.amplitude.norm() * kernel_peak / noise_rms),
+                    paths: paths.len(),
+                    strongest_sample,
+                })
+            });
+            if std::env::var("FISHLOC_DEBUG_PATHS").is_ok() {
+                eprintln!("speaker {k}: {:?}", self.resolver.paths);
+            }
+            self.result.speakers.push(match arrival {
+                Some(a) => SpeakerArrival::Heard(a),
+                None => SpeakerArrival::Missing { peak_snr_db: amplitude_to_db(peak.1 / coarse_noise) },
+            });
+        }
+        Ok(&self.result)
+    }
+}
+
+/// RELAX decomposition of a fine-correlation window into delayed copies of the path kernel,
+/// with every buffer made once. Each path's contribution to the window is kept so that
+/// re-estimating one path costs one kernel evaluation per lag.
+struct PathResolver {
+    paths: Vec<Path>,
+    contributions: Vec<Vec<Complex32>>,
+    total: Vec<Complex32>,
+    residual: Vec<Complex32>,
+    kernel: Vec<Complex32>,
+}
+
+impl PathResolver {
+    fn new(max_paths: usize, window: usize) -> PathResolver {
+        let zeros = vec![Complex32::new(0.0, 0.0); window];
+        PathResolver {
+            paths: Vec::with_capacity(max_paths),
+            contributions: vec![zeros.clone(); max_paths],
+            total: zeros.clone(),
+            residual: zeros.clone(),
+            kernel: zeros,
+        }
+    }
+
+    /// Decomposes `window` (fine correlation at lags `first_lag..`) into at most `max_paths`
+    /// paths stronger than `threshold`. Returns `None` when not even one is.
+    fn resolve(
+        &mut self,
+        mf: &MatchedFilter,
+        window: &[Complex32],
+        first_lag: i64,
+        max_paths: usize,
+        threshold: f32,
+    ) -> Option<()> {
+        self.paths.clear();
+        self.total.fill(Complex32::new(0.0, 0.0));
+        let kernel_peak = mf.kernel_peak();
+        while self.paths.len() < max_paths.min(self.contributions.len()) {
+            for ((r, w), t) in self.residual.iter_mut().zip(window).zip(&self.total) {
+                *r = w - t;
+            }
+            let Some(delay) = residual_peak(&self.residual, first_lag, None) else { break };
+            if self.paths.iter().any(|p| (p.delay - delay).abs() < MIN_PATH_SEPARATION) {
+                break;
+            }
+            let j = self.paths.len();
+            self.contributions[j].fill(Complex32::new(0.0, 0.0));
+            self.paths.push(Path { delay, amplitude: Complex32::new(0.0, 0.0) });
+            self.fit(mf, j, first_lag, delay);
+            if self.paths[j].amplitude.norm() * kernel_peak < threshold {
+                self.remove_last();
+                break;
+            }
+            for _ in 0..RELAX_MAX_SWEEPS {
+                let mut largest_move = 0.0f64;
+                for j in 0..self.paths.len() {
+                    for (((r, w), t), c) in
+                        self.residual.iter_mut().zip(window).zip(&self.total).zip(&self.contributions[j])
+                    {
+                        *r = w - t + c;
+                    }
+                    let old = self.paths[j].delay;
+                    if let Some(delay) = residual_peak(&self.residual, first_lag, Some(old)) {
+                        self.fit(mf, j, first_lag, delay);
+                        largest_move = largest_move.max((delay - old).abs());
+                    }
+                }
+                if largest_move < RELAX_CONVERGED_SAMPLES {
+                    break;
+                }
+            }
+            // Two paths that converged onto one another are one path.
+            if self.paths.iter().enumerate().any(|(i, p)| {
+                self.paths[..i].iter().any(|q| (q.delay - p.delay).abs() < MIN_PATH_SEPARATION)
+            }) {
+                self.remove_last();
+                break;
+            }
+        }
+        (!self.paths.is_empty()).then_some(())
+    }
+
+    /// Sets path `j` to `delay` with its least-squares amplitude against the current residual
+    /// (which must exclude path j), updating its contribution and the total.
+    fn fit(&mut self, mf: &MatchedFilter, j: usize, first_lag: i64, delay: f64) {
+        let (mut num, mut den) = (Complex32::new(0.0, 0.0), 0.0f32);
+        for (i, (k, r)) in self.kernel.iter_mut().zip(&self.residual).enumerate() {
+            *k = mf.kernel_at((first_lag + i as i64) as f64 - delay);
+            num += r * k.conj();
+            den += k.norm_sqr();
+        }
+        let amplitude = if den > 0.0 { num / den } else { Complex32::new(0.0, 0.0) };
+        for ((c, t), k) in self.contributions[j].iter_mut().zip(self.total.iter_mut()).zip(&self.kernel) {
+            let new = amplitude * k;
+            *t += new - *c;
+            *c = new;
+        }
+        self.paths[j] = Path { delay, amplitude };
+    }
+
+    fn remove_last(&mut self) {
+        if self.paths.pop().is_some() {
+            let j = self.paths.len();
+            for (t, c) in self.total.iter_mut().zip(&self.contributions[j]) {
+                *t -= c;
+            }
+        }
+    }
+}
+
+/// Fractional lag of the residual's envelope peak (parabolic interpolation), over the interior
+/// of the window or within a few samples of `near`.
+fn residual_peak(residual: &[Complex32], first_lag: i64, near: Option<f64>) -> Option<f64> {
+    let n = residual.len();
+    let (lo, hi) = match near {
+        Some(d) => {
+            let c = (d - first_lag as f64).round() as i64;
+            ((c - 4).max(1) as usize, ((c + 5).max(1) as usize).min(n - 1))
+        }
+        None => (1, n - 1),
+    };
+    if lo >= hi {
+        return None;
+    }
+    let i = (lo..hi).max_by(|&a, &b| residual[a].norm_sqr().total_cmp(&residual[b].norm_sqr()))?;
+    let (a, b, c) = (residual[i - 1].norm(), residual[i].norm(), residual[i + 1].norm());
+    let curvature = a - 2.0 * b + c;
+    let shift = if curvature < 0.0 { (0.5 * (a - c) / curvature).clamp(-0.5, 0.5) } else { 0.0 };
+    Some((first_lag + i as i64) as f64 + f64::from(shift))
+}
+
+/// Median of `values`, using `scratch` (capacity reused).
+fn median(values: &[f32], scratch: &mut Vec<f32>) -> f32 {
+    scratch.clear();
+    scratch.extend_from_slice(values);
+    let mid = scratch.len() / 2;
+    *scratch.select_nth_unstable_by(mid, f32::total_cmp).1
+}
+
+/// max(values[i..=end]) for end - i < width, from [`sliding_max`]'s tables.
+fn window_max(prefix: &[f32], suffix: &[f32], width: usize, i: usize, end: usize) -> f32 {
+    if i / width == end / width {
+        suffix[i]
+    } else {
+        suffix[i].max(prefix[end])
+    }
+}
+
+/// Van Herk / Gil-Werman running maximum over blocks of `width`: see [`window_max`].
+fn sliding_max(values: &[f32], width: usize, prefix: &mut Vec<f32>, suffix: &mut Vec<f32>) {
+    let n = values.len();
+    prefix.clear();
+    prefix.extend_from_slice(values);
+    suffix.clear();
+    suffix.extend_from_slice(values);
+    for i in 1..n {
+        if i % width != 0 {
+            prefix[i] = prefix[i].max(prefix[i - 1]);
+        }
+    }
+    for i in (0..n.saturating_sub(1)).rev() {
+        if (i + 1) % width != 0 {
+            suffix[i] = suffix[i].max(suffix[i + 1]);
+        }
+    }
+}
+
+fn db_to_amplitude(db: f64) -> f32 {
+    10f64.powf(db / 20.0) as f32
+}
+
+fn amplitude_to_db(ratio: f32) -> f64 {
+    20.0 * f64::from(ratio.max(1e-12)).log10()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn sliding_max_matches_brute_force() {
+        let values: Vec<f32> = (0..97).map(|i| ((i * 37 % 23) as f32).sin()).collect();
+        let (mut p, mut s) = (Vec::new(), Vec::new());
+        for width in [1usize, 2, 5, 13, 40] {
+            sliding_max(&values, width, &mut p, &mut s);
+            for i in 0..values.len() {
+                let end = (i + width - 1).min(values.len() - 1);
+                let brute = values[i..=end].iter().fold(f32::MIN, |m, &v| m.max(v));
+                assert_eq!(window_max(&p, &s, width, i, end), brute, "width {width} at {i}");
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod detection_tests {
+    use super::*;
+    use crate::signal::chirp::Chirp;
+    use rand::{Rng, SeedableRng};
+
+    /// A window with each speaker's chirp at `starts[k]` (fractional samples), an inverted echo
+    /// `echo_delay` later with `echo_gain`, and white noise of rms `noise`.
+    fn window(config: &Config, starts: &[Option<f64>], echo_delay: f64, echo_gain: f64, noise: f32) -> Vec<f32> {
+        let chirp = Chirp::localization(config);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+        let normal = rand_distr::Normal::new(0.0f32, noise).unwrap();
+        let mut x: Vec<f32> = (0..config.window_samples()).map(|_| rng.sample(normal)).collect();
+        for &s in starts.iter().flatten() {
+            for (path_start, gain) in [(s, 0.3), (s + echo_delay, 0.3 * echo_gain)] {
+                let first = path_start.floor() as usize - 30;
+                for (n, v) in x.iter_mut().enumerate().skip(first).take(chirp.len() + 60) {
+                    *v += (gain * chirp.value_at((n as f64 - path_start) / 48000.0)) as f32;
+                }
+            }
+        }
+        x
+    }
+
+    fn detect(config: &Config, x: &[f32]) -> Result<Arrivals, NoSignal> {
+        let mut mf = MatchedFilter::new(&Chirp::localization(config), x.len());
+        let mut det = ArrivalDetector::new(config, x.len(), mf.decimation());
+        det.detect(&mut mf, x, &LocateHints::from_config(config)).cloned()
+    }
+
+    fn nominal_starts(flight: [f64; 4]) -> Vec<Option<f64>> {
+        (0..4).map(|k| Some((0.5 + 0.2 + 0.2 * k as f64) * 48000.0 + flight[k])).collect()
+    }
+
+    #[test]
+    fn finds_first_arrivals_under_a_stronger_echo() {
+        let config = Config::default();
+        let starts = nominal_starts([101.3, 57.75, 180.2, 33.5]);
+        // The echo arrives 7 samples later (well inside the main lobe) and 1.4 times stronger:
+        // the direct path must win, to a quarter of a sample.
+        let x = window(&config, &starts, 7.0, -1.4, 0.01);
+        let found = detect(&config, &x).unwrap();
+        for (k, (a, s)) in found.speakers.iter().zip(&starts).enumerate() {
+            let SpeakerArrival::Heard(a) = a else { panic!("speaker {k} missing") };
+            assert!((a.sample - s.unwrap()).abs() < 0.25, "speaker {k}: {} vs {}", a.sample, s.unwrap());
+            assert!(a.paths >= 2);
+        }
+    }
+
+    #[test]
+    fn missing_speaker_is_reported_missing_and_slots_hold() {
+        let config = Config::default();
+        for silent in [0usize, 2, 3] {
+            let mut starts = nominal_starts([101.3, 57.75, 180.2, 33.5]);
+            starts[silent] = None;
+            let x = window(&config, &starts, 12.0, -0.8, 0.01);
+            let found = detect(&config, &x).unwrap();
+            for (k, a) in found.speakers.iter().enumerate() {
+                match (a, starts[k]) {
+                    (SpeakerArrival::Missing { .. }, None) => {}
+                    (SpeakerArrival::Heard(a), Some(s)) => assert!((a.sample - s).abs() < 0.1),
+                    other => panic!("silent {silent}, speaker {k}: {other:?}"),
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn noise_and_silence_are_no_signal() {
+        let config = Config::default();
+        let x = window(&config, &[None, None, None, None], 0.0, 0.0, 0.01);
+        assert!(matches!(detect(&config, &x), Err(NoSignal::NoChirp { .. })), "{:?}", detect(&config, &x));
+        let zeros = vec![0.0; config.window_samples()];
+        assert_eq!(detect(&config, &zeros), Err(NoSignal::Silent));
+    }
+}

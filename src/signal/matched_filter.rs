@@ -1,1 +1,449 @@
-//! (in progress)
+//! Matched filter: recording → correlation with the chirp, as an envelope.
+//!
+//! Input: a mono recording (f32, DC removed) at the chirp's sample rate.
+//! Output, in two resolutions, both on the *analytic* signal so a peak is an envelope peak and
+//! cannot jump between carrier fringes:
+//! - [`MatchedFilter::coarse`]: the envelope of the correlation over the whole recording at a
+//!   decimated rate. The recording is shifted to complex baseband around the chirp's centre,
+//!   low-pass filtered and decimated (4.5–8.5 kHz at 48 kHz → 6 kHz complex), then correlated with
+//!   the template treated alike, by FFT. Index m is the lag at full-rate sample m·D.
+//! - [`MatchedFilter::fine`]: the complex full-rate correlation with the analytic template at a
+//!   few hundred chosen lags, computed directly, where the arrivals stage resolves paths.
+//!   [`MatchedFilter::kernel_at`] is what one path at a fractional delay contributes to it.
+//!
+//! FFT plans, the template spectrum and every buffer are made once in [`MatchedFilter::new`]
+//! for a maximum recording length; processing a recording allocates nothing.
+
+use std::f64::consts::PI;
+use std::sync::Arc;
+
+use num_complex::Complex32;
+use rustfft::{Fft, FftPlanner};
+
+use super::chirp::Chirp;
+
+/// Fine-grid oversampling of the path kernel (steps of 1/16 sample).
+const KERNEL_OVERSAMPLING: usize = 16;
+/// Stop-band attenuation of the decimation filter (dB).
+const DECIMATION_STOPBAND_DB: f64 = 45.0;
+
+pub struct MatchedFilter {
+    decimation: usize,
+    max_samples: usize,
+    /// Complex band-pass taps (baseband low-pass shifted to the chirp's centre), centred.
+    taps_re: Vec<f32>,
+    taps_im: Vec<f32>,
+    forward: Arc<dyn Fft<f32>>,
+    inverse: Arc<dyn Fft<f32>>,
+    /// conj(FFT of the decimated template), scaled by 1/fft_len.
+    template_spectrum: Vec<Complex32>,
+    spectrum: Vec<Complex32>,
+    scratch: Vec<Complex32>,
+    envelope: Vec<f32>,
+    /// Full-rate analytic template, conjugated (ready to multiply).
+    analytic_conj: Vec<Complex32>,
+    /// Path kernel on a 1/KERNEL_OVERSAMPLING grid, index 0 at delay `-kernel_reach`.
+    kernel: Vec<Complex32>,
+    kernel_reach: usize,
+    /// Noise rms of the fine correlation per unit noise rms of the coarse envelope (white noise).
+    fine_per_coarse_noise: f32,
+}
+
+impl MatchedFilter {
+    /// Plans the filter for recordings of up to `max_samples` samples.
+    pub fn new(chirp: &Chirp, max_samples: usize) -> MatchedFilter {
+        let fs = chirp.sample_rate();
+        let (start, end) = chirp.band_hz();
+        let bandwidth = end - start;
+        let decimation = ((fs / (1.5 * bandwidth)).floor() as usize).clamp(1, 64);
+        let (taps_re, taps_im) = decimation_taps(fs, chirp.centre_hz(), bandwidth, decimation);
+
+        let template = chirp.samples();
+        let template_offset = taps_re.len().div_ceil(decimation);
+        let decimated_template = decimate_template(&taps_re, &taps_im, decimation, template, template_offset);
+        let decimated_len = max_samples.div_ceil(decimation);
+        let fft_len = (decimated_len + decimated_template.len() + 1).next_power_of_two();
+
+        let mut planner = FftPlanner::<f32>::new();
+        let forward = planner.plan_fft_forward(fft_len);
+        let inverse = planner.plan_fft_inverse(fft_len);
+        let mut template_spectrum = vec![Complex32::new(0.0, 0.0); fft_len];
+        for (j, v) in decimated_template.iter().enumerate() {
+            // Element j sits at decimated lag j - template_offset; negative lags wrap.
+            let index = (j as i64 - template_offset as i64).rem_euclid(fft_len as i64) as usize;
+            template_spectrum[index] = *v;
+        }
+        let scratch_len = forward.get_inplace_scratch_len().max(inverse.get_inplace_scratch_len());
+        let mut scratch = vec![Complex32::new(0.0, 0.0); scratch_len];
+        forward.process_with_scratch(&mut template_spectrum, &mut scratch);
+        let scale = 1.0 / fft_len as f32;
+        template_spectrum.iter_mut().for_each(|v| *v = v.conj() * scale);
+
+        let analytic = analytic_signal(template);
+        let analytic_conj: Vec<Complex32> = analytic.iter().map(|v| v.conj()).collect();
+        let (kernel, kernel_reach) = path_kernel(template, &analytic_conj);
+
+        let fine_noise = analytic_conj.iter().map(|v| v.norm_sqr()).sum::<f32>().sqrt();
+        let coarse_noise = coarse_noise_rms(&taps_re, &taps_im, decimation, &decimated_template);
+
+        MatchedFilter {
+            decimation,
+            max_samples,
+            taps_re,
+            taps_im,
+            forward,
+            inverse,
+            template_spectrum,
+            spectrum: vec![Complex32::new(0.0, 0.0); fft_len],
+            scratch,
+            envelope: Vec::with_capacity(decimated_len),
+            analytic_conj,
+            kernel,
+            kernel_reach,
+            fine_per_coarse_noise: fine_noise / coarse_noise,
+        }
+    }
+
+    /// Full-rate samples per coarse envelope sample.
+    pub fn decimation(&self) -> usize {
+        self.decimation
+    }
+
+    pub fn max_samples(&self) -> usize {
+        self.max_samples
+    }
+
+    /// Template length in samples.
+    pub fn template_len(&self) -> usize {
+        self.analytic_conj.len()
+    }
+
+    /// Fine-correlation noise rms that corresponds to a coarse-envelope noise rms.
+    pub fn fine_noise_from_coarse(&self, coarse_rms: f32) -> f32 {
+        coarse_rms * self.fine_per_coarse_noise
+    }
+
+    /// Computes the coarse correlation envelope of `x` (at most `max_samples` long), then
+    /// available from [`MatchedFilter::envelope`].
+    pub fn coarse(&mut self, x: &[f32]) {
+        let x = &x[..x.len().min(self.max_samples)];
+        let n = x.len().div_ceil(self.decimation);
+        let zero = Complex32::new(0.0, 0.0);
+        self.spectrum.fill(zero);
+        let h = self.taps_re.len() as i64 / 2;
+        for (m, slot) in self.spectrum[..n].iter_mut().enumerate() {
+            *slot = decimated_sample(&self.taps_re, &self.taps_im, x, (m * self.decimation) as i64 - h);
+        }
+        self.forward.process_with_scratch(&mut self.spectrum, &mut self.scratch);
+        for (s, t) in self.spectrum.iter_mut().zip(&self.template_spectrum) {
+            *s *= *t;
+        }
+        self.inverse.process_with_scratch(&mut self.spectrum, &mut self.scratch);
+        self.envelope.clear();
+        self.envelope.extend(self.spectrum[..n].iter().map(|v| v.norm()));
+    }
+
+    /// The last coarse envelope: element m is the envelope at full-rate lag m·D.
+    pub fn envelope(&self) -> &[f32] {
+        &self.envelope
+    }
+
+    /// Complex full-rate correlation with the analytic template at lags `first_lag ..
+    /// first_lag + out.len()` (lag = recording sample where the template's first sample lands).
+    pub fn fine(&self, x: &[f32], first_lag: i64, out: &mut [Complex32]) {
+        for (i, slot) in out.iter_mut().enumerate() {
+            let lag = first_lag + i as i64;
+            let lo = (-lag).max(0) as usize;
+            let hi = (x.len() as i64 - lag).clamp(0, self.analytic_conj.len() as i64) as usize;
+            let (mut re, mut im) = (0.0f32, 0.0f32);
+            if lo < hi {
+                let xs = &x[(lag + lo as i64) as usize..(lag + hi as i64) as usize];
+                for (xv, a) in xs.iter().zip(&self.analytic_conj[lo..hi]) {
+                    re += xv * a.re;
+                    im += xv * a.im;
+                }
+            }
+            *slot = Complex32::new(re, im);
+        }
+    }
+
+    /// The fine correlation that a unit-amplitude copy of the template starting at fractional
+    /// sample `d` produces at integer lag `lag`: K(lag - d). Zero beyond the template's length.
+    pub fn kernel_at(&self, delta: f64) -> Complex32 {
+        let pos = (delta + self.kernel_reach as f64) * KERNEL_OVERSAMPLING as f64;
+        if !(pos >= 0.0) {
+            return Complex32::new(0.0, 0.0);
+        }
+        let i = pos.floor() as usize;
+        if i + 1 >= self.kernel.len() {
+            return Complex32::new(0.0, 0.0);
+        }
+        let frac = (pos - i as f64) as f32;
+        self.kernel[i] * (1.0 - frac) + self.kernel[i + 1] * frac
+    }
+
+    /// |K(0)|: the fine correlation peak of a unit-amplitude template.
+    pub fn kernel_peak(&self) -> f32 {
+        self.kernel_at(0.0).norm()
+    }
+}
+
+/// Kaiser-windowed low-pass (cut-off between the half band and the first alias), shifted to
+/// `centre_hz`: a complex band-pass that keeps only the positive-frequency chirp band.
+fn decimation_taps(fs: f64, centre_hz: f64, bandwidth: f64, decimation: usize) -> (Vec<f32>, Vec<f32>) {
+    let pass = bandwidth / 2.0;
+    let stop = (fs / decimation as f64 - pass).max(pass * 1.1);
+    let cutoff = (pass + stop) / 2.0 / fs;
+    let transition = 2.0 * PI * (stop - pass) / fs;
+    let len = (((DECIMATION_STOPBAND_DB - 8.0) / (2.285 * transition)).ceil() as usize) | 1;
+    let beta = 0.5842 * (DECIMATION_STOPBAND_DB - 21.0).powf(0.4) + 0.07886 * (DECIMATION_STOPBAND_DB - 21.0);
+    let mid = (len / 2) as f64;
+    let i0_beta = bessel_i0(beta);
+    let (mut re, mut im) = (Vec::with_capacity(len), Vec::with_capacity(len));
+    for k in 0..len {
+        let d = k as f64 - mid;
+        let sinc = if d == 0.0 { 2.0 * cutoff } else { (2.0 * PI * cutoff * d).sin() / (PI * d) };
+        let r = d / mid;
+        let w = bessel_i0(beta * (1.0 - r * r).max(0.0).sqrt()) / i0_beta;
+        // Correlation form: y[m] = sum_k g[k] x[mD - h + k]; shifting to baseband multiplies by
+        // e^{-j w_c (k - h)}, so the band-pass picks +centre_hz.
+        let phase = -2.0 * PI * centre_hz / fs * d;
+        re.push((sinc * w * phase.cos()) as f32);
+        im.push((sinc * w * phase.sin()) as f32);
+    }
+    (re, im)
+}
+
+/// One decimated output: sum_k g[k] x[start + k] with x zero outside its bounds.
+fn decimated_sample(re: &[f32], im: &[f32], x: &[f32], start: i64) -> Complex32 {
+    let lo = (-start).max(0) as usize;
+    let hi = (x.len() as i64 - start).clamp(0, re.len() as i64) as usize;
+    if lo >= hi {
+        return Complex32::new(0.0, 0.0);
+    }
+    let xs = &x[(start + lo as i64) as usize..(start + hi as i64) as usize];
+    let (mut sr, mut si) = (0.0f32, 0.0f32);
+    for ((xv, r), i) in xs.iter().zip(&re[lo..hi]).zip(&im[lo..hi]) {
+        sr += xv * r;
+        si += xv * i;
+    }
+    Complex32::new(sr, si)
+}
+
+/// Decimated baseband of the template, element i holding decimated lag i - `offset`, over every
+/// lag whose filter span touches the template.
+fn decimate_template(re: &[f32], im: &[f32], decimation: usize, template: &[f32], offset: usize) -> Vec<Complex32> {
+    let h = re.len() / 2;
+    let count = (template.len() + h) / decimation + offset + 1;
+    (0..count as i64)
+        .map(|i| decimated_sample(re, im, template, (i - offset as i64) * decimation as i64 - h as i64))
+        .collect()
+}
+
+/// Analytic signal of `x` (x + j·Hilbert(x)) by FFT, zero-padded to avoid wrap-around.
+fn analytic_signal(x: &[f32]) -> Vec<Complex32> {
+    let n = (4 * x.len()).next_power_of_two();
+    let mut planner = FftPlanner::<f32>::new();
+    let mut buf: Vec<Complex32> = x.iter().map(|&v| Complex32::new(v, 0.0)).collect();
+    buf.resize(n, Complex32::new(0.0, 0.0));
+    planner.plan_fft_forward(n).process(&mut buf);
+    for (k, v) in buf.iter_mut().enumerate() {
+        *v *= match k {
+            0 => 1.0,
+            k if k == n / 2 => 1.0,
+            k if k < n / 2 => 2.0,
+            _ => 0.0,
+        } / n as f32;
+    }
+    planner.plan_fft_inverse(n).process(&mut buf);
+    buf.truncate(x.len());
+    buf
+}
+
+/// K(δ) = Σ_n t(n + δ)·conj(a[n]) on a grid of 1/KERNEL_OVERSAMPLING samples over
+/// δ ∈ [-L, L], by band-limited (FFT zero-padding) interpolation of its integer-lag values.
+fn path_kernel(template: &[f32], analytic_conj: &[Complex32]) -> (Vec<Complex32>, usize) {
+    let len = template.len();
+    let reach = len;
+    let n = (4 * len).next_power_of_two();
+    let mut buf = vec![Complex32::new(0.0, 0.0); n];
+    for delta in -(len as i64 - 1)..len as i64 {
+        let mut acc = Complex32::new(0.0, 0.0);
+        for (i, a) in analytic_conj.iter().enumerate() {
+            let j = i as i64 + delta;
+            if (0..len as i64).contains(&j) {
+                acc += a * template[j as usize];
+            }
+        }
+        buf[delta.rem_euclid(n as i64) as usize] = acc;
+    }
+    let mut planner = FftPlanner::<f32>::new();
+    planner.plan_fft_forward(n).process(&mut buf);
+    let up = n * KERNEL_OVERSAMPLING;
+    let mut wide = vec![Complex32::new(0.0, 0.0); up];
+    let half = n / 2;
+    wide[..half].copy_from_slice(&buf[..half]);
+    wide[up - half..].copy_from_slice(&buf[half..]);
+    planner.plan_fft_inverse(up).process(&mut wide);
+    let scale = 1.0 / n as f32;
+    let steps = 2 * reach * KERNEL_OVERSAMPLING + 1;
+    let kernel = (0..steps)
+        .map(|s| {
+            let fine_index = s as i64 - (reach * KERNEL_OVERSAMPLING) as i64;
+            wide[fine_index.rem_euclid(up as i64) as usize] * scale
+        })
+        .collect();
+    (kernel, reach)
+}
+
+/// Rms of the coarse correlation for unit-variance white input noise, from the filter's
+/// autocorrelation at multiples of the decimation and the decimated template.
+fn coarse_noise_rms(re: &[f32], im: &[f32], decimation: usize, decimated_template: &[Complex32]) -> f32 {
+    let g: Vec<Complex32> = re.iter().zip(im).map(|(&r, &i)| Complex32::new(r, i)).collect();
+    // E[y[m] conj(y[m - j])] = Σ_k g[k] conj(g[k + jD]) for white unit noise.
+    let lag_autocorr = |j: i64| -> Complex32 {
+        let shift = j * decimation as i64;
+        g.iter()
+            .enumerate()
+            .filter_map(|(k, gk)| {
+                let other = k as i64 + shift;
+                (0..g.len() as i64).contains(&other).then(|| gk * g[other as usize].conj())
+            })
+            .sum()
+    };
+    let max_j = g.len() / decimation + 1;
+    let autocorr: Vec<Complex32> = (0..=max_j as i64).map(lag_autocorr).collect();
+    let mut variance = 0.0f32;
+    for (m, tm) in decimated_template.iter().enumerate() {
+        for (mp, tmp) in decimated_template.iter().enumerate() {
+            let j = m as i64 - mp as i64;
+            if j.unsigned_abs() as usize > max_j {
+                continue;
+            }
+            let r = if j >= 0 { autocorr[j as usize] } else { autocorr[(-j) as usize].conj() };
+            variance += (tm.conj() * tmp * r).re;
+        }
+    }
+    variance.max(f32::MIN_POSITIVE).sqrt()
+}
+
+fn bessel_i0(x: f64) -> f64 {
+    let mut sum = 1.0;
+    let mut term = 1.0;
+    let q = x * x / 4.0;
+    for k in 1..60 {
+        term *= q / (k * k) as f64;
+        sum += term;
+        if term < sum * 1e-16 {
+            break;
+        }
+    }
+    sum
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    fn chirp() -> Chirp {
+        Chirp::linear(4500.0, 8500.0, 0.010, 48000.0)
+    }
+
+    /// Naive oracle for the coarse stage: decimate directly, correlate directly.
+    fn naive_coarse(mf: &MatchedFilter, chirp: &Chirp, x: &[f32]) -> Vec<f32> {
+        let d = mf.decimation;
+        let h = mf.taps_re.len() as i64 / 2;
+        let base = |signal: &[f32], m: i64| decimated_sample(&mf.taps_re, &mf.taps_im, signal, m * d as i64 - h);
+        let n = x.len().div_ceil(d);
+        let reach = (chirp.len() + mf.taps_re.len()) / d + 2;
+        let y: Vec<Complex32> = (0..n as i64).map(|m| base(x, m)).collect();
+        let t: Vec<(i64, Complex32)> =
+            (-(reach as i64)..reach as i64).map(|j| (j, base(chirp.samples(), j))).collect();
+        (0..n as i64)
+            .map(|l| {
+                t.iter()
+                    .filter(|(j, _)| (0..n as i64).contains(&(l + j)))
+                    .map(|(j, tv)| y[(l + j) as usize] * tv.conj())
+                    .sum::<Complex32>()
+                    .norm()
+            })
+            .collect()
+    }
+
+    #[test]
+    fn coarse_matches_naive_oracle_on_seeded_random_input() {
+        let c = chirp();
+        for seed in 0..3u64 {
+            let mut rng = ChaCha8Rng::seed_from_u64(seed);
+            let x: Vec<f32> = (0..4000).map(|_| rng.gen_range(-1.0..1.0)).collect();
+            let mut mf = MatchedFilter::new(&c, 4000);
+            mf.coarse(&x);
+            let fast = mf.envelope().to_vec();
+            let slow = naive_coarse(&mf, &c, &x);
+            assert_eq!(fast.len(), slow.len());
+            let scale = slow.iter().fold(0.0f32, |m, v| m.max(*v));
+            for (i, (a, b)) in fast.iter().zip(&slow).enumerate() {
+                assert!((a - b).abs() <= 1e-4 * scale, "seed {seed} lag {i}: {a} vs {b}");
+            }
+        }
+    }
+
+    #[test]
+    fn fine_matches_naive_oracle_and_kernel() {
+        let c = chirp();
+        let mf = MatchedFilter::new(&c, 4000);
+        let mut rng = ChaCha8Rng::seed_from_u64(7);
+        let x: Vec<f32> = (0..3000).map(|_| rng.gen_range(-1.0..1.0)).collect();
+        let mut out = vec![Complex32::new(0.0, 0.0); 40];
+        mf.fine(&x, -20, &mut out);
+        for (i, v) in out.iter().enumerate() {
+            let lag = i as i64 - 20;
+            let naive: Complex32 = (0..c.len() as i64)
+                .filter(|n| (0..x.len() as i64).contains(&(lag + n)))
+                .map(|n| mf.analytic_conj[n as usize] * x[(lag + n) as usize])
+                .sum();
+            assert!((v - naive).norm() < 1e-3, "lag {lag}: {v} vs {naive}");
+        }
+        // A template delayed by a fractional 100.3 samples: the fine correlation equals the kernel.
+        let d = 100.3;
+        let x: Vec<f32> = (0..1200).map(|n| c.value_at((n as f64 - d) / 48000.0) as f32).collect();
+        let mut out = vec![Complex32::new(0.0, 0.0); 30];
+        mf.fine(&x, 85, &mut out);
+        let peak = mf.kernel_peak();
+        for (i, v) in out.iter().enumerate() {
+            let k = mf.kernel_at((85 + i) as f64 - d);
+            assert!((v - k).norm() < 0.01 * peak, "lag {}: {v} vs {k}", 85 + i);
+        }
+    }
+
+    #[test]
+    fn coarse_envelope_peaks_at_the_chirp_and_noise_calibration_holds() {
+        let c = chirp();
+        let n = 48000;
+        let mut mf = MatchedFilter::new(&c, n);
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let normal = rand_distr::Normal::new(0.0f32, 1.0).unwrap();
+        let mut x: Vec<f32> = (0..n).map(|_| rng.sample(normal)).collect();
+        let coarse_rms = {
+            mf.coarse(&x);
+            let env = mf.envelope();
+            (env.iter().map(|v| v * v).sum::<f32>() / env.len() as f32).sqrt()
+        };
+        let mut fine = vec![Complex32::new(0.0, 0.0); 2000];
+        mf.fine(&x, 10000, &mut fine);
+        let fine_rms = (fine.iter().map(|v| v.norm_sqr()).sum::<f32>() / fine.len() as f32).sqrt();
+        let predicted = mf.fine_noise_from_coarse(coarse_rms);
+        assert!((predicted / fine_rms - 1.0).abs() < 0.1, "predicted {predicted} measured {fine_rms}");
+
+        let at = 24000;
+        for (i, v) in c.samples().iter().enumerate() {
+            x[at + i] += 40.0 * v;
+        }
+        mf.coarse(&x);
+        let env = mf.envelope();
+        let best = env.iter().enumerate().fold((0, 0.0f32), |b, (i, &v)| if v > b.1 { (i, v) } else { b }).0;
+        assert_eq!(best * mf.decimation(), at);
+    }
+}
