@@ -12,6 +12,7 @@ pub mod arrivals;
 pub mod audio;
 pub mod capture;
 pub mod config;
+pub mod eval;
 pub mod pipeline;
 pub mod pseudorange;
 pub mod report;

@@ -1,3 +1,233 @@
-fn main() {
-    println!("fishloc");
+//! The `fishloc` command: thin wrappers over the library, one function per subcommand.
+
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand, ValueEnum};
+
+use fishloc::arrivals::LocateHints;
+use fishloc::config::Config;
+use fishloc::pipeline::{Locator, Status};
+use fishloc::report::FixRecord;
+use fishloc::sim::{Scenario, TankSimulator};
+use fishloc::wav::{self, OutputFormat};
+
+#[derive(Parser)]
+#[command(name = "fishloc", version, about = "Acoustic self-localization for robot fish with one microphone")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Locate the receiver in recordings: one JSON FIX record per file on stdout.
+    Locate {
+        /// Configuration file (default: the built-in authors' tank, config/fishloc.toml).
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Where the transmission starts in each recording, seconds after its first sample
+        /// (default: capture.pre_roll_s). Only settles which chirp is which when an end speaker is silent.
+        #[arg(long)]
+        expect_start_s: Option<f64>,
+        /// Receiver sample-clock error in ppm, if known.
+        #[arg(long, default_value_t = 0.0)]
+        drift_ppm: f64,
+        /// Recordings (WAV: 16/24/32-bit integer or 32-bit float, any channel count).
+        #[arg(required = true)]
+        recordings: Vec<PathBuf>,
+    },
+    /// Write a simulated recording of the configured tank.
+    Simulate {
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// True receiver position X,Y,Z in metres.
+        #[arg(long, value_parser = parse_point)]
+        position: [f64; 3],
+        /// Signal-to-noise ratio of the direct paths in the recording (dB).
+        #[arg(long, default_value_t = 30.0)]
+        snr_db: f64,
+        /// Receiver clock error (s): the transmission appears this much later in the window.
+        #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
+        clock_offset_s: f64,
+        /// Receiver sample-clock error (ppm).
+        #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
+        drift_ppm: f64,
+        /// Surface, floor and wall reflections.
+        #[arg(long, value_enum, default_value_t = OnOff::On)]
+        multipath: OnOff,
+        /// Noise seed.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Silence these speakers (0-based play order), e.g. --silent 0 --silent 3.
+        #[arg(long)]
+        silent: Vec<usize>,
+        /// Sample layout of the output file.
+        #[arg(long, value_enum, default_value_t = OutputFormat::S32Stereo)]
+        format: OutputFormat,
+        /// Output WAV file.
+        #[arg(short, long)]
+        output: PathBuf,
+    },
+    /// Simulate one recording in the built-in tank, locate it, and print the fix and its true error.
+    Demo {
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// True receiver position X,Y,Z in metres.
+        #[arg(long, value_parser = parse_point, default_value = "0.77,-0.77,1.87")]
+        position: [f64; 3],
+        #[arg(long, default_value_t = 20.0)]
+        snr_db: f64,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+    },
+    /// Accuracy evaluation on the paper's positions at several SNRs, multipath on (prints figures).
+    Eval {
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Seeds per position and SNR.
+        #[arg(long, default_value_t = 5)]
+        seeds: u64,
+        /// SNRs to evaluate (dB).
+        #[arg(long, value_delimiter = ',', default_value = "40,20,10")]
+        snr_db: Vec<f64>,
+    },
+}
+
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum OnOff {
+    On,
+    Off,
+}
+
+fn parse_point(s: &str) -> Result<[f64; 3], String> {
+    let v: Vec<f64> = s
+        .split(',')
+        .map(|p| p.trim().parse::<f64>().map_err(|e| format!("`{p}`: {e}")))
+        .collect::<Result<_, _>>()?;
+    match v.as_slice() {
+        [x, y, z] if v.iter().all(|c| c.is_finite()) => Ok([*x, *y, *z]),
+        _ => Err(format!("expected three finite numbers X,Y,Z, got `{s}`")),
+    }
+}
+
+fn load_config(path: Option<&Path>) -> Result<Config, String> {
+    match path {
+        Some(p) => Config::load(p).map_err(|e| e.to_string()),
+        None => Ok(Config::default()),
+    }
+}
+
+fn main() -> ExitCode {
+    env_logger::Builder::from_env(env_logger::Env::default().default_filter_or("info")).init();
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Locate { config, expect_start_s, drift_ppm, recordings } => {
+            locate(config.as_deref(), expect_start_s, drift_ppm, &recordings)
+        }
+        Command::Simulate {
+            config,
+            position,
+            snr_db,
+            clock_offset_s,
+            drift_ppm,
+            multipath,
+            seed,
+            silent,
+            format,
+            output,
+        } => load_config(config.as_deref()).and_then(|config| {
+            let scenario = Scenario {
+                snr_db,
+                clock_offset_s,
+                drift_ppm,
+                multipath: multipath == OnOff::On,
+                seed,
+                silent_speakers: silent,
+                ..Scenario::at(position)
+            };
+            simulate(&config, &scenario, format, &output)
+        }),
+        Command::Demo { config, position, snr_db, seed } => {
+            load_config(config.as_deref()).and_then(|config| demo(&config, position, snr_db, seed))
+        }
+        Command::Eval { config, seeds, snr_db } => load_config(config.as_deref()).and_then(|config| {
+            let results = fishloc::eval::evaluate(&config, &snr_db, seeds).map_err(|e| e.to_string())?;
+            print!("{}", fishloc::eval::format_results(&results));
+            Ok(())
+        }),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(message) => {
+            eprintln!("fishloc: {message}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn locate(config: Option<&Path>, expect_start_s: Option<f64>, drift_ppm: f64, recordings: &[PathBuf]) -> Result<(), String> {
+    let config = load_config(config)?;
+    let mut locator = Locator::new(&config);
+    let mut hints = LocateHints::from_config(&config);
+    hints.sample_clock_ppm = drift_ppm;
+    if let Some(s) = expect_start_s {
+        hints.expected_start_s = s;
+    }
+    let mut samples = Vec::with_capacity(config.window_samples());
+    let mut failures = Vec::new();
+    for path in recordings {
+        match wav::read_recording(path, &config, &mut samples) {
+            Ok(info) => {
+                let outcome = locator.locate(&samples, &hints);
+                let record =
+                    FixRecord::new(&outcome, Some(path.display().to_string()), config.sound_speed_m_s, info.clipped_samples);
+                println!("{}", record.to_json_line());
+            }
+            Err(e) => {
+                eprintln!("fishloc: {e}");
+                failures.push(path.display().to_string());
+            }
+        }
+    }
+    if failures.is_empty() {
+        Ok(())
+    } else {
+        Err(format!("{} of {} recording(s) could not be read", failures.len(), recordings.len()))
+    }
+}
+
+fn simulate(config: &Config, scenario: &Scenario, format: OutputFormat, output: &Path) -> Result<(), String> {
+    let mut samples = Vec::new();
+    TankSimulator::new(config).render(scenario, &mut samples).map_err(|e| e.to_string())?;
+    wav::write_mono(output, &samples, config.sample_rate_hz, format).map_err(|e| e.to_string())
+}
+
+fn demo(config: &Config, position: [f64; 3], snr_db: f64, seed: u64) -> Result<(), String> {
+    let scenario = Scenario { snr_db, seed, clock_offset_s: 0.0123, ..Scenario::at(position) };
+    let mut samples = Vec::new();
+    let truth = TankSimulator::new(config).render(&scenario, &mut samples).map_err(|e| e.to_string())?;
+    let mut locator = Locator::new(config);
+    let outcome = locator.locate(&samples, &LocateHints::from_config(config));
+    println!("simulated tank: {} speakers, receiver at ({:.3}, {:.3}, {:.3}) m, SNR {snr_db} dB, multipath on",
+        config.speakers.len(), position[0], position[1], position[2]);
+    match (&outcome.status, &outcome.solution) {
+        (Status::Fix, Some(s)) => {
+            let e = [s.position_m[0] - position[0], s.position_m[1] - position[1], s.position_m[2] - position[2]];
+            let err = (e[0] * e[0] + e[1] * e[1] + e[2] * e[2]).sqrt();
+            println!(
+                "fix: ({:.4}, {:.4}, {:.4}) m  true error {:.1} mm  (estimated 95%: {:.1} mm horizontal, {:.1} mm vertical)  GDOP {:.2}",
+                s.position_m[0], s.position_m[1], s.position_m[2], err * 1000.0,
+                s.error.horizontal_95_m * 1000.0, s.error.vertical_95_m * 1000.0, s.dop.gdop
+            );
+            println!(
+                "clock bias: {:.6} s (true transmission start {:.6} s)",
+                s.clock_bias_m / config.sound_speed_m_s,
+                truth.transmission_start_s
+            );
+        }
+        _ => println!("no fix: {}", outcome.reason.as_deref().unwrap_or("unknown")),
+    }
+    println!("{}", FixRecord::new(&outcome, None, config.sound_speed_m_s, 0).to_json_line());
+    Ok(())
 }

@@ -1,1 +1,162 @@
-//! (in progress)
+//! Pipeline: one recording → one [`Outcome`], chaining matched filter → arrivals →
+//! pseudoranges → solution with buffers and FFT plans made once in [`Locator::new`].
+//!
+//! Input: mono samples (DC removed, see [`crate::capture`]) and [`LocateHints`].
+//! Output: `Fix`, `NoSignal` (nothing heard: a valid answer) or `Rejected` (heard, but the
+//! solution failed an integrity check), each with the per-speaker observations and, when not
+//! a fix, the reason.
+
+use crate::arrivals::{ArrivalDetector, LocateHints, SpeakerArrival};
+use crate::config::Config;
+use crate::pseudorange;
+use crate::signal::chirp::Chirp;
+use crate::signal::matched_filter::MatchedFilter;
+use crate::solution::{self, Measurement, Solution, SolverSettings};
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Status {
+    Fix,
+    NoSignal,
+    Rejected,
+}
+
+/// What the pipeline learnt about one speaker.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SpeakerObservation {
+    pub name: String,
+    /// Fractional sample of the direct-path arrival; `None` when the chirp was not heard.
+    pub arrival_sample: Option<f64>,
+    pub pseudorange_m: Option<f64>,
+    pub snr_db: f64,
+    pub residual_m: Option<f64>,
+    pub used: bool,
+    pub paths: Option<usize>,
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct Outcome {
+    pub status: Status,
+    /// Why it is not a fix (human-readable, with the numbers).
+    pub reason: Option<String>,
+    /// Stable machine-readable reason, e.g. "gdop", "no_chirp".
+    pub reason_code: Option<&'static str>,
+    /// The solution of a fix; for a rejection, the attempt (for diagnostics only).
+    pub solution: Option<Solution>,
+    pub speakers: Vec<SpeakerObservation>,
+    /// Coarse transmission start, seconds after the first sample, when a sequence was found.
+    pub sequence_start_s: Option<f64>,
+}
+
+/// Locates recordings; reuse one for many recordings.
+pub struct Locator {
+    config: Config,
+    chirp: Chirp,
+    filter: MatchedFilter,
+    detector: ArrivalDetector,
+    settings: SolverSettings,
+    measurements: Vec<Measurement>,
+}
+
+impl Locator {
+    /// Plans for recordings of the configured window length.
+    pub fn new(config: &Config) -> Locator {
+        let chirp = Chirp::localization(config);
+        let max_samples = config.window_samples();
+        let filter = MatchedFilter::new(&chirp, max_samples);
+        let detector = ArrivalDetector::new(config, max_samples, filter.decimation());
+        Locator {
+            config: config.clone(),
+            chirp,
+            filter,
+            detector,
+            settings: SolverSettings::from_config(config),
+            measurements: Vec::with_capacity(config.speakers.len()),
+        }
+    }
+
+    pub fn config(&self) -> &Config {
+        &self.config
+    }
+
+    /// Locates one recording. A recording longer than any before re-plans the buffers once.
+    pub fn locate(&mut self, samples: &[f32], hints: &LocateHints) -> Outcome {
+        if samples.len() > self.filter.max_samples() {
+            log::info!("re-planning the matched filter for {} samples", samples.len());
+            self.filter = MatchedFilter::new(&self.chirp, samples.len());
+            self.detector = ArrivalDetector::new(&self.config, samples.len(), self.filter.decimation());
+        }
+        let names = self.config.speakers.iter().map(|s| s.name.clone());
+        let arrivals = match self.detector.detect(&mut self.filter, samples, hints) {
+            Ok(a) => a,
+            Err(e) => {
+                let speakers = names
+                    .map(|name| SpeakerObservation {
+                        name,
+                        arrival_sample: None,
+                        pseudorange_m: None,
+                        snr_db: f64::NEG_INFINITY,
+                        residual_m: None,
+                        used: false,
+                        paths: None,
+                    })
+                    .collect();
+                let code = match e {
+                    crate::arrivals::NoSignal::Silent => "silent",
+                    crate::arrivals::NoSignal::TooShort { .. } => "too_short",
+                    crate::arrivals::NoSignal::NoChirp { .. } => "no_chirp",
+                };
+                return Outcome {
+                    status: Status::NoSignal,
+                    reason: Some(e.to_string()),
+                    reason_code: Some(code),
+                    solution: None,
+                    speakers,
+                    sequence_start_s: None,
+                };
+            }
+        };
+        pseudorange::measurements(&self.config, hints, arrivals, &mut self.measurements);
+        let mut speakers: Vec<SpeakerObservation> = names
+            .zip(&arrivals.speakers)
+            .enumerate()
+            .map(|(i, (name, a))| match a {
+                SpeakerArrival::Heard(a) => SpeakerObservation {
+                    name,
+                    arrival_sample: Some(a.sample),
+                    pseudorange_m: Some(pseudorange::pseudorange_m(&self.config, hints, i, a.sample)),
+                    snr_db: a.snr_db,
+                    residual_m: None,
+                    used: false,
+                    paths: Some(a.paths),
+                },
+                SpeakerArrival::Missing { peak_snr_db } => SpeakerObservation {
+                    name,
+                    arrival_sample: None,
+                    pseudorange_m: None,
+                    snr_db: *peak_snr_db,
+                    residual_m: None,
+                    used: false,
+                    paths: None,
+                },
+            })
+            .collect();
+        let sequence_start_s = Some(arrivals.sequence_start_s);
+        let (status, reason, reason_code, solution) = match solution::solve(&self.settings, &self.measurements) {
+            Ok(s) => (Status::Fix, None, None, Some(s)),
+            Err(rejected) => (
+                Status::Rejected,
+                Some(rejected.reason.to_string()),
+                Some(rejected.reason.code()),
+                rejected.attempt,
+            ),
+        };
+        if let Some(s) = &solution {
+            for (k, m) in self.measurements.iter().enumerate() {
+                speakers[m.speaker].residual_m = s.residuals_m.get(k).copied();
+                speakers[m.speaker].used = status == Status::Fix && s.used.get(k).copied().unwrap_or(false);
+            }
+        }
+        Outcome { status, reason, reason_code, solution, speakers, sequence_start_s }
+    }
+}
