@@ -153,7 +153,11 @@ pub enum Rejection {
     )]
     ResidualTestFailed { statistic: f64, threshold: f64, dof: usize },
     #[error("measurement {index} names speaker {speaker}, but only {speakers} speaker(s) are configured")]
-    UnknownSpeaker { index: usize, speaker: usize, speakers: usize },
+    UnknownSpeaker {
+        index: usize,
+        speaker: usize,
+        speakers: usize,
+    },
     #[error("measurement {index} has sigma {sigma_m} m: it must be positive")]
     NonPositiveSigma { index: usize, sigma_m: f64 },
 }
@@ -203,6 +207,9 @@ pub struct LeastSquaresFix {
 
 /// Solves for position and clock bias, then applies the integrity checks (residual test with fault
 /// exclusion, GDOP limit, tank walls).
+// The Err path carries the attempted Solution by value, as the pipeline reports it; a fix is made
+// once per cycle, so the size of the Result does not matter.
+#[allow(clippy::result_large_err)]
 pub fn solve(settings: &SolverSettings, measurements: &[Measurement]) -> Result<Solution, Rejected> {
     validate(settings, measurements)?;
     let all = vec![true; measurements.len()];
@@ -233,7 +240,7 @@ pub fn solve(settings: &SolverSettings, measurements: &[Measurement]) -> Result<
         _ => full,
     };
 
-    if !(chosen.dop.gdop <= settings.gdop_limit) {
+    if chosen.dop.gdop > settings.gdop_limit {
         return Err(Rejected {
             reason: Rejection::GdopExceeded {
                 gdop: chosen.dop.gdop,
@@ -400,7 +407,10 @@ fn validate(settings: &SolverSettings, measurements: &[Measurement]) -> Result<(
             needed: MIN_MEASUREMENTS,
         });
     }
-    if !(settings.convergence_m.is_finite() && settings.false_alarm_probability.is_finite()) {
+    // An infinite GDOP limit means no limit; NaN would silently disable it.
+    if !(settings.convergence_m.is_finite() && settings.false_alarm_probability.is_finite())
+        || settings.gdop_limit.is_nan()
+    {
         return Err(Rejection::NonFinite);
     }
     for (index, m) in measurements.iter().enumerate() {
@@ -470,17 +480,13 @@ fn used_rows<'a>(
     measurements: &'a [Measurement],
     used: &'a [bool],
 ) -> impl Iterator<Item = Row> + 'a {
-    measurements
-        .iter()
-        .zip(used)
-        .filter(|(_, &u)| u)
-        .filter_map(|(m, _)| {
-            settings.speakers.get(m.speaker).map(|&position| Row {
-                position,
-                pseudorange: m.pseudorange_m,
-                weight: 1.0 / (m.sigma_m * m.sigma_m),
-            })
+    measurements.iter().zip(used).filter(|(_, &u)| u).filter_map(|(m, _)| {
+        settings.speakers.get(m.speaker).map(|&position| Row {
+            position,
+            pseudorange: m.pseudorange_m,
+            weight: 1.0 / (m.sigma_m * m.sigma_m),
         })
+    })
 }
 
 /// Bancroft with the speakers centred on their weighted centroid and the pseudoranges shifted so
@@ -492,8 +498,8 @@ fn bancroft_rows(rows: &[Row]) -> Result<Vec<[f64; 4]>, Rejection> {
     let mut centroid = [0.0; 3];
     let mut mean_pseudorange = 0.0;
     for r in rows {
-        for k in 0..3 {
-            centroid[k] += r.weight * r.position[k] / total_weight;
+        for (c, p) in centroid.iter_mut().zip(r.position) {
+            *c += r.weight * p / total_weight;
         }
         mean_pseudorange += r.weight * r.pseudorange / total_weight;
     }
@@ -766,24 +772,13 @@ impl Cholesky4 {
     }
 
     fn inverse(&self) -> Mat4 {
-        let mut inv = [[0.0; 4]; 4];
-        for c in 0..4 {
+        let columns = [0, 1, 2, 3].map(|c| {
             let mut unit = [0.0; 4];
             unit[c] = 1.0;
-            let column = self.solve(unit);
-            for r in 0..4 {
-                inv[r][c] = column[r];
-            }
-        }
-        // Symmetrise away rounding so the covariance is exactly symmetric.
-        for r in 0..4 {
-            for c in r + 1..4 {
-                let mean = 0.5 * (inv[r][c] + inv[c][r]);
-                inv[r][c] = mean;
-                inv[c][r] = mean;
-            }
-        }
-        inv
+            self.solve(unit)
+        });
+        // Averaging with the transpose removes rounding asymmetry: the covariance is exactly symmetric.
+        [0, 1, 2, 3].map(|r| [0, 1, 2, 3].map(|c| 0.5 * (columns[c][r] + columns[r][c])))
     }
 }
 
@@ -934,7 +929,11 @@ mod tests {
         ];
         for (truth, bias) in cases {
             let fix = solve(&settings, &exact(&settings, truth, bias)).unwrap();
-            assert!(distance(fix.position_m, truth) < 1e-9, "{truth:?}: {:?}", fix.position_m);
+            assert!(
+                distance(fix.position_m, truth) < 1e-9,
+                "{truth:?}: {:?}",
+                fix.position_m
+            );
             assert!((fix.clock_bias_m - bias).abs() < 1e-9, "{bias} vs {}", fix.clock_bias_m);
             assert_eq!(fix.used, vec![true; 4]);
             assert_eq!(fix.excluded, None);
@@ -975,7 +974,10 @@ mod tests {
                 "{candidates:?}"
             );
         }
-        assert!(bancroft(&[[0.0; 3]; 4], &[1.0; 3], &[1.0; 4]).is_empty(), "length mismatch");
+        assert!(
+            bancroft(&[[0.0; 3]; 4], &[1.0; 3], &[1.0; 4]).is_empty(),
+            "length mismatch"
+        );
     }
 
     /// Inverse by Gauss-Jordan elimination with partial pivoting: an oracle independent of Cholesky4.
@@ -985,7 +987,9 @@ mod tests {
             row[i] = 1.0;
         }
         for col in 0..4 {
-            let pivot = (col..4).max_by(|&i, &j| a[i][col].abs().total_cmp(&a[j][col].abs())).unwrap();
+            let pivot = (col..4)
+                .max_by(|&i, &j| a[i][col].abs().total_cmp(&a[j][col].abs()))
+                .unwrap();
             a.swap(col, pivot);
             inv.swap(col, pivot);
             let p = a[col][col];
@@ -1036,7 +1040,13 @@ mod tests {
             .collect();
         assert_dop(
             dop_at(&octa, c).unwrap(),
-            [(5.0f64 / 3.0).sqrt(), 1.5f64.sqrt(), 1.0, 0.5f64.sqrt(), (1.0f64 / 6.0).sqrt()],
+            [
+                (5.0f64 / 3.0).sqrt(),
+                1.5f64.sqrt(),
+                1.0,
+                0.5f64.sqrt(),
+                (1.0f64 / 6.0).sqrt(),
+            ],
         );
         // The authors' geometry against Gauss-Jordan on A^T A built here.
         let speakers = authors().speakers;
@@ -1081,10 +1091,11 @@ mod tests {
             }
             ata
         });
-        for i in 0..4 {
-            for j in 0..4 {
-                assert!((fix.covariance_m2[i][j] - g[i][j]).abs() < 1e-9 * g[i][i].abs(), "({i},{j})");
-            }
+        for (i, j) in (0..4).flat_map(|i| (0..4).map(move |j| (i, j))) {
+            assert!(
+                (fix.covariance_m2[i][j] - g[i][j]).abs() < 1e-9 * g[i][i].abs(),
+                "({i},{j})"
+            );
         }
         assert_eq!(fix.dop, dop_at(&settings.speakers, fix.position_m).unwrap());
         assert!((fix.error.sigma_m[2] - g[2][2].sqrt()).abs() < 1e-12);
@@ -1112,15 +1123,24 @@ mod tests {
             .count();
         let fraction = inside as f64 / samples as f64;
         // Binomial sd is 3.4e-4; allow ~7 sd.
-        assert!((fraction - 0.95).abs() < 2.5e-3, "{fraction} of samples within {radius}");
+        assert!(
+            (fraction - 0.95).abs() < 2.5e-3,
+            "{fraction} of samples within {radius}"
+        );
         let circular_approximation = (-2.0 * 0.05f64.ln()).sqrt() * ((xx + yy) / 2.0f64).sqrt();
-        assert!((radius / circular_approximation - 1.0).abs() > 0.05, "{radius} vs {circular_approximation}");
+        assert!(
+            (radius / circular_approximation - 1.0).abs() > 0.05,
+            "{radius} vs {circular_approximation}"
+        );
     }
 
     #[test]
     fn horizontal_radius_limits_are_exact() {
         let circular = horizontal_radius_m(0.01, 0.0, 0.01, 0.95);
-        assert!((circular - (-2.0 * 0.05f64.ln()).sqrt() * 0.1).abs() < 1e-9, "{circular}");
+        assert!(
+            (circular - (-2.0 * 0.05f64.ln()).sqrt() * 0.1).abs() < 1e-9,
+            "{circular}"
+        );
         let line = horizontal_radius_m(0.0, 0.0, 0.04, 0.95);
         assert!((line - 1.959_964 * 0.2).abs() < 1e-6, "{line}");
         assert_eq!(horizontal_radius_m(0.0, 0.0, 0.0, 0.95), 0.0);
@@ -1159,7 +1179,11 @@ mod tests {
         assert_eq!(fix.excluded, Some(2));
         assert_eq!(fix.used, vec![true, true, false, true, true, true]);
         assert!(distance(fix.position_m, truth) < 0.2, "{:?}", fix.position_m);
-        assert!(fix.residuals_m[2] > 0.7, "the excluded residual shows the fault: {:?}", fix.residuals_m);
+        assert!(
+            fix.residuals_m[2] > 0.7,
+            "the excluded residual shows the fault: {:?}",
+            fix.residuals_m
+        );
         let test = fix.residual_test.unwrap();
         assert!(test.passed && test.dof == 1, "{test:?}");
     }
@@ -1183,8 +1207,13 @@ mod tests {
         assert!(statistic > threshold && (threshold - 10.828).abs() < 1e-3);
         assert_eq!(rejected.reason.code(), "residual_test");
         let message = rejected.reason.to_string();
-        assert!(message.contains(&format!("{statistic:.2}")) && message.contains("10.83"), "{message}");
-        assert!(rejected.attempt.is_some_and(|a| a.residual_test.is_some_and(|t| !t.passed)));
+        assert!(
+            message.contains(&format!("{statistic:.2}")) && message.contains("10.83"),
+            "{message}"
+        );
+        assert!(rejected
+            .attempt
+            .is_some_and(|a| a.residual_test.is_some_and(|t| !t.passed)));
     }
 
     #[test]
@@ -1192,7 +1221,13 @@ mod tests {
         let receiver = [0.3, 0.2, 1.4];
         let layouts: [&[[f64; 3]]; 5] = [
             &[[-2.0, -2.0, 0.5], [2.0, -2.0, 0.5], [2.0, 2.0, 0.5], [-2.0, 2.5, 0.5]],
-            &[[-2.0, -2.0, 0.5], [2.0, -2.0, 0.5], [2.0, 2.0, 0.5], [-2.0, 2.5, 0.5], [0.0, 0.0, 0.5]],
+            &[
+                [-2.0, -2.0, 0.5],
+                [2.0, -2.0, 0.5],
+                [2.0, 2.0, 0.5],
+                [-2.0, 2.5, 0.5],
+                [0.0, 0.0, 0.5],
+            ],
             &[[-2.0, 0.0, 1.0], [-1.0, 0.0, 1.0], [1.0, 0.0, 1.0], [2.5, 0.0, 1.0]],
             &[[-2.0, -2.0, 2.0], [-2.0, -2.0, 2.0], [2.0, 2.0, 0.2], [3.4, 0.0, 1.5]],
             &[[1.0, 1.0, 1.0]; 4],
@@ -1279,7 +1314,11 @@ mod tests {
         let fix = gauss_newton(&settings, &measurements, [0.0, 0.0, 1.0, 0.0]).unwrap();
         assert!(distance([fix.state[0], fix.state[1], fix.state[2]], truth) < 1e-9);
         assert!((fix.state[3] - 4.0).abs() < 1e-9);
-        assert!(fix.iterations > 2, "a rough start needs several steps: {}", fix.iterations);
+        assert!(
+            fix.iterations > 2,
+            "a rough start needs several steps: {}",
+            fix.iterations
+        );
         settings.max_iterations = 2;
         assert_eq!(
             gauss_newton(&settings, &measurements, [0.0, 0.0, 1.0, 0.0]),
