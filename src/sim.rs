@@ -1,1 +1,760 @@
-//! (in progress)
+//! Tank simulator: one capture window as the receiver's microphone would record it.
+//!
+//! Input: a [`Config`] (tank, speakers, chirp, sequence timing, capture window), once, and per
+//! window a [`Scenario`] (receiver position, SNR, clock offset and drift, multipath on/off, noise
+//! seed, silenced speakers, extra emissions such as command chirps). Output: `window_samples()`
+//! mono samples in [-0.5, 0.5] and the [`Truth`] (where the transmission and each direct arrival
+//! sit in the recording). Pure: no files, no clock; the same scenario always gives the same
+//! samples.
+//!
+//! # Timing model
+//! The recording's first sample is at true time 0. The transmission starts at true time
+//! `T_tx = capture.pre_roll_s + clock_offset_s` (a receiver clock that is ahead by T starts
+//! recording T early, so the transmission appears T later). Speaker i (play order) emits its
+//! chirp at `T_tx + sequence.first_chirp_s + i * sequence.stagger_s`; an extra [`Emission`]
+//! plays at `T_tx + at_s`. Each propagation path has delay `L / sound_speed_m_s` and a gain.
+//! The receiver's sample clock runs fast by `drift_ppm`: sample n is taken at true time
+//! `t_n = n / (fs * (1 + drift_ppm * 1e-6))`, and holds
+//! `sum over paths of gain * chirp(t_n - emit - L/c)` plus noise, where `chirp(t)` is
+//! [`Chirp::value_at`], the band-limited waveform the speaker's DAC emits.
+//!
+//! # Paths
+//! The direct path has gain 1/R (R in metres). With multipath on, image sources add: the
+//! surface (z = depth, coefficient [`SURFACE_REFLECTION`]), the floor (z = 0,
+//! [`FLOOR_REFLECTION`]), the wall ([`WALL_REFLECTION`]; exact plane images of a box's four
+//! walls; for a cylinder every specular point on the circle, found numerically as the
+//! stationary points of the horizontal path length over the wall angle, then unfolded
+//! vertically), and the second-order surface-floor, floor-surface and surface image of each
+//! wall path. An image path's gain is the product of its coefficients over its length.
+//! Wall focusing of a concave cylinder and higher orders are not modelled.
+//!
+//! # Noise and level
+//! White Gaussian noise from `ChaCha8Rng::seed_from_u64(seed)`. The SNR is defined as
+//! `snr_db = 10 log10(mean over heard speakers of (1/R_i)^2 * mean square of the chirp
+//! samples / noise variance)`: the direct path's received chirp power against the noise (when
+//! every speaker is silent, the mean runs over all of them). `snr_db = +inf` renders without
+//! noise. Finally the whole window is scaled so its largest |sample| is [`PEAK_LEVEL`] of full
+//! scale, so writing it as s16 never clips; [`Truth::scale`] reports the factor.
+//!
+//! # Speed
+//! Only samples within the chirp's support (plus the interpolation kernel's half-width) are
+//! touched for each path. `Chirp::value_at` evaluates its Kaiser-sinc kernel afresh at every
+//! tap; the simulator instead tabulates that same kernel once (as the response of a one-sample
+//! chirp, so it is exactly the DAC model of [`crate::signal::chirp`]) at [`KERNEL_PHASES`]
+//! fractional offsets and interpolates linearly between them (error below 1e-5 of the peak;
+//! a test checks the rendering against `value_at` directly).
+
+use std::sync::Arc;
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::StandardNormal;
+
+use crate::config::{distance, Config, Tank};
+use crate::signal::chirp::Chirp;
+
+/// Pressure reflection coefficient of the water surface (soft boundary: inverts the wave).
+pub const SURFACE_REFLECTION: f64 = -0.9;
+/// Reflection coefficient of the tank floor.
+pub const FLOOR_REFLECTION: f64 = 0.5;
+/// Reflection coefficient of the tank wall.
+pub const WALL_REFLECTION: f64 = 0.6;
+/// The largest |sample| of a rendered window, as a fraction of full scale.
+pub const PEAK_LEVEL: f64 = 0.5;
+/// Fractional-delay phases per sample in the tabulated interpolation kernel.
+pub const KERNEL_PHASES: usize = 512;
+/// A receiver closer than this (m) to a speaker is refused: the 1/R gain would blow up.
+const MIN_RANGE_M: f64 = 0.01;
+/// Largest receiver clock drift accepted (ppm); real crystals are within a few hundred.
+const MAX_DRIFT_PPM: f64 = 10_000.0;
+/// Wall angles sampled to bracket the specular points on a cylinder wall.
+const WALL_ANGLE_STEPS: usize = 720;
+/// Golden-section iterations refining each specular point (brackets shrink below 1e-10 rad).
+const WALL_REFINE_ITERATIONS: usize = 48;
+/// Farthest kernel offset (samples) probed when measuring the interpolation kernel's support.
+const MAX_KERNEL_HALF_WIDTH: usize = 256;
+
+/// One window's conditions.
+#[derive(Debug, Clone)]
+pub struct Scenario {
+    pub receiver_m: [f64; 3],
+    /// Signal-to-noise ratio as defined in the module doc; `f64::INFINITY` for no noise.
+    pub snr_db: f64,
+    /// How far the receiver's clock is ahead of true time (s).
+    pub clock_offset_s: f64,
+    /// How fast the receiver's sample clock runs (parts per million).
+    pub drift_ppm: f64,
+    pub multipath: bool,
+    pub seed: u64,
+    /// Speakers (play-order indices) whose chirp is missing.
+    pub silent_speakers: Vec<usize>,
+    /// Emissions after (or besides) the localization sequence, e.g. command chirps.
+    pub extra: Vec<Emission>,
+}
+
+impl Scenario {
+    /// A receiver at `receiver_m`: 40 dB SNR, no clock offset or drift, multipath on, seed 0,
+    /// every speaker heard, no extra emissions.
+    pub fn at(receiver_m: [f64; 3]) -> Self {
+        Scenario {
+            receiver_m,
+            snr_db: 40.0,
+            clock_offset_s: 0.0,
+            drift_ppm: 0.0,
+            multipath: true,
+            seed: 0,
+            silent_speakers: Vec::new(),
+            extra: Vec::new(),
+        }
+    }
+}
+
+/// A chirp played by one speaker at `at_s` seconds after the transmission starts, scaled by
+/// `amplitude` relative to the localization chirps.
+#[derive(Debug, Clone)]
+pub struct Emission {
+    pub chirp: Arc<Chirp>,
+    pub speaker: usize,
+    pub at_s: f64,
+    pub amplitude: f64,
+}
+
+/// How a propagation path bounces, in order from the source.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PathKind {
+    Direct,
+    Surface,
+    Floor,
+    /// Surface first, then floor.
+    SurfaceFloor,
+    /// Floor first, then surface.
+    FloorSurface,
+    Wall,
+    /// The surface image of a wall path.
+    WallSurface,
+}
+
+/// One propagation path from a speaker to the receiver.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Path {
+    pub length_m: f64,
+    /// Pressure gain: the product of the reflection coefficients over the length.
+    pub gain: f64,
+    pub kind: PathKind,
+}
+
+/// Where things landed in a rendered window.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Truth {
+    /// The transmission's start in receiver samples divided by fs (includes the drift).
+    pub transmission_start_s: f64,
+    /// Per speaker (play order), the fractional sample index where its direct-path chirp
+    /// starts; for a silenced speaker, where it would have started.
+    pub direct_arrival_samples: Vec<f64>,
+    /// Factor applied to the physical pressure (gain 1/m times chirp) to reach [`PEAK_LEVEL`].
+    pub scale: f64,
+    /// Standard deviation of the noise in the output samples.
+    pub noise_rms: f64,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum SimError {
+    #[error("receiver at ({x:.3}, {y:.3}, {z:.3}) m is outside the tank", x = .0[0], y = .0[1], z = .0[2])]
+    ReceiverOutsideTank([f64; 3]),
+    #[error("receiver is {range_m:.4} m from speaker {speaker}: closer than {MIN_RANGE_M} m")]
+    ReceiverAtSpeaker { speaker: usize, range_m: f64 },
+    #[error("scenario `{field}` is {value}: must be finite")]
+    NonFinite { field: String, value: f64 },
+    #[error("scenario `snr_db` is {0}: must be finite or +inf (no noise)")]
+    BadSnr(f64),
+    #[error("scenario `drift_ppm` is {0}: must be within ±{MAX_DRIFT_PPM} ppm")]
+    DriftOutOfRange(f64),
+    #[error("scenario `{field}` names speaker {index}, but only {count} are configured")]
+    BadSpeaker { field: String, index: usize, count: usize },
+}
+
+/// The interpolation kernel of [`Chirp::value_at`], tabulated at `KERNEL_PHASES + 1`
+/// fractional offsets: row p holds the weights of taps m = -(H-1)..=H for offset p/P.
+#[derive(Debug, Clone)]
+struct KernelTable {
+    half_width: usize,
+    weights: Vec<f64>,
+}
+
+impl KernelTable {
+    fn new() -> Self {
+        // The continuous response of a one-sample chirp is the interpolation kernel itself.
+        let impulse = Chirp::from_samples(&[1.0], 1.0, 0.25, 0.5).expect("a unit impulse is not silent");
+        let half_width = (1..MAX_KERNEL_HALF_WIDTH)
+            .find(|&k| impulse.value_at(k as f64 + 0.5) == 0.0 && impulse.value_at(-(k as f64) - 0.5) == 0.0)
+            .unwrap_or(MAX_KERNEL_HALF_WIDTH);
+        let taps = 2 * half_width;
+        let mut weights = Vec::with_capacity((KERNEL_PHASES + 1) * taps);
+        for p in 0..=KERNEL_PHASES {
+            let frac = p as f64 / KERNEL_PHASES as f64;
+            for i in 0..taps {
+                let m = i as f64 - (half_width as f64 - 1.0);
+                weights.push(impulse.value_at(frac - m));
+            }
+        }
+        KernelTable { half_width, weights }
+    }
+}
+
+/// Simulates recordings of one configured tank; built once, renders any number of windows.
+#[derive(Debug, Clone)]
+pub struct TankSimulator {
+    chirp: Arc<Chirp>,
+    speakers: Vec<[f64; 3]>,
+    tank: Tank,
+    sound_speed_m_s: f64,
+    fs: f64,
+    window_samples: usize,
+    pre_roll_s: f64,
+    first_chirp_s: f64,
+    stagger_s: f64,
+    kernel: KernelTable,
+}
+
+impl TankSimulator {
+    pub fn new(config: &Config) -> Self {
+        TankSimulator {
+            chirp: Arc::new(Chirp::localization(config)),
+            speakers: config.speaker_positions(),
+            tank: config.tank.clone(),
+            sound_speed_m_s: config.sound_speed_m_s,
+            fs: config.fs(),
+            window_samples: config.window_samples(),
+            pre_roll_s: config.capture.pre_roll_s,
+            first_chirp_s: config.sequence.first_chirp_s,
+            stagger_s: config.sequence.stagger_s,
+            kernel: KernelTable::new(),
+        }
+    }
+
+    /// The localization chirp every speaker plays.
+    pub fn chirp(&self) -> &Arc<Chirp> {
+        &self.chirp
+    }
+
+    /// Speaker positions in play order.
+    pub fn speakers(&self) -> &[[f64; 3]] {
+        &self.speakers
+    }
+
+    /// Samples in one rendered window.
+    pub fn window_samples(&self) -> usize {
+        self.window_samples
+    }
+
+    /// Every propagation path from `source_m` to `receiver_m` (just the direct one without
+    /// multipath), direct first. Both points are taken to be inside the tank.
+    pub fn paths(&self, source_m: [f64; 3], receiver_m: [f64; 3], multipath: bool) -> Vec<Path> {
+        let direct = distance(source_m, receiver_m);
+        let mut paths = vec![Path {
+            length_m: direct,
+            gain: 1.0 / direct,
+            kind: PathKind::Direct,
+        }];
+        if !multipath {
+            return paths;
+        }
+        let depth = self.tank.depth_m();
+        let (zs, zr) = (source_m[2], receiver_m[2]);
+        let horizontal = (source_m[0] - receiver_m[0]).hypot(source_m[1] - receiver_m[1]);
+        let mut push = |kind, horizontal: f64, source_image_z: f64, coefficient: f64| {
+            let length_m = horizontal.hypot(source_image_z - zr);
+            paths.push(Path {
+                length_m,
+                gain: coefficient / length_m,
+                kind,
+            });
+        };
+        let surface_z = 2.0 * depth - zs;
+        let floor_z = -zs;
+        push(PathKind::Surface, horizontal, surface_z, SURFACE_REFLECTION);
+        push(PathKind::Floor, horizontal, floor_z, FLOOR_REFLECTION);
+        // Surface then floor: the floor image of the surface image, and vice versa.
+        let bounce = SURFACE_REFLECTION * FLOOR_REFLECTION;
+        push(PathKind::SurfaceFloor, horizontal, -surface_z, bounce);
+        push(PathKind::FloorSurface, horizontal, 2.0 * depth - floor_z, bounce);
+        let s = [source_m[0], source_m[1]];
+        let r = [receiver_m[0], receiver_m[1]];
+        for wall in self.wall_horizontal_lengths(s, r) {
+            push(PathKind::Wall, wall, zs, WALL_REFLECTION);
+            push(
+                PathKind::WallSurface,
+                wall,
+                surface_z,
+                WALL_REFLECTION * SURFACE_REFLECTION,
+            );
+        }
+        paths
+    }
+
+    /// Horizontal length of each single wall bounce from `s` to `r` (both in the x-y plane).
+    fn wall_horizontal_lengths(&self, s: [f64; 2], r: [f64; 2]) -> Vec<f64> {
+        match &self.tank {
+            Tank::Box { size_m, .. } => {
+                let (hx, hy) = (size_m[0] / 2.0, size_m[1] / 2.0);
+                let images = [
+                    [2.0 * hx - s[0], s[1]],
+                    [-2.0 * hx - s[0], s[1]],
+                    [s[0], 2.0 * hy - s[1]],
+                    [s[0], -2.0 * hy - s[1]],
+                ];
+                images.iter().map(|i| (i[0] - r[0]).hypot(i[1] - r[1])).collect()
+            }
+            Tank::Cylinder { radius_m, .. } => cylinder_specular_lengths(*radius_m, s, r),
+        }
+    }
+
+    /// Renders one window into `out` (cleared first, its capacity reused).
+    pub fn render(&self, scenario: &Scenario, out: &mut Vec<f32>) -> Result<Truth, SimError> {
+        self.validate(scenario)?;
+        let rate = self.fs * (1.0 + scenario.drift_ppm * 1e-6);
+        let transmission_s = self.pre_roll_s + scenario.clock_offset_s;
+        let paths: Vec<Vec<Path>> = self
+            .speakers
+            .iter()
+            .map(|&s| self.paths(s, scenario.receiver_m, scenario.multipath))
+            .collect();
+
+        out.clear();
+        out.resize(self.window_samples, 0.0);
+        let mut direct_arrival_samples = Vec::with_capacity(self.speakers.len());
+        for (i, speaker_paths) in paths.iter().enumerate() {
+            let emit_s = transmission_s + self.first_chirp_s + i as f64 * self.stagger_s;
+            direct_arrival_samples.push((emit_s + speaker_paths[0].length_m / self.sound_speed_m_s) * rate);
+            if !scenario.silent_speakers.contains(&i) {
+                self.add_paths(out, &self.chirp, emit_s, 1.0, speaker_paths, rate);
+            }
+        }
+        for e in &scenario.extra {
+            self.add_paths(
+                out,
+                &e.chirp,
+                transmission_s + e.at_s,
+                e.amplitude,
+                &paths[e.speaker],
+                rate,
+            );
+        }
+
+        let noise_sigma = self.noise_sigma(scenario, &paths);
+        if noise_sigma > 0.0 {
+            let mut rng = ChaCha8Rng::seed_from_u64(scenario.seed);
+            for v in out.iter_mut() {
+                let n: f64 = rng.sample(StandardNormal);
+                *v += (noise_sigma * n) as f32;
+            }
+        }
+        let peak = out.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+        let scale = if peak > 0.0 { PEAK_LEVEL / f64::from(peak) } else { 1.0 };
+        for v in out.iter_mut() {
+            *v = (f64::from(*v) * scale) as f32;
+        }
+        Ok(Truth {
+            transmission_start_s: transmission_s * rate / self.fs,
+            direct_arrival_samples,
+            scale,
+            noise_rms: noise_sigma * scale,
+        })
+    }
+
+    fn validate(&self, scenario: &Scenario) -> Result<(), SimError> {
+        let finite = |field: &str, value: f64| {
+            if value.is_finite() {
+                Ok(())
+            } else {
+                Err(SimError::NonFinite {
+                    field: field.to_string(),
+                    value,
+                })
+            }
+        };
+        for (axis, v) in ["receiver_m[0]", "receiver_m[1]", "receiver_m[2]"]
+            .iter()
+            .zip(scenario.receiver_m)
+        {
+            finite(axis, v)?;
+        }
+        if !self.tank.contains_with_margin(scenario.receiver_m, 0.0) {
+            return Err(SimError::ReceiverOutsideTank(scenario.receiver_m));
+        }
+        for (speaker, &s) in self.speakers.iter().enumerate() {
+            let range_m = distance(s, scenario.receiver_m);
+            if range_m < MIN_RANGE_M {
+                return Err(SimError::ReceiverAtSpeaker { speaker, range_m });
+            }
+        }
+        if scenario.snr_db.is_nan() || scenario.snr_db == f64::NEG_INFINITY {
+            return Err(SimError::BadSnr(scenario.snr_db));
+        }
+        finite("clock_offset_s", scenario.clock_offset_s)?;
+        finite("drift_ppm", scenario.drift_ppm)?;
+        if scenario.drift_ppm.abs() > MAX_DRIFT_PPM {
+            return Err(SimError::DriftOutOfRange(scenario.drift_ppm));
+        }
+        let count = self.speakers.len();
+        let speaker_ok = |field: String, index: usize| {
+            if index < count {
+                Ok(())
+            } else {
+                Err(SimError::BadSpeaker { field, index, count })
+            }
+        };
+        for &index in &scenario.silent_speakers {
+            speaker_ok("silent_speakers".into(), index)?;
+        }
+        for (k, e) in scenario.extra.iter().enumerate() {
+            speaker_ok(format!("extra[{k}].speaker"), e.speaker)?;
+            finite(&format!("extra[{k}].at_s"), e.at_s)?;
+            finite(&format!("extra[{k}].amplitude"), e.amplitude)?;
+        }
+        Ok(())
+    }
+
+    /// Noise standard deviation (physical units) that gives the scenario's SNR.
+    fn noise_sigma(&self, scenario: &Scenario, paths: &[Vec<Path>]) -> f64 {
+        if scenario.snr_db == f64::INFINITY {
+            return 0.0;
+        }
+        let heard: Vec<f64> = paths
+            .iter()
+            .enumerate()
+            .filter(|(i, _)| !scenario.silent_speakers.contains(i))
+            .map(|(_, p)| p[0].gain.powi(2))
+            .collect();
+        let gains_sq = if heard.is_empty() {
+            paths.iter().map(|p| p[0].gain.powi(2)).collect()
+        } else {
+            heard
+        };
+        let mean_gain_sq = gains_sq.iter().sum::<f64>() / gains_sq.len() as f64;
+        let samples = self.chirp.samples();
+        let chirp_power = samples.iter().map(|&v| f64::from(v).powi(2)).sum::<f64>() / samples.len() as f64;
+        (mean_gain_sq * chirp_power / 10f64.powf(scenario.snr_db / 10.0)).sqrt()
+    }
+
+    fn add_paths(&self, out: &mut [f32], chirp: &Chirp, emit_s: f64, amplitude: f64, paths: &[Path], rate: f64) {
+        for p in paths {
+            let arrival_s = emit_s + p.length_m / self.sound_speed_m_s;
+            self.add_arrival(out, chirp, arrival_s, amplitude * p.gain, rate);
+        }
+    }
+
+    /// Adds `gain * chirp.value_at(n / rate - arrival_s)` to every sample n it reaches.
+    fn add_arrival(&self, out: &mut [f32], chirp: &Chirp, arrival_s: f64, gain: f64, rate: f64) {
+        let samples = chirp.samples();
+        let len = samples.len() as i64;
+        let half = self.kernel.half_width as i64;
+        let taps = 2 * self.kernel.half_width;
+        // Position in chirp samples at receiver sample n: x = n * step - offset.
+        let step = chirp.sample_rate() / rate;
+        let offset = arrival_s * chirp.sample_rate();
+        let first = ((offset - half as f64) / step).ceil().max(0.0);
+        let last = ((offset + (len + half) as f64) / step)
+            .floor()
+            .min(out.len() as f64 - 1.0);
+        if first > last {
+            return;
+        }
+        for n in first as usize..=last as usize {
+            let x = n as f64 * step - offset;
+            let base = x.floor();
+            let phase = (x - base) * KERNEL_PHASES as f64;
+            let p = (phase as usize).min(KERNEL_PHASES - 1);
+            let w = phase - p as f64;
+            let base = base as i64;
+            let lo = (base - half + 1).max(0);
+            let hi = (base + half).min(len - 1);
+            if lo > hi {
+                continue;
+            }
+            let tap = (lo - (base - half + 1)) as usize;
+            let count = (hi - lo + 1) as usize;
+            let row0 = &self.kernel.weights[p * taps + tap..][..count];
+            let row1 = &self.kernel.weights[(p + 1) * taps + tap..][..count];
+            let mut acc = 0.0;
+            for ((&s, &a), &b) in samples[lo as usize..=hi as usize].iter().zip(row0).zip(row1) {
+                acc += f64::from(s) * (a + w * (b - a));
+            }
+            out[n] += (gain * acc) as f32;
+        }
+    }
+}
+
+/// Unfolded horizontal length of every specular reflection from `s` to `r` off a circle of
+/// `radius` centred on the origin: the stationary points of |s - W| + |W - r| over the wall
+/// point W, bracketed on a grid of angles and refined by golden-section search.
+fn cylinder_specular_lengths(radius: f64, s: [f64; 2], r: [f64; 2]) -> Vec<f64> {
+    let length = |theta: f64| {
+        let w = [radius * theta.cos(), radius * theta.sin()];
+        (s[0] - w[0]).hypot(s[1] - w[1]) + (w[0] - r[0]).hypot(w[1] - r[1])
+    };
+    let step = std::f64::consts::TAU / WALL_ANGLE_STEPS as f64;
+    let grid: Vec<f64> = (0..WALL_ANGLE_STEPS).map(|i| length(i as f64 * step)).collect();
+    let mut lengths = Vec::new();
+    for i in 0..WALL_ANGLE_STEPS {
+        let prev = grid[(i + WALL_ANGLE_STEPS - 1) % WALL_ANGLE_STEPS];
+        let next = grid[(i + 1) % WALL_ANGLE_STEPS];
+        let sign = if grid[i] < prev && grid[i] <= next {
+            1.0
+        } else if grid[i] > prev && grid[i] >= next {
+            -1.0
+        } else {
+            continue;
+        };
+        let theta = golden_section_min(|t| sign * length(t), (i as f64 - 1.0) * step, (i as f64 + 1.0) * step);
+        lengths.push(length(theta));
+    }
+    lengths
+}
+
+/// The minimiser of a unimodal `f` on [a, b].
+fn golden_section_min(f: impl Fn(f64) -> f64, mut a: f64, mut b: f64) -> f64 {
+    let ratio = (5f64.sqrt() - 1.0) / 2.0;
+    let mut c = b - ratio * (b - a);
+    let mut d = a + ratio * (b - a);
+    let (mut fc, mut fd) = (f(c), f(d));
+    for _ in 0..WALL_REFINE_ITERATIONS {
+        if fc < fd {
+            b = d;
+            d = c;
+            fd = fc;
+            c = b - ratio * (b - a);
+            fc = f(c);
+        } else {
+            a = c;
+            c = d;
+            fc = fd;
+            d = a + ratio * (b - a);
+            fd = f(d);
+        }
+    }
+    0.5 * (a + b)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const FS: f64 = 48000.0;
+    const C: f64 = 1480.0;
+
+    fn box_config(size: [f64; 3]) -> Config {
+        let text = crate::config::DEFAULT_TOML.replace(
+            "shape = \"cylinder\"\nradius_m = 3.65\ndepth_m = 2.7",
+            &format!(
+                "shape = \"box\"\nsize_m = [{:?}, {:?}, {:?}]",
+                size[0], size[1], size[2]
+            ),
+        );
+        Config::from_toml_str(&text, "box").unwrap()
+    }
+
+    /// Noise-free, direct path only.
+    fn quiet(receiver_m: [f64; 3]) -> Scenario {
+        Scenario {
+            snr_db: f64::INFINITY,
+            multipath: false,
+            ..Scenario::at(receiver_m)
+        }
+    }
+
+    fn render(sim: &TankSimulator, scenario: &Scenario) -> (Vec<f32>, Truth) {
+        let mut out = Vec::new();
+        let truth = sim.render(scenario, &mut out).unwrap();
+        assert_eq!(out.len(), sim.window_samples());
+        (out, truth)
+    }
+
+    /// Brute-force correlation of `y` with the chirp starting at fractional sample `tau`, as
+    /// sampled by a receiver clock of `rate` samples per second.
+    fn correlation(y: &[f32], chirp: &Chirp, rate: f64, tau: f64) -> f64 {
+        let span = (chirp.len() as f64 * rate / chirp.sample_rate()) as usize + 60;
+        let first = (tau as usize).saturating_sub(30);
+        (first..(first + span).min(y.len()))
+            .map(|n| f64::from(y[n]) * chirp.value_at((n as f64 - tau) / rate))
+            .sum()
+    }
+
+    /// The fractional start of the chirp near `guess`: the peak of the brute-force correlation.
+    fn locate(y: &[f32], chirp: &Chirp, rate: f64, guess: f64) -> f64 {
+        let coarse = (-6..=6)
+            .map(|k| guess.round() + f64::from(k))
+            .max_by(|a, b| correlation(y, chirp, rate, *a).total_cmp(&correlation(y, chirp, rate, *b)))
+            .unwrap();
+        let (mut a, mut b) = (coarse - 1.0, coarse + 1.0);
+        for _ in 0..40 {
+            let m1 = a + (b - a) / 3.0;
+            let m2 = b - (b - a) / 3.0;
+            if correlation(y, chirp, rate, m1) > correlation(y, chirp, rate, m2) {
+                b = m2;
+            } else {
+                a = m1;
+            }
+        }
+        0.5 * (a + b)
+    }
+
+    fn power(y: &[f32]) -> f64 {
+        y.iter().map(|&v| f64::from(v).powi(2)).sum::<f64>() / y.len() as f64
+    }
+
+    fn emit_s(config: &Config, speaker: usize) -> f64 {
+        config.capture.pre_roll_s + config.sequence.first_chirp_s + speaker as f64 * config.sequence.stagger_s
+    }
+
+    #[test]
+    fn direct_arrival_matches_geometry() {
+        let config = Config::default();
+        let sim = TankSimulator::new(&config);
+        let receiver = [0.5, -1.0, 1.2];
+        let (y, truth) = render(&sim, &quiet(receiver));
+        for (i, s) in config.speaker_positions().iter().enumerate() {
+            let expected = (emit_s(&config, i) + distance(*s, receiver) / C) * FS;
+            assert!((truth.direct_arrival_samples[i] - expected).abs() < 1e-9);
+            let found = locate(&y, sim.chirp(), FS, expected);
+            assert!(
+                (found - expected).abs() < 0.01,
+                "speaker {i}: found {found}, expected {expected}"
+            );
+        }
+        assert!((truth.transmission_start_s - 0.5).abs() < 1e-12);
+    }
+
+    #[test]
+    fn rendering_matches_value_at_oracle() {
+        let config = Config::default();
+        let sim = TankSimulator::new(&config);
+        let command = Arc::new(Chirp::linear(10_000.0, 12_000.0, 0.02, FS));
+        let scenario = Scenario {
+            snr_db: f64::INFINITY,
+            drift_ppm: 37.0,
+            clock_offset_s: 0.0033,
+            extra: vec![Emission {
+                chirp: command.clone(),
+                speaker: 2,
+                at_s: 1.0,
+                amplitude: 0.7,
+            }],
+            ..Scenario::at([1.0, 0.7, 0.4])
+        };
+        let (y, truth) = render(&sim, &scenario);
+        let t_tx = 0.5 + 0.0033;
+        let rate = FS * (1.0 + 37e-6);
+        let mut arrivals = Vec::new();
+        for (i, s) in config.speaker_positions().iter().enumerate() {
+            for p in sim.paths(*s, scenario.receiver_m, true) {
+                arrivals.push((
+                    sim.chirp().clone(),
+                    emit_s(&config, i) + 0.0033 + p.length_m / C,
+                    p.gain,
+                ));
+                if i == 2 {
+                    arrivals.push((command.clone(), t_tx + 1.0 + p.length_m / C, 0.7 * p.gain));
+                }
+            }
+        }
+        let mut worst = 0.0f64;
+        for (n, &v) in y.iter().enumerate() {
+            let t = n as f64 / rate;
+            let oracle: f64 = arrivals.iter().map(|(c, a, g)| g * c.value_at(t - a)).sum();
+            worst = worst.max((f64::from(v) - oracle * truth.scale).abs());
+        }
+        assert!(worst < 2e-5, "largest deviation from value_at {worst}");
+        let peak = y.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+        assert!((f64::from(peak) - PEAK_LEVEL).abs() < 1e-6);
+    }
+
+    #[test]
+    fn spreading_is_one_over_r() {
+        let config = Config::default();
+        let sim = TankSimulator::new(&config);
+        let len = sim.chirp().len();
+        let mut amplitude_times_range = Vec::new();
+        for receiver in [[0.0, 0.0, 1.0], [-2.0, -1.9, 2.0]] {
+            let (y, truth) = render(&sim, &quiet(receiver));
+            for (i, s) in config.speaker_positions().iter().enumerate() {
+                let start = truth.direct_arrival_samples[i] as usize;
+                let slot = &y[start - 30..start + len + 30];
+                let energy: f64 = slot.iter().map(|&v| f64::from(v).powi(2)).sum();
+                amplitude_times_range.push(energy.sqrt() / truth.scale * distance(*s, receiver));
+            }
+        }
+        let reference = amplitude_times_range[0];
+        for a in &amplitude_times_range {
+            assert!((a / reference - 1.0).abs() < 0.002, "{amplitude_times_range:?}");
+        }
+    }
+
+    #[test]
+    fn surface_path_is_delayed_and_inverted() {
+        let config = box_config([20.0, 20.0, 2.7]);
+        let sim = TankSimulator::new(&config);
+        let speaker = config.speakers[0].position_m;
+        let receiver = [-2.42, -1.42, 1.0];
+        let paths = sim.paths(speaker, receiver, true);
+        let surface = paths.iter().find(|p| p.kind == PathKind::Surface).unwrap();
+        let image = [speaker[0], speaker[1], 2.0 * 2.7 - speaker[2]];
+        assert!((surface.length_m - distance(image, receiver)).abs() < 1e-12);
+        assert!((surface.gain - SURFACE_REFLECTION / surface.length_m).abs() < 1e-12);
+        assert!(surface.gain < 0.0 && surface.length_m > paths[0].length_m);
+
+        // In the rendering, the reflections (multipath minus direct) hold an inverted chirp at
+        // the surface delay.
+        let (with, t_with) = render(
+            &sim,
+            &Scenario {
+                snr_db: f64::INFINITY,
+                ..Scenario::at(receiver)
+            },
+        );
+        let (without, t_without) = render(&sim, &quiet(receiver));
+        let echoes: Vec<f32> = with
+            .iter()
+            .zip(&without)
+            .map(|(a, b)| (f64::from(*a) / t_with.scale - f64::from(*b) / t_without.scale) as f32)
+            .collect();
+        let lag = (emit_s(&config, 0) + surface.length_m / C) * FS;
+        let chirp_energy: f64 = sim.chirp().samples().iter().map(|&v| f64::from(v).powi(2)).sum();
+        let ratio = correlation(&echoes, sim.chirp(), FS, lag) / (surface.gain * chirp_energy);
+        assert!((ratio - 1.0).abs() < 0.1, "surface echo correlation ratio {ratio}");
+        let inverted: Vec<f32> = echoes.iter().map(|v| -v).collect();
+        let found = locate(&inverted, sim.chirp(), FS, lag);
+        assert!((found - lag).abs() < 0.1, "surface echo at {found}, expected {lag}");
+    }
+
+    #[test]
+    fn authors_tank_first_echoes_arrive_5_to_30_samples_late() {
+        let config = Config::default();
+        let sim = TankSimulator::new(&config);
+        let delay = |p: &Path, direct: &Path| (p.length_m - direct.length_m) / C * FS;
+        for x in [-1.5, 0.0, 1.5] {
+            for y in [-1.5, 0.0, 1.5] {
+                for z in [1.0, 1.8] {
+                    for (i, s) in config.speaker_positions().iter().enumerate() {
+                        let paths = sim.paths(*s, [x, y, z], true);
+                        let wall = paths
+                            .iter()
+                            .filter(|p| p.kind == PathKind::Wall)
+                            .map(|p| delay(p, &paths[0]))
+                            .fold(f64::INFINITY, f64::min);
+                        assert!(
+                            (5.0..=30.0).contains(&wall),
+                            "speaker {i} at ({x}, {y}, {z}): wall {wall}"
+                        );
+                        // The two speakers hung near the surface also see it within that time,
+                        // unless the receiver is almost below them.
+                        if s[2] > 1.9 && (s[0] - x).hypot(s[1] - y) > 2.0 {
+                            let surface = delay(paths.iter().find(|p| p.kind == PathKind::Surface).unwrap(), &paths[0]);
+                            assert!((5.0..=30.0).contains(&surface), "speaker {i}: surface {surface}");
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
