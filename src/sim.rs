@@ -757,4 +757,250 @@ mod tests {
             }
         }
     }
+
+    #[test]
+    fn measured_snr_matches_the_request() {
+        let config = Config::default();
+        let sim = TankSimulator::new(&config);
+        let len = sim.chirp().len();
+        for snr_db in [10.0, 30.0] {
+            let scenario = Scenario {
+                snr_db,
+                multipath: false,
+                seed: 7,
+                ..Scenario::at([0.3, 0.8, 1.4])
+            };
+            let (y, truth) = render(&sim, &scenario);
+            // Nothing arrives before the first chirp at 0.7 s.
+            let noise = power(&y[..(0.45 * FS) as usize]);
+            assert!((noise.sqrt() / truth.noise_rms - 1.0).abs() < 0.02);
+            let signal: f64 = truth
+                .direct_arrival_samples
+                .iter()
+                .map(|&a| power(&y[a.round() as usize..a.round() as usize + len]) - noise)
+                .sum::<f64>()
+                / truth.direct_arrival_samples.len() as f64;
+            let measured = 10.0 * (signal / noise).log10();
+            assert!(
+                (measured - snr_db).abs() < 0.5,
+                "requested {snr_db} dB, measured {measured:.2} dB"
+            );
+        }
+    }
+
+    #[test]
+    fn drift_moves_the_last_arrival() {
+        let config = Config::default();
+        let sim = TankSimulator::new(&config);
+        let receiver = [-0.4, 1.1, 0.9];
+        let last = config.speakers.len() - 1;
+        let true_arrival_s = emit_s(&config, last) + distance(config.speakers[last].position_m, receiver) / C;
+        let (y0, t0) = render(&sim, &quiet(receiver));
+        let drift_ppm = 200.0;
+        let (y1, t1) = render(
+            &sim,
+            &Scenario {
+                drift_ppm,
+                ..quiet(receiver)
+            },
+        );
+        let rate = FS * (1.0 + drift_ppm * 1e-6);
+        let expected_shift = true_arrival_s * FS * drift_ppm * 1e-6;
+        assert!(expected_shift > 10.0);
+        assert!((t1.direct_arrival_samples[last] - t0.direct_arrival_samples[last] - expected_shift).abs() < 1e-9);
+        assert!((t1.transmission_start_s - 0.5 * (1.0 + drift_ppm * 1e-6)).abs() < 1e-12);
+        let found0 = locate(&y0, sim.chirp(), FS, true_arrival_s * FS);
+        let found1 = locate(&y1, sim.chirp(), rate, true_arrival_s * rate);
+        let shift = found1 - found0;
+        assert!(
+            (shift - expected_shift).abs() < 0.01,
+            "shift {shift}, expected {expected_shift}"
+        );
+    }
+
+    #[test]
+    fn silenced_speaker_leaves_noise_only() {
+        let config = Config::default();
+        let sim = TankSimulator::new(&config);
+        let scenario = Scenario {
+            snr_db: 30.0,
+            silent_speakers: vec![1],
+            ..Scenario::at([0.0, 0.5, 1.2])
+        };
+        let (y, truth) = render(&sim, &scenario);
+        let len = sim.chirp().len();
+        let noise = power(&y[..(0.45 * FS) as usize]).sqrt();
+        let slot = |i: usize| {
+            let a = truth.direct_arrival_samples[i] as usize;
+            power(&y[a - 50..a + len + 400]).sqrt()
+        };
+        assert!(
+            (slot(1) / noise - 1.0).abs() < 0.1,
+            "silent slot rms {} vs noise {noise}",
+            slot(1)
+        );
+        for heard in [0, 2, 3] {
+            assert!(slot(heard) > 5.0 * noise, "speaker {heard}");
+        }
+    }
+
+    #[test]
+    fn seed_fixes_the_noise() {
+        let sim = TankSimulator::new(&Config::default());
+        let scenario = Scenario {
+            seed: 11,
+            ..Scenario::at([1.0, -1.0, 1.0])
+        };
+        let (a, _) = render(&sim, &scenario);
+        let (b, _) = render(&sim, &scenario);
+        let (c, _) = render(
+            &sim,
+            &Scenario {
+                seed: 12,
+                ..scenario.clone()
+            },
+        );
+        assert_eq!(a, b);
+        let differing = a.iter().zip(&c).filter(|(x, y)| x != y).count();
+        assert!(differing > a.len() / 2, "{differing} samples differ");
+    }
+
+    #[test]
+    fn box_tank_has_four_plane_wall_images() {
+        let config = box_config([8.0, 6.0, 3.0]);
+        let sim = TankSimulator::new(&config);
+        let source = config.speakers[3].position_m;
+        let receiver = [1.0, 0.5, 1.0];
+        let paths = sim.paths(source, receiver, true);
+        let [x, y, z] = source;
+        let mut expected: Vec<f64> = [[8.0 - x, y, z], [-8.0 - x, y, z], [x, 6.0 - y, z], [x, -6.0 - y, z]]
+            .iter()
+            .map(|image| distance(*image, receiver))
+            .collect();
+        expected.sort_by(f64::total_cmp);
+        let lengths = |kind| {
+            let mut l: Vec<f64> = paths.iter().filter(|p| p.kind == kind).map(|p| p.length_m).collect();
+            l.sort_by(f64::total_cmp);
+            l
+        };
+        let walls = lengths(PathKind::Wall);
+        assert_eq!(walls.len(), 4);
+        for (found, want) in walls.iter().zip(&expected) {
+            assert!((found - want).abs() < 1e-12, "{walls:?} vs {expected:?}");
+        }
+        // Their surface images mirror z as well; every wall path's gain is its coefficient over length.
+        let surface_walls = lengths(PathKind::WallSurface);
+        assert_eq!(surface_walls.len(), 4);
+        let image = [8.0 - x, y, 6.0 - z];
+        assert!(surface_walls
+            .iter()
+            .any(|l| (l - distance(image, receiver)).abs() < 1e-12));
+        for p in &paths {
+            let coefficient = match p.kind {
+                PathKind::Wall => WALL_REFLECTION,
+                PathKind::WallSurface => WALL_REFLECTION * SURFACE_REFLECTION,
+                _ => continue,
+            };
+            assert!((p.gain * p.length_m - coefficient).abs() < 1e-12);
+        }
+        assert_eq!(paths.len(), 13);
+        assert_eq!(sim.paths(source, receiver, false).len(), 1);
+    }
+
+    #[test]
+    fn cylinder_wall_reflections_are_specular() {
+        let config = Config::default();
+        let sim = TankSimulator::new(&config);
+        let radius: f64 = 3.65;
+        // On the line through the centre, the near and far wall reflections are known exactly.
+        let source = config.speakers[3].position_m;
+        let receiver = [0.0, 0.0, 1.0];
+        let dz = source[2] - receiver[2];
+        let walls: Vec<f64> = sim
+            .paths(source, receiver, true)
+            .iter()
+            .filter(|p| p.kind == PathKind::Wall)
+            .map(|p| p.length_m)
+            .collect();
+        assert_eq!(walls.len(), 2, "{walls:?}");
+        for h in [radius - 3.42 + radius, 3.42 + 2.0 * radius] {
+            let want = h.hypot(dz);
+            assert!(walls.iter().any(|l| (l - want).abs() < 1e-9), "{walls:?} lacks {want}");
+        }
+        // Off that line, the shortest wall path is the brute-force minimum over the wall angle.
+        let source = config.speakers[0].position_m;
+        let receiver = [1.3, -0.6, 0.7];
+        let brute = (0..200_000)
+            .map(|i| {
+                let t = i as f64 * std::f64::consts::TAU / 200_000.0;
+                let w = [radius * t.cos(), radius * t.sin()];
+                let h = (source[0] - w[0]).hypot(source[1] - w[1]) + (w[0] - receiver[0]).hypot(w[1] - receiver[1]);
+                h.hypot(source[2] - receiver[2])
+            })
+            .fold(f64::INFINITY, f64::min);
+        let shortest = sim
+            .paths(source, receiver, true)
+            .iter()
+            .filter(|p| p.kind == PathKind::Wall)
+            .map(|p| p.length_m)
+            .fold(f64::INFINITY, f64::min);
+        assert!(
+            shortest <= brute + 1e-12 && brute - shortest < 1e-6,
+            "{shortest} vs {brute}"
+        );
+    }
+
+    #[test]
+    fn bad_scenarios_are_refused_by_name() {
+        let sim = TankSimulator::new(&Config::default());
+        let mut out = Vec::new();
+        let mut refuse = |scenario: Scenario| sim.render(&scenario, &mut out).unwrap_err().to_string();
+        let inside = [0.0, 0.0, 1.0];
+        let e = refuse(Scenario::at([3.7, 0.0, 1.0]));
+        assert!(e.contains("outside the tank") && e.contains("3.700"), "{e}");
+        let e = refuse(Scenario::at([0.0, f64::NAN, 1.0]));
+        assert!(e.contains("receiver_m[1]") && e.contains("NaN"), "{e}");
+        let e = refuse(Scenario::at([3.42, 0.0, 1.5494]));
+        assert!(e.contains("speaker 3"), "{e}");
+        let e = refuse(Scenario {
+            snr_db: f64::NAN,
+            ..Scenario::at(inside)
+        });
+        assert!(e.contains("snr_db"), "{e}");
+        let e = refuse(Scenario {
+            drift_ppm: 1e5,
+            ..Scenario::at(inside)
+        });
+        assert!(e.contains("drift_ppm"), "{e}");
+        let e = refuse(Scenario {
+            clock_offset_s: f64::INFINITY,
+            ..Scenario::at(inside)
+        });
+        assert!(e.contains("clock_offset_s"), "{e}");
+        let e = refuse(Scenario {
+            silent_speakers: vec![4],
+            ..Scenario::at(inside)
+        });
+        assert!(e.contains("silent_speakers") && e.contains("speaker 4"), "{e}");
+        let emission = Emission {
+            chirp: sim.chirp().clone(),
+            speaker: 9,
+            at_s: 1.0,
+            amplitude: 1.0,
+        };
+        let e = refuse(Scenario {
+            extra: vec![emission.clone()],
+            ..Scenario::at(inside)
+        });
+        assert!(e.contains("extra[0].speaker"), "{e}");
+        let e = refuse(Scenario {
+            extra: vec![Emission {
+                speaker: 0,
+                at_s: f64::NAN,
+                ..emission
+            }],
+            ..Scenario::at(inside)
+        });
+        assert!(e.contains("extra[0].at_s"), "{e}");
+    }
 }
