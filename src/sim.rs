@@ -44,7 +44,7 @@
 //! fractional offsets and interpolates linearly between them (error below 1e-5 of the peak;
 //! a test checks the rendering against `value_at` directly).
 
-use std::sync::Arc;
+use std::sync::{Arc, OnceLock};
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -199,6 +199,47 @@ impl KernelTable {
         }
         KernelTable { half_width, weights }
     }
+
+    /// The two tabulated rows bracketing fractional offset `frac` in [0, 1], and the linear
+    /// interpolation weight between them.
+    fn rows(&self, frac: f64) -> (&[f64], &[f64], f64) {
+        let taps = 2 * self.half_width;
+        let phase = frac * KERNEL_PHASES as f64;
+        let p = (phase as usize).min(KERNEL_PHASES - 1);
+        let below = &self.weights[p * taps..][..taps];
+        let above = &self.weights[(p + 1) * taps..][..taps];
+        (below, above, phase - p as f64)
+    }
+
+    /// Writes into `out` (one value per tap) the weights for fractional offset `frac`.
+    fn blend(&self, frac: f64, out: &mut [f64]) {
+        let (below, above, w) = self.rows(frac);
+        let mut i = 0;
+        while i < out.len() {
+            out[i] = below[i] + w * (above[i] - below[i]);
+            i += 1;
+        }
+    }
+
+    /// The interpolated value from `samples`, whose first sample is tap `tap`, at fractional
+    /// offset `frac`.
+    fn interpolate(&self, samples: &[f32], tap: usize, frac: f64) -> f64 {
+        let (below, above, w) = self.rows(frac);
+        let (below, above) = (&below[tap..], &above[tap..]);
+        let mut acc = 0.0;
+        let mut i = 0;
+        while i < samples.len() {
+            acc += samples[i] as f64 * (below[i] + w * (above[i] - below[i]));
+            i += 1;
+        }
+        acc
+    }
+}
+
+/// The kernel table, built on first use: it depends only on [`Chirp::value_at`].
+fn kernel_table() -> &'static KernelTable {
+    static TABLE: OnceLock<KernelTable> = OnceLock::new();
+    TABLE.get_or_init(KernelTable::new)
 }
 
 /// Simulates recordings of one configured tank; built once, renders any number of windows.
@@ -213,7 +254,7 @@ pub struct TankSimulator {
     pre_roll_s: f64,
     first_chirp_s: f64,
     stagger_s: f64,
-    kernel: KernelTable,
+    kernel: &'static KernelTable,
 }
 
 impl TankSimulator {
@@ -228,7 +269,7 @@ impl TankSimulator {
             pre_roll_s: config.capture.pre_roll_s,
             first_chirp_s: config.sequence.first_chirp_s,
             stagger_s: config.sequence.stagger_s,
-            kernel: KernelTable::new(),
+            kernel: kernel_table(),
         }
     }
 
@@ -343,17 +384,9 @@ impl TankSimulator {
 
         let noise_sigma = self.noise_sigma(scenario, &paths);
         if noise_sigma > 0.0 {
-            let mut rng = ChaCha8Rng::seed_from_u64(scenario.seed);
-            for v in out.iter_mut() {
-                let n: f64 = rng.sample(StandardNormal);
-                *v += (noise_sigma * n) as f32;
-            }
+            add_noise(out, noise_sigma, scenario.seed);
         }
-        let peak = out.iter().fold(0.0f32, |m, v| m.max(v.abs()));
-        let scale = if peak > 0.0 { PEAK_LEVEL / f64::from(peak) } else { 1.0 };
-        for v in out.iter_mut() {
-            *v = (f64::from(*v) * scale) as f32;
-        }
+        let scale = normalise(out);
         Ok(Truth {
             transmission_start_s: transmission_s * rate / self.fs,
             direct_arrival_samples,
@@ -449,7 +482,6 @@ impl TankSimulator {
         let samples = chirp.samples();
         let len = samples.len() as i64;
         let half = self.kernel.half_width as i64;
-        let taps = 2 * self.kernel.half_width;
         // Position in chirp samples at receiver sample n: x = n * step - offset.
         let step = chirp.sample_rate() / rate;
         let offset = arrival_s * chirp.sample_rate();
@@ -460,29 +492,86 @@ impl TankSimulator {
         if first > last {
             return;
         }
-        for n in first as usize..=last as usize {
-            let x = n as f64 * step - offset;
-            let base = x.floor();
-            let phase = (x - base) * KERNEL_PHASES as f64;
-            let p = (phase as usize).min(KERNEL_PHASES - 1);
-            let w = phase - p as f64;
-            let base = base as i64;
+        let (first, last) = (first as usize, last as usize);
+        let mut weights = [0.0; 2 * MAX_KERNEL_HALF_WIDTH];
+        let weights = &mut weights[..2 * self.kernel.half_width];
+        // Without drift every sample sits at the same fractional offset: blend its weights once.
+        let constant_phase = step == 1.0;
+        let x_first = first as f64 * step - offset;
+        let base_first = x_first.floor();
+        if constant_phase {
+            self.kernel.blend(x_first - base_first, weights);
+        }
+        for (k, slot) in out[first..=last].iter_mut().enumerate() {
+            let x = (first + k) as f64 * step - offset;
+            let base = if constant_phase {
+                base_first as i64 + k as i64
+            } else {
+                x.floor() as i64
+            };
             let lo = (base - half + 1).max(0);
             let hi = (base + half).min(len - 1);
             if lo > hi {
                 continue;
             }
             let tap = (lo - (base - half + 1)) as usize;
-            let count = (hi - lo + 1) as usize;
-            let row0 = &self.kernel.weights[p * taps + tap..][..count];
-            let row1 = &self.kernel.weights[(p + 1) * taps + tap..][..count];
-            let mut acc = 0.0;
-            for ((&s, &a), &b) in samples[lo as usize..=hi as usize].iter().zip(row0).zip(row1) {
-                acc += f64::from(s) * (a + w * (b - a));
-            }
-            out[n] += (gain * acc) as f32;
+            let chirp_part = &samples[lo as usize..=hi as usize];
+            let value = if constant_phase {
+                dot(chirp_part, &weights[tap..])
+            } else {
+                self.kernel.interpolate(chirp_part, tap, x - base as f64)
+            };
+            *slot += (gain * value) as f32;
         }
     }
+}
+
+// The per-sample loops below use plain indexing: tests run them unoptimised, where iterator
+// adaptors cost several calls per element and would triple the rendering time.
+
+/// Adds white Gaussian noise of standard deviation `sigma`, seeded by `seed`.
+fn add_noise(out: &mut [f32], sigma: f64, seed: u64) {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut i = 0;
+    while i < out.len() {
+        let n: f64 = rng.sample(StandardNormal);
+        out[i] += (sigma * n) as f32;
+        i += 1;
+    }
+}
+
+/// Scales `out` so its largest |sample| is [`PEAK_LEVEL`]; returns the factor (1 for silence).
+fn normalise(out: &mut [f32]) -> f64 {
+    let mut peak = 0.0f32;
+    let mut i = 0;
+    while i < out.len() {
+        let v = out[i];
+        if v > peak || -v > peak {
+            peak = if v > 0.0 { v } else { -v };
+        }
+        i += 1;
+    }
+    if peak == 0.0 {
+        return 1.0;
+    }
+    let scale = PEAK_LEVEL / peak as f64;
+    let mut i = 0;
+    while i < out.len() {
+        out[i] = (out[i] as f64 * scale) as f32;
+        i += 1;
+    }
+    scale
+}
+
+/// Sum of `samples[i] * weights[i]` over the samples.
+fn dot(samples: &[f32], weights: &[f64]) -> f64 {
+    let mut acc = 0.0;
+    let mut i = 0;
+    while i < samples.len() {
+        acc += samples[i] as f64 * weights[i];
+        i += 1;
+    }
+    acc
 }
 
 /// Unfolded horizontal length of every specular reflection from `s` to `r` off a circle of
@@ -630,9 +719,16 @@ mod tests {
         let config = Config::default();
         let sim = TankSimulator::new(&config);
         let command = Arc::new(Chirp::linear(10_000.0, 12_000.0, 0.02, FS));
+        // Without drift every sample of a path shares one fractional delay (a separate fast path).
+        for drift_ppm in [0.0, 37.0] {
+            check_against_oracle(&config, &sim, &command, drift_ppm);
+        }
+    }
+
+    fn check_against_oracle(config: &Config, sim: &TankSimulator, command: &Arc<Chirp>, drift_ppm: f64) {
         let scenario = Scenario {
             snr_db: f64::INFINITY,
-            drift_ppm: 37.0,
+            drift_ppm,
             clock_offset_s: 0.0033,
             extra: vec![Emission {
                 chirp: command.clone(),
@@ -642,17 +738,13 @@ mod tests {
             }],
             ..Scenario::at([1.0, 0.7, 0.4])
         };
-        let (y, truth) = render(&sim, &scenario);
+        let (y, truth) = render(sim, &scenario);
         let t_tx = 0.5 + 0.0033;
-        let rate = FS * (1.0 + 37e-6);
+        let rate = FS * (1.0 + drift_ppm * 1e-6);
         let mut arrivals = Vec::new();
         for (i, s) in config.speaker_positions().iter().enumerate() {
             for p in sim.paths(*s, scenario.receiver_m, true) {
-                arrivals.push((
-                    sim.chirp().clone(),
-                    emit_s(&config, i) + 0.0033 + p.length_m / C,
-                    p.gain,
-                ));
+                arrivals.push((sim.chirp().clone(), emit_s(config, i) + 0.0033 + p.length_m / C, p.gain));
                 if i == 2 {
                     arrivals.push((command.clone(), t_tx + 1.0 + p.length_m / C, 0.7 * p.gain));
                 }
@@ -664,7 +756,10 @@ mod tests {
             let oracle: f64 = arrivals.iter().map(|(c, a, g)| g * c.value_at(t - a)).sum();
             worst = worst.max((f64::from(v) - oracle * truth.scale).abs());
         }
-        assert!(worst < 2e-5, "largest deviation from value_at {worst}");
+        assert!(
+            worst < 2e-5,
+            "drift {drift_ppm} ppm: largest deviation from value_at {worst}"
+        );
         let peak = y.iter().fold(0.0f32, |m, v| m.max(v.abs()));
         assert!((f64::from(peak) - PEAK_LEVEL).abs() < 1e-6);
     }
