@@ -86,7 +86,8 @@ pub struct Scenario {
     pub drift_ppm: f64,
     pub multipath: bool,
     pub seed: u64,
-    /// Speakers (play-order indices) whose chirp is missing.
+    /// Speakers (play-order indices) whose localization chirp is missing (their extra
+    /// emissions still play).
     pub silent_speakers: Vec<usize>,
     /// Emissions after (or besides) the localization sequence, e.g. command chirps.
     pub extra: Vec<Emission>,
