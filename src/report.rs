@@ -79,8 +79,11 @@ pub struct FixRecord {
     pub speakers: Vec<SpeakerRecord>,
 }
 
-fn round(v: f64, step: f64) -> f64 {
-    (v / step).round() * step
+/// `v` rounded to `decimals` places (dividing by an exact power of ten gives the nearest
+/// double, so the JSON shows the short decimal).
+fn round(v: f64, decimals: i32) -> f64 {
+    let scale = 10f64.powi(decimals);
+    (v * scale).round() / scale
 }
 
 fn finite(v: f64) -> Option<f64> {
@@ -92,7 +95,7 @@ impl FixRecord {
     pub fn new(outcome: &Outcome, file: Option<String>, sound_speed_m_s: f64, clipped_samples: usize) -> FixRecord {
         let fix = outcome.status == Status::Fix;
         let solution = outcome.solution.as_ref().filter(|_| fix);
-        let mm = |v: f64| round(v, 1e-4);
+        let mm = |v: f64| round(v, 4);
         FixRecord {
             class: "FIX".into(),
             file,
@@ -100,11 +103,11 @@ impl FixRecord {
             reason: outcome.reason.clone(),
             reason_code: outcome.reason_code.map(str::to_string),
             position_m: solution.map(|s| s.position_m.map(mm)),
-            clock_bias_s: solution.map(|s| round(s.clock_bias_m / sound_speed_m_s, 1e-8)),
-            gdop: solution.map(|s| round(s.dop.gdop, 1e-3)),
-            pdop: solution.map(|s| round(s.dop.pdop, 1e-3)),
-            hdop: solution.map(|s| round(s.dop.hdop, 1e-3)),
-            vdop: solution.map(|s| round(s.dop.vdop, 1e-3)),
+            clock_bias_s: solution.map(|s| round(s.clock_bias_m / sound_speed_m_s, 8)),
+            gdop: solution.map(|s| round(s.dop.gdop, 3)),
+            pdop: solution.map(|s| round(s.dop.pdop, 3)),
+            hdop: solution.map(|s| round(s.dop.hdop, 3)),
+            vdop: solution.map(|s| round(s.dop.vdop, 3)),
             error_m: solution.map(|s| ErrorRecord {
                 sigma: s.error.sigma_m.map(mm),
                 horizontal_95: mm(s.error.horizontal_95_m),
@@ -112,8 +115,8 @@ impl FixRecord {
             }),
             residual_test: outcome.solution.as_ref().and_then(|s| s.residual_test.as_ref()).map(|t| {
                 ResidualTestRecord {
-                    statistic: round(t.statistic, 1e-3),
-                    threshold: round(t.threshold, 1e-3),
+                    statistic: round(t.statistic, 3),
+                    threshold: round(t.threshold, 3),
                     dof: t.dof,
                     passed: t.passed,
                 }
@@ -129,9 +132,9 @@ impl FixRecord {
                 .map(|o| SpeakerRecord {
                     name: o.name.clone(),
                     heard: o.arrival_sample.is_some(),
-                    arrival_sample: o.arrival_sample.map(|v| round(v, 1e-3)),
+                    arrival_sample: o.arrival_sample.map(|v| round(v, 3)),
                     pseudorange_m: o.pseudorange_m.map(mm),
-                    snr_db: finite(o.snr_db).map(|v| round(v, 1e-2)),
+                    snr_db: finite(o.snr_db).map(|v| round(v, 2)),
                     residual_m: o.residual_m.map(mm),
                     used: o.used,
                     paths: o.paths,
