@@ -41,6 +41,7 @@ pub struct Config {
     pub capture: CaptureConfig,
     pub detection: DetectionConfig,
     pub solver: SolverConfig,
+    pub audio: AudioConfig,
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -160,6 +161,45 @@ pub struct SolverConfig {
     pub false_alarm_probability: f64,
 }
 
+/// Which [`crate::audio::AudioSource`] the daemon captures from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum AudioBackend {
+    /// The live microphone through cpal/ALSA (needs the `alsa` cargo feature).
+    Alsa,
+    /// Recordings replayed from WAV files (`audio.replay`).
+    Wav,
+    /// The simulated tank.
+    Sim,
+}
+
+/// Sample format requested from the ALSA device.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum SampleFormatChoice {
+    /// S32_LE, as the ICS43434 delivers it.
+    S32,
+    /// S16_LE.
+    S16,
+    /// 32-bit float.
+    F32,
+    /// Whatever the device offers by default (s32, s16 or f32).
+    Device,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AudioConfig {
+    pub backend: AudioBackend,
+    pub device: String,
+    pub channels: u16,
+    pub sample_format: SampleFormatChoice,
+    pub buffer_frames: u32,
+    pub replay: Vec<String>,
+    pub replay_loop: bool,
+    pub reopen_backoff_max_s: f64,
+}
+
 impl Default for Config {
     fn default() -> Self {
         Config::from_toml_str(DEFAULT_TOML, "<built-in default>").expect("the built-in default configuration is valid")
@@ -175,8 +215,11 @@ impl Config {
         })?;
         let label = path.display().to_string();
         let mut config = Config::from_toml_str(&text, &label)?;
+        let base = path.parent().unwrap_or_else(|| Path::new("."));
+        for entry in &mut config.audio.replay {
+            *entry = base.join(&*entry).display().to_string();
+        }
         if !config.chirp.template_wav.is_empty() {
-            let base = path.parent().unwrap_or_else(|| Path::new("."));
             let template_path = base.join(&config.chirp.template_wav);
             let template = crate::wav::read_template(&template_path, config.sample_rate_hz).map_err(|e| {
                 ConfigError::Template {
@@ -374,6 +417,41 @@ impl Config {
         if !(p > 0.0 && p < 1.0) {
             return bad("solver.false_alarm_probability", format!("{p} must be in (0, 1)"));
         }
+
+        let audio = &self.audio;
+        if audio.backend == AudioBackend::Alsa && audio.device.trim().is_empty() {
+            return bad("audio.device", "is empty; name an ALSA device such as \"default\"".into());
+        }
+        if !(1..=32).contains(&audio.channels) {
+            return bad(
+                "audio.channels",
+                format!("{} must be between 1 and 32", audio.channels),
+            );
+        }
+        if let (AudioBackend::Alsa, ChannelChoice::Index(c)) = (audio.backend, self.capture.channel) {
+            if c >= usize::from(audio.channels) {
+                return bad(
+                    "capture.channel",
+                    format!("channel {c} does not exist with audio.channels = {}", audio.channels),
+                );
+            }
+        }
+        if audio.buffer_frames != 0 && audio.buffer_frames < 64 {
+            return bad(
+                "audio.buffer_frames",
+                format!("{} must be 0 (device default) or at least 64", audio.buffer_frames),
+            );
+        }
+        if audio.backend == AudioBackend::Wav && audio.replay.is_empty() {
+            return bad(
+                "audio.replay",
+                "is empty but audio.backend = \"wav\" needs recordings to replay".into(),
+            );
+        }
+        if let Some(i) = audio.replay.iter().position(|p| p.trim().is_empty()) {
+            return bad(&format!("audio.replay[{i}]"), "is an empty path".into());
+        }
+        positive("audio.reopen_backoff_max_s", audio.reopen_backoff_max_s)?;
         Ok(())
     }
 }
@@ -541,6 +619,51 @@ mod tests {
         assert_eq!(c.capture.channel, ChannelChoice::Index(1));
         let e = err_text(with(|t| t.replace("channel = \"auto\"", "channel = \"left\"")));
         assert!(e.contains("channel"), "{e}");
+    }
+
+    #[test]
+    fn audio_section_parses_and_is_validated() {
+        let c = Config::default();
+        assert_eq!(c.audio.channels, 2);
+        assert_eq!(c.audio.sample_format, SampleFormatChoice::S32);
+        assert!(c.audio.replay.is_empty());
+
+        let wav = with(|t| {
+            t.replace("backend = \"alsa\"", "backend = \"wav\"")
+                .replace("replay = []", "replay = [\"recordings\"]")
+        })
+        .unwrap();
+        assert_eq!(wav.audio.backend, AudioBackend::Wav);
+        assert_eq!(wav.audio.replay, ["recordings"]);
+
+        let e = err_text(with(|t| t.replace("backend = \"alsa\"", "backend = \"wav\"")));
+        assert!(e.contains("audio.replay"), "{e}");
+        let e = err_text(with(|t| t.replace("backend = \"alsa\"", "backend = \"pulse\"")));
+        assert!(e.contains("pulse"), "{e}");
+        let e = err_text(with(|t| t.replace("channels = 2", "channels = 0")));
+        assert!(e.contains("audio.channels"), "{e}");
+        let e = err_text(with(|t| t.replace("channel = \"auto\"", "channel = 2")));
+        assert!(e.contains("capture.channel"), "{e}");
+        let e = err_text(with(|t| t.replace("sample_format = \"s32\"", "sample_format = \"s24\"")));
+        assert!(e.contains("s24"), "{e}");
+        let e = err_text(with(|t| {
+            t.replace("reopen_backoff_max_s = 30.0", "reopen_backoff_max_s = 0.0")
+        }));
+        assert!(e.contains("audio.reopen_backoff_max_s"), "{e}");
+        let e = err_text(with(|t| t.replace("buffer_frames = 9600", "buffer_frames = 10")));
+        assert!(e.contains("audio.buffer_frames"), "{e}");
+        let e = err_text(with(|t| t.replace("device = \"default\"", "")));
+        assert!(e.contains("device"), "{e}");
+    }
+
+    #[test]
+    fn relative_replay_paths_follow_the_config_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("robot.toml");
+        std::fs::write(&path, DEFAULT_TOML.replace("replay = []", "replay = [\"rec\", \"/abs/x.wav\"]")).unwrap();
+        let c = Config::load(&path).unwrap();
+        assert_eq!(c.audio.replay[0], dir.path().join("rec").display().to_string());
+        assert_eq!(c.audio.replay[1], "/abs/x.wav");
     }
 
     #[test]
