@@ -420,13 +420,13 @@ impl Config {
 
         let audio = &self.audio;
         if audio.backend == AudioBackend::Alsa && audio.device.trim().is_empty() {
-            return bad("audio.device", "is empty; name an ALSA device such as \"default\"".into());
+            return bad(
+                "audio.device",
+                "is empty; name an ALSA device such as \"default\"".into(),
+            );
         }
         if !(1..=32).contains(&audio.channels) {
-            return bad(
-                "audio.channels",
-                format!("{} must be between 1 and 32", audio.channels),
-            );
+            return bad("audio.channels", format!("{} must be between 1 and 32", audio.channels));
         }
         if let (AudioBackend::Alsa, ChannelChoice::Index(c)) = (audio.backend, self.capture.channel) {
             if c >= usize::from(audio.channels) {
@@ -644,7 +644,9 @@ mod tests {
         assert!(e.contains("audio.channels"), "{e}");
         let e = err_text(with(|t| t.replace("channel = \"auto\"", "channel = 2")));
         assert!(e.contains("capture.channel"), "{e}");
-        let e = err_text(with(|t| t.replace("sample_format = \"s32\"", "sample_format = \"s24\"")));
+        let e = err_text(with(|t| {
+            t.replace("sample_format = \"s32\"", "sample_format = \"s24\"")
+        }));
         assert!(e.contains("s24"), "{e}");
         let e = err_text(with(|t| {
             t.replace("reopen_backoff_max_s = 30.0", "reopen_backoff_max_s = 0.0")
@@ -660,7 +662,11 @@ mod tests {
     fn relative_replay_paths_follow_the_config_file() {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("robot.toml");
-        std::fs::write(&path, DEFAULT_TOML.replace("replay = []", "replay = [\"rec\", \"/abs/x.wav\"]")).unwrap();
+        std::fs::write(
+            &path,
+            DEFAULT_TOML.replace("replay = []", "replay = [\"rec\", \"/abs/x.wav\"]"),
+        )
+        .unwrap();
         let c = Config::load(&path).unwrap();
         assert_eq!(c.audio.replay[0], dir.path().join("rec").display().to_string());
         assert_eq!(c.audio.replay[1], "/abs/x.wav");

@@ -3,6 +3,11 @@
 //!
 //! A source fills a caller-owned buffer with one capture window of interleaved frames scaled
 //! to [-1, 1]; the pure [`crate::capture`] stage then picks the microphone channel.
+//! Backends: [`wav_source`] (always built) and [`alsa`] (cargo feature `alsa`).
+
+#[cfg(feature = "alsa")]
+pub mod alsa;
+pub mod wav_source;
 
 /// One capture window as the daemon plans it.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -33,6 +38,8 @@ pub enum AudioError {
     Device { device: String, reason: String },
     #[error("no more recordings to replay")]
     Exhausted,
+    #[error("replay list: {path}: {reason}")]
+    Replay { path: std::path::PathBuf, reason: String },
     #[error(transparent)]
     Wav(#[from] crate::wav::WavError),
     #[error("capture failed: {0}")]

@@ -63,9 +63,7 @@ fn wav_files_in(dir: &Path) -> Result<Vec<PathBuf>, AudioError> {
     let mut files = Vec::new();
     for item in std::fs::read_dir(dir).map_err(unreadable)? {
         let path = item.map_err(unreadable)?.path();
-        let is_wav = path
-            .extension()
-            .is_some_and(|ext| ext.eq_ignore_ascii_case("wav"));
+        let is_wav = path.extension().is_some_and(|ext| ext.eq_ignore_ascii_case("wav"));
         if is_wav && path.is_file() {
             files.push(path);
         }
@@ -113,7 +111,11 @@ impl AudioSource for WavReplaySource {
     }
 
     fn describe(&self) -> String {
-        let first = self.recordings.first().map(|p| p.display().to_string()).unwrap_or_default();
+        let first = self
+            .recordings
+            .first()
+            .map(|p| p.display().to_string())
+            .unwrap_or_default();
         format!(
             "WAV replay of {} recording(s) from {first}{}",
             self.recordings.len(),
@@ -157,7 +159,10 @@ mod tests {
             assert_eq!((report.channels, report.frames, report.overruns), (1, 100, 0));
             assert_eq!(out, vec![level; 100]);
         }
-        assert!(matches!(source.capture(&window(100), &mut out), Err(AudioError::Exhausted)));
+        assert!(matches!(
+            source.capture(&window(100), &mut out),
+            Err(AudioError::Exhausted)
+        ));
         assert!(out.is_empty());
     }
 
@@ -223,8 +228,13 @@ mod tests {
     #[test]
     fn empty_or_missing_play_lists_are_refused_naming_the_path() {
         let dir = tempfile::tempdir().unwrap();
-        let e = WavReplaySource::new(&[dir.path().to_path_buf()], false).unwrap_err().to_string();
-        assert!(e.contains(&dir.path().display().to_string()) && e.contains("no *.wav"), "{e}");
+        let e = WavReplaySource::new(&[dir.path().to_path_buf()], false)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains(&dir.path().display().to_string()) && e.contains("no *.wav"),
+            "{e}"
+        );
         let e = WavReplaySource::new(&[], false).unwrap_err().to_string();
         assert!(e.contains("no WAV recordings"), "{e}");
 

@@ -1,0 +1,182 @@
+//! End-to-end test of the cpal capture path: ALSA's `file` PCM plugin reads its `infile` (a FIFO
+//! this test feeds at the real sample rate, since the `null` slave has no clock of its own), and
+//! [`AlsaSource`] must deliver a window of exactly those samples, at the right time.
+//! ALSA is pointed at a config the test writes through `ALSA_CONFIG_PATH`.
+#![cfg(feature = "alsa")]
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{mpsc, Arc, Mutex, MutexGuard, OnceLock};
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+
+use fishloc::audio::alsa::{AlsaSettings, AlsaSource};
+use fishloc::audio::{AudioError, AudioSource, CaptureWindow};
+use fishloc::config::SampleFormatChoice;
+use fishloc::signal::chirp::Chirp;
+
+const FS: u32 = 48_000;
+/// Frames per FIFO write and ALSA buffer: 10 ms, 3840 bytes of S32 stereo -- below PIPE_BUF, so
+/// every write reaches the plugin's read whole.
+const CHUNK: usize = 480;
+/// Where the chirp sits in the fed stream (frames).
+const CHIRP_AT: u64 = 48_000;
+
+struct Fixture {
+    _dir: tempfile::TempDir,
+    fifo: PathBuf,
+}
+
+/// ALSA reads its configuration once per process, so every test shares one; the tests take
+/// turns because they share its FIFO.
+fn fixture() -> MutexGuard<'static, Fixture> {
+    static FIXTURE: OnceLock<Mutex<Fixture>> = OnceLock::new();
+    let fixture = FIXTURE.get_or_init(|| {
+        let dir = tempfile::tempdir().unwrap();
+        let fifo = dir.path().join("mic.fifo");
+        let status = std::process::Command::new("mkfifo").arg(&fifo).status().unwrap();
+        assert!(status.success(), "mkfifo failed");
+        let conf = dir.path().join("asound.conf");
+        std::fs::write(
+            &conf,
+            format!(
+                "pcm.!default {{\n  type file\n  slave.pcm {{ type null }}\n  file \"/dev/null\"\n  \
+                 infile \"{}\"\n  format \"raw\"\n}}\n",
+                fifo.display()
+            ),
+        )
+        .unwrap();
+        std::env::set_var("ALSA_CONFIG_PATH", &conf);
+        Mutex::new(Fixture { _dir: dir, fifo })
+    });
+    fixture.lock().unwrap_or_else(|poisoned| poisoned.into_inner())
+}
+
+fn now_s() -> f64 {
+    SystemTime::now().duration_since(UNIX_EPOCH).unwrap().as_secs_f64()
+}
+
+/// The fed stream: the left slot carries a 24-bit sample left-justified in 32 bits as the
+/// ICS43434 sends it -- a localization chirp at `CHIRP_AT`, a quiet ramp elsewhere -- and the
+/// right slot carries the frame's own index, so position and continuity can be read back.
+fn fed_frame(index: u64, chirp: &[f32]) -> [i32; 2] {
+    let offset = index.wrapping_sub(CHIRP_AT) as usize;
+    let level = if offset < chirp.len() {
+        f64::from(chirp[offset]) * 0.5
+    } else {
+        ((index % 1000) as f64 - 500.0) / 50_000.0
+    };
+    let s24 = (level * 8_388_607.0).round() as i32;
+    [s24 << 8, index as i32]
+}
+
+/// Feeds the FIFO in real time from a thread; returns when the feed started (wall clock) and a
+/// flag that stops it. The thread ends by itself when the reader closes the FIFO.
+fn start_feeder(fifo: &Path, chirp: Vec<f32>) -> (mpsc::Receiver<f64>, Arc<AtomicBool>) {
+    let (started_tx, started_rx) = mpsc::channel();
+    let stop = Arc::new(AtomicBool::new(false));
+    let fifo = fifo.to_path_buf();
+    let stop_feeding = Arc::clone(&stop);
+    std::thread::spawn(move || {
+        // Blocks until the ALSA plugin opens the FIFO for reading.
+        let mut pipe = std::fs::OpenOptions::new().write(true).open(&fifo).unwrap();
+        let t0 = Instant::now();
+        started_tx.send(now_s()).unwrap();
+        let mut bytes = Vec::with_capacity(CHUNK * 8);
+        for chunk in 0u64.. {
+            if stop_feeding.load(Ordering::Relaxed) {
+                return;
+            }
+            bytes.clear();
+            for index in chunk * CHUNK as u64..(chunk + 1) * CHUNK as u64 {
+                for v in fed_frame(index, &chirp) {
+                    bytes.extend_from_slice(&v.to_le_bytes());
+                }
+            }
+            if pipe.write_all(&bytes).is_err() {
+                return; // the reader closed the FIFO
+            }
+            let due = t0 + Duration::from_secs_f64((chunk + 1) as f64 * CHUNK as f64 / f64::from(FS));
+            std::thread::sleep(due.saturating_duration_since(Instant::now()));
+        }
+    });
+    (started_rx, stop)
+}
+
+fn settings(device: &str) -> AlsaSettings {
+    AlsaSettings {
+        device: device.into(),
+        channels: 2,
+        sample_rate: FS,
+        sample_format: SampleFormatChoice::S32,
+        buffer_frames: CHUNK as u32,
+        ring_frames: 2 * FS as usize,
+        reopen_backoff_max: Duration::from_secs(1),
+    }
+}
+
+#[test]
+fn file_plugin_samples_arrive_exactly_and_in_place() {
+    let fixture = fixture();
+    let chirp = Chirp::linear(4500.0, 8500.0, 0.010, f64::from(FS)).samples().to_vec();
+    let (started, stop) = start_feeder(&fixture.fifo, chirp.clone());
+    let mut source = AlsaSource::open(settings("default")).unwrap();
+    let t0 = started.recv_timeout(Duration::from_secs(5)).unwrap();
+    assert!(source.describe().contains("default"));
+
+    // Two windows, the first around the chirp at 1.0 s into the feed.
+    let mut out = Vec::new();
+    let mut firsts = Vec::new();
+    for (start_after_s, frames) in [(0.9, 12_000), (1.5, 24_000)] {
+        let window = CaptureWindow {
+            start_local_s: t0 + start_after_s,
+            frames,
+            sample_rate: FS,
+        };
+        let report = source.capture(&window, &mut out).unwrap();
+        assert_eq!((report.channels, report.frames, report.overruns), (2, frames, 0));
+        assert!(!report.reopened);
+        assert_eq!(out.len(), 2 * frames);
+
+        let index_of = |frame: &[f32]| (f64::from(frame[1]) * 2_147_483_648.0) as u64;
+        let first = index_of(&out[..2]);
+        for (k, frame) in out.chunks_exact(2).enumerate() {
+            let index = first + k as u64;
+            assert_eq!(index_of(frame), index, "frame {k}: the window is not contiguous");
+            let expected = fed_frame(index, &chirp)[0] as f32 / 2_147_483_648.0;
+            assert_eq!(frame[0], expected, "frame {k} (fed frame {index}) changed on the way");
+        }
+        // Placed by the wall clock (about 0.2 ms off here) to within scheduling latency.
+        let expected_first = start_after_s * f64::from(FS);
+        let error_ms = (first as f64 - expected_first) / f64::from(FS) * 1e3;
+        assert!(error_ms.abs() < 30.0, "window starts {error_ms:.1} ms off");
+        firsts.push(first);
+    }
+    // The first window holds the whole chirp, at the offset its time says.
+    let chirp_offset = (CHIRP_AT - firsts[0]) as usize;
+    assert!(chirp_offset + chirp.len() < 12_000);
+    assert_eq!(source.stats().lost_frames, 0);
+
+    drop(source);
+    stop.store(true, Ordering::Relaxed);
+}
+
+#[test]
+fn missing_device_is_named() {
+    let fixture = fixture();
+    // Enumeration opens `default`, whose FIFO must have a writer for the open not to block.
+    let _writer = std::fs::OpenOptions::new()
+        .read(true)
+        .write(true)
+        .open(&fixture.fifo)
+        .unwrap();
+    let e = match AlsaSource::open(settings("fishloc-no-such-card")) {
+        Err(e) => e,
+        Ok(_) => panic!("a nonexistent device opened"),
+    };
+    assert!(
+        matches!(&e, AudioError::Device { device, .. } if device == "fishloc-no-such-card"),
+        "{e}"
+    );
+    assert!(e.to_string().contains("fishloc-no-such-card"), "{e}");
+}
