@@ -50,7 +50,10 @@ pub struct LocateHints {
 impl LocateHints {
     /// The configured expectation: the transmission starts `capture.pre_roll_s` into the window.
     pub fn from_config(config: &Config) -> LocateHints {
-        LocateHints { expected_start_s: config.capture.pre_roll_s, sample_clock_ppm: 0.0 }
+        LocateHints {
+            expected_start_s: config.capture.pre_roll_s,
+            sample_clock_ppm: 0.0,
+        }
     }
 }
 
@@ -71,7 +74,9 @@ pub struct Arrival {
 pub enum SpeakerArrival {
     Heard(Arrival),
     /// Nothing above the threshold in this speaker's slot; `peak_snr_db` is the best seen there.
-    Missing { peak_snr_db: f64 },
+    Missing {
+        peak_snr_db: f64,
+    },
 }
 
 #[derive(Debug, Clone, PartialEq)]
@@ -150,7 +155,10 @@ impl ArrivalDetector {
         let coarse_rate = fs / d as f64;
         let needed = (mf.template_len() + 2 * d).max(64);
         if x.len() < needed {
-            return Err(NoSignal::TooShort { samples: x.len(), needed });
+            return Err(NoSignal::TooShort {
+                samples: x.len(),
+                needed,
+            });
         }
         if x.iter().all(|&v| v == 0.0) {
             return Err(NoSignal::Silent);
@@ -193,7 +201,10 @@ impl ArrivalDetector {
         let (mut start, (count, _)) = best;
         if count == 0 {
             let peak = envelope.iter().fold(0.0f32, |m, &v| m.max(v));
-            return Err(NoSignal::NoChirp { threshold_db: self.threshold_db, best_snr_db: amplitude_to_db(peak / coarse_noise) });
+            return Err(NoSignal::NoChirp {
+                threshold_db: self.threshold_db,
+                best_snr_db: amplitude_to_db(peak / coarse_noise),
+            });
         }
         // An end speaker silent: alignments a whole stagger apart explain the same chirps.
         let stagger = (self.stagger_s * coarse_rate).round() as i64;
@@ -215,7 +226,10 @@ impl ArrivalDetector {
         for k in 0..self.speakers {
             let lo = (start + offset(k)).max(0) as usize;
             let hi = ((start + offset(k) + width as i64) as usize).min(envelope.len());
-            let peak = (lo..hi).fold((lo, 0.0f32), |b, i| if envelope[i] > b.1 { (i, envelope[i]) } else { b });
+            let peak = (lo..hi).fold(
+                (lo, 0.0f32),
+                |b, i| if envelope[i] > b.1 { (i, envelope[i]) } else { b },
+            );
             if lo >= hi || peak.1 < threshold {
                 let snr = amplitude_to_db(peak.1 / coarse_noise);
                 self.result.speakers.push(SpeakerArrival::Missing { peak_snr_db: snr });
@@ -224,25 +238,31 @@ impl ArrivalDetector {
             let first_lag = (peak.0 * d) as i64 - LOOKBACK_SAMPLES;
             mf.fine(x, first_lag, &mut self.window);
             let resolver = &mut self.resolver;
-            let arrival = resolver.resolve(mf, &self.window, first_lag, self.max_paths, path_threshold).and_then(|()| {
-                let paths = &mut resolver.paths;
-                let strongest = paths.iter().fold(0.0f32, |m, p| m.max(p.amplitude.norm()));
-                paths.sort_by(|a, b| a.delay.total_cmp(&b.delay));
-                let direct = paths.iter().find(|p| p.amplitude.norm() >= self.first_path_fraction * strongest)?;
-                let strongest_sample = paths.iter().find(|p| p.amplitude.norm() == strongest)?.delay;
-                Some(Arrival {
-                    sample: direct.delay,
-                    snr_db: amplitude_to_db(direct.amplitude.norm() * kernel_peak / noise_rms),
-                    paths: paths.len(),
-                    strongest_sample,
-                })
-            });
+            let arrival = resolver
+                .resolve(mf, &self.window, first_lag, self.max_paths, path_threshold)
+                .and_then(|()| {
+                    let paths = &mut resolver.paths;
+                    let strongest = paths.iter().fold(0.0f32, |m, p| m.max(p.amplitude.norm()));
+                    paths.sort_by(|a, b| a.delay.total_cmp(&b.delay));
+                    let direct = paths
+                        .iter()
+                        .find(|p| p.amplitude.norm() >= self.first_path_fraction * strongest)?;
+                    let strongest_sample = paths.iter().find(|p| p.amplitude.norm() == strongest)?.delay;
+                    Some(Arrival {
+                        sample: direct.delay,
+                        snr_db: amplitude_to_db(direct.amplitude.norm() * kernel_peak / noise_rms),
+                        paths: paths.len(),
+                        strongest_sample,
+                    })
+                });
             if std::env::var("FISHLOC_DEBUG_PATHS").is_ok() {
                 eprintln!("speaker {k}: {:?}", self.resolver.paths);
             }
             self.result.speakers.push(match arrival {
                 Some(a) => SpeakerArrival::Heard(a),
-                None => SpeakerArrival::Missing { peak_snr_db: amplitude_to_db(peak.1 / coarse_noise) },
+                None => SpeakerArrival::Missing {
+                    peak_snr_db: amplitude_to_db(peak.1 / coarse_noise),
+                },
             });
         }
         Ok(&self.result)
@@ -289,13 +309,18 @@ impl PathResolver {
             for ((r, w), t) in self.residual.iter_mut().zip(window).zip(&self.total) {
                 *r = w - t;
             }
-            let Some(delay) = residual_peak(&self.residual, first_lag, None) else { break };
+            let Some(delay) = residual_peak(&self.residual, first_lag, None) else {
+                break;
+            };
             if self.paths.iter().any(|p| (p.delay - delay).abs() < MIN_PATH_SEPARATION) {
                 break;
             }
             let j = self.paths.len();
             self.contributions[j].fill(Complex32::new(0.0, 0.0));
-            self.paths.push(Path { delay, amplitude: Complex32::new(0.0, 0.0) });
+            self.paths.push(Path {
+                delay,
+                amplitude: Complex32::new(0.0, 0.0),
+            });
             self.fit(mf, j, first_lag, delay);
             if self.paths[j].amplitude.norm() * kernel_peak < threshold {
                 self.remove_last();
@@ -304,8 +329,12 @@ impl PathResolver {
             for _ in 0..RELAX_MAX_SWEEPS {
                 let mut largest_move = 0.0f64;
                 for j in 0..self.paths.len() {
-                    for (((r, w), t), c) in
-                        self.residual.iter_mut().zip(window).zip(&self.total).zip(&self.contributions[j])
+                    for (((r, w), t), c) in self
+                        .residual
+                        .iter_mut()
+                        .zip(window)
+                        .zip(&self.total)
+                        .zip(&self.contributions[j])
                     {
                         *r = w - t + c;
                     }
@@ -321,7 +350,9 @@ impl PathResolver {
             }
             // Two paths that converged onto one another are one path.
             if self.paths.iter().enumerate().any(|(i, p)| {
-                self.paths[..i].iter().any(|q| (q.delay - p.delay).abs() < MIN_PATH_SEPARATION)
+                self.paths[..i]
+                    .iter()
+                    .any(|q| (q.delay - p.delay).abs() < MIN_PATH_SEPARATION)
             }) {
                 self.remove_last();
                 break;
@@ -340,7 +371,11 @@ impl PathResolver {
             den += k.norm_sqr();
         }
         let amplitude = if den > 0.0 { num / den } else { Complex32::new(0.0, 0.0) };
-        for ((c, t), k) in self.contributions[j].iter_mut().zip(self.total.iter_mut()).zip(&self.kernel) {
+        for ((c, t), k) in self.contributions[j]
+            .iter_mut()
+            .zip(self.total.iter_mut())
+            .zip(&self.kernel)
+        {
             let new = amplitude * k;
             *t += new - *c;
             *c = new;
@@ -375,7 +410,11 @@ fn residual_peak(residual: &[Complex32], first_lag: i64, near: Option<f64>) -> O
     let i = (lo..hi).max_by(|&a, &b| residual[a].norm_sqr().total_cmp(&residual[b].norm_sqr()))?;
     let (a, b, c) = (residual[i - 1].norm(), residual[i].norm(), residual[i + 1].norm());
     let curvature = a - 2.0 * b + c;
-    let shift = if curvature < 0.0 { (0.5 * (a - c) / curvature).clamp(-0.5, 0.5) } else { 0.0 };
+    let shift = if curvature < 0.0 {
+        (0.5 * (a - c) / curvature).clamp(-0.5, 0.5)
+    } else {
+        0.0
+    };
     Some((first_lag + i as i64) as f64 + f64::from(shift))
 }
 
@@ -473,7 +512,9 @@ mod detection_tests {
     }
 
     fn nominal_starts(flight: [f64; 4]) -> Vec<Option<f64>> {
-        (0..4).map(|k| Some((0.5 + 0.2 + 0.2 * k as f64) * 48000.0 + flight[k])).collect()
+        (0..4)
+            .map(|k| Some((0.5 + 0.2 + 0.2 * k as f64) * 48000.0 + flight[k]))
+            .collect()
     }
 
     #[test]
@@ -485,8 +526,15 @@ mod detection_tests {
         let x = window(&config, &starts, 7.0, -1.4, 0.01);
         let found = detect(&config, &x).unwrap();
         for (k, (a, s)) in found.speakers.iter().zip(&starts).enumerate() {
-            let SpeakerArrival::Heard(a) = a else { panic!("speaker {k} missing") };
-            assert!((a.sample - s.unwrap()).abs() < 0.25, "speaker {k}: {} vs {}", a.sample, s.unwrap());
+            let SpeakerArrival::Heard(a) = a else {
+                panic!("speaker {k} missing")
+            };
+            assert!(
+                (a.sample - s.unwrap()).abs() < 0.25,
+                "speaker {k}: {} vs {}",
+                a.sample,
+                s.unwrap()
+            );
             assert!(a.paths >= 2);
         }
     }
@@ -513,7 +561,11 @@ mod detection_tests {
     fn noise_and_silence_are_no_signal() {
         let config = Config::default();
         let x = window(&config, &[None, None, None, None], 0.0, 0.0, 0.01);
-        assert!(matches!(detect(&config, &x), Err(NoSignal::NoChirp { .. })), "{:?}", detect(&config, &x));
+        assert!(
+            matches!(detect(&config, &x), Err(NoSignal::NoChirp { .. })),
+            "{:?}",
+            detect(&config, &x)
+        );
         let zeros = vec![0.0; config.window_samples()];
         assert_eq!(detect(&config, &zeros), Err(NoSignal::Silent));
     }

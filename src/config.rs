@@ -47,6 +47,7 @@ pub struct Config {
 #[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ChirpConfig {
+    pub sweep: crate::signal::chirp::Sweep,
     pub start_hz: f64,
     pub end_hz: f64,
     pub duration_s: f64,

@@ -143,7 +143,14 @@ pub fn format_results(results: &[SnrResult]) -> String {
         "snr_db  fixes        3D mean/median/p95/max (m)         XY median/p95 (m)  Z median/p95 (m)  noise-only fixes  one-missing fixes\n",
     );
     for r in results {
-        let s = |e: &Option<ErrorStats>| e.clone().unwrap_or(ErrorStats { mean: f64::NAN, median: f64::NAN, p95: f64::NAN, max: f64::NAN });
+        let s = |e: &Option<ErrorStats>| {
+            e.clone().unwrap_or(ErrorStats {
+                mean: f64::NAN,
+                median: f64::NAN,
+                p95: f64::NAN,
+                max: f64::NAN,
+            })
+        };
         let (a, b, c) = (s(&r.error_3d), s(&r.error_xy), s(&r.error_z));
         out += &format!(
             "{:>6.1}  {:>4}/{:<4}  {:.4} / {:.4} / {:.4} / {:.4}   {:.4} / {:.4}    {:.4} / {:.4}   {:>4}/{:<4}        {:>4}/{:<4}\n",

@@ -13,7 +13,11 @@ use fishloc::sim::{Scenario, TankSimulator};
 use fishloc::wav::{self, OutputFormat};
 
 #[derive(Parser)]
-#[command(name = "fishloc", version, about = "Acoustic self-localization for robot fish with one microphone")]
+#[command(
+    name = "fishloc",
+    version,
+    about = "Acoustic self-localization for robot fish with one microphone"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -122,9 +126,12 @@ fn main() -> ExitCode {
     env_logger::Builder::from_env(env_logger::Env::default().default_filter_or("info")).init();
     let cli = Cli::parse();
     let result = match cli.command {
-        Command::Locate { config, expect_start_s, drift_ppm, recordings } => {
-            locate(config.as_deref(), expect_start_s, drift_ppm, &recordings)
-        }
+        Command::Locate {
+            config,
+            expect_start_s,
+            drift_ppm,
+            recordings,
+        } => locate(config.as_deref(), expect_start_s, drift_ppm, &recordings),
         Command::Simulate {
             config,
             position,
@@ -148,9 +155,12 @@ fn main() -> ExitCode {
             };
             simulate(&config, &scenario, format, &output)
         }),
-        Command::Demo { config, position, snr_db, seed } => {
-            load_config(config.as_deref()).and_then(|config| demo(&config, position, snr_db, seed))
-        }
+        Command::Demo {
+            config,
+            position,
+            snr_db,
+            seed,
+        } => load_config(config.as_deref()).and_then(|config| demo(&config, position, snr_db, seed)),
         Command::Eval { config, seeds, snr_db } => load_config(config.as_deref()).and_then(|config| {
             let results = fishloc::eval::evaluate(&config, &snr_db, seeds).map_err(|e| e.to_string())?;
             print!("{}", fishloc::eval::format_results(&results));
@@ -166,7 +176,12 @@ fn main() -> ExitCode {
     }
 }
 
-fn locate(config: Option<&Path>, expect_start_s: Option<f64>, drift_ppm: f64, recordings: &[PathBuf]) -> Result<(), String> {
+fn locate(
+    config: Option<&Path>,
+    expect_start_s: Option<f64>,
+    drift_ppm: f64,
+    recordings: &[PathBuf],
+) -> Result<(), String> {
     let config = load_config(config)?;
     let mut locator = Locator::new(&config);
     let mut hints = LocateHints::from_config(&config);
@@ -180,8 +195,12 @@ fn locate(config: Option<&Path>, expect_start_s: Option<f64>, drift_ppm: f64, re
         match wav::read_recording(path, &config, &mut samples) {
             Ok(info) => {
                 let outcome = locator.locate(&samples, &hints);
-                let record =
-                    FixRecord::new(&outcome, Some(path.display().to_string()), config.sound_speed_m_s, info.clipped_samples);
+                let record = FixRecord::new(
+                    &outcome,
+                    Some(path.display().to_string()),
+                    config.sound_speed_m_s,
+                    info.clipped_samples,
+                );
                 println!("{}", record.to_json_line());
             }
             Err(e) => {
@@ -193,27 +212,49 @@ fn locate(config: Option<&Path>, expect_start_s: Option<f64>, drift_ppm: f64, re
     if failures.is_empty() {
         Ok(())
     } else {
-        Err(format!("{} of {} recording(s) could not be read", failures.len(), recordings.len()))
+        Err(format!(
+            "{} of {} recording(s) could not be read",
+            failures.len(),
+            recordings.len()
+        ))
     }
 }
 
 fn simulate(config: &Config, scenario: &Scenario, format: OutputFormat, output: &Path) -> Result<(), String> {
     let mut samples = Vec::new();
-    TankSimulator::new(config).render(scenario, &mut samples).map_err(|e| e.to_string())?;
+    TankSimulator::new(config)
+        .render(scenario, &mut samples)
+        .map_err(|e| e.to_string())?;
     wav::write_mono(output, &samples, config.sample_rate_hz, format).map_err(|e| e.to_string())
 }
 
 fn demo(config: &Config, position: [f64; 3], snr_db: f64, seed: u64) -> Result<(), String> {
-    let scenario = Scenario { snr_db, seed, clock_offset_s: 0.0123, ..Scenario::at(position) };
+    let scenario = Scenario {
+        snr_db,
+        seed,
+        clock_offset_s: 0.0123,
+        ..Scenario::at(position)
+    };
     let mut samples = Vec::new();
-    let truth = TankSimulator::new(config).render(&scenario, &mut samples).map_err(|e| e.to_string())?;
+    let truth = TankSimulator::new(config)
+        .render(&scenario, &mut samples)
+        .map_err(|e| e.to_string())?;
     let mut locator = Locator::new(config);
     let outcome = locator.locate(&samples, &LocateHints::from_config(config));
-    println!("simulated tank: {} speakers, receiver at ({:.3}, {:.3}, {:.3}) m, SNR {snr_db} dB, multipath on",
-        config.speakers.len(), position[0], position[1], position[2]);
+    println!(
+        "simulated tank: {} speakers, receiver at ({:.3}, {:.3}, {:.3}) m, SNR {snr_db} dB, multipath on",
+        config.speakers.len(),
+        position[0],
+        position[1],
+        position[2]
+    );
     match (&outcome.status, &outcome.solution) {
         (Status::Fix, Some(s)) => {
-            let e = [s.position_m[0] - position[0], s.position_m[1] - position[1], s.position_m[2] - position[2]];
+            let e = [
+                s.position_m[0] - position[0],
+                s.position_m[1] - position[1],
+                s.position_m[2] - position[2],
+            ];
             let err = (e[0] * e[0] + e[1] * e[1] + e[2] * e[2]).sqrt();
             println!(
                 "fix: ({:.4}, {:.4}, {:.4}) m  true error {:.1} mm  (estimated 95%: {:.1} mm horizontal, {:.1} mm vertical)  GDOP {:.2}",
@@ -228,6 +269,9 @@ fn demo(config: &Config, position: [f64; 3], snr_db: f64, seed: u64) -> Result<(
         }
         _ => println!("no fix: {}", outcome.reason.as_deref().unwrap_or("unknown")),
     }
-    println!("{}", FixRecord::new(&outcome, None, config.sound_speed_m_s, 0).to_json_line());
+    println!(
+        "{}",
+        FixRecord::new(&outcome, None, config.sound_speed_m_s, 0).to_json_line()
+    );
     Ok(())
 }

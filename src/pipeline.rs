@@ -157,6 +157,13 @@ impl Locator {
                 speakers[m.speaker].used = status == Status::Fix && s.used.get(k).copied().unwrap_or(false);
             }
         }
-        Outcome { status, reason, reason_code, solution, speakers, sequence_start_s }
+        Outcome {
+            status,
+            reason,
+            reason_code,
+            solution,
+            speakers,
+            sequence_start_s,
+        }
     }
 }

@@ -113,14 +113,16 @@ impl FixRecord {
                 horizontal_95: mm(s.error.horizontal_95_m),
                 vertical_95: mm(s.error.vertical_95_m),
             }),
-            residual_test: outcome.solution.as_ref().and_then(|s| s.residual_test.as_ref()).map(|t| {
-                ResidualTestRecord {
+            residual_test: outcome
+                .solution
+                .as_ref()
+                .and_then(|s| s.residual_test.as_ref())
+                .map(|t| ResidualTestRecord {
                     statistic: round(t.statistic, 3),
                     threshold: round(t.threshold, 3),
                     dof: t.dof,
                     passed: t.passed,
-                }
-            }),
+                }),
             excluded: solution
                 .and_then(|s| s.excluded)
                 .and_then(|k| outcome.speakers.iter().filter(|o| o.arrival_sample.is_some()).nth(k))

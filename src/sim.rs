@@ -719,7 +719,13 @@ mod tests {
     fn rendering_matches_value_at_oracle() {
         let config = Config::default();
         let sim = TankSimulator::new(&config);
-        let command = Arc::new(Chirp::linear(10_000.0, 12_000.0, 0.02, FS));
+        let command = Arc::new(Chirp::sweep(
+            crate::signal::chirp::Sweep::Linear,
+            10_000.0,
+            12_000.0,
+            0.02,
+            FS,
+        ));
         // Without drift every sample of a path shares one fractional delay (a separate fast path).
         for drift_ppm in [0.0, 37.0] {
             check_against_oracle(&config, &sim, &command, drift_ppm);

@@ -118,7 +118,15 @@ fn settings(device: &str) -> AlsaSettings {
 #[test]
 fn file_plugin_samples_arrive_exactly_and_in_place() {
     let fixture = fixture();
-    let chirp = Chirp::linear(4500.0, 8500.0, 0.010, f64::from(FS)).samples().to_vec();
+    let chirp = Chirp::sweep(
+        fishloc::signal::chirp::Sweep::Exponential,
+        4500.0,
+        8500.0,
+        0.010,
+        f64::from(FS),
+    )
+    .samples()
+    .to_vec();
     let (started, stop) = start_feeder(&fixture.fifo, chirp.clone());
     let mut source = AlsaSource::open(settings("default")).unwrap();
     let t0 = started.recv_timeout(Duration::from_secs(5)).unwrap();

@@ -29,7 +29,9 @@ fn mix(config: &Config, seq: &wav::WavAudio, receiver: [f64; 3], start_s: f64) -
     }
     let mut state = 12345u64;
     for v in out.iter_mut() {
-        state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        state = state
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
         *v += ((state >> 40) as f32 / (1u64 << 24) as f32 - 0.5) * 1e-3;
     }
     out
@@ -47,11 +49,24 @@ fn reference_sequences_decode_to_the_true_position() {
             let start_s = 0.4871;
             let x = mix(&config, &seq, receiver, start_s);
             let outcome = locator.locate(&x, &LocateHints::from_config(&config));
-            assert_eq!(outcome.status, Status::Fix, "{file} at {receiver:?}: {:?}", outcome.reason);
+            assert_eq!(
+                outcome.status,
+                Status::Fix,
+                "{file} at {receiver:?}: {:?}",
+                outcome.reason
+            );
             let s = outcome.solution.unwrap();
             let err = distance(s.position_m, receiver);
-            assert!(err < 0.01, "{file} at {receiver:?}: fix {:?} is {err} m off", s.position_m);
-            assert!((s.clock_bias_m / config.sound_speed_m_s - start_s).abs() < 2e-5, "{file}: bias {}", s.clock_bias_m);
+            assert!(
+                err < 0.01,
+                "{file} at {receiver:?}: fix {:?} is {err} m off",
+                s.position_m
+            );
+            assert!(
+                (s.clock_bias_m / config.sound_speed_m_s - start_s).abs() < 2e-5,
+                "{file}: bias {}",
+                s.clock_bias_m
+            );
         }
     }
 }
@@ -62,7 +77,11 @@ fn reference_template_is_the_default_chirp() {
     let template = wav::read_template(&dir.join("10ms_template.wav"), 48000).unwrap();
     let ours = Chirp::localization(&Config::default());
     assert_eq!(template.len(), ours.len());
-    let dot: f64 = template.iter().zip(ours.samples()).map(|(a, b)| f64::from(*a) * f64::from(*b)).sum();
+    let dot: f64 = template
+        .iter()
+        .zip(ours.samples())
+        .map(|(a, b)| f64::from(*a) * f64::from(*b))
+        .sum();
     let norm = |v: &[f32]| v.iter().map(|a| f64::from(*a).powi(2)).sum::<f64>().sqrt();
     let correlation = dot / (norm(&template) * norm(ours.samples()));
     assert!(correlation > 0.999, "correlation {correlation}");
@@ -72,8 +91,10 @@ fn reference_template_is_the_default_chirp() {
 fn a_config_naming_the_reference_template_locates_too() {
     let Some(dir) = common::reference_dir() else { return };
     let tmp = tempfile::tempdir().unwrap();
-    let text = fishloc::config::DEFAULT_TOML
-        .replace("template_wav = \"\"", &format!("template_wav = \"{}\"", dir.join("10ms_template.wav").display()));
+    let text = fishloc::config::DEFAULT_TOML.replace(
+        "template_wav = \"\"",
+        &format!("template_wav = \"{}\"", dir.join("10ms_template.wav").display()),
+    );
     let path = tmp.path().join("fishloc.toml");
     std::fs::write(&path, text).unwrap();
     let config = Config::load(&path).unwrap();
@@ -82,6 +103,9 @@ fn a_config_naming_the_reference_template_locates_too() {
     let receiver = [-0.3, -1.58, 1.87];
     let x = mix(&config, &seq, receiver, 0.5);
     let outcome = Locator::new(&config).locate(&x, &LocateHints::from_config(&config));
-    let s = outcome.solution.filter(|_| outcome.status == Status::Fix).expect("a fix");
+    let s = outcome
+        .solution
+        .filter(|_| outcome.status == Status::Fix)
+        .expect("a fix");
     assert!(distance(s.position_m, receiver) < 0.01, "{:?}", s.position_m);
 }

@@ -1,8 +1,10 @@
 //! Chirp waveforms: the localization chirp and the command chirps.
 //!
-//! Input: a band and a duration (a linear up-chirp, as the reference `10ms_template.wav`:
-//! `sin(2π(f0·t + ½·k·t²))`, k = (f1 − f0)/T, sampled at t = n/Fs from n = 0), or recorded
-//! template samples. Output: the sampled waveform, normalised to a peak of 1, and its
+//! Input: a band, a duration and a [`Sweep`], or recorded template samples. The reference
+//! `10ms_template.wav` is an *exponential* sweep built sample by sample (Audacity's
+//! "logarithmic" chirp): sample n is sin(φ[n]) with φ[0] = 0 and φ[n+1] = φ[n] + 2π·f[n]/Fs,
+//! f[n] = f0·(f1/f0)^(n/N), N samples in all — it matches that file to within its 9-LSB dither.
+//! A linear sweep accumulates f[n] = f0 + (f1 − f0)·n/N the same way. Output: the sampled waveform, normalised to a peak of 1, and its
 //! band-limited continuous-time value at any instant (what a speaker's DAC emits), which the
 //! simulator uses for exact fractional delays.
 
@@ -13,6 +15,16 @@ const SINC_HALF_WIDTH: i64 = 24;
 /// Kaiser window shape for the interpolation kernel (about -80 dB side lobes).
 const KAISER_BETA: f64 = 8.0;
 
+/// How the instantaneous frequency moves from the start to the end of the band.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Sweep {
+    /// Constant ratio per sample (the reference transmitter files).
+    Exponential,
+    /// Constant step per sample.
+    Linear,
+}
+
 #[derive(Debug, Clone)]
 pub struct Chirp {
     samples: Vec<f32>,
@@ -22,14 +34,21 @@ pub struct Chirp {
 }
 
 impl Chirp {
-    /// A linear up-chirp from `start_hz` to `end_hz` lasting `duration_s`, sampled at `fs`.
-    pub fn linear(start_hz: f64, end_hz: f64, duration_s: f64, fs: f64) -> Chirp {
+    /// A chirp from `start_hz` to `end_hz` lasting `duration_s`, sampled at `fs`, its phase
+    /// accumulated sample by sample.
+    pub fn sweep(sweep: Sweep, start_hz: f64, end_hz: f64, duration_s: f64, fs: f64) -> Chirp {
         let n = (duration_s * fs).round() as usize;
-        let k = (end_hz - start_hz) / duration_s;
+        let mut phase = 0.0f64;
         let samples = (0..n)
             .map(|i| {
-                let t = i as f64 / fs;
-                (2.0 * PI * (start_hz * t + 0.5 * k * t * t)).sin() as f32
+                let progress = i as f64 / n as f64;
+                let f = match sweep {
+                    Sweep::Exponential => start_hz * (end_hz / start_hz).powf(progress),
+                    Sweep::Linear => start_hz + (end_hz - start_hz) * progress,
+                };
+                let value = phase.sin() as f32;
+                phase += 2.0 * PI * f / fs;
+                value
             })
             .collect();
         Chirp {
@@ -63,7 +82,7 @@ impl Chirp {
         c.template
             .as_deref()
             .and_then(|t| Chirp::from_samples(t, config.fs(), c.start_hz, c.end_hz))
-            .unwrap_or_else(|| Chirp::linear(c.start_hz, c.end_hz, c.duration_s, config.fs()))
+            .unwrap_or_else(|| Chirp::sweep(c.sweep, c.start_hz, c.end_hz, c.duration_s, config.fs()))
     }
 
     pub fn samples(&self) -> &[f32] {
@@ -145,27 +164,49 @@ mod tests {
     use super::*;
 
     #[test]
-    fn linear_chirp_matches_the_reference_formula() {
-        let c = Chirp::linear(4500.0, 8500.0, 0.010, 48000.0);
+    fn exponential_sweep_starts_like_the_reference_template() {
+        let c = Chirp::sweep(Sweep::Exponential, 4500.0, 8500.0, 0.010, 48000.0);
         assert_eq!(c.len(), 480);
         assert_eq!(c.samples()[0], 0.0);
-        // Sample 1 of the reference template is 18203/32767.
-        assert!((c.samples()[1] - 18203.0 / 32767.0).abs() < 1e-3, "{}", c.samples()[1]);
+        // The reference template's first samples: 1, 18203, 30286, 32121 (of 32768).
+        for (n, v) in [(1, 18203.0), (2, 30286.0), (3, 32121.0)] {
+            assert!((c.samples()[n] - v / 32768.0).abs() < 1e-3, "{n}: {}", c.samples()[n]);
+        }
+    }
+
+    #[test]
+    fn sweeps_end_at_their_end_frequency() {
+        // Zero crossings over the last 2 ms give the final frequency of each sweep.
+        for sweep in [Sweep::Exponential, Sweep::Linear] {
+            let c = Chirp::sweep(sweep, 4500.0, 8500.0, 0.010, 48000.0);
+            let tail = &c.samples()[384..];
+            let crossings = tail.windows(2).filter(|w| (w[0] < 0.0) != (w[1] < 0.0)).count();
+            let f = crossings as f64 / 2.0 / (tail.len() as f64 / 48000.0);
+            assert!((7900.0..8700.0).contains(&f), "{sweep:?}: {f}");
+        }
     }
 
     #[test]
     fn value_at_reproduces_samples_and_interpolates() {
-        let c = Chirp::linear(4500.0, 8500.0, 0.010, 48000.0);
+        let c = Chirp::sweep(Sweep::Linear, 4500.0, 8500.0, 0.010, 48000.0);
         for n in [40usize, 200, 300] {
             let t = n as f64 / 48000.0;
             assert!((c.value_at(t) - f64::from(c.samples()[n])).abs() < 1e-9);
         }
-        // Half-way between samples, the band-limited value is close to the analytic chirp
-        // (which is itself band-limited to 8.5 kHz away from the ends).
-        let t = 240.5 / 48000.0;
-        let k = 4000.0 / 0.010;
-        let exact = (2.0 * PI * (4500.0 * t + 0.5 * k * t * t)).sin();
-        assert!((c.value_at(t) - exact).abs() < 2e-3, "{} vs {exact}", c.value_at(t));
+        // Half-way between samples it is the ideal band-limited value (a plain sinc sum over
+        // every sample) to within the window's truncation.
+        let x = 240.5;
+        let ideal: f64 = c
+            .samples()
+            .iter()
+            .enumerate()
+            .map(|(n, &v)| f64::from(v) * (PI * (x - n as f64)).sin() / (PI * (x - n as f64)))
+            .sum();
+        assert!(
+            (c.value_at(x / 48000.0) - ideal).abs() < 5e-3,
+            "{} vs {ideal}",
+            c.value_at(x / 48000.0)
+        );
         assert_eq!(c.value_at(-1.0), 0.0);
         assert_eq!(c.value_at(1.0), 0.0);
     }

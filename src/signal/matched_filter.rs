@@ -202,7 +202,11 @@ fn decimation_taps(fs: f64, centre_hz: f64, bandwidth: f64, decimation: usize) -
     let (mut re, mut im) = (Vec::with_capacity(len), Vec::with_capacity(len));
     for k in 0..len {
         let d = k as f64 - mid;
-        let sinc = if d == 0.0 { 2.0 * cutoff } else { (2.0 * PI * cutoff * d).sin() / (PI * d) };
+        let sinc = if d == 0.0 {
+            2.0 * cutoff
+        } else {
+            (2.0 * PI * cutoff * d).sin() / (PI * d)
+        };
         let r = d / mid;
         let w = bessel_i0(beta * (1.0 - r * r).max(0.0).sqrt()) / i0_beta;
         // Correlation form: y[m] = sum_k g[k] x[mD - h + k]; shifting to baseband multiplies by
@@ -307,7 +311,9 @@ fn coarse_noise_rms(re: &[f32], im: &[f32], decimation: usize, decimated_templat
             .enumerate()
             .filter_map(|(k, gk)| {
                 let other = k as i64 + shift;
-                (0..g.len() as i64).contains(&other).then(|| gk * g[other as usize].conj())
+                (0..g.len() as i64)
+                    .contains(&other)
+                    .then(|| gk * g[other as usize].conj())
             })
             .sum()
     };
@@ -320,7 +326,11 @@ fn coarse_noise_rms(re: &[f32], im: &[f32], decimation: usize, decimated_templat
             if j.unsigned_abs() as usize > max_j {
                 continue;
             }
-            let r = if j >= 0 { autocorr[j as usize] } else { autocorr[(-j) as usize].conj() };
+            let r = if j >= 0 {
+                autocorr[j as usize]
+            } else {
+                autocorr[(-j) as usize].conj()
+            };
             variance += (tm.conj() * tmp * r).re;
         }
     }
@@ -348,7 +358,7 @@ mod tests {
     use rand_chacha::ChaCha8Rng;
 
     fn chirp() -> Chirp {
-        Chirp::linear(4500.0, 8500.0, 0.010, 48000.0)
+        Chirp::sweep(super::super::chirp::Sweep::Exponential, 4500.0, 8500.0, 0.010, 48000.0)
     }
 
     /// Naive oracle for the coarse stage: decimate directly, correlate directly.
@@ -359,8 +369,9 @@ mod tests {
         let n = x.len().div_ceil(d);
         let reach = (chirp.len() + mf.taps_re.len()) / d + 2;
         let y: Vec<Complex32> = (0..n as i64).map(|m| base(x, m)).collect();
-        let t: Vec<(i64, Complex32)> =
-            (-(reach as i64)..reach as i64).map(|j| (j, base(chirp.samples(), j))).collect();
+        let t: Vec<(i64, Complex32)> = (-(reach as i64)..reach as i64)
+            .map(|j| (j, base(chirp.samples(), j)))
+            .collect();
         (0..n as i64)
             .map(|l| {
                 t.iter()
@@ -435,7 +446,10 @@ mod tests {
         mf.fine(&x, 10000, &mut fine);
         let fine_rms = (fine.iter().map(|v| v.norm_sqr()).sum::<f32>() / fine.len() as f32).sqrt();
         let predicted = mf.fine_noise_from_coarse(coarse_rms);
-        assert!((predicted / fine_rms - 1.0).abs() < 0.1, "predicted {predicted} measured {fine_rms}");
+        assert!(
+            (predicted / fine_rms - 1.0).abs() < 0.1,
+            "predicted {predicted} measured {fine_rms}"
+        );
 
         let at = 24000;
         for (i, v) in c.samples().iter().enumerate() {
@@ -443,7 +457,11 @@ mod tests {
         }
         mf.coarse(&x);
         let env = mf.envelope();
-        let best = env.iter().enumerate().fold((0, 0.0f32), |b, (i, &v)| if v > b.1 { (i, v) } else { b }).0;
+        let best = env
+            .iter()
+            .enumerate()
+            .fold((0, 0.0f32), |b, (i, &v)| if v > b.1 { (i, v) } else { b })
+            .0;
         assert_eq!(best * mf.decimation(), at);
     }
 }

@@ -14,9 +14,15 @@ pub fn reference_dir() -> Option<PathBuf> {
         return Some(dir);
     }
     if std::env::var("CI").is_ok_and(|v| v == "true") {
-        panic!("reference files not found in {} (set FISHLOC_REFERENCE_DIR); required under CI", dir.display());
+        panic!(
+            "reference files not found in {} (set FISHLOC_REFERENCE_DIR); required under CI",
+            dir.display()
+        );
     }
-    eprintln!("SKIPPED: reference files not found in {} (set FISHLOC_REFERENCE_DIR)", dir.display());
+    eprintln!(
+        "SKIPPED: reference files not found in {} (set FISHLOC_REFERENCE_DIR)",
+        dir.display()
+    );
     None
 }
 
