@@ -41,6 +41,9 @@ pub struct Config {
     pub capture: CaptureConfig,
     pub detection: DetectionConfig,
     pub solver: SolverConfig,
+    pub schedule: ScheduleConfig,
+    pub drift: DriftConfig,
+    pub fins: FinsConfig,
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -159,6 +162,59 @@ pub struct SolverConfig {
     pub convergence_m: f64,
     pub false_alarm_probability: f64,
 }
+
+/// When the transmitter plays: every `period_s`, `offset_s` into each period, periods aligned
+/// to the Unix epoch (NTP wall clock, UTC).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ScheduleConfig {
+    pub period_s: f64,
+    pub offset_s: f64,
+}
+
+/// Tracking of the receiver clock's offset and drift from accepted fixes.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DriftConfig {
+    /// Accepted fixes in the fit.
+    pub window: usize,
+    pub max_jump_s: f64,
+    pub max_drift_ppm: f64,
+    /// Consecutive mutually consistent jumps that count as a real clock step.
+    pub reinit_after: usize,
+}
+
+/// Fin actuation: BCM pins, timing and fail-safe limits.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FinsConfig {
+    pub tail_pin: u8,
+    pub left_pin: u8,
+    pub right_pin: u8,
+    /// Whether a fin is on when its pin is high.
+    pub active_high: bool,
+    pub command_duration_s: f64,
+    pub timeout_s: f64,
+    pub watchdog_s: f64,
+    pub tail: FinPatternConfig,
+    pub left: FinPatternConfig,
+    pub right: FinPatternConfig,
+}
+
+/// One fin's oscillation while it is active: on for `duty` of each `1 / frequency_hz` period.
+#[derive(Debug, Clone, Copy, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FinPatternConfig {
+    pub frequency_hz: f64,
+    pub duty: f64,
+}
+
+/// Highest BCM GPIO number on the Raspberry Pi header.
+const MAX_BCM_PIN: u8 = 27;
+/// Highest fin oscillation frequency: the pattern is produced by software ticks.
+const MAX_FIN_FREQUENCY_HZ: f64 = 50.0;
+/// Largest drift-fit window, so the ring stays small on the Pi Zero.
+const MAX_DRIFT_WINDOW: usize = 10_000;
 
 impl Default for Config {
     fn default() -> Self {
@@ -374,6 +430,85 @@ impl Config {
         if !(p > 0.0 && p < 1.0) {
             return bad("solver.false_alarm_probability", format!("{p} must be in (0, 1)"));
         }
+        self.validate_daemon()
+    }
+
+    fn validate_daemon(&self) -> Result<(), (String, String)> {
+        let bad = |key: &str, problem: String| Err((key.to_string(), problem));
+        positive("schedule.period_s", self.schedule.period_s)?;
+        non_negative("schedule.offset_s", self.schedule.offset_s)?;
+        if self.schedule.offset_s >= self.schedule.period_s {
+            return bad(
+                "schedule.offset_s",
+                format!(
+                    "{} must be below schedule.period_s {}",
+                    self.schedule.offset_s, self.schedule.period_s
+                ),
+            );
+        }
+        if self.capture.window_s >= self.schedule.period_s {
+            return bad(
+                "schedule.period_s",
+                format!(
+                    "{} s leaves no time between capture windows of capture.window_s {} s",
+                    self.schedule.period_s, self.capture.window_s
+                ),
+            );
+        }
+
+        let d = &self.drift;
+        if !(2..=MAX_DRIFT_WINDOW).contains(&d.window) {
+            return bad(
+                "drift.window",
+                format!("{} must be between 2 and {MAX_DRIFT_WINDOW} fixes", d.window),
+            );
+        }
+        positive("drift.max_jump_s", d.max_jump_s)?;
+        positive("drift.max_drift_ppm", d.max_drift_ppm)?;
+        if !(2..=d.window).contains(&d.reinit_after) {
+            return bad(
+                "drift.reinit_after",
+                format!("{} must be between 2 and drift.window ({})", d.reinit_after, d.window),
+            );
+        }
+
+        let f = &self.fins;
+        for (key, pin) in [("fins.tail_pin", f.tail_pin), ("fins.left_pin", f.left_pin), ("fins.right_pin", f.right_pin)] {
+            if pin > MAX_BCM_PIN {
+                return bad(key, format!("BCM pin {pin} is not on the header (0..={MAX_BCM_PIN})"));
+            }
+        }
+        if f.left_pin == f.tail_pin {
+            return bad("fins.left_pin", format!("{} is also fins.tail_pin", f.left_pin));
+        }
+        if f.right_pin == f.tail_pin || f.right_pin == f.left_pin {
+            return bad("fins.right_pin", format!("{} is also used by another fin", f.right_pin));
+        }
+        positive("fins.command_duration_s", f.command_duration_s)?;
+        positive("fins.timeout_s", f.timeout_s)?;
+        positive("fins.watchdog_s", f.watchdog_s)?;
+        if f.watchdog_s <= self.schedule.period_s {
+            return bad(
+                "fins.watchdog_s",
+                format!(
+                    "{} s must exceed schedule.period_s {} s: the daemon feeds the watchdog once per cycle",
+                    f.watchdog_s, self.schedule.period_s
+                ),
+            );
+        }
+        for (name, pattern) in [("tail", f.tail), ("left", f.left), ("right", f.right)] {
+            let hz = pattern.frequency_hz;
+            if !(hz.is_finite() && hz > 0.0 && hz <= MAX_FIN_FREQUENCY_HZ) {
+                return bad(
+                    &format!("fins.{name}.frequency_hz"),
+                    format!("{hz} must be in (0, {MAX_FIN_FREQUENCY_HZ}]"),
+                );
+            }
+            let duty = pattern.duty;
+            if !(duty > 0.0 && duty <= 1.0) {
+                return bad(&format!("fins.{name}.duty"), format!("{duty} must be in (0, 1]"));
+            }
+        }
         Ok(())
     }
 }
@@ -541,6 +676,35 @@ mod tests {
         assert_eq!(c.capture.channel, ChannelChoice::Index(1));
         let e = err_text(with(|t| t.replace("channel = \"auto\"", "channel = \"left\"")));
         assert!(e.contains("channel"), "{e}");
+    }
+
+    #[test]
+    fn daemon_sections_parse() {
+        let c = Config::default();
+        assert_eq!(c.schedule.period_s, 10.0);
+        assert_eq!(c.drift.max_drift_ppm, 1000.0);
+        assert_eq!([c.fins.tail_pin, c.fins.left_pin, c.fins.right_pin], [17, 27, 22]);
+        assert_eq!(c.fins.tail.frequency_hz, 2.0);
+    }
+
+    #[test]
+    fn daemon_keys_are_validated_by_name() {
+        let e = err_text(with(|t| t.replace("offset_s = 0.0", "offset_s = 10.0")));
+        assert!(e.contains("schedule.offset_s"), "{e}");
+        let e = err_text(with(|t| t.replace("right_pin = 22", "right_pin = 17")));
+        assert!(e.contains("fins.right_pin"), "{e}");
+        let e = err_text(with(|t| t.replace("tail_pin = 17", "tail_pin = 40")));
+        assert!(e.contains("fins.tail_pin"), "{e}");
+        let e = err_text(with(|t| t.replace("watchdog_s = 30.0", "watchdog_s = 5.0")));
+        assert!(e.contains("fins.watchdog_s"), "{e}");
+        let e = err_text(with(|t| t.replace("reinit_after = 3", "reinit_after = 1")));
+        assert!(e.contains("drift.reinit_after"), "{e}");
+        let e = err_text(with(|t| {
+            t.replacen("duty = 0.5", "duty = 1.5", 1)
+        }));
+        assert!(e.contains("fins.tail.duty"), "{e}");
+        let e = err_text(with(|t| t.replace("[fins.left]", "[fins.lefft]")));
+        assert!(e.contains("lefft"), "{e}");
     }
 
     #[test]
