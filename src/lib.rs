@@ -11,10 +11,14 @@
 pub mod arrivals;
 pub mod audio;
 pub mod capture;
+pub mod clock;
 pub mod config;
+pub mod drift;
+pub mod fins;
 pub mod pipeline;
 pub mod pseudorange;
 pub mod report;
+pub mod schedule;
 pub mod signal;
 pub mod sim;
 pub mod solution;
