@@ -313,7 +313,10 @@ mod tests {
 
     #[test]
     fn instant_sim_sleep_jumps_to_the_target_exactly() {
-        let clock = SimClock::new(START, 0.0).unwrap().with_drift_ppm(50.0).with_offset_s(0.25);
+        let clock = SimClock::new(START, 0.0)
+            .unwrap()
+            .with_drift_ppm(50.0)
+            .with_offset_s(0.25);
         assert!((clock.now_s() - (START + 0.25)).abs() < 1e-6);
         let t0 = Instant::now();
         for k in 1..=1000 {
@@ -326,7 +329,10 @@ mod tests {
         // After 10 000 s at 50 ppm the receiver is 0.5 s ahead of true time, plus its offset.
         let true_elapsed = clock.true_s() - START;
         assert!((clock.error_s() - (0.25 + true_elapsed * 50e-6)).abs() < 1e-6);
-        assert!((true_elapsed - 10_000.123 / (1.0 + 50e-6)).abs() < 1e-5, "{true_elapsed}");
+        assert!(
+            (true_elapsed - 10_000.123 / (1.0 + 50e-6)).abs() < 1e-5,
+            "{true_elapsed}"
+        );
     }
 
     #[test]
@@ -382,7 +388,7 @@ mod tests {
         clock.sleep_until_s(START + 4.0);
         let other = reader.join().unwrap();
         let real = t0.elapsed().as_secs_f64();
-        assert!(other >= START + 2.0 && other < START + 4.0, "{}", other - START);
+        assert!((START + 2.0..START + 4.0).contains(&other), "{}", other - START);
         // 4 simulated seconds at 20x take 0.2 real seconds.
         assert!((0.19..1.5).contains(&real), "{real}");
     }

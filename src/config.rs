@@ -473,7 +473,11 @@ impl Config {
         }
 
         let f = &self.fins;
-        for (key, pin) in [("fins.tail_pin", f.tail_pin), ("fins.left_pin", f.left_pin), ("fins.right_pin", f.right_pin)] {
+        for (key, pin) in [
+            ("fins.tail_pin", f.tail_pin),
+            ("fins.left_pin", f.left_pin),
+            ("fins.right_pin", f.right_pin),
+        ] {
             if pin > MAX_BCM_PIN {
                 return bad(key, format!("BCM pin {pin} is not on the header (0..={MAX_BCM_PIN})"));
             }
@@ -699,9 +703,7 @@ mod tests {
         assert!(e.contains("fins.watchdog_s"), "{e}");
         let e = err_text(with(|t| t.replace("reinit_after = 3", "reinit_after = 1")));
         assert!(e.contains("drift.reinit_after"), "{e}");
-        let e = err_text(with(|t| {
-            t.replacen("duty = 0.5", "duty = 1.5", 1)
-        }));
+        let e = err_text(with(|t| t.replacen("duty = 0.5", "duty = 1.5", 1)));
         assert!(e.contains("fins.tail.duty"), "{e}");
         let e = err_text(with(|t| t.replace("[fins.left]", "[fins.lefft]")));
         assert!(e.contains("lefft"), "{e}");

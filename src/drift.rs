@@ -96,7 +96,11 @@ impl Ring {
     /// The items that stay when one more is pushed.
     fn survivors_of_push(&self) -> impl Iterator<Item = &ClockSample> {
         let skip = if self.is_full() { Some(self.next) } else { None };
-        self.items.iter().enumerate().filter(move |(i, _)| Some(*i) != skip).map(|(_, s)| s)
+        self.items
+            .iter()
+            .enumerate()
+            .filter(move |(i, _)| Some(*i) != skip)
+            .map(|(_, s)| s)
     }
 }
 
@@ -169,7 +173,10 @@ impl DriftTracker {
         if !(2..=config.window).contains(&config.reinit_after) {
             return bad(
                 "reinit_after",
-                format!("{} must be between 2 and window ({})", config.reinit_after, config.window),
+                format!(
+                    "{} must be between 2 and window ({})",
+                    config.reinit_after, config.window
+                ),
             );
         }
         if !(config.max_jump_s.is_finite() && config.max_jump_s > 0.0) {
@@ -448,7 +455,10 @@ mod tests {
             let state = *t.update(rx.sample(cycle));
             assert!(matches!(state.last_update_rejected, Some(DriftRejection::Jump { .. })));
             assert!(!state.reinitialized);
-            assert_eq!(state.drift_ppm, before.drift_ppm, "a rejected step must not move the drift");
+            assert_eq!(
+                state.drift_ppm, before.drift_ppm,
+                "a rejected step must not move the drift"
+            );
         }
         let state = *t.update(rx.sample(20 + n - 1));
         assert!(state.reinitialized, "{state:?}");

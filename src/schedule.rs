@@ -86,7 +86,11 @@ impl Schedule {
 
     /// The schedule of `[schedule]` with `capture.pre_roll_s`.
     pub fn from_config(config: &Config) -> Result<Schedule, ScheduleError> {
-        Schedule::new(config.schedule.period_s, config.schedule.offset_s, config.capture.pre_roll_s)
+        Schedule::new(
+            config.schedule.period_s,
+            config.schedule.offset_s,
+            config.capture.pre_roll_s,
+        )
     }
 
     pub fn period_s(&self) -> f64 {
@@ -225,7 +229,12 @@ mod tests {
                     t >= s.true_open - 1e-6 && t <= s.true_open + WINDOW - 1.0
                 })
                 .collect();
-            assert_eq!(inside.len(), 1, "{label}: window opening at true {} holds {inside:?}", s.true_open);
+            assert_eq!(
+                inside.len(),
+                1,
+                "{label}: window opening at true {} holds {inside:?}",
+                s.true_open
+            );
             let lead = transmission_true(inside[0]) - s.true_open;
             if exact_lead(s.true_open) {
                 assert!((lead - PRE_ROLL).abs() < 1e-5, "{label}: lead {lead}");
@@ -262,7 +271,11 @@ mod tests {
         for i in 0..2000 {
             let now = START + i as f64 * 0.37;
             let w = s.next_window(now, 0.0);
-            assert!(w.opens_local_s >= now, "window opens {} before now", now - w.opens_local_s);
+            assert!(
+                w.opens_local_s >= now,
+                "window opens {} before now",
+                now - w.opens_local_s
+            );
             if let Some(prev) = last {
                 assert!(w.period_index > prev, "period {} served again", w.period_index);
             }
@@ -308,7 +321,11 @@ mod tests {
                 // The period index follows the receiver's (stepped) clock.
                 let jump = served[served.len() - 1].index - served[0].index;
                 let stepped_after_first = START + phase > served[0].true_open;
-                let expected = 7 + if stepped_after_first { (delta / PERIOD) as i64 } else { 0 };
+                let expected = 7 + if stepped_after_first {
+                    (delta / PERIOD) as i64
+                } else {
+                    0
+                };
                 assert_eq!(jump, expected, "{label}");
             }
         }
@@ -360,8 +377,14 @@ mod tests {
     #[test]
     fn bad_parameters_are_refused() {
         assert_eq!(Schedule::new(0.0, 0.0, 0.0).unwrap_err(), ScheduleError::Period(0.0));
-        assert!(matches!(Schedule::new(10.0, 10.0, 0.5), Err(ScheduleError::Offset { .. })));
-        assert!(matches!(Schedule::new(10.0, 0.0, f64::NAN), Err(ScheduleError::PreRoll { .. })));
+        assert!(matches!(
+            Schedule::new(10.0, 10.0, 0.5),
+            Err(ScheduleError::Offset { .. })
+        ));
+        assert!(matches!(
+            Schedule::new(10.0, 0.0, f64::NAN),
+            Err(ScheduleError::PreRoll { .. })
+        ));
         assert!(Schedule::from_config(&Config::default()).is_ok());
     }
 }
