@@ -11,11 +11,15 @@
 pub mod arrivals;
 pub mod audio;
 pub mod capture;
+pub mod clock;
 pub mod config;
+pub mod drift;
 pub mod eval;
+pub mod fins;
 pub mod pipeline;
 pub mod pseudorange;
 pub mod report;
+pub mod schedule;
 pub mod signal;
 pub mod sim;
 pub mod solution;
