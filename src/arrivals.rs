@@ -26,7 +26,7 @@ use crate::signal::matched_filter::MatchedFilter;
 /// Full-rate samples searched before the coarse peak for an earlier (direct) path.
 const LOOKBACK_SAMPLES: i64 = 56;
 /// Full-rate samples kept after the coarse peak.
-const LOOKAHEAD_SAMPLES: i64 = 40;
+const LOOKAHEAD_SAMPLES: i64 = 64;
 /// Coarse samples of slack on each side of a slot (sample-clock error over the sequence).
 const SLOT_TOLERANCE: usize = 2;
 /// Refinement sweeps over all paths after each new path, at most, and the largest delay
@@ -235,7 +235,17 @@ impl ArrivalDetector {
                 self.result.speakers.push(SpeakerArrival::Missing { peak_snr_db: snr });
                 continue;
             }
-            let first_lag = (peak.0 * d) as i64 - LOOKBACK_SAMPLES;
+            // The first significant peak: a reflection far behind the direct path can be the
+            // strongest in the slot (a focused far-wall echo), so anchor on the earliest peak.
+            let significant = threshold.max(self.first_path_fraction * peak.1);
+            let anchor = (lo..=peak.0)
+                .find(|&i| {
+                    envelope[i] >= significant
+                        && (i == 0 || envelope[i] >= envelope[i - 1])
+                        && envelope.get(i + 1).is_none_or(|&next| envelope[i] >= next)
+                })
+                .unwrap_or(peak.0);
+            let first_lag = (anchor * d) as i64 - LOOKBACK_SAMPLES;
             mf.fine(x, first_lag, &mut self.window);
             let resolver = &mut self.resolver;
             let arrival = resolver
@@ -255,9 +265,6 @@ impl ArrivalDetector {
                         strongest_sample,
                     })
                 });
-            if std::env::var("FISHLOC_DEBUG_PATHS").is_ok() {
-                eprintln!("speaker {k}: {:?}", self.resolver.paths);
-            }
             self.result.speakers.push(match arrival {
                 Some(a) => SpeakerArrival::Heard(a),
                 None => SpeakerArrival::Missing {

@@ -69,6 +69,8 @@ const MIN_RANGE_M: f64 = 0.01;
 const MAX_DRIFT_PPM: f64 = 10_000.0;
 /// Wall angles sampled to bracket the specular points on a cylinder wall.
 const WALL_ANGLE_STEPS: usize = 720;
+/// Specular points closer than this on the wall are one reflection.
+const WALL_CLUSTER_RAD: f64 = 0.5;
 /// Golden-section iterations refining each specular point (brackets shrink below 1e-10 rad).
 const WALL_REFINE_ITERATIONS: usize = 48;
 /// Farthest kernel offset (samples) probed when measuring the interpolation kernel's support.
@@ -585,7 +587,7 @@ fn cylinder_specular_lengths(radius: f64, s: [f64; 2], r: [f64; 2]) -> Vec<f64> 
     };
     let step = std::f64::consts::TAU / WALL_ANGLE_STEPS as f64;
     let grid: Vec<f64> = (0..WALL_ANGLE_STEPS).map(|i| length(i as f64 * step)).collect();
-    let mut lengths = Vec::new();
+    let mut points: Vec<f64> = Vec::new();
     for i in 0..WALL_ANGLE_STEPS {
         let prev = grid[(i + WALL_ANGLE_STEPS - 1) % WALL_ANGLE_STEPS];
         let next = grid[(i + 1) % WALL_ANGLE_STEPS];
@@ -597,9 +599,19 @@ fn cylinder_specular_lengths(radius: f64, s: [f64; 2], r: [f64; 2]) -> Vec<f64> 
             continue;
         };
         let theta = golden_section_min(|t| sign * length(t), (i as f64 - 1.0) * step, (i as f64 + 1.0) * step);
-        lengths.push(length(theta));
+        // Near a caustic (source and receiver close to one diameter) the far wall gives a
+        // cluster of stationary points a fraction of a millimetre apart in length: one focused
+        // reflection, not several to add up.
+        let angle = |a: f64, b: f64| {
+            (a - b)
+                .rem_euclid(std::f64::consts::TAU)
+                .min((b - a).rem_euclid(std::f64::consts::TAU))
+        };
+        if !points.iter().any(|&t| angle(t, theta) < WALL_CLUSTER_RAD) {
+            points.push(theta);
+        }
     }
-    lengths
+    points.into_iter().map(length).collect()
 }
 
 /// The minimiser of a unimodal `f` on [a, b].

@@ -423,10 +423,12 @@ mod tests {
         let mut out = vec![Complex32::new(0.0, 0.0); 30];
         mf.fine(&x, 85, &mut out);
         let peak = mf.kernel_peak();
+        let mut worst = 0.0f32;
         for (i, v) in out.iter().enumerate() {
             let k = mf.kernel_at((85 + i) as f64 - d);
-            assert!((v - k).norm() < 0.01 * peak, "lag {}: {v} vs {k}", 85 + i);
+            worst = worst.max((v - k).norm() / peak);
         }
+        assert!(worst < 1e-3, "kernel mismatch {worst}");
     }
 
     #[test]
