@@ -45,6 +45,8 @@ pub struct Config {
     pub schedule: ScheduleConfig,
     pub drift: DriftConfig,
     pub fins: FinsConfig,
+    pub commands: CommandsConfig,
+    pub output: OutputConfig,
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -248,6 +250,41 @@ pub struct FinsConfig {
 pub struct FinPatternConfig {
     pub frequency_hz: f64,
     pub duty: f64,
+}
+
+/// The command chirps played after the localization sequence, and how they are detected.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CommandsConfig {
+    /// When a command chirp starts, seconds after the start of the transmission.
+    pub at_s: f64,
+    /// The speaker (play-order index) that plays it.
+    pub speaker: usize,
+    /// The best command filter must stand this far above its noise floor (dB).
+    pub threshold_db: f64,
+    /// ... and this far above the runner-up (dB).
+    pub margin_db: f64,
+    pub forward: CommandChirpConfig,
+    pub left: CommandChirpConfig,
+    pub right: CommandChirpConfig,
+}
+
+/// One command chirp's waveform.
+#[derive(Debug, Clone, Copy, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CommandChirpConfig {
+    pub sweep: crate::signal::chirp::Sweep,
+    pub start_hz: f64,
+    pub end_hz: f64,
+    pub duration_s: f64,
+}
+
+/// Where the daemon's per-cycle records go.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct OutputConfig {
+    /// The results log: one JSON line appended per cycle.
+    pub results_log: String,
 }
 
 /// Highest BCM GPIO number on the Raspberry Pi header.
@@ -592,6 +629,90 @@ impl Config {
                 return bad(&format!("fins.{name}.duty"), format!("{duty} must be in (0, 1]"));
             }
         }
+        self.validate_commands()?;
+        if self.output.results_log.trim().is_empty() {
+            return bad("output.results_log", "is an empty path".into());
+        }
+        Ok(())
+    }
+
+    fn validate_commands(&self) -> Result<(), (String, String)> {
+        let bad = |key: &str, problem: String| Err((key.to_string(), problem));
+        let c = &self.commands;
+        non_negative("commands.at_s", c.at_s)?;
+        if c.speaker >= self.speakers.len() {
+            return bad(
+                "commands.speaker",
+                format!(
+                    "speaker {} does not exist: {} are configured",
+                    c.speaker,
+                    self.speakers.len()
+                ),
+            );
+        }
+        if !c.threshold_db.is_finite() || c.threshold_db < 3.0 {
+            return bad(
+                "commands.threshold_db",
+                format!("{} must be at least 3 dB", c.threshold_db),
+            );
+        }
+        non_negative("commands.margin_db", c.margin_db)?;
+        let sequence_end = self.sequence.first_chirp_s
+            + (self.speakers.len() - 1) as f64 * self.sequence.stagger_s
+            + self.chirp.duration_s;
+        if c.at_s < sequence_end {
+            return bad(
+                "commands.at_s",
+                format!(
+                    "{} s falls inside the localization sequence, which ends {sequence_end:.3} s after the start",
+                    c.at_s
+                ),
+            );
+        }
+        let nyquist = self.fs() / 2.0;
+        let bands = [("forward", c.forward), ("left", c.left), ("right", c.right)];
+        let max_flight_s = self.detection.max_range_m / self.sound_speed_m_s;
+        for (i, (name, chirp)) in bands.iter().enumerate() {
+            let key = |k: &str| format!("commands.{name}.{k}");
+            positive(&key("start_hz"), chirp.start_hz)?;
+            positive(&key("duration_s"), chirp.duration_s)?;
+            if !(chirp.end_hz > chirp.start_hz && chirp.end_hz < nyquist) {
+                return bad(
+                    &key("end_hz"),
+                    format!(
+                        "{} must be above commands.{name}.start_hz {} and below the Nyquist frequency {nyquist} Hz",
+                        chirp.end_hz, chirp.start_hz
+                    ),
+                );
+            }
+            if chirp.duration_s * self.fs() < 16.0 {
+                return bad(&key("duration_s"), "is shorter than 16 samples".into());
+            }
+            let overlaps = |lo: f64, hi: f64| chirp.start_hz < hi && lo < chirp.end_hz;
+            if overlaps(self.chirp.start_hz, self.chirp.end_hz) {
+                return bad(
+                    &key("start_hz"),
+                    format!(
+                        "the band {}-{} Hz overlaps the localization chirp's {}-{} Hz",
+                        chirp.start_hz, chirp.end_hz, self.chirp.start_hz, self.chirp.end_hz
+                    ),
+                );
+            }
+            if let Some((other, _)) = bands[..i].iter().find(|(_, o)| overlaps(o.start_hz, o.end_hz)) {
+                return bad(&key("start_hz"), format!("the band overlaps commands.{other}'s band"));
+            }
+            let command_end = self.capture.pre_roll_s + c.at_s + chirp.duration_s + max_flight_s;
+            if command_end > self.capture.window_s {
+                return bad(
+                    "commands.at_s",
+                    format!(
+                        "the {name} chirp ends {command_end:.3} s into the window (with the largest flight time), \
+                         beyond capture.window_s {} s",
+                        self.capture.window_s
+                    ),
+                );
+            }
+        }
         Ok(())
     }
 }
@@ -837,6 +958,35 @@ mod tests {
         assert!(e.contains("fins.tail.duty"), "{e}");
         let e = err_text(with(|t| t.replace("[fins.left]", "[fins.lefft]")));
         assert!(e.contains("lefft"), "{e}");
+    }
+
+    #[test]
+    fn command_and_output_sections_parse_and_are_validated() {
+        let c = Config::default();
+        assert_eq!(c.commands.at_s, 1.2);
+        assert_eq!(c.commands.forward.start_hz, 1500.0);
+        assert_eq!(c.output.results_log, "/var/lib/fishloc/results.jsonl");
+        let e = err_text(with(|t| t.replace("start_hz = 9500.0", "start_hz = 8000.0")));
+        assert!(
+            e.contains("commands.left.start_hz") && e.contains("localization"),
+            "{e}"
+        );
+        let e = err_text(with(|t| t.replace("start_hz = 11500.0", "start_hz = 10500.0")));
+        assert!(e.contains("commands.right.start_hz") && e.contains("left"), "{e}");
+        let e = err_text(with(|t| t.replace("at_s = 1.2", "at_s = 0.5")));
+        assert!(e.contains("commands.at_s") && e.contains("inside"), "{e}");
+        let e = err_text(with(|t| t.replace("at_s = 1.2", "at_s = 1.99")));
+        assert!(e.contains("commands.at_s") && e.contains("capture.window_s"), "{e}");
+        let e = err_text(with(|t| t.replace("speaker = 0", "speaker = 4")));
+        assert!(e.contains("commands.speaker"), "{e}");
+        let e = err_text(with(|t| t.replace("end_hz = 13000.0", "end_hz = 25000.0")));
+        assert!(e.contains("commands.right.end_hz"), "{e}");
+        let e = err_text(with(|t| t.replace("margin_db = 6.0", "margin_db = -1.0")));
+        assert!(e.contains("commands.margin_db"), "{e}");
+        let e = err_text(with(|t| {
+            t.replace("results_log = \"/var/lib/fishloc/results.jsonl\"", "results_log = \"\"")
+        }));
+        assert!(e.contains("output.results_log"), "{e}");
     }
 
     #[test]
