@@ -12,6 +12,7 @@ pub mod arrivals;
 pub mod audio;
 pub mod capture;
 pub mod clock;
+pub mod command;
 pub mod config;
 pub mod drift;
 pub mod eval;

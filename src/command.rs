@@ -1,0 +1,248 @@
+//! Command chirps: one recording → which of the three commands (forward, left, right) was
+//! played after the localization sequence, if any, and how sure that is.
+//!
+//! Input: the mono recording (DC removed), where the transmission starts in it (s after the
+//! first sample: the fix's clock bias, or the located sequence start, or the expected start)
+//! and the receiver's sample-clock error. Output: a [`CommandDecision`]: every command filter's
+//! post-correlation SNR and, when the best one stands `commands.threshold_db` above its noise
+//! floor and `commands.margin_db` above the runner-up, the detected command with its SNR and
+//! margin. A cycle without a command chirp yields no command.
+//!
+//! Each command chirp has its own [`MatchedFilter`], planned once for the search segment: from
+//! [`SEARCH_BEFORE_S`] before the chirp is due to [`SEARCH_AFTER_S`] after it could end (the
+//! largest flight time included). A filter's score is the largest envelope sample in that
+//! segment over its noise floor, the Rayleigh rms estimated from the envelope's median as the
+//! arrivals stage does.
+
+use std::sync::Arc;
+
+use serde::Serialize;
+
+use crate::config::{CommandChirpConfig, Config};
+use crate::fins::FinCommand;
+use crate::signal::chirp::Chirp;
+use crate::signal::matched_filter::MatchedFilter;
+
+/// Search starts this long before the chirp is due (s): the start estimate's error.
+pub const SEARCH_BEFORE_S: f64 = 0.05;
+/// ... and ends this long after the chirp could end (s): reverberation and start error.
+pub const SEARCH_AFTER_S: f64 = 0.05;
+/// Rayleigh noise: rms / median of the envelope.
+const RAYLEIGH_RMS_PER_MEDIAN: f64 = 1.201_122_4;
+
+/// The three commands in bank order.
+pub const COMMANDS: [FinCommand; 3] = [FinCommand::Forward, FinCommand::Left, FinCommand::Right];
+
+/// A detected command.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct DetectedCommand {
+    #[serde(rename = "name")]
+    pub command: FinCommand,
+    /// Post-correlation SNR of the best filter's peak (dB).
+    pub snr_db: f64,
+    /// How far the best filter's SNR stands above the runner-up's (dB).
+    pub margin_db: f64,
+}
+
+/// What the command filters saw in one recording.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CommandDecision {
+    /// Per command in [`COMMANDS`] order: the peak's SNR in the search segment (dB);
+    /// `-inf` when the segment lies outside the recording or is silent.
+    pub snr_db: [f64; 3],
+    /// The command, when it passed the threshold and the margin.
+    pub detected: Option<DetectedCommand>,
+}
+
+/// The waveform of one command chirp.
+pub fn command_chirp(config: &Config, command: FinCommand) -> Chirp {
+    let c = chirp_config(config, command);
+    Chirp::sweep(c.sweep, c.start_hz, c.end_hz, c.duration_s, config.fs())
+}
+
+/// The three command chirps, shared (the simulator plays them as extra emissions).
+pub fn command_chirps(config: &Config) -> [Arc<Chirp>; 3] {
+    COMMANDS.map(|command| Arc::new(command_chirp(config, command)))
+}
+
+fn chirp_config(config: &Config, command: FinCommand) -> CommandChirpConfig {
+    match command {
+        FinCommand::Forward => config.commands.forward,
+        FinCommand::Left => config.commands.left,
+        FinCommand::Right => config.commands.right,
+    }
+}
+
+/// The bank of command filters; reuse one for every recording.
+pub struct CommandBank {
+    filters: [MatchedFilter; 3],
+    at_s: f64,
+    segment_s: f64,
+    fs: f64,
+    threshold_db: f64,
+    margin_db: f64,
+    sorted: Vec<f32>,
+}
+
+impl CommandBank {
+    pub fn new(config: &Config) -> CommandBank {
+        let longest_s = COMMANDS
+            .iter()
+            .map(|&c| chirp_config(config, c).duration_s)
+            .fold(0.0, f64::max);
+        let max_flight_s = config.detection.max_range_m / config.sound_speed_m_s;
+        let segment_s = SEARCH_BEFORE_S + longest_s + max_flight_s + SEARCH_AFTER_S;
+        // A little slack for the sample clock running fast.
+        let max_samples = (segment_s * config.fs() * 1.01).ceil() as usize + 1;
+        let filters = COMMANDS.map(|command| MatchedFilter::new(&command_chirp(config, command), max_samples));
+        CommandBank {
+            filters,
+            at_s: config.commands.at_s,
+            segment_s,
+            fs: config.fs(),
+            threshold_db: config.commands.threshold_db,
+            margin_db: config.commands.margin_db,
+            sorted: Vec::new(),
+        }
+    }
+
+    /// Classifies the command chirp of a recording whose transmission starts
+    /// `transmission_start_s` after its first sample.
+    pub fn classify(&mut self, samples: &[f32], transmission_start_s: f64, sample_clock_ppm: f64) -> CommandDecision {
+        let fs = self.fs * (1.0 + sample_clock_ppm * 1e-6);
+        let first = ((transmission_start_s + self.at_s - SEARCH_BEFORE_S) * fs).floor();
+        let last = first + (self.segment_s * fs).ceil();
+        let (first, last) = (first.max(0.0), last.min(samples.len() as f64));
+        let mut snr_db = [f64::NEG_INFINITY; 3];
+        if transmission_start_s.is_finite() && last - first >= 64.0 {
+            let segment = &samples[first as usize..last as usize];
+            for (filter, snr) in self.filters.iter_mut().zip(&mut snr_db) {
+                *snr = peak_snr_db(filter, segment, &mut self.sorted);
+            }
+        }
+        let mut order = [0, 1, 2];
+        order.sort_by(|&a, &b| snr_db[b].total_cmp(&snr_db[a]));
+        let (best, runner_up) = (snr_db[order[0]], snr_db[order[1]]);
+        let margin_db = best - runner_up;
+        let detected = (best >= self.threshold_db && margin_db >= self.margin_db).then_some(DetectedCommand {
+            command: COMMANDS[order[0]],
+            snr_db: best,
+            margin_db,
+        });
+        CommandDecision { snr_db, detected }
+    }
+}
+
+/// The largest envelope sample of `segment` through `filter` over the envelope's noise floor (dB).
+fn peak_snr_db(filter: &mut MatchedFilter, segment: &[f32], sorted: &mut Vec<f32>) -> f64 {
+    filter.coarse(segment);
+    let envelope = filter.envelope();
+    sorted.clear();
+    sorted.extend_from_slice(envelope);
+    let Some(middle) = sorted.len().checked_sub(1).map(|n| n / 2) else {
+        return f64::NEG_INFINITY;
+    };
+    let median = *sorted.select_nth_unstable_by(middle, f32::total_cmp).1;
+    let noise = f64::from(median) * RAYLEIGH_RMS_PER_MEDIAN;
+    let peak = envelope.iter().copied().fold(0.0f32, f32::max);
+    if !(noise > 0.0) {
+        return f64::NEG_INFINITY;
+    }
+    20.0 * (f64::from(peak) / noise).log10()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::sim::{Emission, Scenario, TankSimulator};
+
+    const RECEIVERS: [[f64; 3]; 3] = [[0.77, -0.77, 1.87], [-1.5, 0.4, 0.6], [2.0, 1.5, 2.3]];
+
+    fn render(config: &Config, scenario: &Scenario) -> Vec<f32> {
+        let mut out = Vec::new();
+        TankSimulator::new(config).render(scenario, &mut out).unwrap();
+        out
+    }
+
+    fn with_command(config: &Config, receiver: [f64; 3], seed: u64, command: Option<FinCommand>) -> Scenario {
+        let chirps = command_chirps(config);
+        Scenario {
+            snr_db: 20.0,
+            seed,
+            clock_offset_s: 0.013,
+            drift_ppm: 50.0,
+            extra: command
+                .map(|c| Emission {
+                    chirp: Arc::clone(&chirps[COMMANDS.iter().position(|&k| k == c).unwrap()]),
+                    speaker: config.commands.speaker,
+                    at_s: config.commands.at_s,
+                    amplitude: 1.0,
+                })
+                .into_iter()
+                .collect(),
+            ..Scenario::at(receiver)
+        }
+    }
+
+    #[test]
+    fn each_command_is_classified_at_20_db_with_multipath() {
+        let config = Config::default();
+        let mut bank = CommandBank::new(&config);
+        let start = config.capture.pre_roll_s + 0.013;
+        for (k, receiver) in RECEIVERS.iter().enumerate() {
+            for command in COMMANDS {
+                let samples = render(&config, &with_command(&config, *receiver, k as u64, Some(command)));
+                let decision = bank.classify(&samples, start, 50.0);
+                let detected = decision
+                    .detected
+                    .unwrap_or_else(|| panic!("{command:?} at {receiver:?}: {decision:?}"));
+                assert_eq!(detected.command, command, "{decision:?}");
+                assert!(detected.snr_db > 30.0 && detected.margin_db > 20.0, "{decision:?}");
+            }
+        }
+    }
+
+    #[test]
+    fn no_command_chirp_gives_no_command() {
+        let config = Config::default();
+        let mut bank = CommandBank::new(&config);
+        for (k, receiver) in RECEIVERS.iter().enumerate() {
+            let samples = render(&config, &with_command(&config, *receiver, 10 + k as u64, None));
+            let decision = bank.classify(&samples, config.capture.pre_roll_s + 0.013, 50.0);
+            assert_eq!(decision.detected, None, "{decision:?}");
+            assert!(
+                decision.snr_db.iter().all(|&s| s < config.commands.threshold_db),
+                "{decision:?}"
+            );
+        }
+    }
+
+    #[test]
+    fn noise_only_and_silence_give_no_command() {
+        let config = Config::default();
+        let mut bank = CommandBank::new(&config);
+        let scenario = Scenario {
+            silent_speakers: vec![0, 1, 2, 3],
+            snr_db: 20.0,
+            seed: 7,
+            ..Scenario::at(RECEIVERS[0])
+        };
+        let noise = render(&config, &scenario);
+        assert!(noise.iter().any(|&v| v != 0.0));
+        assert_eq!(bank.classify(&noise, config.capture.pre_roll_s, 0.0).detected, None);
+        let silence = vec![0.0f32; config.window_samples()];
+        let decision = bank.classify(&silence, config.capture.pre_roll_s, 0.0);
+        assert_eq!(decision.detected, None);
+        assert_eq!(decision.snr_db, [f64::NEG_INFINITY; 3]);
+    }
+
+    #[test]
+    fn a_segment_outside_the_recording_gives_no_command() {
+        let config = Config::default();
+        let mut bank = CommandBank::new(&config);
+        let samples = render(&config, &with_command(&config, RECEIVERS[0], 3, Some(FinCommand::Left)));
+        for start in [10.0, -5.0, f64::NAN] {
+            assert_eq!(bank.classify(&samples, start, 0.0).detected, None, "{start}");
+        }
+    }
+}
