@@ -181,6 +181,11 @@ impl SimClock {
         self
     }
 
+    /// The receiver clock's drift rate (ppm, positive = the receiver runs fast).
+    pub fn drift_ppm(&self) -> f64 {
+        self.lock().drift_ppm
+    }
+
     /// The simulated true time (the transmitter's clock, for the simulator).
     pub fn true_s(&self) -> f64 {
         let mut state = self.lock();

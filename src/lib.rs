@@ -23,5 +23,6 @@ pub mod report;
 pub mod schedule;
 pub mod signal;
 pub mod sim;
+pub mod sink;
 pub mod solution;
 pub mod wav;
