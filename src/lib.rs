@@ -14,6 +14,7 @@ pub mod capture;
 pub mod clock;
 pub mod command;
 pub mod config;
+pub mod daemon;
 pub mod drift;
 pub mod eval;
 pub mod fins;

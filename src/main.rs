@@ -12,6 +12,9 @@ use fishloc::report::FixRecord;
 use fishloc::sim::{Scenario, TankSimulator};
 use fishloc::wav::{self, OutputFormat};
 
+#[path = "main/run.rs"]
+mod run;
+
 #[derive(Parser)]
 #[command(
     name = "fishloc",
@@ -84,6 +87,37 @@ enum Command {
         snr_db: f64,
         #[arg(long, default_value_t = 1)]
         seed: u64,
+    },
+    /// The robot daemon: wake on the transmitter's schedule, capture, locate, track the clock,
+    /// obey command chirps, drive the fins, append one JSON line per cycle to the results log.
+    Run {
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Run on the simulated tank with simulated fins and a simulated, drifting receiver
+        /// clock (no hardware), printing each cycle.
+        #[arg(long)]
+        sim: bool,
+        /// Simulated seconds per real second with --sim (or audio.backend = "sim"); 0 runs as
+        /// fast as it computes.
+        #[arg(long, default_value_t = 0.0)]
+        speed: f64,
+        /// Stop after this many cycles (default: 30 on the simulated tank, no limit otherwise).
+        #[arg(long)]
+        cycles: Option<u64>,
+        /// Results log (default: output.results_log from the config).
+        #[arg(long)]
+        results: Option<PathBuf>,
+        /// Simulated receiver clock drift (ppm).
+        #[arg(long, default_value_t = 50.0, allow_hyphen_values = true)]
+        sim_drift_ppm: f64,
+        /// Simulated receiver clock offset at the start (s).
+        #[arg(long, default_value_t = 0.03, allow_hyphen_values = true)]
+        sim_clock_offset_s: f64,
+    },
+    /// Drive every fin pin off on the GPIO (for systemd's ExecStopPost).
+    FinsOff {
+        #[arg(long)]
+        config: Option<PathBuf>,
     },
     /// Accuracy evaluation on the paper's positions at several SNRs, multipath on (prints figures).
     Eval {
@@ -161,6 +195,27 @@ fn main() -> ExitCode {
             snr_db,
             seed,
         } => load_config(config.as_deref()).and_then(|config| demo(&config, position, snr_db, seed)),
+        Command::Run {
+            config,
+            sim,
+            speed,
+            cycles,
+            results,
+            sim_drift_ppm,
+            sim_clock_offset_s,
+        } => load_config(config.as_deref()).and_then(|config| {
+            let options = run::RunOptions {
+                sim,
+                speed,
+                cycles,
+                results,
+                sim_drift_ppm,
+                sim_clock_offset_s,
+            };
+            run::run(config, &options)
+        }),
+        Command::FinsOff { config } => load_config(config.as_deref())
+            .and_then(|config| fishloc::fins::fins_off(&config).map_err(|e| e.to_string())),
         Command::Eval { config, seeds, snr_db } => load_config(config.as_deref()).and_then(|config| {
             let results = fishloc::eval::evaluate(&config, &snr_db, seeds).map_err(|e| e.to_string())?;
             print!("{}", fishloc::eval::format_results(&results));
