@@ -145,7 +145,7 @@ fn peak_snr_db(filter: &mut MatchedFilter, segment: &[f32], sorted: &mut Vec<f32
     let median = *sorted.select_nth_unstable_by(middle, f32::total_cmp).1;
     let noise = f64::from(median) * RAYLEIGH_RMS_PER_MEDIAN;
     let peak = envelope.iter().copied().fold(0.0f32, f32::max);
-    if !(noise > 0.0) {
+    if noise.is_nan() || noise <= 0.0 {
         return f64::NEG_INFINITY;
     }
     20.0 * (f64::from(peak) / noise).log10()

@@ -434,7 +434,7 @@ impl Clock for FinTickingClock<'_> {
                 tick(&mut driver, now);
                 driver.machine().next_change_s(now)
             };
-            if !(now < t) {
+            if now.partial_cmp(&t) != Some(std::cmp::Ordering::Less) {
                 return;
             }
             match next_edge {

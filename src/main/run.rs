@@ -21,6 +21,15 @@ const DEFAULT_SIM_CYCLES: u64 = 30;
 /// and systemd's TimeoutStopSec is 10 s.
 const STOP_GRACE: Duration = Duration::from_secs(3);
 
+/// Clock, audio source, fins, whether the clock runs by itself, and the simulator's truths.
+type Edges = (
+    Arc<dyn Clock>,
+    Box<dyn AudioSource>,
+    Arc<SharedFins>,
+    bool,
+    Option<TruthLog>,
+);
+
 pub struct RunOptions {
     pub sim: bool,
     pub speed: f64,
@@ -42,13 +51,7 @@ pub fn run(config: Config, options: &RunOptions) -> Result<(), String> {
         .unwrap_or_else(|| PathBuf::from(&config.output.results_log));
     let sink = JsonlFile::open(&results).map_err(|e| e.to_string())?;
 
-    let (clock, source, fins, clock_runs_by_itself, truths): (
-        Arc<dyn Clock>,
-        Box<dyn AudioSource>,
-        Arc<SharedFins>,
-        bool,
-        Option<TruthLog>,
-    ) = match backend {
+    let (clock, source, fins, clock_runs_by_itself, truths): Edges = match backend {
         AudioBackend::Sim => {
             let clock = Arc::new(
                 SimClock::new(SystemClock.now_s(), options.speed)
