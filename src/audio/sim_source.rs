@@ -84,14 +84,15 @@ pub struct SimSettings {
 }
 
 impl Default for SimSettings {
-    /// A robot circling 1.5 m around the tank's axis at 1.2 m depth once every 10 minutes
-    /// (1.6 cm/s), 30 dB SNR with multipath, a command every third period.
+    /// A robot circling 0.8 m around (0.3, -0.3) at 1.8 m above the floor, where the speakers'
+    /// geometry is good, once every 15 minutes (0.6 cm/s); 30 dB SNR with multipath, a command
+    /// every third period.
     fn default() -> Self {
         SimSettings {
             path: RobotCircle {
-                centre_m: [0.0, 0.0, 1.2],
-                radius_m: 1.5,
-                period_s: 600.0,
+                centre_m: [0.3, -0.3, 1.8],
+                radius_m: 0.8,
+                period_s: 900.0,
             },
             snr_db: 30.0,
             multipath: true,
@@ -366,7 +367,11 @@ mod tests {
 
     #[test]
     fn the_robot_circles() {
-        let path = SimSettings::default().path;
+        let path = RobotCircle {
+            centre_m: [0.0, 0.0, 1.2],
+            radius_m: 1.5,
+            period_s: 600.0,
+        };
         let a = path.position_at(0.0);
         let b = path.position_at(150.0);
         assert!((a[0] - 1.5).abs() < 1e-9 && a[1].abs() < 1e-9);
