@@ -1,0 +1,110 @@
+#!/usr/bin/env bash
+# Makes the robot's Debian package, target/deb/fishloc_<version>_armhf.deb, from the ARM build of
+# cross/build-arm.sh (target/arm-gnu), and checks what is inside it: an ARMv6 binary, the config as a conffile,
+# the systemd unit, the maintainer scripts that create the fishloc user, and the dependency on libasound2.
+#
+# Installs cargo-deb from crates.io if it is missing. Run cross/build-arm.sh first (or set
+# FISHLOC_BUILD_ARM=1 to let this script run it). The systemd unit must be at systemd/fishloc.service;
+# FISHLOC_PLACEHOLDER_UNIT=1 packages a stand-in unit when it is absent (for testing the packaging only:
+# the package it makes must not be installed).
+set -euo pipefail
+
+fail() {
+    echo "package-deb.sh: FAILED: $*" >&2
+    exit 1
+}
+trap 'echo "package-deb.sh: FAILED at line $LINENO: $BASH_COMMAND" >&2' ERR
+
+crate_root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+cd "$crate_root"
+
+target="arm-unknown-linux-gnueabihf"
+export CARGO_TARGET_DIR="$crate_root/target/arm-gnu" # where build-arm.sh puts the glibc build
+binary="$CARGO_TARGET_DIR/$target/release/fishloc"
+out_dir="$crate_root/target/deb"
+cargo_deb_version="3.8.0"
+readelf=arm-linux-gnueabihf-readelf
+started=$SECONDS
+
+if [[ ${FISHLOC_BUILD_ARM:-0} == 1 ]]; then
+    bash cross/build-arm.sh
+fi
+[[ -x $binary ]] || fail "no ARM binary at $binary: run 'bash cross/build-arm.sh' first"
+command -v "$readelf" >/dev/null || fail "$readelf missing: run 'bash cross/build-arm.sh' first (it installs it)"
+
+if ! cargo deb --version 2>/dev/null | grep -q "$cargo_deb_version"; then
+    echo "installing cargo-deb $cargo_deb_version from crates.io"
+    nice -n 10 cargo install cargo-deb --version "$cargo_deb_version" --locked
+fi
+
+placeholder=""
+if [[ ! -f systemd/fishloc.service ]]; then
+    [[ ${FISHLOC_PLACEHOLDER_UNIT:-0} == 1 ]] ||
+        fail "systemd/fishloc.service is missing (FISHLOC_PLACEHOLDER_UNIT=1 packages a stand-in, for tests only)"
+    echo "WARNING: systemd/fishloc.service is missing; packaging a placeholder unit (do not install this .deb)"
+    mkdir -p systemd
+    placeholder=systemd/fishloc.service
+    trap 'rm -f "$placeholder"; rmdir --ignore-fail-on-non-empty systemd' EXIT
+    cat >"$placeholder" <<'EOF'
+# PLACEHOLDER written by cross/package-deb.sh: the real unit comes from the daemon work.
+[Unit]
+Description=fishloc robot fish localization daemon (placeholder)
+After=time-sync.target sound.target
+
+[Service]
+User=fishloc
+ExecStart=/usr/bin/fishloc run --config /etc/fishloc/fishloc.toml
+
+[Install]
+WantedBy=multi-user.target
+EOF
+fi
+
+version="$(cargo metadata --no-deps --format-version 1 | python3 -c \
+    'import json, sys; print(next(p["version"] for p in json.load(sys.stdin)["packages"] if p["name"] == "fishloc"))')"
+deb="$out_dir/fishloc_${version}_armhf.deb"
+rm -f "$deb"
+mkdir -p "$out_dir"
+# --no-build: package exactly the binary that build-arm.sh built and tested under qemu.
+cargo deb --no-build --target "$target" --output "$deb"
+[[ -f $deb ]] || fail "cargo deb did not write $deb"
+
+echo
+echo "==== checking $deb ===="
+info="$(dpkg-deb -I "$deb")"
+contents="$(dpkg-deb -c "$deb")"
+echo "$info" | sed -n '/Package:/,$p'
+echo "$contents"
+
+field() { dpkg-deb -f "$deb" "$1"; }
+[[ $(field Architecture) == armhf ]] || fail "Architecture is '$(field Architecture)', not armhf"
+[[ $(field Version) == "$version" ]] || fail "Version is '$(field Version)', not $version"
+field Depends | grep -Eq '(^|, )libasound2( |,|$)' || fail "Depends ($(field Depends)) lacks libasound2"
+echo "$contents" | grep -Eq ' \./usr/bin/fishloc$' || fail "no /usr/bin/fishloc in the package"
+echo "$contents" | grep -Eq ' \./etc/fishloc/fishloc\.toml$' || fail "no /etc/fishloc/fishloc.toml in the package"
+echo "$contents" | grep -Eq ' \./(usr/)?lib/systemd/system/fishloc\.service$' || fail "no fishloc.service in the package"
+
+control="$(mktemp -d)"
+unpacked="$(mktemp -d)"
+trap 'rm -rf "$control" "$unpacked"; [[ -z $placeholder ]] || { rm -f "$placeholder"; rmdir --ignore-fail-on-non-empty systemd; }' EXIT
+dpkg-deb -e "$deb" "$control"
+grep -qx /etc/fishloc/fishloc.toml "$control/conffiles" || fail "/etc/fishloc/fishloc.toml is not a conffile"
+grep -q 'adduser .*--system.* fishloc' "$control/postinst" || fail "postinst does not create the fishloc user"
+grep -q 'adduser --quiet fishloc audio' "$control/postinst" || fail "postinst does not add fishloc to audio"
+grep -q 'adduser --quiet fishloc gpio' "$control/postinst" || fail "postinst does not add fishloc to gpio"
+grep -q '/var/lib/fishloc' "$control/postinst" || fail "postinst does not create /var/lib/fishloc"
+grep -q 'systemctl\|deb-systemd' "$control/postinst" || fail "postinst does not enable the unit"
+for script in "$control"/postinst "$control"/postrm "$control"/prerm; do
+    [[ ! -f $script ]] || sh -n "$script" || fail "$(basename "$script") is not valid sh"
+done
+
+dpkg-deb -x "$deb" "$unpacked"
+"$readelf" -h "$unpacked/usr/bin/fishloc" | grep -q 'Machine: *ARM$' || fail "packaged fishloc is not an ARM binary"
+attributes="$("$readelf" -A "$unpacked/usr/bin/fishloc")"
+echo "$attributes" | grep -Eq '^ *Tag_CPU_arch: v6(KZ)?$' || fail "packaged fishloc is not ARMv6"
+! echo "$attributes" | grep -q 'Thumb-2' || fail "packaged fishloc contains Thumb-2 code"
+cmp -s "$unpacked/etc/fishloc/fishloc.toml" config/fishloc.toml || fail "packaged config differs from config/fishloc.toml"
+
+echo
+echo "package-deb.sh: ok: $deb ($(stat -c %s "$deb") bytes) in $((SECONDS - started)) s"
+[[ -z $placeholder ]] || echo "WARNING: built with a PLACEHOLDER unit; do not install this package"
