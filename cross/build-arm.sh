@@ -164,13 +164,21 @@ if [[ ${FISHLOC_SKIP_MUSL:-0} != 1 ]]; then
     export RUSTDOCFLAGS="-C link-self-contained=no"
     export CARGO_TARGET_ARM_UNKNOWN_LINUX_MUSLEABIHF_RUNNER="qemu-arm -cpu arm1176"
     musl_args=(--release --locked --target "$musl_target" "${build_std[@]}")
+    # The test executables are this variant's only product: check each is ARMv6-clean and static, then run them.
+    mapfile -t musl_executables < <(CARGO_TARGET_DIR=target/arm-musl nice -n 10 cargo-zigbuild test "${musl_args[@]}" \
+        --no-run --message-format=json-render-diagnostics |
+        python3 -c 'import json, sys
+for line in sys.stdin:
+    message = json.loads(line)
+    if message.get("reason") == "compiler-artifact" and message.get("executable"):
+        print(message["executable"])')
+    [[ ${#musl_executables[@]} -gt 0 ]] || fail "no test executables were built for $musl_target"
+    for executable in "${musl_executables[@]}"; do
+        check_armv6 "$executable"
+        ! "$readelf" -d "$executable" | grep -q NEEDED || fail "$executable is not static"
+    done
     CARGO_TARGET_DIR=target/arm-musl nice -n 10 cargo-zigbuild test "${musl_args[@]}" ||
         fail "tests failed under qemu-arm -cpu arm1176 ($musl_target)"
-    CARGO_TARGET_DIR=target/arm-musl nice -n 10 cargo-zigbuild build "${musl_args[@]}"
-    musl_binary="target/arm-musl/$musl_target/release/fishloc"
-    check_armv6 "$musl_binary"
-    "$readelf" -d "$musl_binary" | grep -q NEEDED && fail "$musl_binary is not static"
-    qemu-arm -cpu arm1176 "$musl_binary" --help >/dev/null || fail "$musl_binary does not start on the ARM1176 model"
     stage_done
 fi
 
