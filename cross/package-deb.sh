@@ -89,11 +89,17 @@ unpacked="$(mktemp -d)"
 trap 'rm -rf "$control" "$unpacked"; [[ -z $placeholder ]] || { rm -f "$placeholder"; rmdir --ignore-fail-on-non-empty systemd; }' EXIT
 dpkg-deb -e "$deb" "$control"
 grep -qx /etc/fishloc/fishloc.toml "$control/conffiles" || fail "/etc/fishloc/fishloc.toml is not a conffile"
-grep -q 'adduser .*--system.* fishloc' "$control/postinst" || fail "postinst does not create the fishloc user"
+grep -q 'adduser --quiet --system --group --home /var/lib/fishloc' "$control/postinst" ||
+    fail "postinst does not create the fishloc system user"
 grep -q 'adduser --quiet fishloc audio' "$control/postinst" || fail "postinst does not add fishloc to audio"
 grep -q 'adduser --quiet fishloc gpio' "$control/postinst" || fail "postinst does not add fishloc to gpio"
 grep -q '/var/lib/fishloc' "$control/postinst" || fail "postinst does not create /var/lib/fishloc"
 grep -q 'systemctl\|deb-systemd' "$control/postinst" || fail "postinst does not enable the unit"
+# cargo-deb replaces every #DEBHELPER# token, also one inside a comment: only whole-line tokens are allowed.
+for script in cross/debian/*; do
+    [[ $(grep -c DEBHELPER "$script") -eq $(grep -cx '#DEBHELPER#' "$script") ]] ||
+        fail "$script mentions #DEBHELPER# outside its own line; cargo-deb would paste code there"
+done
 for script in "$control"/postinst "$control"/postrm "$control"/prerm; do
     [[ ! -f $script ]] || sh -n "$script" || fail "$(basename "$script") is not valid sh"
 done
