@@ -108,6 +108,7 @@ if [[ -z ${FISHLOC_REFERENCE_DIR:-} && ! -d ../shared/reference ]]; then
 fi
 stage_done
 
+# shellcheck disable=SC2054 # one argument; the commas belong to cargo
 build_std=(-Zbuild-std=std,panic_abort)
 readelf=arm-linux-gnueabihf-readelf
 
@@ -148,6 +149,7 @@ newest_glibc="$("$readelf" -V "$gnu_binary" | grep -o 'GLIBC_2\.[0-9]*' | sort -
 echo "  newest glibc symbol version: $newest_glibc"
 [[ ${newest_glibc#GLIBC_2.} -le 36 ]] || fail "$gnu_binary needs $newest_glibc; Raspberry Pi OS bookworm has 2.36"
 # The alsa feature must have reached the build: alsa-sys found the armhf libasound and linked it.
+# shellcheck disable=SC2012 # cargo names these dirs; newest first picks this build
 alsa_build_output="$(ls -t target/arm-gnu/"$gnu_target"/release/build/alsa-sys-*/output 2>/dev/null | head -1)"
 grep -qsx 'cargo:rustc-link-lib=asound' "$alsa_build_output" ||
     fail "alsa-sys did not link libasound for $gnu_target: was the alsa feature lost, or pkg-config not found it?"
