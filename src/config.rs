@@ -45,6 +45,7 @@ pub struct Config {
     pub schedule: ScheduleConfig,
     pub drift: DriftConfig,
     pub fins: FinsConfig,
+    pub transmit: TransmitConfig,
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -248,6 +249,18 @@ pub struct FinsConfig {
 pub struct FinPatternConfig {
     pub frequency_hz: f64,
     pub duty: f64,
+}
+
+/// The transmitter's output device (`fishloc transmit --play` on the Pi 4).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TransmitConfig {
+    /// cpal output device name ("default" or a card name as cpal lists it).
+    pub device: String,
+    /// Channels the device is opened with (at least the highest mapped channel + 1).
+    pub channels: u16,
+    /// Device channel (0-based) of each speaker, in play order.
+    pub channel_map: Vec<u16>,
 }
 
 /// Highest BCM GPIO number on the Raspberry Pi header.
@@ -509,7 +522,44 @@ impl Config {
             return bad(&format!("audio.replay[{i}]"), "is an empty path".into());
         }
         positive("audio.reopen_backoff_max_s", audio.reopen_backoff_max_s)?;
-        self.validate_daemon()
+        self.validate_daemon()?;
+        self.validate_transmit()
+    }
+
+    fn validate_transmit(&self) -> Result<(), (String, String)> {
+        let bad = |key: &str, problem: String| Err((key.to_string(), problem));
+        let t = &self.transmit;
+        if t.device.trim().is_empty() {
+            return bad("transmit.device", "is empty; name an output device such as \"default\"".into());
+        }
+        if !(1..=32).contains(&t.channels) {
+            return bad("transmit.channels", format!("{} must be between 1 and 32", t.channels));
+        }
+        if t.channel_map.len() != self.speakers.len() {
+            return bad(
+                "transmit.channel_map",
+                format!(
+                    "has {} entries but {} speakers are configured: give one device channel per speaker",
+                    t.channel_map.len(),
+                    self.speakers.len()
+                ),
+            );
+        }
+        for (i, &c) in t.channel_map.iter().enumerate() {
+            if c >= t.channels {
+                return bad(
+                    &format!("transmit.channel_map[{i}]"),
+                    format!("channel {c} does not exist with transmit.channels = {}", t.channels),
+                );
+            }
+            if t.channel_map[..i].contains(&c) {
+                return bad(
+                    &format!("transmit.channel_map[{i}]"),
+                    format!("channel {c} is already used by another speaker"),
+                );
+            }
+        }
+        Ok(())
     }
 
     fn validate_daemon(&self) -> Result<(), (String, String)> {
@@ -837,6 +887,18 @@ mod tests {
         assert!(e.contains("fins.tail.duty"), "{e}");
         let e = err_text(with(|t| t.replace("[fins.left]", "[fins.lefft]")));
         assert!(e.contains("lefft"), "{e}");
+    }
+
+    #[test]
+    fn transmit_section_is_validated() {
+        let c = Config::default();
+        assert_eq!(c.transmit.channel_map, [0, 1, 2, 3]);
+        let e = err_text(with(|t| t.replace("channel_map = [0, 1, 2, 3]", "channel_map = [0, 1, 2]")));
+        assert!(e.contains("transmit.channel_map") && e.contains("4 speakers"), "{e}");
+        let e = err_text(with(|t| t.replace("channel_map = [0, 1, 2, 3]", "channel_map = [0, 1, 2, 4]")));
+        assert!(e.contains("transmit.channel_map[3]"), "{e}");
+        let e = err_text(with(|t| t.replace("channel_map = [0, 1, 2, 3]", "channel_map = [0, 1, 1, 3]")));
+        assert!(e.contains("transmit.channel_map[2]") && e.contains("already"), "{e}");
     }
 
     #[test]

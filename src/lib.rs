@@ -22,5 +22,6 @@ pub mod report;
 pub mod schedule;
 pub mod signal;
 pub mod sim;
+pub mod transmit;
 pub mod solution;
 pub mod wav;
