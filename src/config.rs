@@ -530,7 +530,10 @@ impl Config {
         let bad = |key: &str, problem: String| Err((key.to_string(), problem));
         let t = &self.transmit;
         if t.device.trim().is_empty() {
-            return bad("transmit.device", "is empty; name an output device such as \"default\"".into());
+            return bad(
+                "transmit.device",
+                "is empty; name an output device such as \"default\"".into(),
+            );
         }
         if !(1..=32).contains(&t.channels) {
             return bad("transmit.channels", format!("{} must be between 1 and 32", t.channels));
@@ -893,11 +896,17 @@ mod tests {
     fn transmit_section_is_validated() {
         let c = Config::default();
         assert_eq!(c.transmit.channel_map, [0, 1, 2, 3]);
-        let e = err_text(with(|t| t.replace("channel_map = [0, 1, 2, 3]", "channel_map = [0, 1, 2]")));
+        let e = err_text(with(|t| {
+            t.replace("channel_map = [0, 1, 2, 3]", "channel_map = [0, 1, 2]")
+        }));
         assert!(e.contains("transmit.channel_map") && e.contains("4 speakers"), "{e}");
-        let e = err_text(with(|t| t.replace("channel_map = [0, 1, 2, 3]", "channel_map = [0, 1, 2, 4]")));
+        let e = err_text(with(|t| {
+            t.replace("channel_map = [0, 1, 2, 3]", "channel_map = [0, 1, 2, 4]")
+        }));
         assert!(e.contains("transmit.channel_map[3]"), "{e}");
-        let e = err_text(with(|t| t.replace("channel_map = [0, 1, 2, 3]", "channel_map = [0, 1, 1, 3]")));
+        let e = err_text(with(|t| {
+            t.replace("channel_map = [0, 1, 2, 3]", "channel_map = [0, 1, 1, 3]")
+        }));
         assert!(e.contains("transmit.channel_map[2]") && e.contains("already"), "{e}");
     }
 

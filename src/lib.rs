@@ -6,7 +6,9 @@
 //! (arrivals → pseudoranges) → [`solution`] (pseudoranges → position, clock bias, integrity) →
 //! [`report`] (→ one JSON record). [`pipeline`] chains them with buffers made once;
 //! [`sim`] synthesises recordings of a tank. The edges (files, devices, the clock) live in
-//! [`wav`] and the daemon modules.
+//! [`wav`] and the daemon modules. Around the receiver: [`transmit`] (the transmitter file and
+//! its command schedule), [`planner`] (GDOP and solvability over the tank volume) and [`plot`]
+//! (a recording's matched-filter output as a PNG).
 
 pub mod arrivals;
 pub mod audio;
@@ -17,11 +19,13 @@ pub mod drift;
 pub mod eval;
 pub mod fins;
 pub mod pipeline;
+pub mod planner;
+pub mod plot;
 pub mod pseudorange;
 pub mod report;
 pub mod schedule;
 pub mod signal;
 pub mod sim;
-pub mod transmit;
 pub mod solution;
+pub mod transmit;
 pub mod wav;

@@ -5,6 +5,8 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand, ValueEnum};
 
+mod cli_tools;
+
 use fishloc::arrivals::LocateHints;
 use fishloc::config::Config;
 use fishloc::pipeline::{Locator, Status};
@@ -37,6 +39,9 @@ enum Command {
         /// Receiver sample-clock error in ppm, if known.
         #[arg(long, default_value_t = 0.0)]
         drift_ppm: f64,
+        /// Also draw each recording's matched-filter output to DIR/<name>.png.
+        #[arg(long, value_name = "DIR")]
+        plot: Option<PathBuf>,
         /// Recordings (WAV: 16/24/32-bit integer or 32-bit float, any channel count).
         #[arg(required = true)]
         recordings: Vec<PathBuf>,
@@ -96,6 +101,54 @@ enum Command {
         #[arg(long, value_delimiter = ',', default_value = "40,20,10")]
         snr_db: Vec<f64>,
     },
+    /// Build the transmitter file (--write) and/or play it on every scheduled period (--play, Pi 4).
+    Transmit {
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Write the N-channel 16-bit transmitter file here.
+        #[arg(long, required_unless_present = "play")]
+        write: Option<PathBuf>,
+        /// Play the sequence on [transmit].device at every period of [schedule] (needs `--features alsa`).
+        #[arg(long)]
+        play: bool,
+        /// Command chirp after every sequence: forward, left or right.
+        #[arg(long, conflicts_with = "commands")]
+        command: Option<fishloc::transmit::Command>,
+        /// Command schedule file: lines `<period index or RFC 3339 UTC time> <forward|left|right|none>`.
+        #[arg(long)]
+        commands: Option<PathBuf>,
+        /// Stop after this many periods (default: run until stopped).
+        #[arg(long)]
+        cycles: Option<u64>,
+    },
+    /// Geometry planner: GDOP and solver convergence over the tank volume for the configured speakers.
+    Gdop {
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Grid spacing (m).
+        #[arg(long, default_value_t = 0.1)]
+        resolution: f64,
+        /// Solver start guess X,Y,Z (m).
+        #[arg(long, value_parser = parse_point, default_value = "0,0,1", allow_hyphen_values = true)]
+        start: [f64; 3],
+        /// Write every grid cell (x, y, z, GDOP, converged) here.
+        #[arg(long)]
+        csv: Option<PathBuf>,
+        /// Draw horizontal slices coloured by GDOP here.
+        #[arg(long)]
+        png: Option<PathBuf>,
+        /// Also find the single speaker move that most enlarges the usable volume.
+        #[arg(long)]
+        suggest: bool,
+    },
+    /// Draw a recording's matched-filter output, threshold and detected first arrivals (PNG).
+    Plot {
+        #[arg(long)]
+        config: Option<PathBuf>,
+        recording: PathBuf,
+        #[arg(short, long)]
+        output: PathBuf,
+    },
 }
 
 #[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -130,8 +183,15 @@ fn main() -> ExitCode {
             config,
             expect_start_s,
             drift_ppm,
+            plot,
             recordings,
-        } => locate(config.as_deref(), expect_start_s, drift_ppm, &recordings),
+        } => locate(
+            config.as_deref(),
+            expect_start_s,
+            drift_ppm,
+            plot.as_deref(),
+            &recordings,
+        ),
         Command::Simulate {
             config,
             position,
@@ -166,6 +226,30 @@ fn main() -> ExitCode {
             print!("{}", fishloc::eval::format_results(&results));
             Ok(())
         }),
+        Command::Transmit {
+            config,
+            write,
+            play,
+            command,
+            commands,
+            cycles,
+        } => load_config(config.as_deref()).and_then(|config| {
+            cli_tools::transmit(&config, write.as_deref(), play, command, commands.as_deref(), cycles)
+        }),
+        Command::Gdop {
+            config,
+            resolution,
+            start,
+            csv,
+            png,
+            suggest,
+        } => load_config(config.as_deref())
+            .and_then(|config| cli_tools::gdop(&config, resolution, start, csv.as_deref(), png.as_deref(), suggest)),
+        Command::Plot {
+            config,
+            recording,
+            output,
+        } => load_config(config.as_deref()).and_then(|config| cli_tools::plot(&config, &recording, &output)),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
@@ -180,9 +264,13 @@ fn locate(
     config: Option<&Path>,
     expect_start_s: Option<f64>,
     drift_ppm: f64,
+    plot_dir: Option<&Path>,
     recordings: &[PathBuf],
 ) -> Result<(), String> {
     let config = load_config(config)?;
+    if let Some(dir) = plot_dir {
+        std::fs::create_dir_all(dir).map_err(|e| format!("cannot create {}: {e}", dir.display()))?;
+    }
     let mut locator = Locator::new(&config);
     let mut hints = LocateHints::from_config(&config);
     hints.sample_clock_ppm = drift_ppm;
@@ -202,6 +290,13 @@ fn locate(
                     info.clipped_samples,
                 );
                 println!("{}", record.to_json_line());
+                if let Some(dir) = plot_dir {
+                    let png = cli_tools::plot_path(dir, path);
+                    if let Err(e) = fishloc::plot::plot_recording(&config, &samples, &outcome, &png) {
+                        eprintln!("fishloc: {e}");
+                        failures.push(path.display().to_string());
+                    }
+                }
             }
             Err(e) => {
                 eprintln!("fishloc: {e}");
@@ -213,7 +308,7 @@ fn locate(
         Ok(())
     } else {
         Err(format!(
-            "{} of {} recording(s) could not be read",
+            "{} of {} recording(s) could not be read or plotted",
             failures.len(),
             recordings.len()
         ))

@@ -65,7 +65,12 @@ impl TransmitFile {
 
     /// One channel's samples.
     pub fn channel(&self, channel: usize) -> Vec<f32> {
-        self.interleaved.iter().skip(channel).step_by(self.channels).copied().collect()
+        self.interleaved
+            .iter()
+            .skip(channel)
+            .step_by(self.channels)
+            .copied()
+            .collect()
     }
 
     /// Writes 16-bit PCM (values clamped to [-1, 1]).
@@ -128,7 +133,11 @@ pub fn build(config: &Config, extra: Option<&ExtraChirp>) -> Result<TransmitFile
         }
         placements.push((extra.channel, (extra.at_s * fs).round() as usize, extra.chirp.samples()));
     }
-    let last_end = placements.iter().map(|(_, start, s)| start + s.len()).max().unwrap_or(0);
+    let last_end = placements
+        .iter()
+        .map(|(_, start, s)| start + s.len())
+        .max()
+        .unwrap_or(0);
     let frames = last_end + (TAIL_MARGIN_S * fs).round() as usize;
     let mut interleaved = vec![0.0f32; frames * channels];
     for (channel, start, samples) in placements {
@@ -261,6 +270,27 @@ impl CommandSchedule {
     }
 }
 
+/// Where the transmitter takes each period's command from.
+#[derive(Debug, Clone, PartialEq)]
+pub enum CommandSource {
+    /// The sequence alone, every period.
+    Nothing,
+    /// The same command every period (`--command`).
+    Every(Command),
+    /// A command schedule file (`--commands`).
+    Schedule(CommandSchedule),
+}
+
+impl CommandSource {
+    pub fn command_for(&self, period_index: i64) -> Option<Command> {
+        match self {
+            CommandSource::Nothing => None,
+            CommandSource::Every(c) => Some(*c),
+            CommandSource::Schedule(s) => s.command_for(period_index),
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -292,16 +322,25 @@ mod tests {
         assert_eq!(file.frames(), 48000 + 960 + 960);
         assert_eq!(file.channel(3)[48000 + 5], command.samples()[5]);
         assert!(file.channel(2)[48000..].iter().all(|&v| v == 0.0));
-        let bad_channel = ExtraChirp { channel: 4, ..extra.clone() };
+        let bad_channel = ExtraChirp {
+            channel: 4,
+            ..extra.clone()
+        };
         assert!(matches!(
             build(&config, Some(&bad_channel)),
-            Err(TransmitError::ExtraChannel { channel: 4, channels: 4 })
+            Err(TransmitError::ExtraChannel {
+                channel: 4,
+                channels: 4
+            })
         ));
         let bad_start = ExtraChirp {
             at_s: f64::NAN,
             ..extra.clone()
         };
-        assert!(matches!(build(&config, Some(&bad_start)), Err(TransmitError::ExtraStart { .. })));
+        assert!(matches!(
+            build(&config, Some(&bad_start)),
+            Err(TransmitError::ExtraStart { .. })
+        ));
     }
 
     #[test]
@@ -321,9 +360,15 @@ mod tests {
     fn schedule_errors_name_the_line() {
         let config = Config::default();
         let e = CommandSchedule::parse("1 forward\n2 backward\n", "cmds.txt", &config).unwrap_err();
-        assert!(e.to_string().contains("cmds.txt, line 2") && e.to_string().contains("backward"), "{e}");
+        assert!(
+            e.to_string().contains("cmds.txt, line 2") && e.to_string().contains("backward"),
+            "{e}"
+        );
         let e = CommandSchedule::parse("1 forward\n1 left\n", "c", &config).unwrap_err();
-        assert!(e.to_string().contains("line 2") && e.to_string().contains("already"), "{e}");
+        assert!(
+            e.to_string().contains("line 2") && e.to_string().contains("already"),
+            "{e}"
+        );
         let e = CommandSchedule::parse("yesterday left\n", "c", &config).unwrap_err();
         assert!(e.to_string().contains("RFC 3339"), "{e}");
         let e = CommandSchedule::parse("1\n", "c", &config).unwrap_err();

@@ -3,10 +3,13 @@
 //!
 //! A source fills a caller-owned buffer with one capture window of interleaved frames scaled
 //! to [-1, 1]; the pure [`crate::capture`] stage then picks the microphone channel.
-//! Backends: [`wav_source`] (always built) and [`alsa`] (cargo feature `alsa`).
+//! Backends: [`wav_source`] (always built) and [`alsa`] (cargo feature `alsa`); [`playback`]
+//! (feature `alsa`) is the transmitter's output edge.
 
 #[cfg(feature = "alsa")]
 pub mod alsa;
+#[cfg(feature = "alsa")]
+pub mod playback;
 pub mod wav_source;
 
 /// One capture window as the daemon plans it.
