@@ -1,0 +1,133 @@
+//! `fishloc transmit`: the transmitter file reproduces the authors' layout, and a recording of it
+//! made in a (simulated) tank decodes to the true position with `fishloc locate`.
+
+mod common;
+
+use fishloc::config::{distance, Config};
+use fishloc::signal::chirp::Chirp;
+use fishloc::wav::{self, OutputFormat};
+
+fn channel(audio: &wav::WavAudio, ch: usize) -> Vec<f32> {
+    audio.interleaved.iter().skip(ch).step_by(audio.channels).copied().collect()
+}
+
+fn dot(a: &[f32], b: &[f32]) -> f64 {
+    a.iter().zip(b).map(|(x, y)| f64::from(*x) * f64::from(*y)).sum()
+}
+
+/// Lag at which `template` correlates best with `x` (brute force).
+fn best_lag(x: &[f32], template: &[f32]) -> usize {
+    (0..=x.len() - template.len())
+        .max_by(|&a, &b| {
+            dot(&x[a..], template)
+                .abs()
+                .total_cmp(&dot(&x[b..], template).abs())
+        })
+        .unwrap()
+}
+
+fn write_transmitter_file(dir: &std::path::Path) -> wav::WavAudio {
+    let path = dir.join("tx.wav");
+    let out = common::fishloc()
+        .args(["transmit", "--write"])
+        .arg(&path)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    wav::read(&path).unwrap()
+}
+
+#[test]
+fn transmitter_file_reproduces_the_reference_layout() {
+    let Some(dir) = common::reference_dir() else { return };
+    let tmp = tempfile::tempdir().unwrap();
+    let ours = write_transmitter_file(tmp.path());
+    let reference = wav::read(&dir.join("10ms_chirp_seq.wav")).unwrap();
+    assert_eq!((ours.channels, ours.sample_rate), (reference.channels, reference.sample_rate));
+    assert_eq!(ours.interleaved.len(), reference.interleaved.len(), "frames");
+    let template = Chirp::localization(&Config::default());
+    for ch in 0..ours.channels {
+        let (a, b) = (channel(&ours, ch), channel(&reference, ch));
+        let (ours_at, reference_at) = (best_lag(&a, template.samples()), best_lag(&b, template.samples()));
+        assert_eq!(ours_at, reference_at, "channel {ch}: chirp positions");
+        assert_eq!(ours_at, (ch + 1) * 9600, "channel {ch}");
+        let correlation = dot(&a, &b) / (dot(&a, &a) * dot(&b, &b)).sqrt();
+        assert!(correlation > 0.99, "channel {ch}: correlation {correlation}");
+    }
+}
+
+/// What a microphone at `receiver` records of the transmitter file started `start_s` into the
+/// window: each channel delayed by its speaker's exact flight time (band-limited fractional
+/// delay), spread as 1/range, plus a little noise.
+fn record(config: &Config, tx: &wav::WavAudio, receiver: [f64; 3], start_s: f64) -> Vec<f32> {
+    let fs = config.fs();
+    let mut out = vec![0.0f32; config.window_samples()];
+    for (ch, speaker) in config.speakers.iter().enumerate() {
+        let played = Chirp::from_samples(&channel(tx, ch), fs, 4500.0, 8500.0).unwrap();
+        let range = distance(speaker.position_m, receiver);
+        let delay_s = start_s + range / config.sound_speed_m_s;
+        for (n, v) in out.iter_mut().enumerate() {
+            let t = n as f64 / fs - delay_s;
+            if t > -0.001 && t < played.duration_s() + 0.001 {
+                *v += (0.2 / range * played.value_at(t)) as f32;
+            }
+        }
+    }
+    let mut state = 777u64;
+    for v in out.iter_mut() {
+        state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        *v += ((state >> 40) as f32 / (1u64 << 24) as f32 - 0.5) * 1e-3;
+    }
+    out
+}
+
+#[test]
+fn transmitter_file_heard_in_the_tank_locates_to_the_truth() {
+    let tmp = tempfile::tempdir().unwrap();
+    let config = Config::default();
+    let tx = write_transmitter_file(tmp.path());
+    let receivers = [[0.77, -0.77, 1.87], [-1.2, 1.5, 0.6]];
+    let mut recordings = Vec::new();
+    for (k, receiver) in receivers.iter().enumerate() {
+        let path = tmp.path().join(format!("rec{k}.wav"));
+        let x = record(&config, &tx, *receiver, 0.4871);
+        wav::write_mono(&path, &x, config.sample_rate_hz, OutputFormat::S32Stereo).unwrap();
+        recordings.push(path);
+    }
+    let plots = tmp.path().join("plots");
+    let out = common::fishloc()
+        .arg("locate")
+        .arg("--plot")
+        .arg(&plots)
+        .args(&recordings)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let stdout = String::from_utf8(out.stdout).unwrap();
+    let lines: Vec<&str> = stdout.lines().collect();
+    assert_eq!(lines.len(), receivers.len(), "{stdout}");
+    for (line, receiver) in lines.iter().zip(receivers) {
+        let record: serde_json::Value = serde_json::from_str(line).unwrap();
+        assert_eq!(record["status"], "fix", "{line}");
+        let p: Vec<f64> = record["position_m"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect();
+        let err = distance([p[0], p[1], p[2]], receiver);
+        assert!(err < 0.01, "fix {p:?} is {err} m from {receiver:?}");
+        let bias = record["clock_bias_s"].as_f64().unwrap();
+        assert!((bias - 0.4871).abs() < 2e-5, "clock bias {bias}");
+    }
+    for k in 0..receivers.len() {
+        let png = plots.join(format!("rec{k}.png"));
+        assert_eq!(common::png_size(&png), fishloc::plot::recording_png_size(), "{}", png.display());
+    }
+}
+
+#[test]
+fn play_without_the_alsa_feature_says_how_to_build() {
+    if cfg!(feature = "alsa") {
+        return;
+    }
+    let out = common::fishloc().args(["transmit", "--play", "--cycles", "1"]).output().unwrap();
+    assert!(!out.status.success());
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stderr.contains("--features alsa"), "{stderr}");
+}
