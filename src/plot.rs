@@ -116,6 +116,19 @@ pub fn plot_recording(config: &Config, samples: &[f32], outcome: &Outcome, path:
         .light_line_style(WHITE)
         .draw()
         .map_err(e)?;
+    // Arrival markers first, so the envelope's peaks stay visible on top of them.
+    for (i, speaker) in outcome.speakers.iter().enumerate() {
+        let Some(arrival) = speaker.arrival_sample else {
+            continue;
+        };
+        let t = arrival / fs;
+        let colour = speaker_colour(i);
+        chart
+            .draw_series(LineSeries::new([(t, 0.0), (t, 1.05)], colour.mix(0.55).stroke_width(3)))
+            .map_err(e)?
+            .label(format!("{} first arrival {:.4} s", speaker.name, t))
+            .legend(move |(x, y)| PathElement::new([(x, y), (x + 20, y)], colour.stroke_width(2)));
+    }
     chart
         .draw_series(LineSeries::new(
             envelope
@@ -136,18 +149,6 @@ pub fn plot_recording(config: &Config, samples: &[f32], outcome: &Outcome, path:
             config.detection.threshold_db
         ))
         .legend(|(x, y)| PathElement::new([(x, y), (x + 20, y)], RGBColor(120, 120, 120)));
-    for (i, speaker) in outcome.speakers.iter().enumerate() {
-        let Some(arrival) = speaker.arrival_sample else {
-            continue;
-        };
-        let t = arrival / fs;
-        let colour = speaker_colour(i);
-        chart
-            .draw_series(LineSeries::new([(t, 0.0), (t, 1.05)], colour.stroke_width(2)))
-            .map_err(e)?
-            .label(format!("{} first arrival {:.4} s", speaker.name, t))
-            .legend(move |(x, y)| PathElement::new([(x, y), (x + 20, y)], colour.stroke_width(2)));
-    }
     chart
         .configure_series_labels()
         .background_style(WHITE.mix(0.85))
@@ -196,6 +197,7 @@ pub fn plot_recording(config: &Config, samples: &[f32], outcome: &Outcome, path:
             .light_line_style(WHITE)
             .x_labels(5)
             .y_labels(5)
+            .x_label_formatter(&|v| format!("{v:.0}"))
             .label_style(("sans-serif", 11))
             .draw()
             .map_err(e)?;

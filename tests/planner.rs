@@ -62,7 +62,8 @@ fn gdop(speakers: &[[f64; 3]], p: [f64; 3]) -> Option<f64> {
 /// Plain Newton iteration on the four noiseless pseudoranges (equal weights), as many steps
 /// and the same stopping rule as the configured solver.
 fn converges(speakers: &[[f64; 3]], truth: [f64; 3], start: [f64; 3], iterations: usize, step_m: f64) -> bool {
-    let range = |a: [f64; 3], b: [f64; 3]| ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt();
+    let range =
+        |a: [f64; 3], b: [f64; 3]| ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt();
     let mut x = [start[0], start[1], start[2], 0.0];
     for _ in 0..iterations {
         let p = [x[0], x[1], x[2]];
@@ -113,7 +114,13 @@ fn planner_matches_a_brute_force_computation_on_a_coarse_grid() {
             (Some(a), Some(b)) => assert!((a - b).abs() < 1e-9 * a.max(1.0), "GDOP at {p:?}: {a} vs {b}"),
             (a, b) => panic!("GDOP at {p:?}: {a:?} vs {b:?}"),
         }
-        let ok = converges(&speakers, p, start, config.solver.max_iterations, config.solver.convergence_m);
+        let ok = converges(
+            &speakers,
+            p,
+            start,
+            config.solver.max_iterations,
+            config.solver.convergence_m,
+        );
         disagreements += usize::from(ok != cell.converged);
         match g.filter(|_| ok) {
             None => unsolvable += 1,
@@ -127,11 +134,18 @@ fn planner_matches_a_brute_force_computation_on_a_coarse_grid() {
         }
     }
     // Both solvers run the same Newton steps; only a cell at the edge of convergence could differ.
-    assert!(disagreements <= grid.len() / 200, "{disagreements} of {} cells disagree", grid.len());
+    assert!(
+        disagreements <= grid.len() / 200,
+        "{disagreements} of {} cells disagree",
+        grid.len()
+    );
     let n = grid.len() as f64;
     let s = analysis.summary;
     for k in 0..4 {
-        assert!((s.gdop_classes[k] - classes[k] as f64 / n).abs() < 0.01, "class {k}: {s:?} vs {classes:?}");
+        assert!(
+            (s.gdop_classes[k] - classes[k] as f64 / n).abs() < 0.01,
+            "class {k}: {s:?} vs {classes:?}"
+        );
     }
     assert!((s.unsolvable - unsolvable as f64 / n).abs() < 0.01, "{s:?}");
     let usable = classes[..3].iter().sum::<usize>();
@@ -154,7 +168,14 @@ fn gdop_command_prints_the_shares_and_writes_csv_and_png() {
         .unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let stdout = String::from_utf8(out.stdout).unwrap();
-    for label in ["GDOP  0-5", "GDOP  5-10", "GDOP 10-20", "GDOP >= 20", "unsolvable", "mean GDOP"] {
+    for label in [
+        "GDOP  0-5",
+        "GDOP  5-10",
+        "GDOP 10-20",
+        "GDOP >= 20",
+        "unsolvable",
+        "mean GDOP",
+    ] {
         assert!(stdout.contains(label), "{label} missing in {stdout}");
     }
     let cells = planner::grid(&Config::default().tank, 0.5).unwrap().len();

@@ -8,7 +8,13 @@ use fishloc::signal::chirp::Chirp;
 use fishloc::wav::{self, OutputFormat};
 
 fn channel(audio: &wav::WavAudio, ch: usize) -> Vec<f32> {
-    audio.interleaved.iter().skip(ch).step_by(audio.channels).copied().collect()
+    audio
+        .interleaved
+        .iter()
+        .skip(ch)
+        .step_by(audio.channels)
+        .copied()
+        .collect()
 }
 
 fn dot(a: &[f32], b: &[f32]) -> f64 {
@@ -18,11 +24,7 @@ fn dot(a: &[f32], b: &[f32]) -> f64 {
 /// Lag at which `template` correlates best with `x` (brute force).
 fn best_lag(x: &[f32], template: &[f32]) -> usize {
     (0..=x.len() - template.len())
-        .max_by(|&a, &b| {
-            dot(&x[a..], template)
-                .abs()
-                .total_cmp(&dot(&x[b..], template).abs())
-        })
+        .max_by(|&a, &b| dot(&x[a..], template).abs().total_cmp(&dot(&x[b..], template).abs()))
         .unwrap()
 }
 
@@ -43,7 +45,10 @@ fn transmitter_file_reproduces_the_reference_layout() {
     let tmp = tempfile::tempdir().unwrap();
     let ours = write_transmitter_file(tmp.path());
     let reference = wav::read(&dir.join("10ms_chirp_seq.wav")).unwrap();
-    assert_eq!((ours.channels, ours.sample_rate), (reference.channels, reference.sample_rate));
+    assert_eq!(
+        (ours.channels, ours.sample_rate),
+        (reference.channels, reference.sample_rate)
+    );
     assert_eq!(ours.interleaved.len(), reference.interleaved.len(), "frames");
     let template = Chirp::localization(&Config::default());
     for ch in 0..ours.channels {
@@ -75,7 +80,9 @@ fn record(config: &Config, tx: &wav::WavAudio, receiver: [f64; 3], start_s: f64)
     }
     let mut state = 777u64;
     for v in out.iter_mut() {
-        state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        state = state
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
         *v += ((state >> 40) as f32 / (1u64 << 24) as f32 - 0.5) * 1e-3;
     }
     out
@@ -109,7 +116,12 @@ fn transmitter_file_heard_in_the_tank_locates_to_the_truth() {
     for (line, receiver) in lines.iter().zip(receivers) {
         let record: serde_json::Value = serde_json::from_str(line).unwrap();
         assert_eq!(record["status"], "fix", "{line}");
-        let p: Vec<f64> = record["position_m"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect();
+        let p: Vec<f64> = record["position_m"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|v| v.as_f64().unwrap())
+            .collect();
         let err = distance([p[0], p[1], p[2]], receiver);
         assert!(err < 0.01, "fix {p:?} is {err} m from {receiver:?}");
         let bias = record["clock_bias_s"].as_f64().unwrap();
@@ -117,7 +129,12 @@ fn transmitter_file_heard_in_the_tank_locates_to_the_truth() {
     }
     for k in 0..receivers.len() {
         let png = plots.join(format!("rec{k}.png"));
-        assert_eq!(common::png_size(&png), fishloc::plot::recording_png_size(), "{}", png.display());
+        assert_eq!(
+            common::png_size(&png),
+            fishloc::plot::recording_png_size(),
+            "{}",
+            png.display()
+        );
     }
 }
 
@@ -126,7 +143,10 @@ fn play_without_the_alsa_feature_says_how_to_build() {
     if cfg!(feature = "alsa") {
         return;
     }
-    let out = common::fishloc().args(["transmit", "--play", "--cycles", "1"]).output().unwrap();
+    let out = common::fishloc()
+        .args(["transmit", "--play", "--cycles", "1"])
+        .output()
+        .unwrap();
     assert!(!out.status.success());
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(stderr.contains("--features alsa"), "{stderr}");

@@ -37,6 +37,11 @@ pub fn png_size(path: &std::path::Path) -> (u32, u32) {
     assert_eq!(&bytes[..8], b"\x89PNG\r\n\x1a\n", "{}: PNG signature", path.display());
     assert_eq!(&bytes[12..16], b"IHDR", "{}: first chunk", path.display());
     let be = |b: &[u8]| u32::from_be_bytes([b[0], b[1], b[2], b[3]]);
-    assert_eq!(&bytes[bytes.len() - 8..bytes.len() - 4], b"IEND", "{}: PNG end", path.display());
+    assert_eq!(
+        &bytes[bytes.len() - 8..bytes.len() - 4],
+        b"IEND",
+        "{}: PNG end",
+        path.display()
+    );
     (be(&bytes[16..20]), be(&bytes[20..24]))
 }
