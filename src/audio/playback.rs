@@ -60,9 +60,9 @@ struct Pending {
 struct Shared {
     /// Frames the callback has produced so far.
     produced: AtomicU64,
-    /// Wall-clock time (s, as f64 bits) at which frame `anchor_frame` is played.
-    anchor_time_bits: AtomicU64,
-    anchor_frame: AtomicU64,
+    /// (stream frame, wall-clock time in s at which it is played), read and written as a pair;
+    /// the callback only try-locks it and skips an update rather than wait.
+    anchor: Mutex<(u64, f64)>,
     started: AtomicBool,
     last_error: Mutex<Option<String>>,
 }
@@ -120,8 +120,7 @@ impl Player {
         };
         let shared = Arc::new(Shared {
             produced: AtomicU64::new(0),
-            anchor_time_bits: AtomicU64::new(0),
-            anchor_frame: AtomicU64::new(0),
+            anchor: Mutex::new((0, 0.0)),
             started: AtomicBool::new(false),
             last_error: Mutex::new(None),
         });
@@ -172,10 +171,17 @@ impl Player {
             )));
         }
         let fs = f64::from(self.settings.sample_rate);
-        let anchor_frame = self.shared.anchor_frame.load(Ordering::Acquire);
-        let anchor_time = f64::from_bits(self.shared.anchor_time_bits.load(Ordering::Acquire));
+        let (anchor_frame, anchor_time) = *self.shared.anchor.lock().map_err(|_| AudioError::Device {
+            device: self.settings.device.clone(),
+            reason: "the output callback panicked".into(),
+        })?;
         let lead_s = at_s - anchor_time;
-        let produced_s = (self.shared.produced.load(Ordering::Acquire) - anchor_frame) as f64 / fs;
+        let produced_s = self
+            .shared
+            .produced
+            .load(Ordering::Acquire)
+            .saturating_sub(anchor_frame) as f64
+            / fs;
         if lead_s - produced_s < MIN_LEAD_S {
             return Err(AudioError::Capture(format!(
                 "transmission due in {:.3} s is too close to play on time",
@@ -337,10 +343,9 @@ fn build<T: cpal::SizedSample + cpal::FromSample<f32>>(
                 .duration_since(&stamp.callback)
                 .map_or(0.0, |d| d.as_secs_f64());
             let first = data_shared.produced.load(Ordering::Relaxed);
-            data_shared.anchor_frame.store(first, Ordering::Relaxed);
-            data_shared
-                .anchor_time_bits
-                .store((wall_clock_s() + delay).to_bits(), Ordering::Release);
+            if let Ok(mut anchor) = data_shared.anchor.try_lock() {
+                *anchor = (first, wall_clock_s() + delay);
+            }
             let frames = (data.len() / channels) as u64;
             if current.is_none() {
                 current = pending.try_recv().ok();
