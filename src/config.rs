@@ -16,6 +16,11 @@ pub const DEFAULT_TOML: &str = include_str!("../config/fishloc.toml");
 const MIN_SPEAKER_SEPARATION_M: f64 = 0.05;
 /// Smallest rms distance (m) of the speakers from their best-fit plane.
 const MIN_OUT_OF_PLANE_M: f64 = 0.05;
+/// Most samples one capture window may hold (87 s at 48 kHz): the matched filter's buffers are
+/// sized by it once, and the Pi Zero has 512 MB.
+pub const MAX_WINDOW_SAMPLES: usize = 1 << 22;
+/// Most Gauss-Newton iterations per fit: a non-converging fit costs at most this many steps.
+pub const MAX_SOLVER_ITERATIONS: usize = 1000;
 
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {
@@ -392,7 +397,8 @@ impl Config {
             }
         }
         let out_of_plane = rms_distance_from_best_plane(&self.speaker_positions());
-        if out_of_plane < MIN_OUT_OF_PLANE_M {
+        // Written so that NaN (coordinates so large the scatter overflows) is refused too.
+        if out_of_plane.is_nan() || out_of_plane < MIN_OUT_OF_PLANE_M {
             return bad(
                 "speakers",
                 format!(
@@ -421,6 +427,15 @@ impl Config {
         }
 
         positive("capture.window_s", self.capture.window_s)?;
+        if self.capture.window_s * self.fs() > MAX_WINDOW_SAMPLES as f64 {
+            return bad(
+                "capture.window_s",
+                format!(
+                    "{} s at {} Hz is more than {MAX_WINDOW_SAMPLES} samples",
+                    self.capture.window_s, self.sample_rate_hz
+                ),
+            );
+        }
         non_negative("capture.pre_roll_s", self.capture.pre_roll_s)?;
         let sequence_end = self.capture.pre_roll_s
             + self.sequence.first_chirp_s
@@ -466,8 +481,11 @@ impl Config {
         }
 
         positive("solver.gdop_limit", self.solver.gdop_limit)?;
-        if self.solver.max_iterations == 0 {
-            return bad("solver.max_iterations", "must be at least 1".into());
+        if !(1..=MAX_SOLVER_ITERATIONS).contains(&self.solver.max_iterations) {
+            return bad(
+                "solver.max_iterations",
+                format!("{} must be between 1 and {MAX_SOLVER_ITERATIONS}", self.solver.max_iterations),
+            );
         }
         positive("solver.convergence_m", self.solver.convergence_m)?;
         let p = self.solver.false_alarm_probability;

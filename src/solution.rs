@@ -444,7 +444,9 @@ fn fit(settings: &SolverSettings, measurements: &[Measurement], used: &[bool]) -
             needed: MIN_MEASUREMENTS,
         });
     }
-    if out_of_plane_rms_m(rows.iter().map(|r| r.position)) < MIN_OUT_OF_PLANE_M {
+    // NaN (an overflowing scatter) counts as degenerate too.
+    let out_of_plane = out_of_plane_rms_m(rows.iter().map(|r| r.position));
+    if out_of_plane.is_nan() || out_of_plane < MIN_OUT_OF_PLANE_M {
         return Err(Rejection::Degenerate);
     }
     let mut best: Option<(bool, LeastSquaresFix)> = None;

@@ -5,6 +5,7 @@
 //! Writes the simulator's formats: 16-bit mono, 32-bit float mono, and the ICS43434's own
 //! layout -- S32_LE stereo frames, 24 significant bits, microphone in the left slot.
 
+use std::io::Read;
 use std::path::{Path, PathBuf};
 
 use crate::capture::{self, CaptureInfo};
@@ -50,14 +51,24 @@ pub enum OutputFormat {
     S32Stereo,
 }
 
+/// Samples reserved up front at most: the header's count is not trusted for allocation, so a
+/// lying header costs nothing and the buffer grows only with data actually read.
+const MAX_PREALLOCATED_SAMPLES: u64 = 1 << 21;
+
 /// Reads any supported WAV file.
 pub fn read(path: &Path) -> Result<WavAudio, WavError> {
     let file = std::fs::File::open(path).map_err(|source| WavError::Open {
         path: path.into(),
         source,
     })?;
-    let file_len = file.metadata().map(|m| m.len()).unwrap_or(0);
-    let reader = hound::WavReader::new(std::io::BufReader::new(file)).map_err(|e| classify(path, e))?;
+    read_from(std::io::BufReader::new(file), path)
+}
+
+/// Decodes a WAV stream; `label` names it in errors (the file's path, or any name for an
+/// in-memory stream).
+pub fn read_from<R: Read>(reader: R, label: &Path) -> Result<WavAudio, WavError> {
+    let path = label;
+    let reader = hound::WavReader::new(reader).map_err(|e| classify(path, e))?;
     let spec = reader.spec();
     let format = match (spec.sample_format, spec.bits_per_sample) {
         (hound::SampleFormat::Int, 16 | 24 | 32) | (hound::SampleFormat::Float, 32) => spec.sample_format,
@@ -75,9 +86,7 @@ pub fn read(path: &Path) -> Result<WavAudio, WavError> {
         });
     }
     let promised = u64::from(reader.len());
-    // The header's count is not trusted for allocation: the file size bounds it.
-    let bytes_per_sample = u64::from(spec.bits_per_sample / 8);
-    let mut interleaved = Vec::with_capacity(promised.min(file_len / bytes_per_sample.max(1)) as usize);
+    let mut interleaved = Vec::with_capacity(promised.min(MAX_PREALLOCATED_SAMPLES) as usize);
     let mut found = 0u64;
     let truncated = |found| WavError::Truncated {
         path: path.into(),
@@ -129,7 +138,20 @@ fn classify(path: &Path, e: hound::Error) -> WavError {
 /// Reads a recording for the locator: checks the sample rate, picks the microphone channel and
 /// removes DC, into `out`.
 pub fn read_recording(path: &Path, config: &Config, out: &mut Vec<f32>) -> Result<CaptureInfo, WavError> {
-    let audio = read(path)?;
+    recording(read(path)?, path, config, out)
+}
+
+/// [`read_recording`] from a WAV stream; `label` names it in errors.
+pub fn read_recording_from<R: Read>(
+    reader: R,
+    label: &Path,
+    config: &Config,
+    out: &mut Vec<f32>,
+) -> Result<CaptureInfo, WavError> {
+    recording(read_from(reader, label)?, label, config, out)
+}
+
+fn recording(audio: WavAudio, path: &Path, config: &Config, out: &mut Vec<f32>) -> Result<CaptureInfo, WavError> {
     if audio.sample_rate != config.sample_rate_hz {
         return Err(WavError::SampleRate {
             path: path.into(),

@@ -1,0 +1,52 @@
+//! Fuzz target: arbitrary bytes as a WAV file → the whole `fishloc locate` path (decode, sample
+//! rate check, channel pick, matched filter, arrivals, solver, JSON record). A decode error must
+//! name the input; an outcome must keep the invariants of `common::check_outcome`.
+#![no_main]
+
+mod common;
+
+use std::cell::RefCell;
+use std::io::Cursor;
+use std::path::Path;
+
+use fishloc::arrivals::LocateHints;
+use fishloc::config::Config;
+use fishloc::pipeline::Locator;
+use fishloc::wav;
+use libfuzzer_sys::fuzz_target;
+
+struct State {
+    config: Config,
+    locator: Locator,
+    hints: LocateHints,
+    samples: Vec<f32>,
+}
+
+thread_local! {
+    // Made once: planning the matched filter costs far more than one run.
+    static STATE: RefCell<State> = RefCell::new({
+        let config = Config::default();
+        State {
+            locator: Locator::new(&config),
+            hints: LocateHints::from_config(&config),
+            samples: Vec::new(),
+            config,
+        }
+    });
+}
+
+fuzz_target!(|data: &[u8]| {
+    STATE.with_borrow_mut(|s| {
+        let label = Path::new("fuzz.wav");
+        match wav::read_recording_from(Cursor::new(data), label, &s.config, &mut s.samples) {
+            Ok(_) => {
+                let outcome = s.locator.locate(&s.samples, &s.hints);
+                common::check_outcome(&outcome, &s.config);
+            }
+            Err(e) => {
+                let message = e.to_string();
+                assert!(message.starts_with("fuzz.wav: "), "{message}");
+            }
+        }
+    });
+});

@@ -1,0 +1,45 @@
+#!/bin/sh
+# Seeds the fuzz corpora (fuzz/corpus/<target>/, git-ignored) from the authors' reference files
+# and from `fishloc simulate` output. The reference files are copied at run time, never committed.
+# Usage: fuzz/seed.sh   (from anywhere; FISHLOC_REFERENCE_DIR overrides ../shared/reference)
+set -eu
+here=$(cd "$(dirname "$0")" && pwd)
+root=$(dirname "$here")
+reference=${FISHLOC_REFERENCE_DIR:-$root/../shared/reference}
+corpus=$here/corpus
+mkdir -p "$corpus/wav_locate" "$corpus/config" "$corpus/samples_locate" "$corpus/solver"
+
+if [ -f "$reference/10ms_chirp_seq.wav" ]; then
+    cp "$reference"/*.wav "$corpus/wav_locate/"
+else
+    echo "seed.sh: no reference files in $reference; seeding from the simulator only" >&2
+fi
+
+cargo build --quiet --manifest-path "$root/Cargo.toml" --bin fishloc
+fishloc=$root/target/debug/fishloc
+tmp=$(mktemp -d)
+trap 'rm -rf "$tmp"' EXIT
+
+# A short window (pre-roll 0, 0.82 s) keeps the simulated seeds small.
+sed -e 's/^window_s = 2.5/window_s = 0.82/' -e 's/^pre_roll_s = 0.5/pre_roll_s = 0.0/' \
+    "$root/config/fishloc.toml" >"$tmp/short.toml"
+for format in s16 f32 s32-stereo; do
+    "$fishloc" simulate --config "$tmp/short.toml" --position 0.77,-0.77,1.87 --format "$format" \
+        --output "$corpus/wav_locate/sim-short-$format.wav"
+done
+"$fishloc" simulate --position -1.0,1.2,0.8 --snr-db 10 --seed 3 --format s16 \
+    --output "$corpus/wav_locate/sim-full-s16.wav"
+"$fishloc" simulate --position 0.5,0.5,1.0 --silent 0 --format s16 \
+    --output "$corpus/wav_locate/sim-silent0-s16.wav"
+
+cp "$root/config/fishloc.toml" "$corpus/config/default.toml"
+cp "$tmp/short.toml" "$corpus/config/short-window.toml"
+sed -e 's/^shape = "cylinder"/shape = "box"/' -e 's/^radius_m = 3.65/size_m = [8.0, 8.0, 3.0]/' \
+    -e '/^depth_m = 2.7/d' "$root/config/fishloc.toml" >"$corpus/config/box.toml"
+
+# samples_locate and solver take structured input (the arbitrary crate): a few random seeds.
+for i in 1 2 3 4; do
+    head -c 256 /dev/urandom >"$corpus/samples_locate/random-$i"
+    head -c 256 /dev/urandom >"$corpus/solver/random-$i"
+done
+echo "seed.sh: corpora in $corpus"
