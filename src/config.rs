@@ -484,7 +484,10 @@ impl Config {
         if !(1..=MAX_SOLVER_ITERATIONS).contains(&self.solver.max_iterations) {
             return bad(
                 "solver.max_iterations",
-                format!("{} must be between 1 and {MAX_SOLVER_ITERATIONS}", self.solver.max_iterations),
+                format!(
+                    "{} must be between 1 and {MAX_SOLVER_ITERATIONS}",
+                    self.solver.max_iterations
+                ),
             );
         }
         positive("solver.convergence_m", self.solver.convergence_m)?;

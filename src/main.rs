@@ -194,7 +194,7 @@ fn locate(
     for path in recordings {
         match wav::read_recording(path, &config, &mut samples) {
             Ok(info) => {
-                let outcome = locator.locate(&samples, &hints);
+                let outcome = locator.locate_capture(&samples, &info, &hints);
                 let record = FixRecord::new(
                     &outcome,
                     Some(path.display().to_string()),

@@ -4,9 +4,10 @@
 //! Input: mono samples (DC removed, see [`crate::capture`]) and [`LocateHints`].
 //! Output: `Fix`, `NoSignal` (nothing heard: a valid answer) or `Rejected` (heard, but the
 //! solution failed an integrity check), each with the per-speaker observations and, when not
-//! a fix, the reason.
+//! a fix, the reason. [`Locator::locate_capture`] also rejects a fix whose chirps were clipped.
 
 use crate::arrivals::{ArrivalDetector, LocateHints, SpeakerArrival};
+use crate::capture::{CaptureInfo, CLIP_LEVEL};
 use crate::config::Config;
 use crate::pseudorange;
 use crate::signal::chirp::Chirp;
@@ -33,6 +34,10 @@ pub struct SpeakerObservation {
     pub used: bool,
     pub paths: Option<usize>,
 }
+
+/// Samples checked for clipping on each side of a chirp used in a fix: the arrival detector
+/// looks this far around the chirp (its fine window), and reflections follow within it.
+const CLIP_GUARD_SAMPLES: usize = 64;
 
 #[derive(Debug, Clone, PartialEq)]
 pub struct Outcome {
@@ -77,6 +82,48 @@ impl Locator {
 
     pub fn config(&self) -> &Config {
         &self.config
+    }
+
+    /// [`Locator::locate`] for a recording from [`crate::capture::to_mono`]: a fix is rejected
+    /// (`clipped`) when a chirp it used, or the samples around it, reached full scale, because a
+    /// clipped chirp's correlation peak moves and its timing cannot be trusted. Clipping elsewhere
+    /// (a knock between chirps) leaves the fix standing; the record still counts it.
+    pub fn locate_capture(&mut self, samples: &[f32], capture: &CaptureInfo, hints: &LocateHints) -> Outcome {
+        let mut outcome = self.locate(samples, hints);
+        if outcome.status != Status::Fix || capture.clipped_samples == 0 {
+            return outcome;
+        }
+        let chirp_len = self.chirp.len();
+        let clipped: Vec<&str> = outcome
+            .speakers
+            .iter()
+            .filter(|o| o.used)
+            .filter(|o| {
+                o.arrival_sample.is_some_and(|arrival| {
+                    let start = (arrival.floor().max(0.0) as usize).saturating_sub(CLIP_GUARD_SAMPLES);
+                    let end = (start + chirp_len + 2 * CLIP_GUARD_SAMPLES).min(samples.len());
+                    // The samples have their mean removed; clipping happened before that.
+                    samples[start.min(end)..end]
+                        .iter()
+                        .any(|v| (v + capture.dc_offset).abs() >= CLIP_LEVEL)
+                })
+            })
+            .map(|o| o.name.as_str())
+            .collect();
+        if clipped.is_empty() {
+            return outcome;
+        }
+        let reason = format!(
+            "the chirp(s) of {} reached full scale ({} clipped sample(s) in the recording): their timing cannot \
+             be trusted; lower the input gain",
+            clipped.join(", "),
+            capture.clipped_samples
+        );
+        outcome.status = Status::Rejected;
+        outcome.reason = Some(reason);
+        outcome.reason_code = Some("clipped");
+        outcome.speakers.iter_mut().for_each(|o| o.used = false);
+        outcome
     }
 
     /// Locates one recording. A recording longer than any before re-plans the buffers once.
