@@ -118,11 +118,24 @@ pub fn read_from<R: Read>(reader: R, label: &Path) -> Result<WavAudio, WavError>
     })
 }
 
+const HOUND_SHORT_READ: &str = "Failed to read enough bytes.";
+const HOUND_FLOAT_WIDTH: &str = "bits per sample is not 32";
+
 fn classify(path: &Path, e: hound::Error) -> WavError {
     match e {
-        hound::Error::IoError(source) if source.kind() == std::io::ErrorKind::UnexpectedEof => WavError::Corrupt {
+        // hound reports a short header as `Other` with this text, std as `UnexpectedEof`.
+        hound::Error::IoError(source)
+            if source.kind() == std::io::ErrorKind::UnexpectedEof || source.to_string() == HOUND_SHORT_READ =>
+        {
+            WavError::Corrupt {
+                path: path.into(),
+                reason: "file ends inside the header".into(),
+            }
+        }
+        // hound's only refusal of an IEEE float header: a width other than 32 bits.
+        hound::Error::FormatError(HOUND_FLOAT_WIDTH) => WavError::Unsupported {
             path: path.into(),
-            reason: "file ends inside the header".into(),
+            format: "IEEE float that is not 32-bit (e.g. 64-bit float)".into(),
         },
         hound::Error::Unsupported => WavError::Unsupported {
             path: path.into(),

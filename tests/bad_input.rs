@@ -1,0 +1,438 @@
+//! Bad input table: every row feeds the real `fishloc locate` binary a WAV file (or config) the
+//! test writes, and asserts the exact class of answer: a clear error (non-zero exit, the file or
+//! key named on stderr, no record) or a `no_signal` / `rejected` record with its reason code (and
+//! no position). Nothing may panic, hang or yield a fix. docs/RELIABILITY.md shows the same
+//! table with what the user sees; `cargo test --test bad_input -- --nocapture` prints it.
+
+use std::io::Read;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use fishloc::config::DEFAULT_TOML;
+use fishloc::wav::{self, OutputFormat};
+
+/// A debug build locates one 2.5 s window in about a second; anything near this is a hang.
+const DEADLINE: Duration = Duration::from_secs(120);
+const RATE: u32 = 48_000;
+const WINDOW: usize = 120_000;
+
+/// What the user must see.
+#[derive(Debug)]
+enum Expect {
+    /// Non-zero exit, no record on stdout, stderr naming `names` (the file or key) and `says`.
+    Error { names: &'static str, says: &'static str },
+    /// Exit 0 and one record with this status and reason code, and no position.
+    Record {
+        status: &'static str,
+        reason_code: &'static str,
+    },
+    /// The control row: a fix, its clipped samples counted in the record.
+    FixFlaggedClipped,
+}
+
+struct Row {
+    input: &'static str,
+    config: Option<PathBuf>,
+    recording: PathBuf,
+    expect: Expect,
+}
+
+struct Run {
+    code: Option<i32>,
+    stdout: String,
+    stderr: String,
+}
+
+/// Runs the binary with a deadline: a hang fails the row instead of stalling the suite.
+fn run(args: &[&std::ffi::OsStr]) -> Run {
+    let mut child = Command::new(env!("CARGO_BIN_EXE_fishloc"))
+        .args(args)
+        .env("RUST_LOG", "warn")
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let (mut out, mut err) = (child.stdout.take().unwrap(), child.stderr.take().unwrap());
+    let out_reader = std::thread::spawn(move || {
+        let mut s = String::new();
+        out.read_to_string(&mut s).unwrap();
+        s
+    });
+    let err_reader = std::thread::spawn(move || {
+        let mut s = String::new();
+        err.read_to_string(&mut s).unwrap();
+        s
+    });
+    let start = Instant::now();
+    let status = loop {
+        if let Some(status) = child.try_wait().unwrap() {
+            break status;
+        }
+        if start.elapsed() > DEADLINE {
+            child.kill().unwrap();
+            child.wait().unwrap();
+            panic!("fishloc {args:?} did not finish within {DEADLINE:?}");
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    Run {
+        code: status.code(),
+        stdout: out_reader.join().unwrap(),
+        stderr: err_reader.join().unwrap(),
+    }
+}
+
+fn simulate(dir: &Path, name: &str, config: Option<&Path>, extra: &[&str]) -> PathBuf {
+    let output = dir.join(name);
+    let mut args: Vec<std::ffi::OsString> = vec!["simulate".into()];
+    if let Some(c) = config {
+        args.extend(["--config".into(), c.as_os_str().to_owned()]);
+    }
+    args.extend(extra.iter().map(Into::into));
+    args.extend(["--output".into(), output.as_os_str().to_owned()]);
+    let refs: Vec<&std::ffi::OsStr> = args.iter().map(|a| a.as_os_str()).collect();
+    let r = run(&refs);
+    assert_eq!(r.code, Some(0), "simulate {extra:?}: {}", r.stderr);
+    output
+}
+
+/// A WAV file with a hand-written header: `format_tag` 1 = integer PCM, 3 = IEEE float.
+/// `promised_bytes` is what the data chunk header claims; `data` is what follows.
+fn raw_wav(format_tag: u16, channels: u16, rate: u32, bits: u16, promised_bytes: u32, data: &[u8]) -> Vec<u8> {
+    let block_align = channels * bits / 8;
+    let mut v = Vec::new();
+    v.extend_from_slice(b"RIFF");
+    v.extend_from_slice(&(36 + promised_bytes).to_le_bytes());
+    v.extend_from_slice(b"WAVEfmt ");
+    v.extend_from_slice(&16u32.to_le_bytes());
+    v.extend_from_slice(&format_tag.to_le_bytes());
+    v.extend_from_slice(&channels.to_le_bytes());
+    v.extend_from_slice(&rate.to_le_bytes());
+    v.extend_from_slice(&(rate * u32::from(block_align)).to_le_bytes());
+    v.extend_from_slice(&block_align.to_le_bytes());
+    v.extend_from_slice(&bits.to_le_bytes());
+    v.extend_from_slice(b"data");
+    v.extend_from_slice(&promised_bytes.to_le_bytes());
+    v.extend_from_slice(data);
+    v
+}
+
+fn s16_bytes(samples: impl Iterator<Item = f32>) -> Vec<u8> {
+    samples
+        .flat_map(|v| ((v.clamp(-1.0, 1.0) * 32767.0).round() as i16).to_le_bytes())
+        .collect()
+}
+
+/// Uniform noise in [-amplitude, amplitude], from a fixed-seed LCG.
+fn noise(n: usize, amplitude: f32) -> impl Iterator<Item = f32> {
+    let mut state = 0x2545_f491_4f6c_dd1du64;
+    (0..n).map(move |_| {
+        state = state
+            .wrapping_mul(6_364_136_223_846_793_005)
+            .wrapping_add(1_442_695_040_888_963_407);
+        ((state >> 40) as f32 / (1u64 << 24) as f32 * 2.0 - 1.0) * amplitude
+    })
+}
+
+fn write(dir: &Path, name: &str, bytes: &[u8]) -> PathBuf {
+    let p = dir.join(name);
+    std::fs::write(&p, bytes).unwrap();
+    p
+}
+
+fn config_file(dir: &Path, name: &str, text: String) -> PathBuf {
+    assert_ne!(text, DEFAULT_TOML, "{name}: the edit did not apply");
+    write(dir, name, text.as_bytes())
+}
+
+/// A simulated clean recording (mono, f32) scaled by `gain` and written as 16-bit, clamped at
+/// full scale (`write_mono` clamps): a clipped, square-ish chirp sequence.
+fn scaled_copy(dir: &Path, clean: &Path, name: &str, gain: f32) -> PathBuf {
+    let audio = wav::read(clean).unwrap();
+    let out = dir.join(name);
+    let scaled: Vec<f32> = audio.interleaved.iter().map(|v| v * gain).collect();
+    wav::write_mono(&out, &scaled, RATE, OutputFormat::S16).unwrap();
+    out
+}
+
+fn rows(dir: &Path) -> Vec<Row> {
+    let box_tank = config_file(
+        dir,
+        "box-tank.toml",
+        DEFAULT_TOML
+            .replace("shape = \"cylinder\"", "shape = \"box\"")
+            .replace("radius_m = 3.65\ndepth_m = 2.7", "size_m = [12.0, 12.0, 3.0]"),
+    );
+    let clean = simulate(
+        dir,
+        "clean.wav",
+        None,
+        &["--position", "0.77,-0.77,1.87", "--format", "f32"],
+    );
+    let mut knock = wav::read(&clean).unwrap().interleaved;
+    // Full-scale clicks at 0.1 s, long before the first chirp can arrive.
+    knock[4800..4810].fill(1.0);
+    let knock_path = dir.join("knock.wav");
+    wav::write_mono(&knock_path, &knock, RATE, OutputFormat::S16).unwrap();
+
+    let good = s16_bytes(noise(WINDOW, 0.01));
+    let row = |input, recording, expect| Row {
+        input,
+        config: None,
+        recording,
+        expect,
+    };
+    let error = |names, says| Expect::Error { names, says };
+    let record = |status, reason_code| Expect::Record { status, reason_code };
+    vec![
+        row(
+            "empty file",
+            write(dir, "empty.wav", b""),
+            error("empty.wav", "file ends inside the header"),
+        ),
+        row(
+            "header only (data chunk of 0 bytes)",
+            write(dir, "header-only.wav", &raw_wav(1, 1, RATE, 16, 0, &[])),
+            error("header-only.wav", "no audio frames"),
+        ),
+        row(
+            "truncated data (header promises 2.5 s, 1 s present)",
+            write(
+                dir,
+                "truncated.wav",
+                &raw_wav(1, 1, RATE, 16, 2 * WINDOW as u32, &good[..2 * RATE as usize]),
+            ),
+            error("truncated.wav", "truncated: the header promises 120000 samples"),
+        ),
+        row(
+            "wrong sample rate (44.1 kHz)",
+            write(dir, "44k.wav", &raw_wav(1, 1, 44_100, 16, good.len() as u32, &good)),
+            error(
+                "44k.wav",
+                "sample rate is 44100 Hz but the configuration expects 48000 Hz",
+            ),
+        ),
+        row(
+            "8-bit PCM",
+            write(dir, "8bit.wav", &raw_wav(1, 1, RATE, 8, 1000, &[128; 1000])),
+            error("8bit.wav", "unsupported sample format: 8-bit Int"),
+        ),
+        row(
+            "64-bit float",
+            write(dir, "f64.wav", &raw_wav(3, 1, RATE, 64, 8000, &[0; 8000])),
+            error("f64.wav", "unsupported sample format"),
+        ),
+        row(
+            "1000 channels (noise, 1000 frames)",
+            write(
+                dir,
+                "1000ch.wav",
+                &raw_wav(1, 1000, RATE, 16, 2_000_000, &s16_bytes(noise(1_000_000, 0.01))),
+            ),
+            record("no_signal", "no_chirp"),
+        ),
+        row(
+            "all-zero samples",
+            write(
+                dir,
+                "zeros.wav",
+                &raw_wav(1, 1, RATE, 16, 2 * WINDOW as u32, &vec![0; 2 * WINDOW]),
+            ),
+            record("no_signal", "silent"),
+        ),
+        row(
+            "full-scale clipping (sequence x1000, clamped)",
+            scaled_copy(dir, &clean, "clipped.wav", 1000.0),
+            record("rejected", "clipped"),
+        ),
+        row(
+            "chirps just clipping (sequence x40)",
+            scaled_copy(dir, &clean, "clipped-peaks.wav", 40.0),
+            record("rejected", "clipped"),
+        ),
+        row(
+            "control: a full-scale knock between chirps",
+            knock_path,
+            Expect::FixFlaggedClipped,
+        ),
+        row(
+            "DC only (0.5 full scale)",
+            write(
+                dir,
+                "dc.wav",
+                &raw_wav(
+                    1,
+                    1,
+                    RATE,
+                    16,
+                    2 * WINDOW as u32,
+                    &s16_bytes(std::iter::repeat_n(0.5, WINDOW)),
+                ),
+            ),
+            record("no_signal", "silent"),
+        ),
+        row(
+            "white noise",
+            write(dir, "noise.wav", &raw_wav(1, 1, RATE, 16, good.len() as u32, &good)),
+            record("no_signal", "no_chirp"),
+        ),
+        row(
+            "a single speaker only (simulate --silent 1 --silent 2 --silent 3)",
+            simulate(
+                dir,
+                "single.wav",
+                None,
+                &[
+                    "--position",
+                    "0.77,-0.77,1.87",
+                    "--silent",
+                    "1",
+                    "--silent",
+                    "2",
+                    "--silent",
+                    "3",
+                ],
+            ),
+            record("rejected", "too_few_speakers"),
+        ),
+        Row {
+            input: "speakers coincident (config: S4 at S2's position)",
+            config: Some(config_file(
+                dir,
+                "coincident.toml",
+                DEFAULT_TOML.replace("[3.42, 0.0, 1.5494]", "[-2.42, 2.42, 2.0]"),
+            )),
+            recording: clean.clone(),
+            expect: error(
+                "coincident.toml",
+                "key `speakers[3].position_m`: coincides with speakers[1]",
+            ),
+        },
+        row(
+            "a position outside the tank (simulated at (0, 4.2, 1) in a 12 m box)",
+            simulate(dir, "outside.wav", Some(&box_tank), &["--position", "0.0,4.2,1.0"]),
+            record("rejected", "outside_tank"),
+        ),
+        Row {
+            input: "config with NaN (sound_speed_m_s = nan)",
+            config: Some(config_file(
+                dir,
+                "nan.toml",
+                DEFAULT_TOML.replace("sound_speed_m_s = 1480.0", "sound_speed_m_s = nan"),
+            )),
+            recording: clean.clone(),
+            expect: error(
+                "nan.toml",
+                "key `sound_speed_m_s`: NaN must be a positive finite number",
+            ),
+        },
+        Row {
+            input: "config with a missing key (solver.gdop_limit)",
+            config: Some(config_file(
+                dir,
+                "missing.toml",
+                DEFAULT_TOML.replace("gdop_limit = 20.0", ""),
+            )),
+            recording: clean.clone(),
+            expect: error("missing.toml", "missing field `gdop_limit`"),
+        },
+        row(
+            "a file that does not exist",
+            dir.join("absent.wav"),
+            error("absent.wav", "cannot open"),
+        ),
+    ]
+}
+
+/// Checks one row; `Err` says how it failed.
+fn check(row: &Row, r: &Run) -> Result<(), String> {
+    if r.stderr.contains("panicked") || r.code.is_none() {
+        return Err(format!("crashed (exit {:?})", r.code));
+    }
+    match row.expect {
+        Expect::Error { names, says } => {
+            if r.code == Some(0) || !r.stdout.is_empty() {
+                return Err(format!("expected an error, got exit {:?} and `{}`", r.code, r.stdout));
+            }
+            let first = r.stderr.lines().next().unwrap_or("");
+            if !(first.contains(names) && r.stderr.contains(says)) {
+                return Err(format!("stderr names `{names}` without `{says}`: {}", r.stderr));
+            }
+        }
+        Expect::Record { status, reason_code } => {
+            if r.code != Some(0) {
+                return Err(format!("expected a record, got exit {:?}: {}", r.code, r.stderr));
+            }
+            let lines: Vec<&str> = r.stdout.lines().collect();
+            let [line] = lines[..] else {
+                return Err(format!("expected one record, got {}", r.stdout));
+            };
+            let v: serde_json::Value = serde_json::from_str(line).map_err(|e| format!("{e}: {line}"))?;
+            if v["status"] != status {
+                return Err(format!("status {} instead of {status}: {line}", v["status"]));
+            }
+            if v["reason_code"] != reason_code || !v["reason"].is_string() {
+                return Err(format!(
+                    "reason_code {} instead of {reason_code}: {line}",
+                    v["reason_code"]
+                ));
+            }
+            if v.get("position_m").is_some() {
+                return Err(format!("a {status} record carries a position: {line}"));
+            }
+        }
+        Expect::FixFlaggedClipped => {
+            let v: serde_json::Value =
+                serde_json::from_str(r.stdout.trim()).map_err(|e| format!("{e}: {}", r.stdout))?;
+            if r.code != Some(0) || v["status"] != "fix" || v["clipped_samples"] != 10 {
+                return Err(format!("expected a fix with 10 clipped samples: {}", r.stdout));
+            }
+        }
+    }
+    Ok(())
+}
+
+/// What the user sees: the record's reason, else the first stderr line.
+fn seen(r: &Run) -> String {
+    match serde_json::from_str::<serde_json::Value>(r.stdout.lines().next().unwrap_or("")) {
+        Ok(v) if v["status"] == "fix" => format!("status `fix` (clipped_samples {})", v["clipped_samples"]),
+        Ok(v) => format!(
+            "status `{}`, reason_code `{}`: {}",
+            v["status"].as_str().unwrap_or(""),
+            v["reason_code"].as_str().unwrap_or(""),
+            v["reason"].as_str().unwrap_or("")
+        ),
+        Err(_) => {
+            // The message without the closing "N of M recording(s) could not be read" summary.
+            let lines: Vec<&str> = r
+                .stderr
+                .lines()
+                .map(str::trim)
+                .filter(|l| !l.is_empty() && !l.contains("could not be read"))
+                .collect();
+            format!("exit {}: `{}`", r.code.unwrap_or(-1), lines.join(" ⏎ "))
+        }
+    }
+}
+
+#[test]
+fn every_bad_input_gets_its_expected_answer() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut failures = Vec::new();
+    println!("| input | what the user sees |\n|---|---|");
+    for row in rows(dir.path()) {
+        let mut args: Vec<&std::ffi::OsStr> = vec!["locate".as_ref()];
+        if let Some(c) = &row.config {
+            args.extend(["--config".as_ref(), c.as_os_str()]);
+        }
+        args.push(row.recording.as_os_str());
+        let r = run(&args);
+        let shown = seen(&r).replace(&format!("{}/", dir.path().display()), "");
+        println!("| {} | {} |", row.input, shown.replace('|', "\\|"));
+        if let Err(e) = check(&row, &r) {
+            failures.push(format!("{}: {e}", row.input));
+        }
+    }
+    assert!(failures.is_empty(), "{}", failures.join("\n"));
+}
