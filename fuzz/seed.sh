@@ -27,7 +27,7 @@ for format in s16 f32 s32-stereo; do
     "$fishloc" simulate --config "$tmp/short.toml" --position 0.77,-0.77,1.87 --format "$format" \
         --output "$corpus/wav_locate/sim-short-$format.wav"
 done
-"$fishloc" simulate --position -1.0,1.2,0.8 --snr-db 10 --seed 3 --format s16 \
+"$fishloc" simulate --position=-1.0,1.2,0.8 --snr-db 10 --seed 3 --format s16 \
     --output "$corpus/wav_locate/sim-full-s16.wav"
 "$fishloc" simulate --position 0.5,0.5,1.0 --silent 0 --format s16 \
     --output "$corpus/wav_locate/sim-silent0-s16.wav"

@@ -16,6 +16,9 @@ pub const DEFAULT_TOML: &str = include_str!("../config/fishloc.toml");
 const MIN_SPEAKER_SEPARATION_M: f64 = 0.05;
 /// Smallest rms distance (m) of the speakers from their best-fit plane.
 const MIN_OUT_OF_PLANE_M: f64 = 0.05;
+/// Largest speaker coordinate (m): far beyond any tank, and small enough that the geometry
+/// checks' sums of squares cannot overflow to NaN.
+const MAX_COORDINATE_M: f64 = 1.0e4;
 /// Most samples one capture window may hold (87 s at 48 kHz): the matched filter's buffers are
 /// sized by it once, and the Pi Zero has 512 MB.
 pub const MAX_WINDOW_SAMPLES: usize = 1 << 22;
@@ -379,10 +382,14 @@ impl Config {
                     format!("`{}` is used by another speaker", s.name),
                 );
             }
-            if !s.position_m.iter().all(|v| v.is_finite()) {
+            if !s
+                .position_m
+                .iter()
+                .all(|v| v.is_finite() && v.abs() <= MAX_COORDINATE_M)
+            {
                 return bad(
                     &format!("speakers[{i}].position_m"),
-                    "must be three finite numbers".into(),
+                    format!("must be three finite numbers within {MAX_COORDINATE_M} m of the origin"),
                 );
             }
             positive(&format!("speakers[{i}].sigma_m"), s.sigma_m)?;

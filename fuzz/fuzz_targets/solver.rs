@@ -3,10 +3,15 @@
 //! bound), and a fix must be finite, inside the tank and within the GDOP limit.
 #![no_main]
 
+use std::sync::LazyLock;
+
 use arbitrary::Arbitrary;
 use fishloc::config::Config;
 use fishloc::solution::{self, Measurement, SolverSettings};
 use libfuzzer_sys::fuzz_target;
+
+/// Parsed once: parsing costs more than most solves.
+static DEFAULTS: LazyLock<Config> = LazyLock::new(Config::default);
 
 /// Gauss-Newton iterations at most, as the config allows.
 const MAX_ITERATIONS: usize = fishloc::config::MAX_SOLVER_ITERATIONS;
@@ -31,7 +36,7 @@ enum Speaker {
 }
 
 fuzz_target!(|input: Input| {
-    let defaults = Config::default();
+    let defaults = &*DEFAULTS;
     let mut speakers: Vec<[f64; 3]> = Vec::new();
     for s in input.speakers.iter().take(12) {
         let p = match *s {

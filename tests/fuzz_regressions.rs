@@ -1,0 +1,119 @@
+//! Inputs that once made fishloc panic, hang, allocate without bound or accept what it should
+//! refuse, found by the cargo-fuzz targets in `fuzz/` or while writing them (see
+//! docs/RELIABILITY.md, "Fuzzing"). Each stays here so the fix cannot silently regress. Larger
+//! inputs live as files under `tests/fuzz_regressions/`.
+
+use std::io::Cursor;
+use std::path::Path;
+
+use fishloc::arrivals::LocateHints;
+use fishloc::config::{Config, DEFAULT_TOML};
+use fishloc::pipeline::{Locator, Status};
+use fishloc::solution::{self, Measurement, Rejection, SolverSettings};
+use fishloc::wav;
+
+fn config_error(text: &str) -> String {
+    Config::from_toml_str(text, "regression.toml")
+        .expect_err("config should be refused")
+        .to_string()
+}
+
+/// Speakers at 1e200 m: the coplanarity check's scatter overflowed to NaN, and `NaN < limit`
+/// let the config through.
+#[test]
+fn huge_speaker_coordinates_are_refused() {
+    let text = DEFAULT_TOML
+        .replace("[-2.42, -2.42, 2.1376]", "[-1e200, -1e200, 2.1376]")
+        .replace("[2.42, 2.42, 0.20144]", "[1e200, 1e200, 0.20144]");
+    let e = config_error(&text);
+    assert!(e.contains("speakers[0].position_m") && e.contains("within"), "{e}");
+}
+
+/// The solver's own coplanarity check had the same NaN hole; such geometry must be degenerate.
+#[test]
+fn solver_treats_overflowing_geometry_as_degenerate() {
+    let mut settings = SolverSettings::from_config(&Config::default());
+    settings.speakers = vec![
+        [-1e200, -1e200, 2.0],
+        [-1e200, 1e200, 2.0],
+        [1e200, 1e200, 0.2],
+        [1e200, 0.0, 1.5],
+    ];
+    let measurements: Vec<Measurement> = (0..4)
+        .map(|speaker| Measurement {
+            speaker,
+            pseudorange_m: 700.0,
+            sigma_m: 0.03,
+        })
+        .collect();
+    let rejected = solution::solve(&settings, &measurements).unwrap_err();
+    assert_eq!(rejected.reason, Rejection::Degenerate);
+}
+
+/// `max_iterations` had no upper bound: a fit that never converges spun for as long as the
+/// config said (2^63 steps is forever).
+#[test]
+fn unbounded_solver_iterations_are_refused() {
+    let e = config_error(&DEFAULT_TOML.replace("max_iterations = 20", "max_iterations = 9223372036854775807"));
+    assert!(
+        e.contains("solver.max_iterations") && e.contains("between 1 and 1000"),
+        "{e}"
+    );
+}
+
+/// A window of 1e6 s (with a longer period and watchdog) was accepted, and `Locator::new`
+/// then tried to allocate matched-filter buffers for 4.8e10 samples.
+#[test]
+fn unbounded_capture_window_is_refused() {
+    let e = config_error(
+        &DEFAULT_TOML
+            .replace("window_s = 2.5", "window_s = 1.0e6")
+            .replace("period_s = 10.0", "period_s = 2.0e6")
+            .replace("watchdog_s = 30.0", "watchdog_s = 3.0e6"),
+    );
+    assert!(e.contains("capture.window_s") && e.contains("samples"), "{e}");
+}
+
+/// A WAV header promising 2^32 - 2 bytes of data over a few real bytes: decoding must reserve
+/// by what arrives, not by the promise, and report the truncation.
+#[test]
+fn a_lying_data_length_neither_allocates_nor_panics() {
+    let mut bytes = Vec::new();
+    bytes.extend_from_slice(b"RIFF\xff\xff\xff\xffWAVEfmt ");
+    bytes.extend_from_slice(&16u32.to_le_bytes());
+    bytes.extend_from_slice(&[1, 0, 1, 0]); // PCM, mono
+    bytes.extend_from_slice(&48_000u32.to_le_bytes());
+    bytes.extend_from_slice(&96_000u32.to_le_bytes());
+    bytes.extend_from_slice(&[2, 0, 16, 0]);
+    bytes.extend_from_slice(b"data\xfe\xff\xff\xff\x01\x00\x02\x00");
+    let e = wav::read_from(Cursor::new(&bytes), Path::new("liar.wav")).unwrap_err();
+    assert!(matches!(e, wav::WavError::Truncated { found: 2, .. }), "{e}");
+}
+
+/// Every file under tests/fuzz_regressions/ is a minimised fuzzer input for `wav_locate`: it must
+/// decode to a named error or locate to an outcome that is not a fix outside the tank.
+#[test]
+fn saved_wav_inputs_decode_or_locate_safely() {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fuzz_regressions");
+    let config = Config::default();
+    let mut locator = Locator::new(&config);
+    let mut samples = Vec::new();
+    let mut files: Vec<_> = std::fs::read_dir(&dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|x| x == "wav"))
+        .collect();
+    files.sort();
+    for path in files {
+        match wav::read_recording(&path, &config, &mut samples) {
+            Ok(info) => {
+                let outcome = locator.locate_capture(&samples, &info, &LocateHints::from_config(&config));
+                if outcome.status == Status::Fix {
+                    let p = outcome.solution.unwrap().position_m;
+                    assert!(config.tank.admits_fix(p), "{}: fix {p:?}", path.display());
+                }
+            }
+            Err(e) => assert!(e.to_string().contains(&*path.to_string_lossy()), "{e}"),
+        }
+    }
+}
