@@ -38,6 +38,10 @@ pub struct SpeakerObservation {
 /// Samples checked for clipping on each side of a chirp used in a fix: the arrival detector
 /// looks this far around the chirp (its fine window), and reflections follow within it.
 const CLIP_GUARD_SAMPLES: usize = 64;
+/// Largest receiver sample-clock error a hint may claim (ppm): 10 %, far beyond any crystal.
+pub const MAX_SAMPLE_CLOCK_PPM: f64 = 1.0e5;
+/// Largest expected transmission start a hint may claim (s), either side of the first sample.
+pub const MAX_EXPECTED_START_S: f64 = 3600.0;
 
 #[derive(Debug, Clone, PartialEq)]
 pub struct Outcome {
@@ -134,33 +138,49 @@ impl Locator {
             self.detector = ArrivalDetector::new(&self.config, samples.len(), self.filter.decimation());
         }
         let names = self.config.speakers.iter().map(|s| s.name.clone());
+        let unheard = |status, reason, code| Outcome {
+            status,
+            reason: Some(reason),
+            reason_code: Some(code),
+            solution: None,
+            speakers: names
+                .clone()
+                .map(|name| SpeakerObservation {
+                    name,
+                    arrival_sample: None,
+                    pseudorange_m: None,
+                    snr_db: f64::NEG_INFINITY,
+                    residual_m: None,
+                    used: false,
+                    paths: None,
+                })
+                .collect(),
+            sequence_start_s: None,
+        };
+        // Out-of-range hints overflow the detector's sample arithmetic; refuse them here.
+        if !(hints.sample_clock_ppm.is_finite() && hints.sample_clock_ppm.abs() <= MAX_SAMPLE_CLOCK_PPM) {
+            let reason = format!(
+                "sample-clock error {} ppm is outside +-{MAX_SAMPLE_CLOCK_PPM} ppm",
+                hints.sample_clock_ppm
+            );
+            return unheard(Status::Rejected, reason, "invalid_hints");
+        }
+        if !(hints.expected_start_s.is_finite() && hints.expected_start_s.abs() <= MAX_EXPECTED_START_S) {
+            let reason = format!(
+                "expected transmission start {} s is outside +-{MAX_EXPECTED_START_S} s",
+                hints.expected_start_s
+            );
+            return unheard(Status::Rejected, reason, "invalid_hints");
+        }
         let arrivals = match self.detector.detect(&mut self.filter, samples, hints) {
             Ok(a) => a,
             Err(e) => {
-                let speakers = names
-                    .map(|name| SpeakerObservation {
-                        name,
-                        arrival_sample: None,
-                        pseudorange_m: None,
-                        snr_db: f64::NEG_INFINITY,
-                        residual_m: None,
-                        used: false,
-                        paths: None,
-                    })
-                    .collect();
                 let code = match e {
                     crate::arrivals::NoSignal::Silent => "silent",
                     crate::arrivals::NoSignal::TooShort { .. } => "too_short",
                     crate::arrivals::NoSignal::NoChirp { .. } => "no_chirp",
                 };
-                return Outcome {
-                    status: Status::NoSignal,
-                    reason: Some(e.to_string()),
-                    reason_code: Some(code),
-                    solution: None,
-                    speakers,
-                    sequence_start_s: None,
-                };
+                return unheard(Status::NoSignal, e.to_string(), code);
             }
         };
         pseudorange::measurements(&self.config, hints, arrivals, &mut self.measurements);

@@ -9,6 +9,7 @@ use std::path::Path;
 use fishloc::arrivals::LocateHints;
 use fishloc::config::{Config, DEFAULT_TOML};
 use fishloc::pipeline::{Locator, Status};
+use fishloc::sim::{Scenario, TankSimulator};
 use fishloc::solution::{self, Measurement, Rejection, SolverSettings};
 use fishloc::wav;
 
@@ -72,6 +73,33 @@ fn unbounded_capture_window_is_refused() {
             .replace("watchdog_s = 30.0", "watchdog_s = 3.0e6"),
     );
     assert!(e.contains("capture.window_s") && e.contains("samples"), "{e}");
+}
+
+/// samples_locate crash: hints of 4.3e203 ppm and -7.6e286 s made the arrival detector's slot
+/// width and expected position saturate their integer casts and overflow (`attempt to add with
+/// overflow`, arrivals.rs). The pipeline now refuses such hints.
+#[test]
+fn absurd_hints_are_refused_not_overflowed() {
+    let config = Config::default();
+    let mut recording = Vec::new();
+    TankSimulator::new(&config)
+        .render(&Scenario::at([0.77, -0.77, 1.87]), &mut recording)
+        .unwrap();
+    recording.iter_mut().for_each(|v| *v *= -2.931_973_5e19);
+    let mut locator = Locator::new(&config);
+    for (expected_start_s, sample_clock_ppm) in [
+        (-7.591_661_382_143_598e286, 4.319_052_852_743_774e203),
+        (0.5, f64::NAN),
+        (f64::INFINITY, 0.0),
+    ] {
+        let hints = LocateHints {
+            expected_start_s,
+            sample_clock_ppm,
+        };
+        let outcome = locator.locate(&recording, &hints);
+        assert_eq!(outcome.status, Status::Rejected, "{hints:?}");
+        assert_eq!(outcome.reason_code, Some("invalid_hints"), "{hints:?}");
+    }
 }
 
 /// A WAV header promising 2^32 - 2 bytes of data over a few real bytes: decoding must reserve
