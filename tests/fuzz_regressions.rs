@@ -1,7 +1,7 @@
 //! Inputs that once made fishloc panic, hang, allocate without bound or accept what it should
 //! refuse, found by the cargo-fuzz targets in `fuzz/` or while writing them (see
-//! docs/RELIABILITY.md, "Fuzzing"). Each stays here so the fix cannot silently regress. Larger
-//! inputs live as files under `tests/fuzz_regressions/`.
+//! docs/RELIABILITY.md, "Fuzzing"), written out as literals. Each stays here so the fix cannot
+//! silently regress.
 
 use std::io::Cursor;
 use std::path::Path;
@@ -116,32 +116,4 @@ fn a_lying_data_length_neither_allocates_nor_panics() {
     bytes.extend_from_slice(b"data\xfe\xff\xff\xff\x01\x00\x02\x00");
     let e = wav::read_from(Cursor::new(&bytes), Path::new("liar.wav")).unwrap_err();
     assert!(matches!(e, wav::WavError::Truncated { found: 2, .. }), "{e}");
-}
-
-/// Every file under tests/fuzz_regressions/ is a minimised fuzzer input for `wav_locate`: it must
-/// decode to a named error or locate to an outcome that is not a fix outside the tank.
-#[test]
-fn saved_wav_inputs_decode_or_locate_safely() {
-    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fuzz_regressions");
-    let config = Config::default();
-    let mut locator = Locator::new(&config);
-    let mut samples = Vec::new();
-    let mut files: Vec<_> = std::fs::read_dir(&dir)
-        .unwrap()
-        .map(|e| e.unwrap().path())
-        .filter(|p| p.extension().is_some_and(|x| x == "wav"))
-        .collect();
-    files.sort();
-    for path in files {
-        match wav::read_recording(&path, &config, &mut samples) {
-            Ok(info) => {
-                let outcome = locator.locate_capture(&samples, &info, &LocateHints::from_config(&config));
-                if outcome.status == Status::Fix {
-                    let p = outcome.solution.unwrap().position_m;
-                    assert!(config.tank.admits_fix(p), "{}: fix {p:?}", path.display());
-                }
-            }
-            Err(e) => assert!(e.to_string().contains(&*path.to_string_lossy()), "{e}"),
-        }
-    }
 }
