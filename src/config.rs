@@ -16,6 +16,14 @@ pub const DEFAULT_TOML: &str = include_str!("../config/fishloc.toml");
 const MIN_SPEAKER_SEPARATION_M: f64 = 0.05;
 /// Smallest rms distance (m) of the speakers from their best-fit plane.
 const MIN_OUT_OF_PLANE_M: f64 = 0.05;
+/// Largest speaker coordinate (m): far beyond any tank, and small enough that the geometry
+/// checks' sums of squares cannot overflow to NaN.
+const MAX_COORDINATE_M: f64 = 1.0e4;
+/// Most samples one capture window may hold (87 s at 48 kHz): the matched filter's buffers are
+/// sized by it once, and the Pi Zero has 512 MB.
+pub const MAX_WINDOW_SAMPLES: usize = 1 << 22;
+/// Most Gauss-Newton iterations per fit: a non-converging fit costs at most this many steps.
+pub const MAX_SOLVER_ITERATIONS: usize = 1000;
 
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {
@@ -424,10 +432,14 @@ impl Config {
                     format!("`{}` is used by another speaker", s.name),
                 );
             }
-            if !s.position_m.iter().all(|v| v.is_finite()) {
+            if !s
+                .position_m
+                .iter()
+                .all(|v| v.is_finite() && v.abs() <= MAX_COORDINATE_M)
+            {
                 return bad(
                     &format!("speakers[{i}].position_m"),
-                    "must be three finite numbers".into(),
+                    format!("must be three finite numbers within {MAX_COORDINATE_M} m of the origin"),
                 );
             }
             positive(&format!("speakers[{i}].sigma_m"), s.sigma_m)?;
@@ -442,7 +454,8 @@ impl Config {
             }
         }
         let out_of_plane = rms_distance_from_best_plane(&self.speaker_positions());
-        if out_of_plane < MIN_OUT_OF_PLANE_M {
+        // Written so that NaN (coordinates so large the scatter overflows) is refused too.
+        if out_of_plane.is_nan() || out_of_plane < MIN_OUT_OF_PLANE_M {
             return bad(
                 "speakers",
                 format!(
@@ -471,6 +484,15 @@ impl Config {
         }
 
         positive("capture.window_s", self.capture.window_s)?;
+        if self.capture.window_s * self.fs() > MAX_WINDOW_SAMPLES as f64 {
+            return bad(
+                "capture.window_s",
+                format!(
+                    "{} s at {} Hz is more than {MAX_WINDOW_SAMPLES} samples",
+                    self.capture.window_s, self.sample_rate_hz
+                ),
+            );
+        }
         non_negative("capture.pre_roll_s", self.capture.pre_roll_s)?;
         let sequence_end = self.capture.pre_roll_s
             + self.sequence.first_chirp_s
@@ -516,8 +538,14 @@ impl Config {
         }
 
         positive("solver.gdop_limit", self.solver.gdop_limit)?;
-        if self.solver.max_iterations == 0 {
-            return bad("solver.max_iterations", "must be at least 1".into());
+        if !(1..=MAX_SOLVER_ITERATIONS).contains(&self.solver.max_iterations) {
+            return bad(
+                "solver.max_iterations",
+                format!(
+                    "{} must be between 1 and {MAX_SOLVER_ITERATIONS}",
+                    self.solver.max_iterations
+                ),
+            );
         }
         positive("solver.convergence_m", self.solver.convergence_m)?;
         let p = self.solver.false_alarm_probability;

@@ -4,9 +4,10 @@
 //! Input: mono samples (DC removed, see [`crate::capture`]) and [`LocateHints`].
 //! Output: `Fix`, `NoSignal` (nothing heard: a valid answer) or `Rejected` (heard, but the
 //! solution failed an integrity check), each with the per-speaker observations and, when not
-//! a fix, the reason.
+//! a fix, the reason. [`Locator::locate_capture`] also rejects a fix whose chirps were clipped.
 
 use crate::arrivals::{ArrivalDetector, LocateHints, SpeakerArrival};
+use crate::capture::{CaptureInfo, CLIP_LEVEL};
 use crate::config::Config;
 use crate::pseudorange;
 use crate::signal::chirp::Chirp;
@@ -33,6 +34,14 @@ pub struct SpeakerObservation {
     pub used: bool,
     pub paths: Option<usize>,
 }
+
+/// Samples checked for clipping on each side of a chirp used in a fix: the arrival detector
+/// looks this far around the chirp (its fine window), and reflections follow within it.
+const CLIP_GUARD_SAMPLES: usize = 64;
+/// Largest receiver sample-clock error a hint may claim (ppm): 10 %, far beyond any crystal.
+pub const MAX_SAMPLE_CLOCK_PPM: f64 = 1.0e5;
+/// Largest expected transmission start a hint may claim (s), either side of the first sample.
+pub const MAX_EXPECTED_START_S: f64 = 3600.0;
 
 #[derive(Debug, Clone, PartialEq)]
 pub struct Outcome {
@@ -79,6 +88,48 @@ impl Locator {
         &self.config
     }
 
+    /// [`Locator::locate`] for a recording from [`crate::capture::to_mono`]: a fix is rejected
+    /// (`clipped`) when a chirp it used, or the samples around it, reached full scale, because a
+    /// clipped chirp's correlation peak moves and its timing cannot be trusted. Clipping elsewhere
+    /// (a knock between chirps) leaves the fix standing; the record still counts it.
+    pub fn locate_capture(&mut self, samples: &[f32], capture: &CaptureInfo, hints: &LocateHints) -> Outcome {
+        let mut outcome = self.locate(samples, hints);
+        if outcome.status != Status::Fix || capture.clipped_samples == 0 {
+            return outcome;
+        }
+        let chirp_len = self.chirp.len();
+        let clipped: Vec<&str> = outcome
+            .speakers
+            .iter()
+            .filter(|o| o.used)
+            .filter(|o| {
+                o.arrival_sample.is_some_and(|arrival| {
+                    let start = (arrival.floor().max(0.0) as usize).saturating_sub(CLIP_GUARD_SAMPLES);
+                    let end = (start + chirp_len + 2 * CLIP_GUARD_SAMPLES).min(samples.len());
+                    // The samples have their mean removed; clipping happened before that.
+                    samples[start.min(end)..end]
+                        .iter()
+                        .any(|v| (v + capture.dc_offset).abs() >= CLIP_LEVEL)
+                })
+            })
+            .map(|o| o.name.as_str())
+            .collect();
+        if clipped.is_empty() {
+            return outcome;
+        }
+        let reason = format!(
+            "the chirp(s) of {} reached full scale ({} clipped sample(s) in the recording): their timing cannot \
+             be trusted; lower the input gain",
+            clipped.join(", "),
+            capture.clipped_samples
+        );
+        outcome.status = Status::Rejected;
+        outcome.reason = Some(reason);
+        outcome.reason_code = Some("clipped");
+        outcome.speakers.iter_mut().for_each(|o| o.used = false);
+        outcome
+    }
+
     /// Locates one recording. A recording longer than any before re-plans the buffers once.
     pub fn locate(&mut self, samples: &[f32], hints: &LocateHints) -> Outcome {
         if samples.len() > self.filter.max_samples() {
@@ -87,33 +138,49 @@ impl Locator {
             self.detector = ArrivalDetector::new(&self.config, samples.len(), self.filter.decimation());
         }
         let names = self.config.speakers.iter().map(|s| s.name.clone());
+        let unheard = |status, reason, code| Outcome {
+            status,
+            reason: Some(reason),
+            reason_code: Some(code),
+            solution: None,
+            speakers: names
+                .clone()
+                .map(|name| SpeakerObservation {
+                    name,
+                    arrival_sample: None,
+                    pseudorange_m: None,
+                    snr_db: f64::NEG_INFINITY,
+                    residual_m: None,
+                    used: false,
+                    paths: None,
+                })
+                .collect(),
+            sequence_start_s: None,
+        };
+        // Out-of-range hints overflow the detector's sample arithmetic; refuse them here.
+        if !(hints.sample_clock_ppm.is_finite() && hints.sample_clock_ppm.abs() <= MAX_SAMPLE_CLOCK_PPM) {
+            let reason = format!(
+                "sample-clock error {} ppm is outside +-{MAX_SAMPLE_CLOCK_PPM} ppm",
+                hints.sample_clock_ppm
+            );
+            return unheard(Status::Rejected, reason, "invalid_hints");
+        }
+        if !(hints.expected_start_s.is_finite() && hints.expected_start_s.abs() <= MAX_EXPECTED_START_S) {
+            let reason = format!(
+                "expected transmission start {} s is outside +-{MAX_EXPECTED_START_S} s",
+                hints.expected_start_s
+            );
+            return unheard(Status::Rejected, reason, "invalid_hints");
+        }
         let arrivals = match self.detector.detect(&mut self.filter, samples, hints) {
             Ok(a) => a,
             Err(e) => {
-                let speakers = names
-                    .map(|name| SpeakerObservation {
-                        name,
-                        arrival_sample: None,
-                        pseudorange_m: None,
-                        snr_db: f64::NEG_INFINITY,
-                        residual_m: None,
-                        used: false,
-                        paths: None,
-                    })
-                    .collect();
                 let code = match e {
                     crate::arrivals::NoSignal::Silent => "silent",
                     crate::arrivals::NoSignal::TooShort { .. } => "too_short",
                     crate::arrivals::NoSignal::NoChirp { .. } => "no_chirp",
                 };
-                return Outcome {
-                    status: Status::NoSignal,
-                    reason: Some(e.to_string()),
-                    reason_code: Some(code),
-                    solution: None,
-                    speakers,
-                    sequence_start_s: None,
-                };
+                return unheard(Status::NoSignal, e.to_string(), code);
             }
         };
         pseudorange::measurements(&self.config, hints, arrivals, &mut self.measurements);
