@@ -38,7 +38,7 @@ use serde::Serialize;
 
 use crate::arrivals::LocateHints;
 use crate::audio::{AudioError, AudioSource, CaptureWindow};
-use crate::capture::to_mono;
+use crate::capture::{to_mono, CaptureInfo};
 use crate::clock::Clock;
 use crate::command::{CommandBank, DetectedCommand};
 use crate::config::Config;
@@ -245,7 +245,7 @@ impl Daemon {
             sample_clock_ppm: self.drift.state().drift_ppm,
         };
         let (outcome, clipped, xruns) = match self.capture(&window) {
-            Ok(capture) => (self.locator.locate(&self.mono, &hints), capture.0, capture.1),
+            Ok((info, xruns)) => (self.locator.locate_capture(&self.mono, &info, &hints), info.clipped_samples, xruns),
             Err(CaptureFailure::Exhausted) => return CycleEnd::SourceExhausted,
             Err(CaptureFailure::Failed(reason)) => {
                 log::error!("cycle {}: capture failed: {reason}", self.cycle);
@@ -297,7 +297,7 @@ impl Daemon {
     }
 
     /// Captures `window` into `self.mono`; returns the clipped samples and the xrun count.
-    fn capture(&mut self, window: &Window) -> Result<(usize, u64), CaptureFailure> {
+    fn capture(&mut self, window: &Window) -> Result<(CaptureInfo, u64), CaptureFailure> {
         let capture = CaptureWindow {
             start_local_s: window.opens_local_s,
             frames: self.config.window_samples(),
@@ -328,7 +328,7 @@ impl Daemon {
         let frames = &self.frames[..samples.min(self.frames.len())];
         let info = to_mono(frames, report.channels, self.config.capture.channel, &mut self.mono)
             .map_err(|e| CaptureFailure::Failed(e.to_string()))?;
-        Ok((info.clipped_samples, report.overruns))
+        Ok((info, report.overruns))
     }
 
     /// Feeds an accepted fix's clock offset to the tracker and reports the clock.
