@@ -245,7 +245,11 @@ impl Daemon {
             sample_clock_ppm: self.drift.state().drift_ppm,
         };
         let (outcome, clipped, xruns) = match self.capture(&window) {
-            Ok((info, xruns)) => (self.locator.locate_capture(&self.mono, &info, &hints), info.clipped_samples, xruns),
+            Ok((info, xruns)) => (
+                self.locator.locate_capture(&self.mono, &info, &hints),
+                info.clipped_samples,
+                xruns,
+            ),
             Err(CaptureFailure::Exhausted) => return CycleEnd::SourceExhausted,
             Err(CaptureFailure::Failed(reason)) => {
                 log::error!("cycle {}: capture failed: {reason}", self.cycle);
