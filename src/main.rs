@@ -54,7 +54,7 @@ enum Command {
         #[arg(long)]
         config: Option<PathBuf>,
         /// True receiver position X,Y,Z in metres.
-        #[arg(long, value_parser = parse_point)]
+        #[arg(long, value_parser = parse_point, allow_hyphen_values = true)]
         position: [f64; 3],
         /// Signal-to-noise ratio of the direct paths in the recording (dB).
         #[arg(long, default_value_t = 30.0)]
@@ -86,7 +86,7 @@ enum Command {
         #[arg(long)]
         config: Option<PathBuf>,
         /// True receiver position X,Y,Z in metres.
-        #[arg(long, value_parser = parse_point, default_value = "0.77,-0.77,1.87")]
+        #[arg(long, value_parser = parse_point, allow_hyphen_values = true, default_value = "0.77,-0.77,1.87")]
         position: [f64; 3],
         #[arg(long, default_value_t = 20.0)]
         snr_db: f64,

@@ -88,20 +88,20 @@ impl Locator {
         &self.config
     }
 
-    /// [`Locator::locate`] for a recording from [`crate::capture::to_mono`]: a fix is rejected
-    /// (`clipped`) when a chirp it used, or the samples around it, reached full scale, because a
-    /// clipped chirp's correlation peak moves and its timing cannot be trusted. Clipping elsewhere
-    /// (a knock between chirps) leaves the fix standing; the record still counts it.
+    /// [`Locator::locate`] for a recording from [`crate::capture::to_mono`]: a result is rejected
+    /// (`clipped`, which outranks any other reason) when a heard chirp, or the samples around it,
+    /// reached full scale, because a clipped chirp's correlation peak moves and its timing cannot
+    /// be trusted. Clipping elsewhere (a knock between chirps) leaves a fix standing; the record
+    /// still counts it.
     pub fn locate_capture(&mut self, samples: &[f32], capture: &CaptureInfo, hints: &LocateHints) -> Outcome {
         let mut outcome = self.locate(samples, hints);
-        if outcome.status != Status::Fix || capture.clipped_samples == 0 {
+        if outcome.status == Status::NoSignal || capture.clipped_samples == 0 {
             return outcome;
         }
         let chirp_len = self.chirp.len();
         let clipped: Vec<&str> = outcome
             .speakers
             .iter()
-            .filter(|o| o.used)
             .filter(|o| {
                 o.arrival_sample.is_some_and(|arrival| {
                     let start = (arrival.floor().max(0.0) as usize).saturating_sub(CLIP_GUARD_SAMPLES);

@@ -42,6 +42,9 @@ pub struct MatchedFilter {
     envelope: Vec<f32>,
     /// Full-rate analytic template, conjugated (ready to multiply).
     analytic_conj: Vec<Complex32>,
+    /// The same, split into real and imaginary parts for vectorised dot products.
+    analytic_re: Vec<f32>,
+    analytic_im: Vec<f32>,
     /// Path kernel on a 1/KERNEL_OVERSAMPLING grid, index 0 at delay `-kernel_reach`.
     kernel: Vec<Complex32>,
     kernel_reach: usize,
@@ -97,6 +100,8 @@ impl MatchedFilter {
             spectrum: vec![Complex32::new(0.0, 0.0); fft_len],
             scratch,
             envelope: Vec::with_capacity(decimated_len),
+            analytic_re: analytic_conj.iter().map(|v| v.re).collect(),
+            analytic_im: analytic_conj.iter().map(|v| v.im).collect(),
             analytic_conj,
             kernel,
             kernel_reach,
@@ -155,14 +160,12 @@ impl MatchedFilter {
             let lag = first_lag + i as i64;
             let lo = (-lag).max(0) as usize;
             let hi = (x.len() as i64 - lag).clamp(0, self.analytic_conj.len() as i64) as usize;
-            let (mut re, mut im) = (0.0f32, 0.0f32);
-            if lo < hi {
+            let (re, im) = if lo < hi {
                 let xs = &x[(lag + lo as i64) as usize..(lag + hi as i64) as usize];
-                for (xv, a) in xs.iter().zip(&self.analytic_conj[lo..hi]) {
-                    re += xv * a.re;
-                    im += xv * a.im;
-                }
-            }
+                dot_complex(xs, &self.analytic_re[lo..hi], &self.analytic_im[lo..hi])
+            } else {
+                (0.0, 0.0)
+            };
             *slot = Complex32::new(re, im);
         }
     }
@@ -226,12 +229,34 @@ fn decimated_sample(re: &[f32], im: &[f32], x: &[f32], start: i64) -> Complex32 
         return Complex32::new(0.0, 0.0);
     }
     let xs = &x[(start + lo as i64) as usize..(start + hi as i64) as usize];
-    let (mut sr, mut si) = (0.0f32, 0.0f32);
-    for ((xv, r), i) in xs.iter().zip(&re[lo..hi]).zip(&im[lo..hi]) {
+    let (sr, si) = dot_complex(xs, &re[lo..hi], &im[lo..hi]);
+    Complex32::new(sr, si)
+}
+
+/// (Σ x·re, Σ x·im) with eight independent partial sums, so the compiler can vectorise the
+/// loop (a single running sum is a serial dependency it must keep in order).
+fn dot_complex(x: &[f32], re: &[f32], im: &[f32]) -> (f32, f32) {
+    const LANES: usize = 8;
+    let n = x.len().min(re.len()).min(im.len());
+    let (mut acc_re, mut acc_im) = ([0.0f32; LANES], [0.0f32; LANES]);
+    let (xc, rc, ic) = (
+        x[..n].chunks_exact(LANES),
+        re[..n].chunks_exact(LANES),
+        im[..n].chunks_exact(LANES),
+    );
+    let (xr, rr, ir) = (xc.remainder(), rc.remainder(), ic.remainder());
+    for ((xs, rs), is) in xc.zip(rc).zip(ic) {
+        for l in 0..LANES {
+            acc_re[l] += xs[l] * rs[l];
+            acc_im[l] += xs[l] * is[l];
+        }
+    }
+    let (mut sr, mut si) = (acc_re.iter().sum::<f32>(), acc_im.iter().sum::<f32>());
+    for ((xv, r), i) in xr.iter().zip(rr).zip(ir) {
         sr += xv * r;
         si += xv * i;
     }
-    Complex32::new(sr, si)
+    (sr, si)
 }
 
 /// Decimated baseband of the template, element i holding decimated lag i - `offset`, over every
