@@ -167,7 +167,7 @@ impl ArrivalDetector {
         let mf: &MatchedFilter = mf;
         let envelope = mf.envelope();
         let coarse_noise = median(envelope, &mut self.sorted) * RAYLEIGH_RMS_PER_MEDIAN;
-        if !(coarse_noise > 0.0) {
+        if coarse_noise.is_nan() || coarse_noise <= 0.0 {
             return Err(NoSignal::Silent);
         }
         let threshold = coarse_noise * db_to_amplitude(self.threshold_db);

@@ -453,7 +453,7 @@ impl Config {
                 }
             }
         }
-        let out_of_plane = rms_distance_from_best_plane(&self.speaker_positions());
+        let out_of_plane = rms_distance_from_best_plane(self.speakers.iter().map(|s| s.position_m));
         // Written so that NaN (coordinates so large the scatter overflows) is refused too.
         if out_of_plane.is_nan() || out_of_plane < MIN_OUT_OF_PLANE_M {
             return bad(
@@ -820,10 +820,10 @@ pub fn distance(a: [f64; 3], b: [f64; 3]) -> f64 {
 
 /// Rms distance of the points from their least-squares plane: the square root of the smallest
 /// eigenvalue of their scatter matrix, per point. Zero for coplanar (or collinear) points.
-fn rms_distance_from_best_plane(points: &[[f64; 3]]) -> f64 {
-    let n = points.len() as f64;
+pub(crate) fn rms_distance_from_best_plane(points: impl Iterator<Item = [f64; 3]> + Clone) -> f64 {
+    let n = points.clone().count() as f64;
     let mut mean = [0.0; 3];
-    for p in points {
+    for p in points.clone() {
         for k in 0..3 {
             mean[k] += p[k] / n;
         }

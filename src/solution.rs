@@ -445,7 +445,7 @@ fn fit(settings: &SolverSettings, measurements: &[Measurement], used: &[bool]) -
         });
     }
     // NaN (an overflowing scatter) counts as degenerate too.
-    let out_of_plane = out_of_plane_rms_m(rows.iter().map(|r| r.position));
+    let out_of_plane = crate::config::rms_distance_from_best_plane(rows.iter().map(|r| r.position));
     if out_of_plane.is_nan() || out_of_plane < MIN_OUT_OF_PLANE_M {
         return Err(Rejection::Degenerate);
     }
@@ -698,43 +698,6 @@ fn exclude_one(settings: &SolverSettings, measurements: &[Measurement]) -> Optio
         }
     }
     best.filter(|s| s.residual_test.is_some_and(|t| t.passed))
-}
-
-/// Rms distance (m) of the points from their least-squares plane: zero for coplanar, collinear or
-/// coincident points.
-fn out_of_plane_rms_m(points: impl Iterator<Item = [f64; 3]> + Clone) -> f64 {
-    let n = points.clone().count() as f64;
-    let mut mean = [0.0; 3];
-    for p in points.clone() {
-        for k in 0..3 {
-            mean[k] += p[k] / n;
-        }
-    }
-    let mut scatter = [[0.0; 3]; 3];
-    for p in points {
-        let d = sub3(p, mean);
-        for r in 0..3 {
-            for c in 0..3 {
-                scatter[r][c] += d[r] * d[c];
-            }
-        }
-    }
-    (smallest_symmetric_eigenvalue_3(scatter).max(0.0) / n).sqrt()
-}
-
-/// Smallest eigenvalue of a symmetric 3x3 matrix (trigonometric closed form).
-fn smallest_symmetric_eigenvalue_3(m: [[f64; 3]; 3]) -> f64 {
-    let off = m[0][1].powi(2) + m[0][2].powi(2) + m[1][2].powi(2);
-    let q = (m[0][0] + m[1][1] + m[2][2]) / 3.0;
-    if off == 0.0 {
-        return m[0][0].min(m[1][1]).min(m[2][2]);
-    }
-    let p = (((m[0][0] - q).powi(2) + (m[1][1] - q).powi(2) + (m[2][2] - q).powi(2) + 2.0 * off) / 6.0).sqrt();
-    let b = |r: usize, c: usize| (m[r][c] - if r == c { q } else { 0.0 }) / p;
-    let det = b(0, 0) * (b(1, 1) * b(2, 2) - b(1, 2) * b(2, 1)) - b(0, 1) * (b(1, 0) * b(2, 2) - b(1, 2) * b(2, 0))
-        + b(0, 2) * (b(1, 0) * b(2, 1) - b(1, 1) * b(2, 0));
-    let phi = (det / 2.0).clamp(-1.0, 1.0).acos() / 3.0;
-    q + 2.0 * p * (phi + 2.0 * std::f64::consts::PI / 3.0).cos()
 }
 
 /// Cholesky factor L (lower) of a symmetric positive-definite 4x4 matrix.

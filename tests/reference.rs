@@ -8,35 +8,6 @@ use fishloc::pipeline::{Locator, Status};
 use fishloc::signal::chirp::Chirp;
 use fishloc::wav;
 
-/// A recording made at `receiver` of the 4-channel transmitter file: each channel delayed by
-/// its speaker's exact (fractional) flight time, the file starting `start_s` into the window,
-/// plus a little noise.
-fn mix(config: &Config, seq: &wav::WavAudio, receiver: [f64; 3], start_s: f64) -> Vec<f32> {
-    let fs = config.fs();
-    let mut out = vec![0.0f32; config.window_samples()];
-    for (ch, speaker) in config.speakers.iter().enumerate() {
-        let channel: Vec<f32> = seq.interleaved.iter().skip(ch).step_by(seq.channels).copied().collect();
-        // Band-limited interpolation of the whole channel, as the speaker's DAC plays it.
-        let played = Chirp::from_samples(&channel, fs, 4500.0, 8500.0).unwrap();
-        let delay_s = start_s + distance(speaker.position_m, receiver) / config.sound_speed_m_s;
-        let range = distance(speaker.position_m, receiver);
-        for (n, v) in out.iter_mut().enumerate() {
-            let t = n as f64 / fs - delay_s;
-            if t > -0.001 && t < played.duration_s() + 0.001 {
-                *v += (0.2 / range * played.value_at(t)) as f32;
-            }
-        }
-    }
-    let mut state = 12345u64;
-    for v in out.iter_mut() {
-        state = state
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
-        *v += ((state >> 40) as f32 / (1u64 << 24) as f32 - 0.5) * 1e-3;
-    }
-    out
-}
-
 #[test]
 fn reference_sequences_decode_to_the_true_position() {
     let Some(dir) = common::reference_dir() else { return };
@@ -47,7 +18,7 @@ fn reference_sequences_decode_to_the_true_position() {
         assert_eq!((seq.channels, seq.sample_rate), (4, 48000), "{file}");
         for receiver in [[0.77, -0.77, 1.87], [-1.9, 0.0, 1.23], [1.05, 1.05, 2.36]] {
             let start_s = 0.4871;
-            let x = mix(&config, &seq, receiver, start_s);
+            let x = common::hear_transmission(&config, &seq, receiver, start_s, 12345);
             let outcome = locator.locate(&x, &LocateHints::from_config(&config));
             assert_eq!(
                 outcome.status,
@@ -101,7 +72,7 @@ fn a_config_naming_the_reference_template_locates_too() {
     assert_eq!(config.chirp.template.as_ref().map(Vec::len), Some(480));
     let seq = wav::read(&dir.join("10ms_chirp_seq.wav")).unwrap();
     let receiver = [-0.3, -1.58, 1.87];
-    let x = mix(&config, &seq, receiver, 0.5);
+    let x = common::hear_transmission(&config, &seq, receiver, 0.5, 12345);
     let outcome = Locator::new(&config).locate(&x, &LocateHints::from_config(&config));
     let s = outcome
         .solution

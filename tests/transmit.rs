@@ -61,33 +61,6 @@ fn transmitter_file_reproduces_the_reference_layout() {
     }
 }
 
-/// What a microphone at `receiver` records of the transmitter file started `start_s` into the
-/// window: each channel delayed by its speaker's exact flight time (band-limited fractional
-/// delay), spread as 1/range, plus a little noise.
-fn record(config: &Config, tx: &wav::WavAudio, receiver: [f64; 3], start_s: f64) -> Vec<f32> {
-    let fs = config.fs();
-    let mut out = vec![0.0f32; config.window_samples()];
-    for (ch, speaker) in config.speakers.iter().enumerate() {
-        let played = Chirp::from_samples(&channel(tx, ch), fs, 4500.0, 8500.0).unwrap();
-        let range = distance(speaker.position_m, receiver);
-        let delay_s = start_s + range / config.sound_speed_m_s;
-        for (n, v) in out.iter_mut().enumerate() {
-            let t = n as f64 / fs - delay_s;
-            if t > -0.001 && t < played.duration_s() + 0.001 {
-                *v += (0.2 / range * played.value_at(t)) as f32;
-            }
-        }
-    }
-    let mut state = 777u64;
-    for v in out.iter_mut() {
-        state = state
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
-        *v += ((state >> 40) as f32 / (1u64 << 24) as f32 - 0.5) * 1e-3;
-    }
-    out
-}
-
 #[test]
 fn transmitter_file_heard_in_the_tank_locates_to_the_truth() {
     let tmp = tempfile::tempdir().unwrap();
@@ -97,7 +70,7 @@ fn transmitter_file_heard_in_the_tank_locates_to_the_truth() {
     let mut recordings = Vec::new();
     for (k, receiver) in receivers.iter().enumerate() {
         let path = tmp.path().join(format!("rec{k}.wav"));
-        let x = record(&config, &tx, *receiver, 0.4871);
+        let x = common::hear_transmission(&config, &tx, *receiver, 0.4871, 777);
         wav::write_mono(&path, &x, config.sample_rate_hz, OutputFormat::S32Stereo).unwrap();
         recordings.push(path);
     }

@@ -45,10 +45,12 @@ pub fn run(config: Config, options: &RunOptions) -> Result<(), String> {
     } else {
         config.audio.backend
     };
-    let results = options
-        .results
-        .clone()
-        .unwrap_or_else(|| PathBuf::from(&config.output.results_log));
+    // A simulated run is not the robot's: unless told otherwise it logs to the temp folder,
+    // never into the robot's results log.
+    let results = options.results.clone().unwrap_or_else(|| match backend {
+        AudioBackend::Sim => std::env::temp_dir().join("fishloc-sim-results.jsonl"),
+        _ => PathBuf::from(&config.output.results_log),
+    });
     let sink = JsonlFile::open(&results).map_err(|e| e.to_string())?;
 
     let (clock, source, fins, clock_runs_by_itself, truths): Edges = match backend {

@@ -144,12 +144,12 @@ fn interpolation_kernel(d: f64) -> f64 {
     sinc * bessel_i0(KAISER_BETA * (1.0 - r * r).sqrt()) / bessel_i0(KAISER_BETA)
 }
 
-/// Modified Bessel function of the first kind, order 0 (power series).
-fn bessel_i0(x: f64) -> f64 {
+/// Modified Bessel function of the first kind, order 0 (power series), for Kaiser windows.
+pub(super) fn bessel_i0(x: f64) -> f64 {
     let mut sum = 1.0;
     let mut term = 1.0;
     let q = x * x / 4.0;
-    for k in 1..40 {
+    for k in 1..60 {
         term *= q / (k * k) as f64;
         sum += term;
         if term < sum * 1e-16 {

@@ -20,7 +20,7 @@ use std::sync::Arc;
 use num_complex::Complex32;
 use rustfft::{Fft, FftPlanner};
 
-use super::chirp::Chirp;
+use super::chirp::{bessel_i0, Chirp};
 
 /// Fine-grid oversampling of the path kernel (steps of 1/16 sample).
 const KERNEL_OVERSAMPLING: usize = 16;
@@ -174,7 +174,7 @@ impl MatchedFilter {
     /// sample `d` produces at integer lag `lag`: K(lag - d). Zero beyond the template's length.
     pub fn kernel_at(&self, delta: f64) -> Complex32 {
         let pos = (delta + self.kernel_reach as f64) * KERNEL_OVERSAMPLING as f64;
-        if !(pos >= 0.0) {
+        if pos.is_nan() || pos < 0.0 {
             return Complex32::new(0.0, 0.0);
         }
         let i = pos.floor() as usize;
@@ -360,20 +360,6 @@ fn coarse_noise_rms(re: &[f32], im: &[f32], decimation: usize, decimated_templat
         }
     }
     variance.max(f32::MIN_POSITIVE).sqrt()
-}
-
-fn bessel_i0(x: f64) -> f64 {
-    let mut sum = 1.0;
-    let mut term = 1.0;
-    let q = x * x / 4.0;
-    for k in 1..60 {
-        term *= q / (k * k) as f64;
-        sum += term;
-        if term < sum * 1e-16 {
-            break;
-        }
-    }
-    sum
 }
 
 #[cfg(test)]

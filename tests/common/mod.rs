@@ -45,3 +45,39 @@ pub fn png_size(path: &std::path::Path) -> (u32, u32) {
     );
     (be(&bytes[16..20]), be(&bytes[20..24]))
 }
+
+/// What a microphone at `receiver` records of a multi-channel transmitter file started `start_s`
+/// into the window: channel i delayed by speaker i's exact flight time (band-limited fractional
+/// delay, as the speaker's DAC plays it), spread as 1/range, plus a little seeded noise.
+pub fn hear_transmission(
+    config: &fishloc::config::Config,
+    tx: &fishloc::wav::WavAudio,
+    receiver: [f64; 3],
+    start_s: f64,
+    seed: u64,
+) -> Vec<f32> {
+    use fishloc::config::distance;
+    use fishloc::signal::chirp::Chirp;
+    let fs = config.fs();
+    let mut out = vec![0.0f32; config.window_samples()];
+    for (ch, speaker) in config.speakers.iter().enumerate() {
+        let channel: Vec<f32> = tx.interleaved.iter().skip(ch).step_by(tx.channels).copied().collect();
+        let played = Chirp::from_samples(&channel, fs, 4500.0, 8500.0).unwrap();
+        let range = distance(speaker.position_m, receiver);
+        let delay_s = start_s + range / config.sound_speed_m_s;
+        for (n, v) in out.iter_mut().enumerate() {
+            let t = n as f64 / fs - delay_s;
+            if t > -0.001 && t < played.duration_s() + 0.001 {
+                *v += (0.2 / range * played.value_at(t)) as f32;
+            }
+        }
+    }
+    let mut state = seed;
+    for v in out.iter_mut() {
+        state = state
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        *v += ((state >> 40) as f32 / (1u64 << 24) as f32 - 0.5) * 1e-3;
+    }
+    out
+}
