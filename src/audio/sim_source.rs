@@ -16,6 +16,7 @@
 //! period `k` (true time `T_k = k * period + offset`), the one closest to `W + pre_roll`, so
 //! `clock_offset_s = T_k - W - pre_roll`; the sample clock drifts with the receiver clock.
 
+use std::collections::VecDeque;
 use std::sync::{Arc, Mutex, MutexGuard};
 
 use super::{AudioError, AudioSource, CaptureReport, CaptureWindow};
@@ -121,21 +122,33 @@ pub struct CaptureTruth {
     pub sequence_inside: bool,
 }
 
-/// The truths of every capture so far, shared between the source and whoever checks it.
+/// The truths of the latest captures, shared between the source and whoever checks it.
 #[derive(Debug, Clone, Default)]
-pub struct TruthLog(Arc<Mutex<Vec<CaptureTruth>>>);
+pub struct TruthLog(Arc<Mutex<VecDeque<CaptureTruth>>>);
+
+/// Captures whose truth is kept: a long simulated run must not grow without bound.
+pub const TRUTH_LOG_CAPACITY: usize = 1024;
 
 impl TruthLog {
-    fn lock(&self) -> MutexGuard<'_, Vec<CaptureTruth>> {
+    fn lock(&self) -> MutexGuard<'_, VecDeque<CaptureTruth>> {
         self.0.lock().unwrap_or_else(|poisoned| poisoned.into_inner())
     }
 
+    /// The latest [`TRUTH_LOG_CAPACITY`] truths, oldest first.
     pub fn all(&self) -> Vec<CaptureTruth> {
-        self.lock().clone()
+        self.lock().iter().copied().collect()
     }
 
     pub fn last(&self) -> Option<CaptureTruth> {
-        self.lock().last().copied()
+        self.lock().back().copied()
+    }
+
+    fn push(&self, truth: CaptureTruth) {
+        let mut log = self.lock();
+        if log.len() == TRUTH_LOG_CAPACITY {
+            log.pop_front();
+        }
+        log.push_back(truth);
     }
 }
 
@@ -194,7 +207,7 @@ impl SimSource {
         })
     }
 
-    /// A handle on the truths of every capture, in order.
+    /// A handle on the truths of the latest captures, in order.
     pub fn truths(&self) -> TruthLog {
         self.truths.clone()
     }
@@ -259,7 +272,7 @@ impl AudioSource for SimSource {
             .direct_arrival_samples
             .iter()
             .all(|&s| (0.0..=last_start).contains(&s));
-        self.truths.lock().push(CaptureTruth {
+        self.truths.push(CaptureTruth {
             period_index,
             window_true_s,
             transmission_true_s,
