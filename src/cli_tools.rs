@@ -4,7 +4,9 @@
 use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
 
+use fishloc::command;
 use fishloc::config::Config;
+use fishloc::fins::FinCommand;
 use fishloc::planner;
 use fishloc::solution::SolverSettings;
 use fishloc::transmit::{self, Command, CommandSchedule, CommandSource, ExtraChirp};
@@ -13,10 +15,19 @@ use fishloc::transmit::{self, Command, CommandSchedule, CommandSource, ExtraChir
 const SUGGEST_CANDIDATE_SPACING_M: f64 = 0.6;
 const SUGGEST_MIN_RESOLUTION_M: f64 = 0.3;
 
-/// The command chirp appended after the sequence for `command`. `None` until the command bank
-/// (`[commands]`, src/command.rs) is wired in here.
-fn command_chirp(_config: &Config, _command: Command) -> Option<ExtraChirp> {
-    None
+/// The command chirp appended after the sequence for `command`: its `[commands]` waveform on
+/// `commands.speaker` at `commands.at_s`.
+fn command_chirp(config: &Config, command: Command) -> ExtraChirp {
+    let fin_command = match command {
+        Command::Forward => FinCommand::Forward,
+        Command::Left => FinCommand::Left,
+        Command::Right => FinCommand::Right,
+    };
+    ExtraChirp {
+        chirp: command::command_chirp(config, fin_command),
+        channel: config.commands.speaker,
+        at_s: config.commands.at_s,
+    }
 }
 
 pub fn transmit(
@@ -32,11 +43,8 @@ pub fn transmit(
         (None, Some(path)) => CommandSource::Schedule(CommandSchedule::load(path, config).map_err(|e| e.to_string())?),
         (None, None) => CommandSource::Nothing,
     };
-    if source != CommandSource::Nothing && command_chirp(config, Command::Forward).is_none() {
-        return Err("command chirps need the command bank ([commands] section), which this build does not have".into());
-    }
     if let Some(path) = write {
-        let extra = command.and_then(|c| command_chirp(config, c));
+        let extra = command.map(|c| command_chirp(config, c));
         let file = transmit::build(config, extra.as_ref()).map_err(|e| e.to_string())?;
         file.write_wav(path).map_err(|e| e.to_string())?;
         eprintln!(
@@ -55,7 +63,7 @@ pub fn transmit(
 
 #[cfg(feature = "alsa")]
 fn play_transmitter(config: &Config, source: &CommandSource, cycles: Option<u64>) -> Result<(), String> {
-    let chirp_for = |c: Command| command_chirp(config, c);
+    let chirp_for = |c: Command| Some(command_chirp(config, c));
     fishloc::audio::playback::run_transmitter(config, source, &chirp_for, cycles).map_err(|e| e.to_string())
 }
 

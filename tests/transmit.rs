@@ -3,7 +3,10 @@
 
 mod common;
 
+use fishloc::command::CommandBank;
 use fishloc::config::{distance, Config};
+use fishloc::fins::FinCommand;
+use fishloc::pipeline::{Locator, Status};
 use fishloc::signal::chirp::Chirp;
 use fishloc::wav::{self, OutputFormat};
 
@@ -28,11 +31,13 @@ fn best_lag(x: &[f32], template: &[f32]) -> usize {
         .unwrap()
 }
 
-fn write_transmitter_file(dir: &std::path::Path) -> wav::WavAudio {
+/// `fishloc transmit --write DIR/tx.wav` with `extra_args`, read back.
+fn write_transmitter_file(dir: &std::path::Path, extra_args: &[&str]) -> wav::WavAudio {
     let path = dir.join("tx.wav");
     let out = common::fishloc()
         .args(["transmit", "--write"])
         .arg(&path)
+        .args(extra_args)
         .output()
         .unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
@@ -43,7 +48,7 @@ fn write_transmitter_file(dir: &std::path::Path) -> wav::WavAudio {
 fn transmitter_file_reproduces_the_reference_layout() {
     let Some(dir) = common::reference_dir() else { return };
     let tmp = tempfile::tempdir().unwrap();
-    let ours = write_transmitter_file(tmp.path());
+    let ours = write_transmitter_file(tmp.path(), &[]);
     let reference = wav::read(&dir.join("10ms_chirp_seq.wav")).unwrap();
     assert_eq!(
         (ours.channels, ours.sample_rate),
@@ -65,7 +70,7 @@ fn transmitter_file_reproduces_the_reference_layout() {
 fn transmitter_file_heard_in_the_tank_locates_to_the_truth() {
     let tmp = tempfile::tempdir().unwrap();
     let config = Config::default();
-    let tx = write_transmitter_file(tmp.path());
+    let tx = write_transmitter_file(tmp.path(), &[]);
     let receivers = [[0.77, -0.77, 1.87], [-1.2, 1.5, 0.6]];
     let mut recordings = Vec::new();
     for (k, receiver) in receivers.iter().enumerate() {
@@ -108,6 +113,42 @@ fn transmitter_file_heard_in_the_tank_locates_to_the_truth() {
             "{}",
             png.display()
         );
+    }
+}
+
+#[test]
+fn command_chirp_in_the_transmitter_file_is_classified_after_the_tank() {
+    let tmp = tempfile::tempdir().unwrap();
+    let config = Config::default();
+    let fs = config.fs();
+    let receiver = [0.77, -0.77, 1.87];
+    let start_s = 0.4871;
+    let mut bank = CommandBank::new(&config);
+    let mut locator = Locator::new(&config);
+    let hints = fishloc::arrivals::LocateHints::from_config(&config);
+    for (args, expected) in [(&["--command", "left"][..], Some(FinCommand::Left)), (&[][..], None)] {
+        let tx = write_transmitter_file(tmp.path(), args);
+        let frames = tx.interleaved.len() / tx.channels;
+        if expected.is_some() {
+            // The file runs to the end of the command chirp plus the 20 ms tail.
+            let command_end = ((config.commands.at_s + config.commands.left.duration_s) * fs).round() as usize;
+            assert_eq!(frames, command_end + 960, "{args:?}");
+            let speaker = channel(&tx, config.commands.speaker);
+            assert!(
+                speaker[command_end - 480..command_end].iter().any(|&v| v != 0.0),
+                "{args:?}"
+            );
+        } else {
+            assert_eq!(frames, 39840, "{args:?}");
+        }
+        let recording = common::hear_transmission(&config, &tx, receiver, start_s, 31);
+        let decision = bank.classify(&recording, start_s, 0.0);
+        assert_eq!(decision.detected.map(|d| d.command), expected, "{args:?}: {decision:?}");
+        let outcome = locator.locate(&recording, &hints);
+        assert_eq!(outcome.status, Status::Fix, "{args:?}: {:?}", outcome.reason);
+        let fix = outcome.solution.unwrap().position_m;
+        let err = distance(fix, receiver);
+        assert!(err < 0.01, "{args:?}: fix {fix:?} is {err} m from {receiver:?}");
     }
 }
 
