@@ -109,13 +109,9 @@ impl CommandBank {
     /// Classifies the command chirp of a recording whose transmission starts
     /// `transmission_start_s` after its first sample.
     pub fn classify(&mut self, samples: &[f32], transmission_start_s: f64, sample_clock_ppm: f64) -> CommandDecision {
-        let fs = self.fs * (1.0 + sample_clock_ppm * 1e-6);
-        let first = ((transmission_start_s + self.at_s - SEARCH_BEFORE_S) * fs).floor();
-        let last = first + (self.segment_s * fs).ceil();
-        let (first, last) = (first.max(0.0), last.min(samples.len() as f64));
         let mut snr_db = [f64::NEG_INFINITY; 3];
-        if transmission_start_s.is_finite() && last - first >= 64.0 {
-            let segment = &samples[first as usize..last as usize];
+        if let Some(range) = self.search_segment(samples.len(), transmission_start_s, sample_clock_ppm) {
+            let segment = &samples[range];
             for (filter, snr) in self.filters.iter_mut().zip(&mut snr_db) {
                 *snr = peak_snr_db(filter, segment, &mut self.sorted);
             }
@@ -131,24 +127,81 @@ impl CommandBank {
         });
         CommandDecision { snr_db, detected }
     }
+
+    /// Every command filter's envelope over the search segment [`classify`](Self::classify) scores
+    /// (for plots); `None` when that segment lies outside the recording.
+    pub fn traces(
+        &mut self,
+        samples: &[f32],
+        transmission_start_s: f64,
+        sample_clock_ppm: f64,
+    ) -> Option<[CommandTrace; 3]> {
+        let range = self.search_segment(samples.len(), transmission_start_s, sample_clock_ppm)?;
+        let first_sample = range.start;
+        let segment = &samples[range];
+        let (filters, sorted) = (&mut self.filters, &mut self.sorted);
+        Some(std::array::from_fn(|k| {
+            let filter = &mut filters[k];
+            filter.coarse(segment);
+            let envelope = filter.envelope().to_vec();
+            CommandTrace {
+                command: COMMANDS[k],
+                first_sample,
+                step_samples: filter.decimation(),
+                noise: noise_floor(&envelope, sorted),
+                envelope,
+            }
+        }))
+    }
+
+    /// Sample range of the search segment, `None` when it lies (mostly) outside the recording.
+    fn search_segment(
+        &self,
+        len: usize,
+        transmission_start_s: f64,
+        sample_clock_ppm: f64,
+    ) -> Option<std::ops::Range<usize>> {
+        let fs = self.fs * (1.0 + sample_clock_ppm * 1e-6);
+        let first = ((transmission_start_s + self.at_s - SEARCH_BEFORE_S) * fs).floor();
+        let last = first + (self.segment_s * fs).ceil();
+        let (first, last) = (first.max(0.0), last.min(len as f64));
+        (transmission_start_s.is_finite() && last - first >= 64.0).then_some(first as usize..last as usize)
+    }
+}
+
+/// One command filter's envelope over the search segment.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CommandTrace {
+    pub command: FinCommand,
+    /// Recording sample of `envelope[0]`; each envelope step is `step_samples` recording samples.
+    pub first_sample: usize,
+    pub step_samples: usize,
+    pub envelope: Vec<f32>,
+    /// The envelope's noise floor (Rayleigh rms from its median) that [`CommandBank::classify`]
+    /// scores against; `None` when the segment is silent.
+    pub noise: Option<f64>,
 }
 
 /// The largest envelope sample of `segment` through `filter` over the envelope's noise floor (dB).
 fn peak_snr_db(filter: &mut MatchedFilter, segment: &[f32], sorted: &mut Vec<f32>) -> f64 {
     filter.coarse(segment);
     let envelope = filter.envelope();
-    sorted.clear();
-    sorted.extend_from_slice(envelope);
-    let Some(middle) = sorted.len().checked_sub(1).map(|n| n / 2) else {
+    let Some(noise) = noise_floor(envelope, sorted) else {
         return f64::NEG_INFINITY;
     };
+    let peak = envelope.iter().copied().fold(0.0f32, f32::max);
+    20.0 * (f64::from(peak) / noise).log10()
+}
+
+/// An envelope's noise floor: the Rayleigh rms from its median; `None` when silent or empty.
+fn noise_floor(envelope: &[f32], sorted: &mut Vec<f32>) -> Option<f64> {
+    sorted.clear();
+    sorted.extend_from_slice(envelope);
+    let middle = sorted.len().checked_sub(1)? / 2;
     let median = *sorted.select_nth_unstable_by(middle, f32::total_cmp).1;
     let noise = f64::from(median) * RAYLEIGH_RMS_PER_MEDIAN;
-    let peak = envelope.iter().copied().fold(0.0f32, f32::max);
-    if noise.is_nan() || noise <= 0.0 {
-        return f64::NEG_INFINITY;
-    }
-    20.0 * (f64::from(peak) / noise).log10()
+    // NaN fails the comparison too.
+    (noise > 0.0).then_some(noise)
 }
 
 #[cfg(test)]
@@ -234,6 +287,31 @@ mod tests {
         let decision = bank.classify(&silence, config.capture.pre_roll_s, 0.0);
         assert_eq!(decision.detected, None);
         assert_eq!(decision.snr_db, [f64::NEG_INFINITY; 3]);
+    }
+
+    #[test]
+    fn traces_are_the_envelopes_classify_scores() {
+        let config = Config::default();
+        let mut bank = CommandBank::new(&config);
+        let start = config.capture.pre_roll_s + 0.013;
+        let samples = render(
+            &config,
+            &with_command(&config, RECEIVERS[1], 5, Some(FinCommand::Right)),
+        );
+        let decision = bank.classify(&samples, start, 50.0);
+        let traces = bank.traces(&samples, start, 50.0).unwrap();
+        for (trace, snr_db) in traces.iter().zip(decision.snr_db) {
+            let peak = trace.envelope.iter().copied().fold(0.0f32, f32::max);
+            let trace_snr_db = 20.0 * (f64::from(peak) / trace.noise.unwrap()).log10();
+            assert!(
+                (trace_snr_db - snr_db).abs() < 1e-9,
+                "{:?}: {trace_snr_db} vs {snr_db}",
+                trace.command
+            );
+        }
+        let due = ((start + config.commands.at_s - SEARCH_BEFORE_S) * config.fs() * (1.0 + 50e-6)).floor();
+        assert_eq!(traces[2].first_sample, due as usize);
+        assert!(bank.traces(&samples, 10.0, 0.0).is_none());
     }
 
     #[test]
