@@ -5,8 +5,10 @@
 //! Output: a PNG like the paper's Fig. 4: on top, the matched-filter envelope over the whole
 //! window normalised to its peak, the detection threshold, and each speaker's detected direct
 //! arrival; below, one inset per speaker with the full-rate envelope around its chirp (direct
-//! path and reflections), the threshold and the arrival. Text uses DejaVu Sans embedded in the
-//! binary (no system fonts).
+//! path and reflections), the threshold and the arrival; at the bottom, the command bank: each
+//! command filter's envelope over its search segment in dB above that filter's noise floor, the
+//! command threshold, when the command was due, and the decision. Text uses DejaVu Sans embedded
+//! in the binary (no system fonts).
 
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
@@ -14,8 +16,10 @@ use std::sync::OnceLock;
 use plotters::prelude::*;
 use plotters::style::FontStyle;
 
+use crate::arrivals::LocateHints;
+use crate::command::{CommandBank, CommandDecision, CommandTrace};
 use crate::config::Config;
-use crate::pipeline::Outcome;
+use crate::pipeline::{Outcome, Status};
 use crate::signal::chirp::Chirp;
 use crate::signal::matched_filter::MatchedFilter;
 
@@ -27,6 +31,9 @@ const INSET_AFTER: i64 = 100;
 const WIDTH_PX: u32 = 1200;
 const TOP_PX: u32 = 360;
 const INSET_PX: u32 = 280;
+const COMMAND_PX: u32 = 260;
+/// Lowest level (dB over the noise floor) the command panel shows.
+const COMMAND_FLOOR_DB: f64 = -20.0;
 
 #[derive(Debug, thiserror::Error)]
 pub enum PlotError {
@@ -51,7 +58,7 @@ pub fn register_font() -> Result<(), String> {
 
 /// Pixel size of the PNG [`plot_recording`] draws.
 pub fn recording_png_size() -> (u32, u32) {
-    (WIDTH_PX, TOP_PX + INSET_PX)
+    (WIDTH_PX, TOP_PX + INSET_PX + COMMAND_PX)
 }
 
 /// One colour per speaker.
@@ -93,7 +100,8 @@ pub fn plot_recording(config: &Config, samples: &[f32], outcome: &Outcome, path:
 
     let root = BitMapBackend::new(path, recording_png_size()).into_drawing_area();
     root.fill(&WHITE).map_err(e)?;
-    let (top, bottom) = root.split_vertically(TOP_PX);
+    let (top, rest) = root.split_vertically(TOP_PX);
+    let (bottom, command_area) = rest.split_vertically(INSET_PX);
     let duration_s = samples.len() as f64 / fs;
     let title = match (&outcome.solution, outcome.reason.as_deref()) {
         (Some(s), None) => format!(
@@ -220,6 +228,129 @@ pub fn plot_recording(config: &Config, samples: &[f32], outcome: &Outcome, path:
             .draw_series(LineSeries::new([(0.0, 0.0), (0.0, 1.05)], colour.stroke_width(2)))
             .map_err(e)?;
     }
+    draw_command_panel(config, samples, outcome, &command_area).map_err(e)?;
     root.present().map_err(e)?;
     Ok(())
+}
+
+/// Colour of each command's trace, in [`crate::command::COMMANDS`] order.
+const COMMAND_COLOURS: [RGBColor; 3] = [RGBColor(31, 119, 180), RGBColor(214, 39, 40), RGBColor(44, 160, 44)];
+
+/// The command bank's view of the recording: each filter's envelope over its search segment, in
+/// dB over that filter's noise floor, with the threshold, the due time and the decision.
+fn draw_command_panel<DB: DrawingBackend>(
+    config: &Config,
+    samples: &[f32],
+    outcome: &Outcome,
+    area: &DrawingArea<DB, plotters::coord::Shift>,
+) -> Result<(), DrawingAreaErrorKind<DB::ErrorType>> {
+    let hints = LocateHints::from_config(config);
+    // The transmission start the daemon classifies from: the fix's clock bias, else the located
+    // sequence, else the expected start.
+    let start_s = outcome
+        .solution
+        .as_ref()
+        .filter(|_| outcome.status == Status::Fix)
+        .map(|s| s.clock_bias_m / config.sound_speed_m_s)
+        .or(outcome.sequence_start_s)
+        .unwrap_or(hints.expected_start_s);
+    let mut bank = CommandBank::new(config);
+    let decision = bank.classify(samples, start_s, hints.sample_clock_ppm);
+    let Some(traces) = bank.traces(samples, start_s, hints.sample_clock_ppm) else {
+        area.draw(&Text::new(
+            format!("command bank: the search segment (transmission start {start_s:.4} s) lies outside the recording"),
+            (20, 40),
+            ("sans-serif", 15),
+        ))?;
+        return Ok(());
+    };
+    let fs = config.fs();
+    let level_db = |trace: &CommandTrace, v: f32| match trace.noise {
+        Some(noise) => (20.0 * (f64::from(v) / noise).log10()).max(COMMAND_FLOOR_DB),
+        None => COMMAND_FLOOR_DB,
+    };
+    let time_s = |trace: &CommandTrace, m: usize| (trace.first_sample + m * trace.step_samples) as f64 / fs;
+    let t0 = time_s(&traces[0], 0);
+    let t1 = traces
+        .iter()
+        .map(|t| time_s(t, t.envelope.len().saturating_sub(1)))
+        .fold(t0 + 1.0 / fs, f64::max);
+    let top_db = decision
+        .snr_db
+        .iter()
+        .copied()
+        .filter(|v| v.is_finite())
+        .fold(config.commands.threshold_db, f64::max)
+        + 6.0;
+    let mut chart = ChartBuilder::on(area)
+        .caption(
+            format!("Command bank -- {}", describe_decision(config, &decision)),
+            ("sans-serif", 16),
+        )
+        .margin(10)
+        .x_label_area_size(32)
+        .y_label_area_size(48)
+        .build_cartesian_2d(t0..t1, COMMAND_FLOOR_DB..top_db)?;
+    chart
+        .configure_mesh()
+        .x_desc("time in recording (s)")
+        .y_desc("dB over noise floor")
+        .light_line_style(WHITE)
+        .draw()?;
+    let due_s = start_s + config.commands.at_s;
+    chart
+        .draw_series(LineSeries::new(
+            [(due_s, COMMAND_FLOOR_DB), (due_s, top_db)],
+            RGBColor(200, 160, 0).stroke_width(2),
+        ))?
+        .label(format!("command due ({due_s:.4} s)"))
+        .legend(|(x, y)| PathElement::new([(x, y), (x + 20, y)], RGBColor(200, 160, 0).stroke_width(2)));
+    for ((trace, colour), snr_db) in traces.iter().zip(COMMAND_COLOURS).zip(decision.snr_db) {
+        chart
+            .draw_series(LineSeries::new(
+                trace
+                    .envelope
+                    .iter()
+                    .enumerate()
+                    .map(|(m, &v)| (time_s(trace, m), level_db(trace, v))),
+                colour.stroke_width(1),
+            ))?
+            .label(format!("{} ({snr_db:.1} dB)", command_name(trace.command)))
+            .legend(move |(x, y)| PathElement::new([(x, y), (x + 20, y)], colour.stroke_width(2)));
+    }
+    let threshold_db = config.commands.threshold_db;
+    chart
+        .draw_series(LineSeries::new(
+            [(t0, threshold_db), (t1, threshold_db)],
+            RGBColor(120, 120, 120).stroke_width(1),
+        ))?
+        .label(format!("command threshold ({threshold_db} dB)"))
+        .legend(|(x, y)| PathElement::new([(x, y), (x + 20, y)], RGBColor(120, 120, 120)));
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .label_font(("sans-serif", 13))
+        .position(SeriesLabelPosition::UpperRight)
+        .draw()
+}
+
+fn command_name(command: crate::fins::FinCommand) -> String {
+    format!("{command:?}").to_lowercase()
+}
+
+/// The decision in words, with the numbers it was taken on.
+fn describe_decision(config: &Config, decision: &CommandDecision) -> String {
+    match decision.detected {
+        Some(d) => format!(
+            "detected {} ({:.1} dB, {:.1} dB above the runner-up)",
+            command_name(d.command),
+            d.snr_db,
+            d.margin_db
+        ),
+        None => format!(
+            "no command (needs {} dB and {} dB above the runner-up)",
+            config.commands.threshold_db, config.commands.margin_db
+        ),
+    }
 }
