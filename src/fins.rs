@@ -206,14 +206,18 @@ pub struct PinTransition {
     pub on: bool,
 }
 
+/// Pin changes [`SimFins`] keeps: a long simulated run must not grow without bound.
+pub const SIM_TRANSITIONS_KEPT: usize = 16_384;
+
 #[derive(Debug, Default)]
 struct SimRecord {
     levels: FinLevels,
-    transitions: Vec<PinTransition>,
+    transitions: std::collections::VecDeque<PinTransition>,
 }
 
-/// Simulated fins: records every pin change with the time from a [`Clock`]. Clones share the
-/// record, so a test or the simulator keeps one while the daemon owns another.
+/// Simulated fins: records the latest [`SIM_TRANSITIONS_KEPT`] pin changes with the time from a
+/// [`Clock`]. Clones share the record, so a test or the simulator keeps one while the daemon
+/// owns another.
 #[derive(Clone)]
 pub struct SimFins {
     clock: Arc<dyn Clock>,
@@ -232,8 +236,9 @@ impl SimFins {
         lock(&self.record).levels
     }
 
+    /// The recorded pin changes, oldest first.
     pub fn transitions(&self) -> Vec<PinTransition> {
-        lock(&self.record).transitions.clone()
+        lock(&self.record).transitions.iter().copied().collect()
     }
 }
 
@@ -243,7 +248,10 @@ impl FinOutput for SimFins {
         if record.levels.get(fin) != on {
             record.levels.set(fin, on);
             let time_s = self.clock.now_s();
-            record.transitions.push(PinTransition { time_s, fin, on });
+            if record.transitions.len() == SIM_TRANSITIONS_KEPT {
+                record.transitions.pop_front();
+            }
+            record.transitions.push_back(PinTransition { time_s, fin, on });
         }
         Ok(())
     }
