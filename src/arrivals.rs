@@ -117,6 +117,10 @@ pub struct ArrivalDetector {
     sorted: Vec<f32>,
     prefix_max: Vec<f32>,
     suffix_max: Vec<f32>,
+    /// Maximum of the envelope over each slot-wide window starting at each coarse sample.
+    slot_max: Vec<f32>,
+    /// Coarse offset of each speaker's slot from the transmission start.
+    offsets: Vec<i64>,
     window: Vec<Complex32>,
     resolver: PathResolver,
     result: Arrivals,
@@ -138,6 +142,8 @@ impl ArrivalDetector {
             sorted: Vec::with_capacity(coarse),
             prefix_max: Vec::with_capacity(coarse),
             suffix_max: Vec::with_capacity(coarse),
+            slot_max: Vec::with_capacity(coarse),
+            offsets: Vec::with_capacity(config.speakers.len()),
             window: vec![Complex32::new(0.0, 0.0); fine],
             resolver: PathResolver::new(config.detection.max_paths, fine),
             result: Arrivals {
@@ -172,21 +178,29 @@ impl ArrivalDetector {
         }
         let threshold = coarse_noise * db_to_amplitude(self.threshold_db);
         let width = (self.max_flight_s * coarse_rate).ceil() as usize + 2 * SLOT_TOLERANCE + 1;
-        sliding_max(envelope, width, &mut self.prefix_max, &mut self.suffix_max);
+        sliding_max(
+            envelope,
+            width,
+            &mut self.prefix_max,
+            &mut self.suffix_max,
+            &mut self.slot_max,
+        );
         let slot_max = |i: i64| -> f32 {
-            let n = envelope.len() as i64;
-            if i < 0 || i >= n {
-                return 0.0;
-            }
-            let (i, end) = (i as usize, (i + width as i64 - 1).min(n - 1) as usize);
-            window_max(&self.prefix_max, &self.suffix_max, width, i, end)
+            usize::try_from(i)
+                .ok()
+                .and_then(|i| self.slot_max.get(i))
+                .copied()
+                .unwrap_or(0.0)
         };
-        let offset = |k: usize| -> i64 {
+        self.offsets.clear();
+        self.offsets.extend((0..self.speakers).map(|k| {
             ((self.first_chirp_s + k as f64 * self.stagger_s) * coarse_rate).round() as i64 - SLOT_TOLERANCE as i64
-        };
+        }));
+        let offsets = &self.offsets;
+        let offset = |k: usize| -> i64 { offsets[k] };
         let score = |t: i64| -> (usize, f32) {
-            (0..self.speakers).fold((0, 0.0), |(count, sum), k| {
-                let m = slot_max(t + offset(k));
+            offsets.iter().fold((0, 0.0), |(count, sum), &o| {
+                let m = slot_max(t + o);
                 (count + usize::from(m >= threshold), sum + m)
             })
         };
@@ -433,31 +447,40 @@ fn median(values: &[f32], scratch: &mut Vec<f32>) -> f32 {
     *scratch.select_nth_unstable_by(mid, f32::total_cmp).1
 }
 
-/// max(values[i..=end]) for end - i < width, from [`sliding_max`]'s tables.
-fn window_max(prefix: &[f32], suffix: &[f32], width: usize, i: usize, end: usize) -> f32 {
-    if i / width == end / width {
-        suffix[i]
-    } else {
-        suffix[i].max(prefix[end])
-    }
-}
-
-/// Van Herk / Gil-Werman running maximum over blocks of `width`: see [`window_max`].
-fn sliding_max(values: &[f32], width: usize, prefix: &mut Vec<f32>, suffix: &mut Vec<f32>) {
+/// Van Herk / Gil-Werman running maximum: `out[i]` = max(values[i ..= i + width - 1]) (cut at
+/// the end), from per-block prefix and suffix maxima, in O(n) and without divisions (the Pi
+/// Zero's ARMv6 has no divide instruction).
+fn sliding_max(values: &[f32], width: usize, prefix: &mut Vec<f32>, suffix: &mut Vec<f32>, out: &mut Vec<f32>) {
     let n = values.len();
     prefix.clear();
     prefix.extend_from_slice(values);
     suffix.clear();
     suffix.extend_from_slice(values);
-    for i in 1..n {
-        if i % width != 0 {
+    out.clear();
+    out.resize(n, 0.0);
+    let mut start = 0;
+    while start < n {
+        let end = (start + width).min(n);
+        for i in start + 1..end {
             prefix[i] = prefix[i].max(prefix[i - 1]);
         }
-    }
-    for i in (0..n.saturating_sub(1)).rev() {
-        if (i + 1) % width != 0 {
+        for i in (start..end - 1).rev() {
             suffix[i] = suffix[i].max(suffix[i + 1]);
         }
+        start = end;
+    }
+    let mut start = 0;
+    while start < n {
+        let end = (start + width).min(n);
+        let next_block_exists = start + width < n;
+        for i in start..end {
+            out[i] = if i == start || !next_block_exists {
+                suffix[i]
+            } else {
+                suffix[i].max(prefix[(i + width - 1).min(n - 1)])
+            };
+        }
+        start = end;
     }
 }
 
@@ -476,13 +499,13 @@ mod tests {
     #[test]
     fn sliding_max_matches_brute_force() {
         let values: Vec<f32> = (0..97).map(|i| ((i * 37 % 23) as f32).sin()).collect();
-        let (mut p, mut s) = (Vec::new(), Vec::new());
-        for width in [1usize, 2, 5, 13, 40] {
-            sliding_max(&values, width, &mut p, &mut s);
+        let (mut p, mut s, mut out) = (Vec::new(), Vec::new(), Vec::new());
+        for width in [1usize, 2, 5, 13, 40, 97, 200] {
+            sliding_max(&values, width, &mut p, &mut s, &mut out);
             for i in 0..values.len() {
                 let end = (i + width - 1).min(values.len() - 1);
                 let brute = values[i..=end].iter().fold(f32::MIN, |m, &v| m.max(v));
-                assert_eq!(window_max(&p, &s, width, i, end), brute, "width {width} at {i}");
+                assert_eq!(out[i], brute, "width {width} at {i}");
             }
         }
     }

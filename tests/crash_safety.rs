@@ -32,21 +32,36 @@ fn sigkill_never_tears_or_loses_a_line() {
         while line_count(&log) <= before && std::time::Instant::now() < deadline {
             std::thread::sleep(Duration::from_millis(5));
         }
-        state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        state = state
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
         std::thread::sleep(Duration::from_millis((state >> 33) % 300));
         child.kill().unwrap(); // SIGKILL
         child.wait().unwrap();
         let text = std::fs::read_to_string(&log).unwrap_or_default();
         // Whole lines only count: a torn tail is what the next open cuts off.
-        let whole: Vec<String> = text.split_inclusive('\n').filter(|l| l.ends_with('\n')).map(str::to_string).collect();
+        let whole: Vec<String> = text
+            .split_inclusive('\n')
+            .filter(|l| l.ends_with('\n'))
+            .map(str::to_string)
+            .collect();
         for (i, line) in whole.iter().enumerate() {
             let v: serde_json::Value = serde_json::from_str(line)
                 .unwrap_or_else(|e| panic!("round {round}, line {i} does not parse ({e}): {line:?}"));
             assert_eq!(v["class"], "FIX", "round {round}, line {i}");
         }
         if let Some(previous) = snapshots.last() {
-            assert!(whole.len() >= previous.len(), "round {round}: lines lost ({} < {})", whole.len(), previous.len());
-            assert_eq!(&whole[..previous.len()], &previous[..], "round {round}: earlier lines changed");
+            assert!(
+                whole.len() >= previous.len(),
+                "round {round}: lines lost ({} < {})",
+                whole.len(),
+                previous.len()
+            );
+            assert_eq!(
+                &whole[..previous.len()],
+                &previous[..],
+                "round {round}: earlier lines changed"
+            );
         }
         snapshots.push(whole);
     }

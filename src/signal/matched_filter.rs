@@ -177,7 +177,8 @@ impl MatchedFilter {
         if pos.is_nan() || pos < 0.0 {
             return Complex32::new(0.0, 0.0);
         }
-        let i = pos.floor() as usize;
+        // pos >= 0, so truncation is the floor (and needs no libm call on ARMv6).
+        let i = pos as usize;
         if i + 1 >= self.kernel.len() {
             return Complex32::new(0.0, 0.0);
         }
