@@ -131,6 +131,8 @@ check_armv6() {
 export PKG_CONFIG_ALLOW_CROSS=1
 export PKG_CONFIG_LIBDIR=/usr/lib/arm-linux-gnueabihf/pkgconfig:/usr/share/pkgconfig
 export CARGO_TARGET_ARM_UNKNOWN_LINUX_GNUEABIHF_RUNNER=qemu-arm
+# Tests that run the fishloc binary itself start it through the same emulator (tests/common).
+export FISHLOC_TEST_RUNNER=qemu-arm
 gnu_args=(--release --locked --features alsa --target "$gnu_zig_target" "${build_std[@]}")
 
 stage gnu-build
@@ -165,6 +167,7 @@ if [[ ${FISHLOC_SKIP_MUSL:-0} != 1 ]]; then
     export CARGO_TARGET_ARM_UNKNOWN_LINUX_MUSLEABIHF_RUSTFLAGS="-C link-self-contained=no"
     export RUSTDOCFLAGS="-C link-self-contained=no"
     export CARGO_TARGET_ARM_UNKNOWN_LINUX_MUSLEABIHF_RUNNER="qemu-arm -cpu arm1176"
+    export FISHLOC_TEST_RUNNER="qemu-arm -cpu arm1176"
     musl_args=(--release --locked --target "$musl_target" "${build_std[@]}")
     # The test executables are this variant's only product: check each is ARMv6-clean and static, then run them.
     mapfile -t musl_executables < <(CARGO_TARGET_DIR=target/arm-musl nice -n 10 cargo-zigbuild test "${musl_args[@]}" \

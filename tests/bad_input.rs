@@ -4,9 +4,11 @@
 //! no position). Nothing may panic, hang or yield a fix. docs/RELIABILITY.md shows the same
 //! table with what the user sees; `cargo test --test bad_input -- --nocapture` prints it.
 
+mod common;
+
 use std::io::Read;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Stdio};
+use std::process::Stdio;
 use std::time::{Duration, Instant};
 
 use fishloc::config::DEFAULT_TOML;
@@ -46,7 +48,7 @@ struct Run {
 
 /// Runs the binary with a deadline: a hang fails the row instead of stalling the suite.
 fn run(args: &[&std::ffi::OsStr]) -> Run {
-    let mut child = Command::new(env!("CARGO_BIN_EXE_fishloc"))
+    let mut child = common::fishloc()
         .args(args)
         .env("RUST_LOG", "warn")
         .stdout(Stdio::piped())

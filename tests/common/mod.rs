@@ -26,8 +26,20 @@ pub fn reference_dir() -> Option<PathBuf> {
     None
 }
 
+/// The `fishloc` binary under test. A cross-compiled run (cross/build-arm.sh) sets
+/// `FISHLOC_TEST_RUNNER` (e.g. `qemu-arm -cpu arm1176`) to run it through the same emulator.
 pub fn fishloc() -> std::process::Command {
-    std::process::Command::new(env!("CARGO_BIN_EXE_fishloc"))
+    let binary = env!("CARGO_BIN_EXE_fishloc");
+    let runner = std::env::var("FISHLOC_TEST_RUNNER").unwrap_or_default();
+    let mut parts = runner.split_whitespace();
+    match parts.next() {
+        Some(emulator) => {
+            let mut command = std::process::Command::new(emulator);
+            command.args(parts).arg(binary);
+            command
+        }
+        None => std::process::Command::new(binary),
+    }
 }
 
 /// Width and height of a PNG file, from its signature and IHDR chunk (panics if it is not one).
