@@ -140,7 +140,7 @@ CARGO_TARGET_DIR=target/arm-gnu nice -n 10 cargo-zigbuild build "${gnu_args[@]}"
 stage_done
 
 stage gnu-test
-CARGO_TARGET_DIR=target/arm-gnu nice -n 10 cargo-zigbuild test "${gnu_args[@]}" ||
+CARGO_TARGET_DIR=target/arm-gnu nice -n 10 cargo-zigbuild test "${gnu_args[@]}" --no-fail-fast ||
     fail "tests failed under qemu-arm ($gnu_target)"
 stage_done
 
@@ -182,7 +182,7 @@ for line in sys.stdin:
         check_armv6 "$executable"
         ! "$readelf" -d "$executable" | grep -q NEEDED || fail "$executable is not static"
     done
-    CARGO_TARGET_DIR=target/arm-musl nice -n 10 cargo-zigbuild test "${musl_args[@]}" ||
+    CARGO_TARGET_DIR=target/arm-musl nice -n 10 cargo-zigbuild test "${musl_args[@]}" --no-fail-fast ||
         fail "tests failed under qemu-arm -cpu arm1176 ($musl_target)"
     stage_done
 fi
