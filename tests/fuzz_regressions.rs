@@ -52,10 +52,10 @@ fn solver_treats_overflowing_geometry_as_degenerate() {
 }
 
 /// `max_iterations` had no upper bound: a fit that never converges spun for as long as the
-/// config said (2^63 steps is forever).
+/// config said (2^32 steps is forever; the value also fits a 32-bit usize, as on the Pi).
 #[test]
 fn unbounded_solver_iterations_are_refused() {
-    let e = config_error(&DEFAULT_TOML.replace("max_iterations = 20", "max_iterations = 9223372036854775807"));
+    let e = config_error(&DEFAULT_TOML.replace("max_iterations = 20", "max_iterations = 4294967295"));
     assert!(
         e.contains("solver.max_iterations") && e.contains("between 1 and 1000"),
         "{e}"
