@@ -397,26 +397,7 @@ enum CaptureFailure {
 
 /// The outcome of a cycle whose capture failed.
 fn capture_failed(config: &Config, reason: String) -> Outcome {
-    Outcome {
-        status: Status::NoSignal,
-        reason: Some(format!("capture failed: {reason}")),
-        reason_code: Some("capture"),
-        solution: None,
-        speakers: config
-            .speakers
-            .iter()
-            .map(|s| crate::pipeline::SpeakerObservation {
-                name: s.name.clone(),
-                arrival_sample: None,
-                pseudorange_m: None,
-                snr_db: f64::NEG_INFINITY,
-                residual_m: None,
-                used: false,
-                paths: None,
-            })
-            .collect(),
-        sequence_start_s: None,
-    }
+    Outcome::unheard(config, Status::NoSignal, format!("capture failed: {reason}"), "capture")
 }
 
 /// The loop's clock for waiting: sleeps from fin edge to fin edge, ticking the fins at each.

@@ -57,6 +57,32 @@ pub struct Outcome {
     pub sequence_start_s: Option<f64>,
 }
 
+impl Outcome {
+    /// An outcome in which no speaker was heard (or none could be looked for).
+    pub fn unheard(config: &Config, status: Status, reason: String, code: &'static str) -> Outcome {
+        Outcome {
+            status,
+            reason: Some(reason),
+            reason_code: Some(code),
+            solution: None,
+            speakers: config
+                .speakers
+                .iter()
+                .map(|s| SpeakerObservation {
+                    name: s.name.clone(),
+                    arrival_sample: None,
+                    pseudorange_m: None,
+                    snr_db: f64::NEG_INFINITY,
+                    residual_m: None,
+                    used: false,
+                    paths: None,
+                })
+                .collect(),
+            sequence_start_s: None,
+        }
+    }
+}
+
 /// Locates recordings; reuse one for many recordings.
 pub struct Locator {
     config: Config,
@@ -137,26 +163,8 @@ impl Locator {
             self.filter = MatchedFilter::new(&self.chirp, samples.len());
             self.detector = ArrivalDetector::new(&self.config, samples.len(), self.filter.decimation());
         }
-        let names = self.config.speakers.iter().map(|s| s.name.clone());
-        let unheard = |status, reason, code| Outcome {
-            status,
-            reason: Some(reason),
-            reason_code: Some(code),
-            solution: None,
-            speakers: names
-                .clone()
-                .map(|name| SpeakerObservation {
-                    name,
-                    arrival_sample: None,
-                    pseudorange_m: None,
-                    snr_db: f64::NEG_INFINITY,
-                    residual_m: None,
-                    used: false,
-                    paths: None,
-                })
-                .collect(),
-            sequence_start_s: None,
-        };
+        let config = &self.config;
+        let unheard = |status, reason, code| Outcome::unheard(config, status, reason, code);
         // Out-of-range hints overflow the detector's sample arithmetic; refuse them here.
         if !(hints.sample_clock_ppm.is_finite() && hints.sample_clock_ppm.abs() <= MAX_SAMPLE_CLOCK_PPM) {
             let reason = format!(
@@ -184,6 +192,7 @@ impl Locator {
             }
         };
         pseudorange::measurements(&self.config, hints, arrivals, &mut self.measurements);
+        let names = self.config.speakers.iter().map(|s| s.name.clone());
         let mut speakers: Vec<SpeakerObservation> = names
             .zip(&arrivals.speakers)
             .enumerate()
