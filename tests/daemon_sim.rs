@@ -3,7 +3,7 @@
 
 use std::sync::Arc;
 
-use fishloc::audio::sim_source::{CaptureTruth, CommandPlan, RobotCircle, SimSettings, SimSource, TruthLog};
+use fishloc::audio::sim_source::{CaptureTruth, CommandPlan, SimSettings, SimSource, TruthLog};
 use fishloc::audio::{AudioError, AudioSource, CaptureReport, CaptureWindow};
 use fishloc::clock::{Clock, SimClock};
 use fishloc::config::{distance, Config};
@@ -15,15 +15,10 @@ const START: f64 = 1_797_000_003.3;
 /// 99 % of fixes must lie this close to the truth (see the note where it is checked).
 const ACCURACY_THRESHOLD_M: f64 = 0.20;
 
-/// A robot circling where the speakers' geometry is good (VDOP below 2).
+/// The default simulated robot (circling where the speakers' geometry is good, 30 dB), with a
+/// command every fourth period.
 fn settings() -> SimSettings {
     SimSettings {
-        path: RobotCircle {
-            centre_m: [0.3, -0.3, 1.8],
-            radius_m: 0.8,
-            period_s: 900.0,
-        },
-        snr_db: 30.0,
         commands: CommandPlan::EveryKth { k: 4 },
         ..SimSettings::default()
     }
