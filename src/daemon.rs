@@ -2,7 +2,8 @@
 //!
 //! Input: [`DaemonParts`]: the config, a [`Clock`], an [`AudioSource`], a [`ResultSink`] and
 //! the [`SharedFins`]. Output, per cycle: one [`CycleRecord`] written to the sink (the FIX
-//! record flattened, plus `cycle`, `time_utc`, `command`, `clock`, `xruns`, `fins`) and handed
+//! record flattened, plus `cycle`, `time_utc`, `command`, `clock`, `xruns`, `fins`, `timing`
+//! and, after a short capture, `frames_captured`) and handed
 //! to the caller as a [`CycleReport`]; fin levels on the output; sd_notify `READY=1` at start,
 //! `WATCHDOG=1` after every completed cycle, `STOPPING=1` at the end.
 //!
@@ -20,8 +21,10 @@
 //! (the transmission's start on the recording's axis) is `expected_start + d - correction` and
 //! `d = bias - expected_start + correction`.
 //!
-//! Faults: a capture that fails gives a `no_signal` record with reason code `capture` and the
-//! loop goes on; a results log that cannot be written is logged and the loop goes on. A panic
+//! Faults: a capture that fails gives a `no_signal` record with reason code `capture` (the
+//! fins run out their command as usual) and the loop goes on; a capture that ran short is
+//! located on the frames it holds, never on what the buffer held before, and says so in
+//! `frames_captured`; a results log that cannot be written is logged and the loop goes on. A panic
 //! inside a cycle is caught: the fins are shut down (latched off) and [`Daemon::run`] returns
 //! [`DaemonError::Panicked`], so the process exits non-zero and systemd restarts it
 //! (`Restart=on-failure`) from a known state, rather than running on with latched fins and
@@ -30,7 +33,7 @@
 use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use chrono::SecondsFormat;
 use sd_notify::NotifyState;
@@ -106,10 +109,25 @@ pub struct CycleRecord {
     #[serde(skip_serializing_if = "Option::is_none")]
     pub command: Option<DetectedCommand>,
     pub clock: ClockRecord,
-    /// Capture overruns since the source started.
+    /// Capture overruns since the source started (the last count known, when a capture failed).
     pub xruns: u64,
     /// The fins right after this cycle's command (if any) was applied.
     pub fins: FinLevels,
+    pub timing: CycleTiming,
+    /// Frames the capture delivered, when fewer than the window's.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub frames_captured: Option<usize>,
+}
+
+/// Where a cycle's time went (real milliseconds, monotonic clock).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct CycleTiming {
+    /// From the window's opening to the capture's return: the recording itself on a live
+    /// device (about `capture.window_s`), the rendering on the simulated tank.
+    pub capture_ms: f64,
+    /// From the capture's return to the record: localization, clock tracking, command
+    /// classification and the fins. It must stay well below `schedule.period_s`.
+    pub processing_ms: f64,
 }
 
 /// A completed cycle, for the caller.
@@ -153,6 +171,8 @@ pub struct Daemon {
     mono: Vec<f32>,
     cycle: u64,
     previous_correction_s: f64,
+    /// The source's overrun count at its latest successful capture.
+    xruns: u64,
 }
 
 impl Daemon {
@@ -173,6 +193,7 @@ impl Daemon {
             mono: Vec::with_capacity(config.window_samples()),
             cycle: 0,
             previous_correction_s: 0.0,
+            xruns: 0,
             config,
         })
     }
@@ -244,16 +265,19 @@ impl Daemon {
             expected_start_s: window.transmission_local_s - window.opens_local_s,
             sample_clock_ppm: self.drift.state().drift_ppm,
         };
-        let (outcome, clipped, xruns) = match self.capture(&window) {
-            Ok((info, xruns)) => (
-                self.locator.locate_capture(&self.mono, &info, &hints),
-                info.clipped_samples,
-                xruns,
+        let capture_started = Instant::now();
+        let captured = self.capture(&window);
+        let processing_started = Instant::now();
+        let (outcome, clipped, frames_captured) = match captured {
+            Ok(captured) => (
+                self.locator.locate_capture(&self.mono, &captured.info, &hints),
+                captured.info.clipped_samples,
+                captured.short_of_window,
             ),
             Err(CaptureFailure::Exhausted) => return CycleEnd::SourceExhausted,
             Err(CaptureFailure::Failed(reason)) => {
                 log::error!("cycle {}: capture failed: {reason}", self.cycle);
-                (capture_failed(&self.config, reason), 0, 0)
+                (capture_failed(&self.config, reason), 0, None)
             }
         };
         let fix = FixRecord::new(&outcome, None, self.config.sound_speed_m_s, clipped);
@@ -282,8 +306,13 @@ impl Daemon {
                 .unwrap_or_default(),
             command,
             clock,
-            xruns,
+            xruns: self.xruns,
             fins,
+            timing: CycleTiming {
+                capture_ms: milliseconds(processing_started - capture_started),
+                processing_ms: milliseconds(processing_started.elapsed()),
+            },
+            frames_captured,
         };
         let sink_error = match serde_json::to_string(&record) {
             Ok(line) => self.sink.write_line(&line).err().map(|e| e.to_string()),
@@ -300,8 +329,8 @@ impl Daemon {
         }))
     }
 
-    /// Captures `window` into `self.mono`; returns the clipped samples and the xrun count.
-    fn capture(&mut self, window: &Window) -> Result<(CaptureInfo, u64), CaptureFailure> {
+    /// Captures `window` into `self.mono` and notes the source's overrun count.
+    fn capture(&mut self, window: &Window) -> Result<Captured, CaptureFailure> {
         let capture = CaptureWindow {
             start_local_s: window.opens_local_s,
             frames: self.config.window_samples(),
@@ -328,11 +357,28 @@ impl Daemon {
             AudioError::Exhausted => CaptureFailure::Exhausted,
             other => CaptureFailure::Failed(other.to_string()),
         })?;
-        let samples = report.frames * report.channels;
-        let frames = &self.frames[..samples.min(self.frames.len())];
+        self.xruns = report.overruns;
+        // Only what the source says it wrote: never samples left over from an earlier window.
+        let samples = report.frames.saturating_mul(report.channels);
+        let Some(frames) = self.frames.get(..samples) else {
+            return Err(CaptureFailure::Failed(format!(
+                "the source reported {} frames of {} channel(s) but delivered {} samples",
+                report.frames,
+                report.channels,
+                self.frames.len()
+            )));
+        };
         let info = to_mono(frames, report.channels, self.config.capture.channel, &mut self.mono)
             .map_err(|e| CaptureFailure::Failed(e.to_string()))?;
-        Ok((info, report.overruns))
+        let short_of_window = (report.frames < capture.frames).then_some(report.frames);
+        if let Some(got) = short_of_window {
+            log::warn!(
+                "cycle {}: the capture ran short: {got} of {} frames",
+                self.cycle,
+                capture.frames
+            );
+        }
+        Ok(Captured { info, short_of_window })
     }
 
     /// Feeds an accepted fix's clock offset to the tracker and reports the clock.
@@ -390,9 +436,19 @@ impl Daemon {
     }
 }
 
+struct Captured {
+    info: CaptureInfo,
+    /// The frames delivered, when fewer than the window's.
+    short_of_window: Option<usize>,
+}
+
 enum CaptureFailure {
     Exhausted,
     Failed(String),
+}
+
+fn milliseconds(d: Duration) -> f64 {
+    (d.as_secs_f64() * 1e4).round() / 10.0
 }
 
 /// The outcome of a cycle whose capture failed.

@@ -41,7 +41,7 @@ use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use cpal::traits::{DeviceTrait, HostTrait, StreamTrait};
 
-use super::{AudioError, AudioSource, CaptureReport, CaptureWindow};
+use super::{reopen_delay, AudioError, AudioSource, CaptureReport, CaptureWindow};
 use crate::config::{Config, SampleFormatChoice};
 
 /// A stream that delivers no frames for this long is taken as stalled (a cpal 0.16 xrun).
@@ -50,8 +50,6 @@ pub const STALL_TIMEOUT: Duration = Duration::from_secs(1);
 const RING_SLACK_S: f64 = 1.0;
 /// How often the supervisor looks at the stream's health when nothing wakes it.
 const WATCH_INTERVAL: Duration = Duration::from_millis(100);
-/// First wait between reopen attempts after an immediate retry failed; doubles up to the max.
-const FIRST_BACKOFF: Duration = Duration::from_millis(100);
 /// A reopened stream that stays healthy this long resets the back-off.
 const HEALTHY_RESET: Duration = Duration::from_secs(10);
 /// Scale from i32 full scale to [-1, 1].
@@ -567,17 +565,6 @@ fn supervise(settings: &AlsaSettings, shared: &Arc<Shared>, ready: mpsc::SyncSen
     }
 }
 
-/// Wait before reopen attempt number `failures_in_row` (0 = retry at once, as after a one-off
-/// xrun), then 0.1 s doubling up to `max`.
-fn reopen_delay(failures_in_row: u32, max: Duration) -> Duration {
-    if failures_in_row == 0 {
-        return Duration::ZERO;
-    }
-    FIRST_BACKOFF
-        .saturating_mul(1u32 << (failures_in_row - 1).min(20))
-        .min(max)
-}
-
 fn open_stream(settings: &AlsaSettings, shared: &Arc<Shared>) -> Result<cpal::Stream, AudioError> {
     let device_error = |reason: String| AudioError::Device {
         device: settings.device.clone(),
@@ -716,13 +703,5 @@ mod tests {
         anchor.write(4800, 1_700_000_000.25);
         let value = anchor.read().unwrap();
         assert_eq!((value.frame, value.time_s), (4800, 1_700_000_000.25));
-    }
-
-    #[test]
-    fn reopen_back_off_retries_at_once_then_doubles_to_the_bound() {
-        let max = Duration::from_secs(2);
-        let delays: Vec<f64> = (0..8).map(|k| reopen_delay(k, max).as_secs_f64()).collect();
-        assert_eq!(delays, [0.0, 0.1, 0.2, 0.4, 0.8, 1.6, 2.0, 2.0]);
-        assert_eq!(reopen_delay(u32::MAX, max), max);
     }
 }

@@ -4,14 +4,33 @@
 //! A source fills a caller-owned buffer with one capture window of interleaved frames scaled
 //! to [-1, 1]; the pure [`crate::capture`] stage then picks the microphone channel.
 //! Backends: [`wav_source`] and [`sim_source`] (always built) and [`alsa`] (cargo feature `alsa`);
-//! [`playback`] (feature `alsa`) is the transmitter's output edge.
+//! [`playback`] (feature `alsa`) is the transmitter's output edge. [`deferred`] opens a device
+//! that is missing when the daemon starts, retrying with back-off while the daemon runs.
 
 #[cfg(feature = "alsa")]
 pub mod alsa;
+pub mod deferred;
 #[cfg(feature = "alsa")]
 pub mod playback;
 pub mod sim_source;
 pub mod wav_source;
+
+use std::time::Duration;
+
+/// First wait between attempts to open a device after an immediate retry failed; doubles up to
+/// the configured maximum (`audio.reopen_backoff_max_s`).
+const FIRST_BACKOFF: Duration = Duration::from_millis(100);
+
+/// Wait before open attempt number `failures_in_row` (0 = retry at once, as after a one-off
+/// xrun), then 0.1 s doubling up to `max`.
+pub(crate) fn reopen_delay(failures_in_row: u32, max: Duration) -> Duration {
+    if failures_in_row == 0 {
+        return Duration::ZERO;
+    }
+    FIRST_BACKOFF
+        .saturating_mul(1u32 << (failures_in_row - 1).min(20))
+        .min(max)
+}
 
 /// One capture window as the daemon plans it.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -48,6 +67,14 @@ pub enum AudioError {
     Wav(#[from] crate::wav::WavError),
     #[error("capture failed: {0}")]
     Capture(String),
+    #[error("{device} is not open ({attempts} attempt(s) so far, the latest: {reason}); retrying with back-off")]
+    NotOpen {
+        device: String,
+        attempts: u32,
+        reason: String,
+    },
+    #[error("{device} has just opened; the next window is its first")]
+    JustOpened { device: String },
 }
 
 /// A source of capture windows.
@@ -58,4 +85,17 @@ pub trait AudioSource {
 
     /// A short description for logs, e.g. the device name or directory.
     fn describe(&self) -> String;
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn reopen_back_off_retries_at_once_then_doubles_to_the_bound() {
+        let max = Duration::from_secs(2);
+        let delays: Vec<f64> = (0..8).map(|k| reopen_delay(k, max).as_secs_f64()).collect();
+        assert_eq!(delays, [0.0, 0.1, 0.2, 0.4, 0.8, 1.6, 2.0, 2.0]);
+        assert_eq!(reopen_delay(u32::MAX, max), max);
+    }
 }

@@ -85,9 +85,10 @@ pub fn run(config: Config, options: &RunOptions) -> Result<(), String> {
             )
         }
         AudioBackend::Alsa => {
-            let source = alsa_source(&config)?;
+            let clock: Arc<dyn Clock> = Arc::new(SystemClock);
+            let source = alsa_source(&config, Arc::clone(&clock))?;
             let fins = GpioFins::open(&config.fins).map_err(|e| e.to_string())?;
-            (Arc::new(SystemClock), source, SharedFins::new(fins), true, None)
+            (clock, source, SharedFins::new(fins), true, None)
         }
     };
     install_panic_failsafe(Arc::clone(&fins));
@@ -125,15 +126,22 @@ pub fn run(config: Config, options: &RunOptions) -> Result<(), String> {
     }
 }
 
+/// The microphone: opened now if it is there, else retried with back-off while the daemon runs
+/// (the stream's later losses are repaired inside [`AlsaSource`]).
 #[cfg(feature = "alsa")]
-fn alsa_source(config: &Config) -> Result<Box<dyn AudioSource>, String> {
+fn alsa_source(config: &Config, clock: Arc<dyn Clock>) -> Result<Box<dyn AudioSource>, String> {
     use fishloc::audio::alsa::{AlsaSettings, AlsaSource};
-    let source = AlsaSource::open(AlsaSettings::from_config(config)).map_err(|e| e.to_string())?;
-    Ok(Box::new(source))
+    use fishloc::audio::deferred::DeferredSource;
+    let settings = AlsaSettings::from_config(config);
+    let name = format!("ALSA capture device `{}`", settings.device);
+    let backoff_max = settings.reopen_backoff_max;
+    let open =
+        Box::new(move || AlsaSource::open(settings.clone()).map(|source| Box::new(source) as Box<dyn AudioSource>));
+    Ok(Box::new(DeferredSource::open(name, clock, backoff_max, open)))
 }
 
 #[cfg(not(feature = "alsa"))]
-fn alsa_source(_config: &Config) -> Result<Box<dyn AudioSource>, String> {
+fn alsa_source(_config: &Config, _clock: Arc<dyn Clock>) -> Result<Box<dyn AudioSource>, String> {
     Err(
         "audio.backend = \"alsa\" needs live capture, which this build lacks: build with \
          `cargo build --release --features alsa` (needs libasound2-dev), or use `run --sim`"
