@@ -24,6 +24,8 @@ const MAX_COORDINATE_M: f64 = 1.0e4;
 pub const MAX_WINDOW_SAMPLES: usize = 1 << 22;
 /// Most Gauss-Newton iterations per fit: a non-converging fit costs at most this many steps.
 pub const MAX_SOLVER_ITERATIONS: usize = 1000;
+/// Most refinement passes (`detection.refine_passes`): each one costs a fit per chirp.
+pub const MAX_REFINE_PASSES: usize = 5;
 
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {
@@ -165,6 +167,7 @@ pub struct DetectionConfig {
     pub first_path_fraction: f64,
     pub max_paths: usize,
     pub max_range_m: f64,
+    pub refine_passes: usize,
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -517,6 +520,15 @@ impl Config {
         let f = self.detection.first_path_fraction;
         if !(f > 0.0 && f <= 1.0) {
             return bad("detection.first_path_fraction", format!("{f} must be in (0, 1]"));
+        }
+        if self.detection.refine_passes > MAX_REFINE_PASSES {
+            return bad(
+                "detection.refine_passes",
+                format!(
+                    "{} must be between 0 and {MAX_REFINE_PASSES}",
+                    self.detection.refine_passes
+                ),
+            );
         }
         if !(1..=16).contains(&self.detection.max_paths) {
             return bad(
@@ -1039,6 +1051,8 @@ mod tests {
         assert!(e.contains("fins.tail.duty"), "{e}");
         let e = err_text(with(|t| t.replace("[fins.left]", "[fins.lefft]")));
         assert!(e.contains("lefft"), "{e}");
+        let e = err_text(with(|t| t.replace("refine_passes = 2", "refine_passes = 9")));
+        assert!(e.contains("detection.refine_passes"), "{e}");
     }
 
     #[test]

@@ -6,7 +6,7 @@
 //! (noise only; one speaker silent when only four are configured).
 
 use crate::arrivals::LocateHints;
-use crate::config::Config;
+use crate::config::{Config, Tank};
 use crate::pipeline::{Locator, Status};
 use crate::sim::{Scenario, TankSimulator};
 
@@ -72,10 +72,46 @@ pub struct SnrResult {
     pub one_missing_fixes: usize,
 }
 
+/// How the simulated tank differs from the configured one (m): a misjudged geometry.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct TankError {
+    /// Added to a cylinder's radius, or to each half-width of a box.
+    pub wider_m: f64,
+    /// Added to the water depth.
+    pub deeper_m: f64,
+}
+
+impl TankError {
+    /// `tank` as it really is when the configuration misjudges it by this much.
+    pub fn apply(&self, tank: &Tank) -> Tank {
+        let mut real = tank.clone();
+        match &mut real {
+            Tank::Cylinder { radius_m, depth_m, .. } => {
+                *radius_m += self.wider_m;
+                *depth_m += self.deeper_m;
+            }
+            Tank::Box { size_m, .. } => {
+                size_m[0] += 2.0 * self.wider_m;
+                size_m[1] += 2.0 * self.wider_m;
+                size_m[2] += self.deeper_m;
+            }
+        }
+        real
+    }
+}
+
 /// Runs the evaluation at each SNR over `seeds` seeds, multipath on, with a random clock
-/// offset of up to ±50 ms per recording.
-pub fn evaluate(config: &Config, snrs_db: &[f64], seeds: u64) -> Result<Vec<SnrResult>, crate::sim::SimError> {
-    let sim = TankSimulator::new(config);
+/// offset of up to ±50 ms per recording, in a simulated tank that differs from the configured
+/// one by `tank_error`.
+pub fn evaluate(
+    config: &Config,
+    snrs_db: &[f64],
+    seeds: u64,
+    tank_error: TankError,
+) -> Result<Vec<SnrResult>, crate::sim::SimError> {
+    let mut real = config.clone();
+    real.tank = tank_error.apply(&config.tank);
+    let sim = TankSimulator::new(&real);
     let mut locator = Locator::new(config);
     let hints = LocateHints::from_config(config);
     let mut samples = Vec::with_capacity(config.window_samples());

@@ -134,6 +134,13 @@ enum Command {
         /// SNRs to evaluate (dB).
         #[arg(long, value_delimiter = ',', default_value = "40,20,10")]
         snr_db: Vec<f64>,
+        /// Simulate a tank this much wider (m: cylinder radius, or each half-width of a box)
+        /// than configured, to see what a misjudged geometry costs.
+        #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
+        tank_wider_m: f64,
+        /// Simulate water this much deeper (m) than configured.
+        #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
+        tank_deeper_m: f64,
     },
     /// Build the transmitter file (--write) and/or play it on every scheduled period (--play, Pi 4).
     Transmit {
@@ -276,8 +283,18 @@ fn main() -> ExitCode {
         }),
         Command::FinsOff { config } => load_config(config.as_deref())
             .and_then(|config| fishloc::fins::fins_off(&config).map_err(|e| e.to_string())),
-        Command::Eval { config, seeds, snr_db } => load_config(config.as_deref()).and_then(|config| {
-            let results = fishloc::eval::evaluate(&config, &snr_db, seeds).map_err(|e| e.to_string())?;
+        Command::Eval {
+            config,
+            seeds,
+            snr_db,
+            tank_wider_m,
+            tank_deeper_m,
+        } => load_config(config.as_deref()).and_then(|config| {
+            let tank_error = fishloc::eval::TankError {
+                wider_m: tank_wider_m,
+                deeper_m: tank_deeper_m,
+            };
+            let results = fishloc::eval::evaluate(&config, &snr_db, seeds, tank_error).map_err(|e| e.to_string())?;
             print!("{}", fishloc::eval::format_results(&results));
             Ok(())
         }),

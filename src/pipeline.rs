@@ -1,15 +1,19 @@
 //! Pipeline: one recording → one [`Outcome`], chaining matched filter → arrivals →
-//! pseudoranges → solution with buffers and FFT plans made once in [`Locator::new`].
+//! pseudoranges → solution, then `detection.refine_passes` times refine (each chirp re-fitted
+//! with the reflections the tank predicts at the latest position) → pseudoranges → solution,
+//! with buffers and FFT plans made once in [`Locator::new`].
 //!
 //! Input: mono samples (DC removed, see [`crate::capture`]) and [`LocateHints`].
 //! Output: `Fix`, `NoSignal` (nothing heard: a valid answer) or `Rejected` (heard, but the
 //! solution failed an integrity check), each with the per-speaker observations and, when not
 //! a fix, the reason. [`Locator::locate_capture`] also rejects a fix whose chirps were clipped.
 
-use crate::arrivals::{ArrivalDetector, LocateHints, SpeakerArrival};
+use crate::arrivals::{ArrivalDetector, Arrivals, LocateHints, SpeakerArrival};
 use crate::capture::{CaptureInfo, CLIP_LEVEL};
-use crate::config::Config;
+use crate::config::{Config, Tank};
+use crate::propagation::{self, Path};
 use crate::pseudorange;
+use crate::refine::{self, PathRefiner, RefineSettings};
 use crate::signal::chirp::Chirp;
 use crate::signal::matched_filter::MatchedFilter;
 use crate::solution::{self, Measurement, Solution, SolverSettings};
@@ -38,6 +42,8 @@ pub struct SpeakerObservation {
 /// Samples checked for clipping on each side of a chirp used in a fix: the arrival detector
 /// looks this far around the chirp (its fine window), and reflections follow within it.
 const CLIP_GUARD_SAMPLES: usize = 64;
+/// How far inside the tank's boundaries reflections are predicted from, at least.
+const PREDICTION_MARGIN_M: f64 = 0.3;
 /// Largest receiver sample-clock error a hint may claim (ppm): 10 %, far beyond any crystal.
 pub const MAX_SAMPLE_CLOCK_PPM: f64 = 1.0e5;
 /// Largest expected transmission start a hint may claim (s), either side of the first sample.
@@ -91,6 +97,12 @@ pub struct Locator {
     detector: ArrivalDetector,
     settings: SolverSettings,
     measurements: Vec<Measurement>,
+    refiner: PathRefiner,
+    /// This recording's arrivals, refined in place.
+    arrivals: Arrivals,
+    paths: Vec<Path>,
+    /// One speaker's predicted path delays after its direct path (samples).
+    relative: Vec<f64>,
 }
 
 impl Locator {
@@ -107,6 +119,14 @@ impl Locator {
             detector,
             settings: SolverSettings::from_config(config),
             measurements: Vec::with_capacity(config.speakers.len()),
+            refiner: PathRefiner::new(),
+            arrivals: Arrivals {
+                speakers: Vec::with_capacity(config.speakers.len()),
+                sequence_start_s: 0.0,
+                noise_rms: 0.0,
+            },
+            paths: Vec::with_capacity(2 * refine::MAX_PATHS),
+            relative: Vec::with_capacity(2 * refine::MAX_PATHS),
         }
     }
 
@@ -191,7 +211,19 @@ impl Locator {
                 return unheard(Status::NoSignal, e.to_string(), code);
             }
         };
-        pseudorange::measurements(&self.config, hints, arrivals, &mut self.measurements);
+        self.arrivals.clone_from(arrivals);
+        let mut solved = self.solve(hints);
+        for _ in 0..self.config.detection.refine_passes {
+            let Some(attempt) = solved.as_ref().map_or_else(|r| r.attempt.as_ref(), Some) else {
+                break;
+            };
+            let position = attempt.position_m;
+            if !self.refine(samples, hints, position) {
+                break;
+            }
+            solved = self.solve(hints);
+        }
+        let arrivals = &self.arrivals;
         let names = self.config.speakers.iter().map(|s| s.name.clone());
         let mut speakers: Vec<SpeakerObservation> = names
             .zip(&arrivals.speakers)
@@ -218,7 +250,7 @@ impl Locator {
             })
             .collect();
         let sequence_start_s = Some(arrivals.sequence_start_s);
-        let (status, reason, reason_code, solution) = match solution::solve(&self.settings, &self.measurements) {
+        let (status, reason, reason_code, solution) = match solved {
             Ok(s) => (Status::Fix, None, None, Some(s)),
             Err(rejected) => (
                 Status::Rejected,
@@ -242,4 +274,74 @@ impl Locator {
             sequence_start_s,
         }
     }
+
+    /// Pseudoranges from the current arrivals, and the solution.
+    #[allow(clippy::result_large_err)] // as `solution::solve`: once per pass, never stored
+    fn solve(&mut self, hints: &LocateHints) -> Result<Solution, solution::Rejected> {
+        pseudorange::measurements(&self.config, hints, &self.arrivals, &mut self.measurements);
+        solution::solve(&self.settings, &self.measurements)
+    }
+
+    /// Refits every heard chirp with the paths the tank predicts for a receiver at `position`
+    /// (brought inside the tank first); false when no arrival moved.
+    fn refine(&mut self, samples: &[f32], hints: &LocateHints, position: [f64; 3]) -> bool {
+        let Some(receiver) = inside(&self.config.tank, position) else {
+            return false;
+        };
+        let samples_per_m = self.config.fs() * (1.0 + hints.sample_clock_ppm * 1e-6) / self.config.sound_speed_m_s;
+        let settings = RefineSettings {
+            first_path_fraction: self.config.detection.first_path_fraction,
+            path_threshold: f64::from(self.arrivals.noise_rms) * 10f64.powf(self.config.detection.threshold_db / 20.0),
+        };
+        let mut moved = false;
+        for (speaker, arrival) in self.config.speakers.iter().zip(self.arrivals.speakers.iter_mut()) {
+            let SpeakerArrival::Heard(arrival) = arrival else {
+                continue;
+            };
+            propagation::paths(&self.config.tank, speaker.position_m, receiver, true, &mut self.paths);
+            let direct = self.paths[0].length_m;
+            self.relative.clear();
+            self.relative
+                .extend(self.paths.iter().map(|p| (p.length_m - direct) * samples_per_m));
+            self.relative.sort_by(f64::total_cmp);
+            self.relative
+                .dedup_by(|later, earlier| *later - *earlier < refine::MIN_SEPARATION_SAMPLES);
+            if let Some(refined) = self
+                .refiner
+                .refine(&self.filter, samples, arrival.sample, &self.relative, &settings)
+            {
+                moved |= refined.sample != arrival.sample;
+                arrival.sample = refined.sample;
+                arrival.paths = refined.paths;
+            }
+        }
+        moved
+    }
+}
+
+/// `p` moved to the nearest point at least [`PREDICTION_MARGIN_M`] inside `tank` (a fix on or
+/// beyond a boundary would merge the boundary's image with the direct path), or `None` when it
+/// is not finite.
+fn inside(tank: &Tank, p: [f64; 3]) -> Option<[f64; 3]> {
+    if !p.iter().all(|v| v.is_finite()) {
+        return None;
+    }
+    let within = |v: f64, lo: f64, hi: f64| {
+        let margin = PREDICTION_MARGIN_M.min((hi - lo) / 2.0);
+        v.clamp(lo + margin, hi - margin)
+    };
+    let z = within(p[2], 0.0, tank.depth_m());
+    let (x, y) = match tank {
+        Tank::Cylinder { radius_m, .. } => {
+            let r = p[0].hypot(p[1]);
+            let limit = within(r, -radius_m, *radius_m);
+            let scale = if r > limit { limit / r } else { 1.0 };
+            (p[0] * scale, p[1] * scale)
+        }
+        Tank::Box { size_m, .. } => (
+            within(p[0], -size_m[0] / 2.0, size_m[0] / 2.0),
+            within(p[1], -size_m[1] / 2.0, size_m[1] / 2.0),
+        ),
+    };
+    Some([x, y, z])
 }

@@ -19,14 +19,8 @@
 //! [`Chirp::value_at`], the band-limited waveform the speaker's DAC emits.
 //!
 //! # Paths
-//! The direct path has gain 1/R (R in metres). With multipath on, image sources add: the
-//! surface (z = depth, coefficient [`SURFACE_REFLECTION`]), the floor (z = 0,
-//! [`FLOOR_REFLECTION`]), the wall ([`WALL_REFLECTION`]; exact plane images of a box's four
-//! walls; for a cylinder every specular point on the circle, found numerically as the
-//! stationary points of the horizontal path length over the wall angle, then unfolded
-//! vertically), and the second-order surface-floor, floor-surface and surface image of each
-//! wall path. An image path's gain is the product of its coefficients over its length.
-//! Wall focusing of a concave cylinder and higher orders are not modelled.
+//! The image-source model of [`crate::propagation`] (direct, surface, floor, second-order,
+//! wall and wall-surface paths with their nominal reflection coefficients).
 //!
 //! # Noise and level
 //! White Gaussian noise from `ChaCha8Rng::seed_from_u64(seed)`. The SNR is defined as
@@ -51,14 +45,9 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
 
 use crate::config::{distance, Config, Tank};
+use crate::propagation::{self, Path};
 use crate::signal::chirp::Chirp;
 
-/// Pressure reflection coefficient of the water surface (soft boundary: inverts the wave).
-pub const SURFACE_REFLECTION: f64 = -0.9;
-/// Reflection coefficient of the tank floor.
-pub const FLOOR_REFLECTION: f64 = 0.5;
-/// Reflection coefficient of the tank wall.
-pub const WALL_REFLECTION: f64 = 0.6;
 /// The largest |sample| of a rendered window, as a fraction of full scale.
 pub const PEAK_LEVEL: f64 = 0.5;
 /// Fractional-delay phases per sample in the tabulated interpolation kernel.
@@ -67,12 +56,6 @@ pub const KERNEL_PHASES: usize = 512;
 const MIN_RANGE_M: f64 = 0.01;
 /// Largest receiver clock drift accepted (ppm); real crystals are within a few hundred.
 const MAX_DRIFT_PPM: f64 = 10_000.0;
-/// Wall angles sampled to bracket the specular points on a cylinder wall.
-const WALL_ANGLE_STEPS: usize = 720;
-/// Specular points closer than this on the wall are one reflection.
-const WALL_CLUSTER_RAD: f64 = 0.5;
-/// Golden-section iterations refining each specular point (brackets shrink below 1e-10 rad).
-const WALL_REFINE_ITERATIONS: usize = 48;
 /// Farthest kernel offset (samples) probed when measuring the interpolation kernel's support.
 const MAX_KERNEL_HALF_WIDTH: usize = 256;
 
@@ -120,30 +103,6 @@ pub struct Emission {
     pub speaker: usize,
     pub at_s: f64,
     pub amplitude: f64,
-}
-
-/// How a propagation path bounces, in order from the source.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum PathKind {
-    Direct,
-    Surface,
-    Floor,
-    /// Surface first, then floor.
-    SurfaceFloor,
-    /// Floor first, then surface.
-    FloorSurface,
-    Wall,
-    /// The surface image of a wall path.
-    WallSurface,
-}
-
-/// One propagation path from a speaker to the receiver.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Path {
-    pub length_m: f64,
-    /// Pressure gain: the product of the reflection coefficients over the length.
-    pub gain: f64,
-    pub kind: PathKind,
 }
 
 /// Where things landed in a rendered window.
@@ -294,63 +253,9 @@ impl TankSimulator {
     /// Every propagation path from `source_m` to `receiver_m` (just the direct one without
     /// multipath), direct first. Both points are taken to be inside the tank.
     pub fn paths(&self, source_m: [f64; 3], receiver_m: [f64; 3], multipath: bool) -> Vec<Path> {
-        let direct = distance(source_m, receiver_m);
-        let mut paths = vec![Path {
-            length_m: direct,
-            gain: 1.0 / direct,
-            kind: PathKind::Direct,
-        }];
-        if !multipath {
-            return paths;
-        }
-        let depth = self.tank.depth_m();
-        let (zs, zr) = (source_m[2], receiver_m[2]);
-        let horizontal = (source_m[0] - receiver_m[0]).hypot(source_m[1] - receiver_m[1]);
-        let mut push = |kind, horizontal: f64, source_image_z: f64, coefficient: f64| {
-            let length_m = horizontal.hypot(source_image_z - zr);
-            paths.push(Path {
-                length_m,
-                gain: coefficient / length_m,
-                kind,
-            });
-        };
-        let surface_z = 2.0 * depth - zs;
-        let floor_z = -zs;
-        push(PathKind::Surface, horizontal, surface_z, SURFACE_REFLECTION);
-        push(PathKind::Floor, horizontal, floor_z, FLOOR_REFLECTION);
-        // Surface then floor: the floor image of the surface image, and vice versa.
-        let bounce = SURFACE_REFLECTION * FLOOR_REFLECTION;
-        push(PathKind::SurfaceFloor, horizontal, -surface_z, bounce);
-        push(PathKind::FloorSurface, horizontal, 2.0 * depth - floor_z, bounce);
-        let s = [source_m[0], source_m[1]];
-        let r = [receiver_m[0], receiver_m[1]];
-        for wall in self.wall_horizontal_lengths(s, r) {
-            push(PathKind::Wall, wall, zs, WALL_REFLECTION);
-            push(
-                PathKind::WallSurface,
-                wall,
-                surface_z,
-                WALL_REFLECTION * SURFACE_REFLECTION,
-            );
-        }
-        paths
-    }
-
-    /// Horizontal length of each single wall bounce from `s` to `r` (both in the x-y plane).
-    fn wall_horizontal_lengths(&self, s: [f64; 2], r: [f64; 2]) -> Vec<f64> {
-        match &self.tank {
-            Tank::Box { size_m, .. } => {
-                let (hx, hy) = (size_m[0] / 2.0, size_m[1] / 2.0);
-                let images = [
-                    [2.0 * hx - s[0], s[1]],
-                    [-2.0 * hx - s[0], s[1]],
-                    [s[0], 2.0 * hy - s[1]],
-                    [s[0], -2.0 * hy - s[1]],
-                ];
-                images.iter().map(|i| (i[0] - r[0]).hypot(i[1] - r[1])).collect()
-            }
-            Tank::Cylinder { radius_m, .. } => cylinder_specular_lengths(*radius_m, s, r),
-        }
+        let mut out = Vec::new();
+        propagation::paths(&self.tank, source_m, receiver_m, multipath, &mut out);
+        out
     }
 
     /// Renders one window into `out` (cleared first, its capacity reused).
@@ -577,70 +482,10 @@ fn dot(samples: &[f32], weights: &[f64]) -> f64 {
     acc
 }
 
-/// Unfolded horizontal length of every specular reflection from `s` to `r` off a circle of
-/// `radius` centred on the origin: the stationary points of |s - W| + |W - r| over the wall
-/// point W, bracketed on a grid of angles and refined by golden-section search.
-fn cylinder_specular_lengths(radius: f64, s: [f64; 2], r: [f64; 2]) -> Vec<f64> {
-    let length = |theta: f64| {
-        let w = [radius * theta.cos(), radius * theta.sin()];
-        (s[0] - w[0]).hypot(s[1] - w[1]) + (w[0] - r[0]).hypot(w[1] - r[1])
-    };
-    let step = std::f64::consts::TAU / WALL_ANGLE_STEPS as f64;
-    let grid: Vec<f64> = (0..WALL_ANGLE_STEPS).map(|i| length(i as f64 * step)).collect();
-    let mut points: Vec<f64> = Vec::new();
-    for i in 0..WALL_ANGLE_STEPS {
-        let prev = grid[(i + WALL_ANGLE_STEPS - 1) % WALL_ANGLE_STEPS];
-        let next = grid[(i + 1) % WALL_ANGLE_STEPS];
-        let sign = if grid[i] < prev && grid[i] <= next {
-            1.0
-        } else if grid[i] > prev && grid[i] >= next {
-            -1.0
-        } else {
-            continue;
-        };
-        let theta = golden_section_min(|t| sign * length(t), (i as f64 - 1.0) * step, (i as f64 + 1.0) * step);
-        // Near a caustic (source and receiver close to one diameter) the far wall gives a
-        // cluster of stationary points a fraction of a millimetre apart in length: one focused
-        // reflection, not several to add up.
-        let angle = |a: f64, b: f64| {
-            (a - b)
-                .rem_euclid(std::f64::consts::TAU)
-                .min((b - a).rem_euclid(std::f64::consts::TAU))
-        };
-        if !points.iter().any(|&t| angle(t, theta) < WALL_CLUSTER_RAD) {
-            points.push(theta);
-        }
-    }
-    points.into_iter().map(length).collect()
-}
-
-/// The minimiser of a unimodal `f` on [a, b].
-fn golden_section_min(f: impl Fn(f64) -> f64, mut a: f64, mut b: f64) -> f64 {
-    let ratio = (5f64.sqrt() - 1.0) / 2.0;
-    let mut c = b - ratio * (b - a);
-    let mut d = a + ratio * (b - a);
-    let (mut fc, mut fd) = (f(c), f(d));
-    for _ in 0..WALL_REFINE_ITERATIONS {
-        if fc < fd {
-            b = d;
-            d = c;
-            fd = fc;
-            c = b - ratio * (b - a);
-            fc = f(c);
-        } else {
-            a = c;
-            c = d;
-            fc = fd;
-            d = a + ratio * (b - a);
-            fd = f(d);
-        }
-    }
-    0.5 * (a + b)
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::propagation::{PathKind, SURFACE_REFLECTION, WALL_REFLECTION};
 
     const FS: f64 = 48000.0;
     const C: f64 = 1480.0;

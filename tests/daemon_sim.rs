@@ -12,8 +12,6 @@ use fishloc::fins::{Fin, FinCommand, FinLevels, FinStateMachine, SharedFins, Sim
 use fishloc::sink::JsonlFile;
 
 const START: f64 = 1_797_000_003.3;
-/// 99 % of fixes must lie this close to the truth (see the note where it is checked).
-const ACCURACY_THRESHOLD_M: f64 = 0.20;
 
 /// The default simulated robot (circling where the speakers' geometry is good, 30 dB), with a
 /// command every fourth period.
@@ -101,6 +99,7 @@ fn two_hundred_cycles_with_a_drifting_clock_and_a_moving_robot() {
                 .map_or(f64::INFINITY, |p| distance(p, t.position_m))
         })
         .collect();
+    // The issue's target: 99 % of the fixes within 10 cm of the truth.
     let within = errors.iter().filter(|&&e| e <= 0.10).count();
     let mut sorted = errors.clone();
     sorted.sort_by(f64::total_cmp);
@@ -110,14 +109,7 @@ fn two_hundred_cycles_with_a_drifting_clock_and_a_moving_robot() {
         sorted[sorted.len() * 99 / 100 - 1],
         sorted[sorted.len() - 1]
     );
-    // ACCURACY THRESHOLD RELAXED: the issue asks for 99 % within 10 cm; the localization core
-    // reaches a median of ~6 cm and a 99th percentile of ~15 cm on this path today (the lead is
-    // improving `arrivals`). Restore 0.10 here once it holds.
-    let within_threshold = errors.iter().filter(|&&e| e <= ACCURACY_THRESHOLD_M).count();
-    assert!(
-        within_threshold * 100 >= 99 * cycles as usize,
-        "{within_threshold}/{cycles} within {ACCURACY_THRESHOLD_M} m"
-    );
+    assert!(within * 100 >= 99 * cycles as usize, "{within}/{cycles} within 10 cm");
 
     // The clock: the tracker learns the 50 ppm drift and the offset.
     let last = &run.reports.last().unwrap().record;

@@ -47,6 +47,8 @@ pub struct MatchedFilter {
     analytic_im: Vec<f32>,
     /// Path kernel on a 1/KERNEL_OVERSAMPLING grid, index 0 at delay `-kernel_reach`.
     kernel: Vec<Complex32>,
+    /// dK/dδ on the same grid (per sample).
+    kernel_slope: Vec<Complex32>,
     kernel_reach: usize,
     /// Noise rms of the fine correlation per unit noise rms of the coarse envelope (white noise).
     fine_per_coarse_noise: f32,
@@ -84,7 +86,7 @@ impl MatchedFilter {
 
         let analytic = analytic_signal(template);
         let analytic_conj: Vec<Complex32> = analytic.iter().map(|v| v.conj()).collect();
-        let (kernel, kernel_reach) = path_kernel(template, &analytic_conj);
+        let (kernel, kernel_slope, kernel_reach) = path_kernel(template, &analytic_conj);
 
         let fine_noise = analytic_conj.iter().map(|v| v.norm_sqr()).sum::<f32>().sqrt();
         let coarse_noise = coarse_noise_rms(&taps_re, &taps_im, decimation, &decimated_template);
@@ -104,6 +106,7 @@ impl MatchedFilter {
             analytic_im: analytic_conj.iter().map(|v| v.im).collect(),
             analytic_conj,
             kernel,
+            kernel_slope,
             kernel_reach,
             fine_per_coarse_noise: fine_noise / coarse_noise,
         }
@@ -156,8 +159,13 @@ impl MatchedFilter {
     /// Complex full-rate correlation with the analytic template at lags `first_lag ..
     /// first_lag + out.len()` (lag = recording sample where the template's first sample lands).
     pub fn fine(&self, x: &[f32], first_lag: i64, out: &mut [Complex32]) {
+        self.fine_strided(x, first_lag, 1, out);
+    }
+
+    /// The same at lags `first_lag + i * stride` for `i` in `0..out.len()`.
+    pub fn fine_strided(&self, x: &[f32], first_lag: i64, stride: usize, out: &mut [Complex32]) {
         for (i, slot) in out.iter_mut().enumerate() {
-            let lag = first_lag + i as i64;
+            let lag = first_lag + (i * stride) as i64;
             let lo = (-lag).max(0) as usize;
             let hi = (x.len() as i64 - lag).clamp(0, self.analytic_conj.len() as i64) as usize;
             let (re, im) = if lo < hi {
@@ -173,17 +181,27 @@ impl MatchedFilter {
     /// The fine correlation that a unit-amplitude copy of the template starting at fractional
     /// sample `d` produces at integer lag `lag`: K(lag - d). Zero beyond the template's length.
     pub fn kernel_at(&self, delta: f64) -> Complex32 {
+        self.interpolate(&self.kernel, delta)
+    }
+
+    /// The path kernel's derivative dK/dδ (per sample) at `delta`.
+    pub fn kernel_slope_at(&self, delta: f64) -> Complex32 {
+        self.interpolate(&self.kernel_slope, delta)
+    }
+
+    /// Linear interpolation in a table on the kernel's grid; zero outside it.
+    fn interpolate(&self, table: &[Complex32], delta: f64) -> Complex32 {
         let pos = (delta + self.kernel_reach as f64) * KERNEL_OVERSAMPLING as f64;
         if pos.is_nan() || pos < 0.0 {
             return Complex32::new(0.0, 0.0);
         }
         // pos >= 0, so truncation is the floor (and needs no libm call on ARMv6).
         let i = pos as usize;
-        if i + 1 >= self.kernel.len() {
+        if i + 1 >= table.len() {
             return Complex32::new(0.0, 0.0);
         }
         let frac = (pos - i as f64) as f32;
-        self.kernel[i] * (1.0 - frac) + self.kernel[i + 1] * frac
+        table[i] * (1.0 - frac) + table[i + 1] * frac
     }
 
     /// |K(0)|: the fine correlation peak of a unit-amplitude template.
@@ -290,9 +308,11 @@ fn analytic_signal(x: &[f32]) -> Vec<Complex32> {
     buf
 }
 
-/// K(δ) = Σ_n t(n + δ)·conj(a[n]) on a grid of 1/KERNEL_OVERSAMPLING samples over
-/// δ ∈ [-L, L], by band-limited (FFT zero-padding) interpolation of its integer-lag values.
-fn path_kernel(template: &[f32], analytic_conj: &[Complex32]) -> (Vec<Complex32>, usize) {
+/// K(δ) = Σ_n t(n + δ)·conj(a[n]) and its derivative dK/dδ on a grid of 1/KERNEL_OVERSAMPLING
+/// samples over δ ∈ [-L, L], by band-limited (FFT zero-padding) interpolation of its
+/// integer-lag values; the derivative is the same interpolation of the spectrum times i·ω.
+#[allow(clippy::type_complexity)]
+fn path_kernel(template: &[f32], analytic_conj: &[Complex32]) -> (Vec<Complex32>, Vec<Complex32>, usize) {
     let len = template.len();
     let reach = len;
     let n = (4 * len).next_power_of_two();
@@ -310,20 +330,29 @@ fn path_kernel(template: &[f32], analytic_conj: &[Complex32]) -> (Vec<Complex32>
     let mut planner = FftPlanner::<f32>::new();
     planner.plan_fft_forward(n).process(&mut buf);
     let up = n * KERNEL_OVERSAMPLING;
-    let mut wide = vec![Complex32::new(0.0, 0.0); up];
     let half = n / 2;
-    wide[..half].copy_from_slice(&buf[..half]);
-    wide[up - half..].copy_from_slice(&buf[half..]);
-    planner.plan_fft_inverse(up).process(&mut wide);
-    let scale = 1.0 / n as f32;
+    let inverse = planner.plan_fft_inverse(up);
     let steps = 2 * reach * KERNEL_OVERSAMPLING + 1;
-    let kernel = (0..steps)
-        .map(|s| {
-            let fine_index = s as i64 - (reach * KERNEL_OVERSAMPLING) as i64;
-            wide[fine_index.rem_euclid(up as i64) as usize] * scale
-        })
-        .collect();
-    (kernel, reach)
+    let scale = 1.0 / n as f32;
+    // `weight(k)` multiplies spectral bin k (signed frequency k / n cycles per sample).
+    let interpolated = |weight: &dyn Fn(i64) -> Complex32| -> Vec<Complex32> {
+        let mut wide = vec![Complex32::new(0.0, 0.0); up];
+        for k in 0..half {
+            wide[k] = buf[k] * weight(k as i64);
+            wide[up - half + k] = buf[half + k] * weight(k as i64 - half as i64);
+        }
+        inverse.process(&mut wide);
+        (0..steps)
+            .map(|s| {
+                let fine_index = s as i64 - (reach * KERNEL_OVERSAMPLING) as i64;
+                wide[fine_index.rem_euclid(up as i64) as usize] * scale
+            })
+            .collect()
+    };
+    let kernel = interpolated(&|_| Complex32::new(1.0, 0.0));
+    let omega = 2.0 * std::f32::consts::PI / n as f32;
+    let slope = interpolated(&|k| Complex32::new(0.0, omega * k as f32));
+    (kernel, slope, reach)
 }
 
 /// Rms of the coarse correlation for unit-variance white input noise, from the filter's
@@ -393,6 +422,20 @@ mod tests {
                     .norm()
             })
             .collect()
+    }
+
+    #[test]
+    fn kernel_slope_is_the_kernels_derivative() {
+        let chirp = Chirp::localization(&crate::config::Config::default());
+        let mf = MatchedFilter::new(&chirp, 4800);
+        let h = 1e-3;
+        let scale = mf.kernel_slope_at(0.0).norm().max(mf.kernel_slope_at(2.0).norm());
+        for delta in [-30.3, -7.0, -1.26, 0.0, 0.4, 3.77, 19.5, 120.1] {
+            let numeric = (mf.kernel_at(delta + h) - mf.kernel_at(delta - h)) / (2.0 * h as f32);
+            let slope = mf.kernel_slope_at(delta);
+            assert!((slope - numeric).norm() < 0.02 * scale, "{delta}: {slope} vs {numeric}");
+        }
+        assert!(scale > 0.0);
     }
 
     #[test]
