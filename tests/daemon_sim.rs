@@ -6,7 +6,7 @@ use std::sync::Arc;
 use fishloc::audio::sim_source::{CaptureTruth, CommandPlan, SimSettings, SimSource, TruthLog};
 use fishloc::audio::{AudioError, AudioSource, CaptureReport, CaptureWindow};
 use fishloc::clock::{Clock, SimClock};
-use fishloc::config::{distance, Config};
+use fishloc::config::{distance, Config, DEFAULT_TOML};
 use fishloc::daemon::{CycleReport, Daemon, DaemonError, DaemonParts, StopReason};
 use fishloc::fins::{Fin, FinCommand, FinLevels, FinStateMachine, SharedFins, SimFins};
 use fishloc::sink::JsonlFile;
@@ -32,8 +32,13 @@ struct Run {
     stop: Result<StopReason, DaemonError>,
 }
 
-fn run_daemon(clock: Arc<SimClock>, source: Box<dyn AudioSource>, truths: TruthLog, cycles: u64) -> Run {
-    let config = Config::default();
+fn run_daemon(
+    config: Config,
+    clock: Arc<SimClock>,
+    source: Box<dyn AudioSource>,
+    truths: TruthLog,
+    cycles: u64,
+) -> Run {
     let dir = tempfile::tempdir().unwrap();
     let log = dir.path().join("results.jsonl");
     let sim_fins = SimFins::new(clock.clone());
@@ -65,7 +70,7 @@ fn run_daemon(clock: Arc<SimClock>, source: Box<dyn AudioSource>, truths: TruthL
 fn sim_run(clock: Arc<SimClock>, cycles: u64) -> Run {
     let source = SimSource::new(&Config::default(), clock.clone(), settings()).unwrap();
     let truths = source.truths();
-    run_daemon(clock, Box::new(source), truths, cycles)
+    run_daemon(Config::default(), clock, Box::new(source), truths, cycles)
 }
 
 #[test]
@@ -263,9 +268,20 @@ fn a_panic_in_a_cycle_turns_the_fins_off_and_ends_the_run_with_an_error() {
         commands: CommandPlan::EveryKth { k: 1 },
         ..settings()
     };
-    let inner = SimSource::new(&Config::default(), clock.clone(), every).unwrap();
+    // Commands of 12 s, longer than a period: one is running when the panic strikes.
+    let text = DEFAULT_TOML.replace("command_duration_s = 5.0", "command_duration_s = 12.0");
+    let config = Config::from_toml_str(&text, "long commands").unwrap();
+    assert_eq!(config.fins.command_duration_s, 12.0);
+    let inner = SimSource::new(&config, clock.clone(), every).unwrap();
     let truths = inner.truths();
-    let run = run_daemon(clock, Box::new(PanicsOnThird { inner, captures: 0 }), truths, 10);
+    let period_s = config.schedule.period_s;
+    let run = run_daemon(
+        config,
+        clock,
+        Box::new(PanicsOnThird { inner, captures: 0 }),
+        truths,
+        10,
+    );
     match run.stop {
         Err(DaemonError::Panicked { cycle, message }) => {
             assert_eq!(cycle, 2);
@@ -274,9 +290,20 @@ fn a_panic_in_a_cycle_turns_the_fins_off_and_ends_the_run_with_an_error() {
         other => panic!("expected a panic error, got {other:?}"),
     }
     assert_eq!(run.lines.len(), 2, "the completed cycles' lines are kept");
-    // The second cycle's command was running when the third cycle panicked; now all is off.
+    // The second cycle's command was running when the third cycle panicked (at its window's
+    // opening, on this instant clock); all is off at that same instant.
     let last = run.transitions.last().unwrap();
     assert!(!last.on);
+    let panicked_at_s = run.reports[1].window.opens_local_s + period_s;
+    // Every fin oscillates at 1 Hz or faster: a fin went on in the last second, so the command
+    // was running.
+    assert!(run.transitions.iter().any(|t| t.on && t.time_s > panicked_at_s - 1.0));
+    let safe_after_s = last.time_s - panicked_at_s;
+    assert!(safe_after_s.abs() < 1e-5, "fins safe {safe_after_s} s after the panic");
+    eprintln!(
+        "panic in cycle 2: fins low {:.6} s (simulated) after it",
+        safe_after_s.abs()
+    );
     let mut on = FinLevels::OFF;
     for t in &run.transitions {
         match t.fin {
