@@ -6,9 +6,10 @@
 //! until a given reading. Sleeping never busy-polls: it sleeps in bounded chunks and re-reads the
 //! clock, so a clock step (NTP, a manual set) is noticed within one chunk: a step forward past
 //! the target ends the sleep, and so does a step back (the sleeper re-plans rather than
-//! oversleeping by the step).
+//! oversleeping by the step). A clock also has a monotonic reading that is never stepped, so
+//! a consumer can tell a step from time passing.
 
-use std::sync::{Arc, Condvar, Mutex, MutexGuard};
+use std::sync::{Arc, Condvar, Mutex, MutexGuard, OnceLock};
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 /// Longest single sleep before the clock is read again (real seconds).
@@ -21,6 +22,10 @@ pub trait Clock: Send + Sync {
     /// Returns once [`Clock::now_s`] has reached `t` (at once if it already has), or early when
     /// the clock is stepped back; callers re-read [`Clock::now_s`].
     fn sleep_until_s(&self, t: f64);
+    /// A reading that is never stepped (s, arbitrary origin): `CLOCK_MONOTONIC` on Linux. It
+    /// runs at the wall clock's rate (the kernel slews both alike), so `now_s() - monotonic_s()`
+    /// changes only when the wall clock is stepped.
+    fn monotonic_s(&self) -> f64;
 }
 
 impl<C: Clock + ?Sized> Clock for Arc<C> {
@@ -29,6 +34,9 @@ impl<C: Clock + ?Sized> Clock for Arc<C> {
     }
     fn sleep_until_s(&self, t: f64) {
         (**self).sleep_until_s(t)
+    }
+    fn monotonic_s(&self) -> f64 {
+        (**self).monotonic_s()
     }
 }
 
@@ -60,6 +68,12 @@ impl Clock for SystemClock {
             std::thread::sleep(Duration::from_secs_f64(remaining.min(SLEEP_CHUNK_S)));
         }
     }
+
+    fn monotonic_s(&self) -> f64 {
+        // Rust's Instant is CLOCK_MONOTONIC on Linux.
+        static ORIGIN: OnceLock<Instant> = OnceLock::new();
+        ORIGIN.get_or_init(Instant::now).elapsed().as_secs_f64()
+    }
 }
 
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -89,6 +103,8 @@ struct SimState {
     drift_ppm: f64,
     drift_origin_s: f64,
     offset_s: f64,
+    /// The sum of the steps applied so far (part of `offset_s`).
+    stepped_s: f64,
     /// Clock steps still to come, (true time, delta), sorted by time.
     pending_steps: Vec<(f64, f64)>,
 }
@@ -116,9 +132,14 @@ impl SimState {
             if at > true_s {
                 break;
             }
-            self.offset_s += delta;
+            self.step(delta);
             self.pending_steps.remove(0);
         }
+    }
+
+    fn step(&mut self, delta_s: f64) {
+        self.offset_s += delta_s;
+        self.stepped_s += delta_s;
     }
 
     fn set_true(&mut self, true_s: f64) {
@@ -163,6 +184,7 @@ impl SimClock {
                 drift_ppm: 0.0,
                 drift_origin_s: start_true_s,
                 offset_s: 0.0,
+                stepped_s: 0.0,
                 pending_steps: Vec::new(),
             }),
             stepped: Condvar::new(),
@@ -209,7 +231,7 @@ impl SimClock {
 
     /// Steps the receiver clock by `delta_s` now (a manual set or an NTP step).
     pub fn step_s(&self, delta_s: f64) {
-        self.lock().offset_s += delta_s;
+        self.lock().step(delta_s);
         self.stepped.notify_all();
     }
 
@@ -293,6 +315,14 @@ impl Clock for SimClock {
             wake
         });
     }
+
+    /// The receiver's clock without its steps: what it would read had it never been set.
+    fn monotonic_s(&self) -> f64 {
+        let mut state = self.lock();
+        let now = state.true_now(self.pace);
+        state.apply_steps_due(now);
+        state.local_at(now) - state.stepped_s
+    }
 }
 
 #[cfg(test)]
@@ -368,6 +398,28 @@ mod tests {
         // Sleeping again reaches the target on the stepped clock.
         clock.sleep_until_s(START + 5.0);
         assert!((clock.true_s() - (START + 105.0)).abs() < 1e-6);
+    }
+
+    #[test]
+    fn steps_move_the_wall_clock_and_not_the_monotonic_one() {
+        let clock = SimClock::new(START, 0.0).unwrap().with_drift_ppm(500.0);
+        let gap = clock.now_s() - clock.monotonic_s();
+        clock.step_at_true_s(START + 5.0, 1e5);
+        clock.step_s(-100.0);
+        clock.sleep_until_true_s(START + 10.0);
+        assert!((clock.now_s() - clock.monotonic_s() - gap - (1e5 - 100.0)).abs() < 1e-6);
+        // It runs at the receiver's (drifting) rate.
+        let before = clock.monotonic_s();
+        clock.sleep_until_true_s(START + 1010.0);
+        assert!((clock.monotonic_s() - before - 1000.0 * (1.0 + 500e-6)).abs() < 1e-6);
+
+        let system = SystemClock;
+        let (wall, mono) = (system.now_s(), system.monotonic_s());
+        std::thread::sleep(Duration::from_millis(20));
+        let (wall_later, mono_later) = (system.now_s(), system.monotonic_s());
+        assert!(mono_later - mono >= 0.02 && mono_later - mono < 1.0);
+        // No step on this machine in 20 ms (NTP slews, it does not step, in normal operation).
+        assert!(((wall_later - mono_later) - (wall - mono)).abs() < 0.01);
     }
 
     #[test]

@@ -21,6 +21,12 @@
 //! (the transmission's start on the recording's axis) is `expected_start + d - correction` and
 //! `d = bias - expected_start + correction`.
 //!
+//! Clock steps: the tracker's time axis is the receiver clock with its steps taken out
+//! (measured against [`Clock::monotonic_s`]), so a step is never extrapolated as drift: a step of
+//! whole periods (a manual set by 100 s, a day) leaves the measured offset as it was, and any
+//! other step shows as a jump in the offset, which the tracker rejects until `drift.reinit_after`
+//! fixes agree on it. The record's `clock.stepped_s` is the step seen since the first cycle.
+//!
 //! Faults: a capture that fails gives a `no_signal` record with reason code `capture` (the
 //! fins run out their command as usual) and the loop goes on; a capture that ran short is
 //! located on the frames it holds, never on what the buffer held before, and says so in
@@ -93,6 +99,9 @@ pub struct ClockRecord {
     /// This cycle's measured offset, from an accepted fix.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub measured_offset_s: Option<f64>,
+    /// How far the receiver clock has been stepped since the first cycle (s): the change in
+    /// wall-clock minus monotonic time, read at the window's opening.
+    pub stepped_s: f64,
     /// Why the tracker did not learn the measured offset.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub rejected: Option<DriftRejection>,
@@ -171,6 +180,8 @@ pub struct Daemon {
     mono: Vec<f32>,
     cycle: u64,
     previous_correction_s: f64,
+    /// Wall-clock minus monotonic time at the first cycle (s).
+    unstepped_gap_s: Option<f64>,
     /// The source's overrun count at its latest successful capture.
     xruns: u64,
 }
@@ -193,6 +204,7 @@ impl Daemon {
             mono: Vec::with_capacity(config.window_samples()),
             cycle: 0,
             previous_correction_s: 0.0,
+            unstepped_gap_s: None,
             xruns: 0,
             config,
         })
@@ -252,7 +264,8 @@ impl Daemon {
     }
 
     fn run_cycle(&mut self, stop: &dyn Fn() -> bool) -> CycleEnd {
-        let correction_s = self.drift.predict_offset_s(self.clock.now_s());
+        let unstepped_now_s = self.clock.now_s() - self.stepped_s();
+        let correction_s = self.drift.predict_offset_s(unstepped_now_s);
         let waiting = FinTickingClock {
             clock: &*self.clock,
             fins: &self.fins,
@@ -261,6 +274,7 @@ impl Daemon {
         if stop() {
             return CycleEnd::Stopped;
         }
+        let stepped_s = self.stepped_s();
         let hints = LocateHints {
             expected_start_s: window.transmission_local_s - window.opens_local_s,
             sample_clock_ppm: self.drift.state().drift_ppm,
@@ -286,7 +300,7 @@ impl Daemon {
             .as_ref()
             .filter(|_| outcome.status == Status::Fix)
             .map(|s| s.clock_bias_m / self.config.sound_speed_m_s);
-        let clock = self.track_clock(&outcome, bias_s, &hints, &window, correction_s);
+        let clock = self.track_clock(&outcome, bias_s, &hints, &window, correction_s, stepped_s);
         let command = match outcome.reason_code {
             Some("capture") => None,
             _ => {
@@ -389,13 +403,14 @@ impl Daemon {
         hints: &LocateHints,
         window: &Window,
         correction_s: f64,
+        stepped_s: f64,
     ) -> ClockRecord {
         let measured_offset_s = bias_s.map(|bias| bias - hints.expected_start_s + correction_s);
         let mut rejected = None;
         if let (Some(offset_s), Some(solution)) = (measured_offset_s, &outcome.solution) {
             let sigma_s = solution.covariance_m2[3][3].max(0.0).sqrt() / self.config.sound_speed_m_s;
             let state = self.drift.update(ClockSample {
-                at_local_s: window.transmission_local_s,
+                at_local_s: window.transmission_local_s - stepped_s,
                 offset_s,
                 sigma_s,
             });
@@ -414,8 +429,15 @@ impl Daemon {
             correction_s,
             window_moved,
             measured_offset_s,
+            stepped_s,
             rejected,
         }
+    }
+
+    /// How far the receiver clock has been stepped since the first call (s).
+    fn stepped_s(&mut self) -> f64 {
+        let gap_s = self.clock.now_s() - self.clock.monotonic_s();
+        gap_s - *self.unstepped_gap_s.get_or_insert(gap_s)
     }
 
     /// Gives the fins this cycle's command, if any; returns their levels now.
@@ -465,6 +487,10 @@ struct FinTickingClock<'a> {
 impl Clock for FinTickingClock<'_> {
     fn now_s(&self) -> f64 {
         self.clock.now_s()
+    }
+
+    fn monotonic_s(&self) -> f64 {
+        self.clock.monotonic_s()
     }
 
     fn sleep_until_s(&self, t: f64) {

@@ -184,10 +184,7 @@ fn levels_at(transitions: &[PinTransition], t: f64) -> FinLevels {
 /// Simulated time from `fault_s` to the last pin change before `until_s`, after which every
 /// fin stays low (0 when none changes: they already were).
 fn time_to_safe_s(transitions: &[PinTransition], fault_s: f64, until_s: f64) -> f64 {
-    let last = transitions
-        .iter()
-        .filter(|t| t.time_s >= fault_s && t.time_s < until_s)
-        .last();
+    let last = transitions.iter().rfind(|t| t.time_s >= fault_s && t.time_s < until_s);
     let safe_s = last.map_or(fault_s, |t| t.time_s);
     assert_eq!(levels_at(transitions, safe_s), FinLevels::OFF, "a fin stayed on");
     safe_s - fault_s

@@ -8,6 +8,7 @@ use fishloc::audio::{AudioError, AudioSource, CaptureReport, CaptureWindow};
 use fishloc::clock::{Clock, SimClock};
 use fishloc::config::{distance, Config, DEFAULT_TOML};
 use fishloc::daemon::{CycleReport, Daemon, DaemonError, DaemonParts, StopReason};
+use fishloc::drift::DriftRejection;
 use fishloc::fins::{Fin, FinCommand, FinLevels, FinStateMachine, SharedFins, SimFins};
 use fishloc::sink::JsonlFile;
 
@@ -83,7 +84,7 @@ fn two_hundred_cycles_with_a_drifting_clock_and_a_moving_robot() {
     );
     let cycles = 200;
     let run = sim_run(Arc::clone(&clock), cycles);
-    assert_eq!(run.stop.unwrap(), StopReason::CyclesDone);
+    assert_eq!(*run.stop.as_ref().unwrap(), StopReason::CyclesDone);
     assert_eq!(run.reports.len(), cycles as usize);
     assert_eq!(run.truths.len(), cycles as usize);
     assert_eq!(run.lines.len(), cycles as usize, "one results line per cycle");
@@ -203,43 +204,229 @@ fn two_hundred_cycles_with_a_drifting_clock_and_a_moving_robot() {
     assert_eq!(levels, FinLevels::OFF, "fins end neutral");
 }
 
+fn drifting_clock(drift_ppm: f64) -> Arc<SimClock> {
+    Arc::new(
+        SimClock::new(START, 0.0)
+            .unwrap()
+            .with_drift_ppm(drift_ppm)
+            .with_offset_s(0.03),
+    )
+}
+
+fn sim_run_with(clock: Arc<SimClock>, settings: SimSettings, cycles: u64) -> Run {
+    let source = SimSource::new(&Config::default(), clock.clone(), settings).unwrap();
+    let truths = source.truths();
+    run_daemon(Config::default(), clock, Box::new(source), truths, cycles)
+}
+
+/// The schedule's promises through a clock event: consecutive windows catch later
+/// transmissions, never one twice, at most one lost (re-aligned within two cycles), and every
+/// window holds the whole sequence, as the daemon's records and the simulator's truths say.
+fn assert_one_capture_per_period(run: &Run, label: &str) {
+    assert_eq!(run.truths.len(), run.reports.len(), "{label}");
+    let indices: Vec<i64> = run.truths.iter().map(|t| t.period_index).collect();
+    for pair in indices.windows(2) {
+        assert!(pair[1] > pair[0], "{label}: two captures in one period: {indices:?}");
+        assert!(pair[1] - pair[0] <= 2, "{label}: more than one cycle lost: {indices:?}");
+    }
+    assert!(
+        run.truths.iter().all(|t| t.sequence_inside),
+        "{label}: a window missed the sequence"
+    );
+}
+
+/// Every cycle a fix, and the cycle's command (if any) the one played, or none.
+fn assert_fixes_and_no_wrong_command(run: &Run, label: &str) {
+    for (r, t) in run.reports.iter().zip(&run.truths) {
+        let fix = &r.record.fix;
+        assert!(
+            fix.position_m.is_some_and(|p| distance(p, t.position_m) < 0.5),
+            "{label}: cycle {}: {:?}",
+            r.record.cycle,
+            fix
+        );
+        if let Some(c) = r.record.command {
+            assert_eq!(Some(c.command), t.command, "{label}: cycle {}", r.record.cycle);
+        }
+    }
+}
+
 #[test]
 fn a_clock_step_realigns_within_one_cycle_and_never_captures_twice() {
-    // A manual set by +-100 s (ten periods), and an NTP step that puts the clock right.
+    // Manual sets by +-100 s (ten periods) and +-1e5 s (a day, 10^4 periods), and an NTP step
+    // that puts the clock right.
     let step_at = START + 64.0;
     let error_before_step = 0.03 + 64.0 * 50e-6;
-    for delta in [100.0, -100.0, -error_before_step] {
-        let clock = Arc::new(
-            SimClock::new(START, 0.0)
-                .unwrap()
-                .with_drift_ppm(50.0)
-                .with_offset_s(0.03),
-        );
+    let reinit_after = Config::default().drift.reinit_after;
+    for delta in [100.0, -100.0, 1e5, -1e5, -error_before_step] {
+        let clock = drifting_clock(50.0);
         clock.step_at_true_s(step_at, delta);
-        let run = sim_run(Arc::clone(&clock), 12);
-        assert_eq!(run.stop.unwrap(), StopReason::CyclesDone);
-        let indices: Vec<i64> = run.truths.iter().map(|t| t.period_index).collect();
-        for pair in indices.windows(2) {
-            assert!(
-                pair[1] > pair[0],
-                "step {delta}: two captures in one period: {indices:?}"
-            );
-            assert!(
-                pair[1] - pair[0] <= 2,
-                "step {delta}: more than one cycle lost: {indices:?}"
-            );
-        }
-        assert!(
-            run.truths.iter().all(|t| t.sequence_inside),
-            "step {delta}: a window missed the sequence"
-        );
-        let fixes = run.reports.iter().filter(|r| r.record.fix.position_m.is_some()).count();
-        assert_eq!(fixes, run.reports.len(), "step {delta}");
+        let run = sim_run(Arc::clone(&clock), 16);
+        let label = format!("step {delta} s");
+        assert_eq!(*run.stop.as_ref().unwrap(), StopReason::CyclesDone);
+        assert_one_capture_per_period(&run, &label);
+        assert_fixes_and_no_wrong_command(&run, &label);
         let elapsed = clock.true_s() - START;
         let expected_error = 0.03 + delta + elapsed * 50e-6;
         assert!(
             (clock.now_s() - clock.true_s() - expected_error).abs() < 1e-4,
             "the step happened"
+        );
+
+        // The daemon saw the step against the monotonic clock, and the tracker never learns
+        // it as drift: its rate stays on the crystal's 50 ppm from the third fix on.
+        let first_after = run.truths.iter().position(|t| t.window_true_s > step_at).unwrap();
+        assert!((4..12).contains(&first_after), "{label}: {first_after}");
+        for r in &run.reports[first_after..] {
+            assert!(
+                (r.record.clock.stepped_s - delta).abs() < 1e-5,
+                "{label}: {:?}",
+                r.record.clock
+            );
+        }
+        for r in &run.reports[2..] {
+            assert!(
+                (r.record.clock.drift_ppm - 50.0).abs() < 5.0,
+                "{label}: {:?}",
+                r.record.clock
+            );
+        }
+        let rejected: Vec<u64> = run
+            .reports
+            .iter()
+            .filter(|r| r.record.clock.rejected.is_some())
+            .map(|r| r.record.cycle)
+            .collect();
+        if delta.abs() >= 100.0 {
+            // Whole periods: the transmission sits where it was in the window, the measured
+            // offset does not move, nothing to reject.
+            assert!(rejected.is_empty(), "{label}: rejected {rejected:?}");
+        } else {
+            // A real change of the offset: rejected as a jump until `reinit_after` fixes agree.
+            let expected: Vec<u64> = (first_after..first_after + reinit_after - 1)
+                .map(|c| c as u64)
+                .collect();
+            assert_eq!(rejected, expected, "{label}");
+            for r in &run.reports[first_after..first_after + reinit_after - 1] {
+                match r.record.clock.rejected {
+                    Some(DriftRejection::Jump { residual_s, .. }) => {
+                        assert!((residual_s - delta).abs() < 1e-3, "{label}: {residual_s}")
+                    }
+                    other => panic!("{label}: {other:?}"),
+                }
+            }
+        }
+        let last = &run.reports.last().unwrap().record.clock;
+        let true_error = run.truths.last().unwrap().clock_error_s;
+        let whole_periods = (delta / 10.0).round() * 10.0;
+        assert!(
+            (last.offset_s - (true_error - whole_periods)).abs() < 2e-4,
+            "{label}: {last:?} vs {true_error}"
+        );
+    }
+}
+
+#[test]
+fn a_receiver_drifting_500_ppm_keeps_every_window_on_the_sequence() {
+    // Ten times the drift of the other runs: 5 ms a period, 0.5 s in a thousand seconds.
+    let clock = drifting_clock(500.0);
+    let cycles = 60;
+    let run = sim_run(Arc::clone(&clock), cycles);
+    assert_eq!(*run.stop.as_ref().unwrap(), StopReason::CyclesDone);
+    assert_one_capture_per_period(&run, "500 ppm");
+    assert_fixes_and_no_wrong_command(&run, "500 ppm");
+    assert!(run.reports.iter().all(|r| r.record.clock.rejected.is_none()));
+    let last = &run.reports.last().unwrap().record.clock;
+    assert!((last.drift_ppm - 500.0).abs() < 5.0, "{last:?}");
+    let true_error = run.truths.last().unwrap().clock_error_s;
+    assert!((last.offset_s - true_error).abs() < 2e-4, "{last:?} vs {true_error}");
+    // Where the transmission landed in the last windows: on the pre-roll, not drifting off.
+    // The correction is predicted when the cycle starts, up to a period before the
+    // transmission, so the window lags by up to 500 ppm x 10 s = 5 ms.
+    for t in &run.truths[cycles as usize - 10..] {
+        let lead_s = t.transmission_true_s - t.window_true_s;
+        assert!((lead_s - 0.5).abs() < 5e-3, "{t:?}");
+    }
+}
+
+#[test]
+fn a_leap_second_is_neither_a_lost_nor_a_double_capture() {
+    // A UTC midnight in the middle of the run, where the transmitter repeats a second.
+    let leap_utc_s = ((START + 55.0) / 10.0).floor() * 10.0;
+    let settings = SimSettings {
+        leap_seconds_utc_s: vec![leap_utc_s],
+        commands: CommandPlan::EveryKth { k: 1 },
+        ..settings()
+    };
+    let reinit_after = Config::default().drift.reinit_after;
+    for receiver_on_ntp in [true, false] {
+        let label = if receiver_on_ntp {
+            "leap second, receiver on NTP too"
+        } else {
+            "leap second, receiver free-running"
+        };
+        let clock = drifting_clock(50.0);
+        if receiver_on_ntp {
+            // Its kernel repeats the second at the same instant.
+            clock.step_at_true_s(leap_utc_s, -1.0);
+        }
+        let run = sim_run_with(Arc::clone(&clock), settings.clone(), 14);
+        assert_eq!(*run.stop.as_ref().unwrap(), StopReason::CyclesDone);
+        assert_one_capture_per_period(&run, label);
+        assert_fixes_and_no_wrong_command(&run, label);
+        let first_after = run
+            .truths
+            .iter()
+            .position(|t| t.transmission_true_s > leap_utc_s)
+            .unwrap();
+        let rejected: Vec<usize> = (0..run.reports.len())
+            .filter(|&c| run.reports[c].record.clock.rejected.is_some())
+            .collect();
+        for r in &run.reports[2..] {
+            assert!(
+                (r.record.clock.drift_ppm - 50.0).abs() < 5.0,
+                "{label}: {:?}",
+                r.record.clock
+            );
+        }
+        if receiver_on_ntp {
+            // Both clocks repeated the second: nothing moved between them, except in the
+            // capture the receiver's step fell into (the leap is at a period's start, so one
+            // always does): it holds its transmission a second late (and not its command chirp),
+            // a sample the tracker rejects once.
+            let window_s = Config::default().capture.window_s;
+            let spanning: Vec<usize> = (0..run.truths.len())
+                .filter(|&c| (0.0..window_s).contains(&(leap_utc_s - run.truths[c].window_true_s)))
+                .collect();
+            assert_eq!(rejected, spanning, "{label}");
+            assert_eq!(spanning.len(), 1);
+            let last = run.reports.last().unwrap();
+            assert!((last.record.clock.stepped_s + 1.0).abs() < 1e-5);
+            assert!(run.reports[spanning[0] + 1..]
+                .iter()
+                .all(|r| r.record.command.is_some()));
+        } else {
+            // The transmissions come a second late: rejected as a jump until `reinit_after`
+            // fixes agree, then the window follows them and the command chirps are back.
+            let expected: Vec<usize> = (first_after..first_after + reinit_after - 1).collect();
+            assert_eq!(rejected, expected, "{label}");
+            let moved = first_after + reinit_after;
+            let r = &run.reports[moved].record.clock;
+            assert!(
+                (r.correction_s - run.reports[moved - 1].record.clock.correction_s - 1.0).abs() < 1e-3,
+                "{r:?}"
+            );
+            assert!(run.reports[moved..].iter().all(|r| r.record.command.is_some()));
+            assert_eq!(run.reports.last().unwrap().record.clock.stepped_s, 0.0);
+        }
+        eprintln!(
+            "{label}: windows {:?}; clock samples rejected in cycles {rejected:?}; commands heard {}/{}",
+            run.truths
+                .iter()
+                .map(|t| t.period_index - run.truths[0].period_index)
+                .collect::<Vec<_>>(),
+            run.reports.iter().filter(|r| r.record.command.is_some()).count(),
+            run.reports.len()
         );
     }
 }

@@ -11,7 +11,8 @@
 //! the window's end, as a live capture would. The [`CaptureTruth`] of every capture (true
 //! position, command, where the sequence landed) is kept in a shared [`TruthLog`].
 //!
-//! Timing: the simulator puts the first sample at true time 0 and the transmission at
+//! Timing: true time is the transmitter's clock until a leap second (see
+//! [`SimSettings::leap_seconds_utc_s`]). The simulator puts the first sample at true time 0 and the transmission at
 //! `pre_roll_s + clock_offset_s`. A window opening at true time `W` holds the transmission of
 //! period `k` (true time `T_k = k * period + offset`), the one closest to `W + pre_roll`, so
 //! `clock_offset_s = T_k - W - pre_roll`; the sample clock drifts with the receiver clock.
@@ -82,6 +83,10 @@ pub struct SimSettings {
     /// Noise seed; each period mixes in its index.
     pub seed: u64,
     pub commands: CommandPlan,
+    /// UTC readings (s since the epoch, ascending, a few) at which the transmitter's
+    /// NTP-disciplined clock inserts a leap second: it repeats the second before, so every
+    /// transmission due at or after one starts a second later in true time.
+    pub leap_seconds_utc_s: Vec<f64>,
 }
 
 impl Default for SimSettings {
@@ -99,6 +104,7 @@ impl Default for SimSettings {
             multipath: true,
             seed: 1,
             commands: CommandPlan::EveryKth { k: 3 },
+            leap_seconds_utc_s: Vec::new(),
         }
     }
 }
@@ -212,6 +218,18 @@ impl SimSource {
         self.truths.clone()
     }
 
+    /// True time at which the transmission of period `k` starts.
+    fn transmission_true_s(&self, k: i64) -> f64 {
+        let utc_s = k as f64 * self.period_s + self.offset_s;
+        let leaps = self
+            .settings
+            .leap_seconds_utc_s
+            .iter()
+            .filter(|&&leap| leap <= utc_s)
+            .count();
+        utc_s + leaps as f64
+    }
+
     fn chirp_of(&self, command: FinCommand) -> Arc<Chirp> {
         let index = COMMANDS.iter().position(|&c| c == command).unwrap_or(0);
         Arc::clone(&self.chirps[index])
@@ -231,8 +249,12 @@ impl AudioSource for SimSource {
         let rate = 1.0 + drift_ppm * 1e-6;
         let window_true_s = self.clock.true_s() - (self.clock.now_s() - window.start_local_s) / rate;
 
-        let period_index = ((window_true_s + self.pre_roll_s - self.offset_s) / self.period_s).round() as i64;
-        let transmission_true_s = period_index as f64 * self.period_s + self.offset_s;
+        let expected_true_s = window_true_s + self.pre_roll_s;
+        let guess = ((expected_true_s - self.offset_s) / self.period_s).round() as i64;
+        let (period_index, transmission_true_s) = (guess - 1..=guess + 1)
+            .map(|k| (k, self.transmission_true_s(k)))
+            .min_by(|a, b| (a.1 - expected_true_s).abs().total_cmp(&(b.1 - expected_true_s).abs()))
+            .unwrap_or((guess, self.transmission_true_s(guess)));
         let position_m = self
             .settings
             .path
