@@ -16,7 +16,8 @@ use crate::config::DriftConfig;
 /// One measurement of the receiver clock against the transmitter.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ClockSample {
-    /// The receiver's clock reading at the measurement (s since the epoch).
+    /// The receiver's clock reading at the measurement (s since the epoch); the daemon takes
+    /// the clock's steps out of it, so that a step is not fitted as drift.
     pub at_local_s: f64,
     /// Receiver clock minus transmitter clock (s).
     pub offset_s: f64,
