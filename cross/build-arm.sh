@@ -11,10 +11,11 @@
 #             qemu-user, binutils-arm-linux-gnueabihf, libasound2-dev:armhf; pip venv: ziglang, cargo-zigbuild
 #   gnu-build arm-unknown-linux-gnueabihf.2.36 (glibc of Raspberry Pi OS bookworm), zig-linked, std rebuilt for
 #             ARMv6 with -Zbuild-std, --features alsa, release profile            -> target/arm-gnu
-#   gnu-test  the whole test suite (same release profile, so std and deps are reused) under plain qemu-arm
+#   gnu-test  the whole test suite under plain qemu-arm, built with the arm-test profile (release without LTO,
+#             16 codegen units: see Cargo.toml) in the same target dir, so build scripts are reused
 #   gnu-check readelf -A on the release binary: Tag_CPU_arch v6/v6KZ, no Thumb-2, no NEON; glibc <= 2.36
-#   musl      static arm-unknown-linux-musleabihf without ALSA (cpal cannot be static), tests under
-#             qemu-arm -cpu arm1176 (the real Pi Zero CPU model), same readelf check  -> target/arm-musl
+#   musl      static arm-unknown-linux-musleabihf without ALSA (cpal cannot be static), tests (arm-test profile)
+#             under qemu-arm -cpu arm1176 (the real Pi Zero CPU model), same readelf check  -> target/arm-musl
 #
 # Why zig: Debian's arm-linux-gnueabihf-gcc links ARMv7/Thumb-2 startup objects, which die with SIGILL on an
 # ARM1176. Why plain qemu-arm for the glibc build: its loader and libasound are Debian armhf (ARMv7) code,
@@ -133,14 +134,14 @@ export PKG_CONFIG_LIBDIR=/usr/lib/arm-linux-gnueabihf/pkgconfig:/usr/share/pkgco
 export CARGO_TARGET_ARM_UNKNOWN_LINUX_GNUEABIHF_RUNNER=qemu-arm
 # Tests that run the fishloc binary itself start it through the same emulator (tests/common).
 export FISHLOC_TEST_RUNNER=qemu-arm
-gnu_args=(--release --locked --features alsa --target "$gnu_zig_target" "${build_std[@]}")
+gnu_args=(--locked --features alsa --target "$gnu_zig_target" "${build_std[@]}")
 
 stage gnu-build
-CARGO_TARGET_DIR=target/arm-gnu nice -n 10 cargo-zigbuild build "${gnu_args[@]}"
+CARGO_TARGET_DIR=target/arm-gnu nice -n 10 cargo-zigbuild build --release "${gnu_args[@]}"
 stage_done
 
 stage gnu-test
-CARGO_TARGET_DIR=target/arm-gnu nice -n 10 cargo-zigbuild test "${gnu_args[@]}" --no-fail-fast ||
+CARGO_TARGET_DIR=target/arm-gnu nice -n 10 cargo-zigbuild test --profile arm-test "${gnu_args[@]}" --no-fail-fast ||
     fail "tests failed under qemu-arm ($gnu_target)"
 stage_done
 
@@ -168,7 +169,7 @@ if [[ ${FISHLOC_SKIP_MUSL:-0} != 1 ]]; then
     export RUSTDOCFLAGS="-C link-self-contained=no"
     export CARGO_TARGET_ARM_UNKNOWN_LINUX_MUSLEABIHF_RUNNER="qemu-arm -cpu arm1176"
     export FISHLOC_TEST_RUNNER="qemu-arm -cpu arm1176"
-    musl_args=(--release --locked --target "$musl_target" "${build_std[@]}")
+    musl_args=(--profile arm-test --locked --target "$musl_target" "${build_std[@]}")
     # The test executables are this variant's only product: check each is ARMv6-clean and static, then run them.
     mapfile -t musl_executables < <(CARGO_TARGET_DIR=target/arm-musl nice -n 10 cargo-zigbuild test "${musl_args[@]}" \
         --no-run --message-format=json-render-diagnostics |
