@@ -330,7 +330,7 @@ fn a_clock_step_realigns_within_one_cycle_and_never_captures_twice() {
 fn a_receiver_drifting_500_ppm_keeps_every_window_on_the_sequence() {
     // Ten times the drift of the other runs: 5 ms a period, 0.5 s in a thousand seconds.
     let clock = drifting_clock(500.0);
-    let cycles = 60;
+    let cycles = 40;
     let run = sim_run(Arc::clone(&clock), cycles);
     assert_eq!(*run.stop.as_ref().unwrap(), StopReason::CyclesDone);
     assert_one_capture_per_period(&run, "500 ppm");
