@@ -7,10 +7,10 @@ here=$(cd "$(dirname "$0")" && pwd)
 root=$(dirname "$here")
 reference=${FISHLOC_REFERENCE_DIR:-$root/../shared/reference}
 corpus=$here/corpus
-mkdir -p "$corpus/wav_locate" "$corpus/config" "$corpus/samples_locate" "$corpus/solver"
+mkdir -p "$corpus/wav_locate" "$corpus/config" "$corpus/samples_locate" "$corpus/solver" "$corpus/command"
 
 if [ -f "$reference/10ms_chirp_seq.wav" ]; then
-    cp "$reference"/*.wav "$corpus/wav_locate/"
+    cp -f "$reference"/*.wav "$corpus/wav_locate/"
 else
     echo "seed.sh: no reference files in $reference; seeding from the simulator only" >&2
 fi
@@ -20,9 +20,10 @@ fishloc=$root/target/debug/fishloc
 tmp=$(mktemp -d)
 trap 'rm -rf "$tmp"' EXIT
 
-# A short window (pre-roll 0, 0.82 s) keeps the simulated seeds small.
-sed -e 's/^window_s = 2.5/window_s = 0.82/' -e 's/^pre_roll_s = 0.5/pre_roll_s = 0.0/' \
-    "$root/config/fishloc.toml" >"$tmp/short.toml"
+# A short window (pre-roll 0, 0.84 s) keeps the simulated seeds small; the command chirp moves
+# up to the end of the sequence (0.81 s) so that it still ends inside the window.
+sed -e 's/^window_s = 2.5/window_s = 0.84/' -e 's/^pre_roll_s = 0.5/pre_roll_s = 0.0/' \
+    -e 's/^at_s = 1.2/at_s = 0.81/' "$root/config/fishloc.toml" >"$tmp/short.toml"
 for format in s16 f32 s32-stereo; do
     "$fishloc" simulate --config "$tmp/short.toml" --position 0.77,-0.77,1.87 --format "$format" \
         --output "$corpus/wav_locate/sim-short-$format.wav"
@@ -37,9 +38,10 @@ cp "$tmp/short.toml" "$corpus/config/short-window.toml"
 sed -e 's/^shape = "cylinder"/shape = "box"/' -e 's/^radius_m = 3.65/size_m = [8.0, 8.0, 3.0]/' \
     -e '/^depth_m = 2.7/d' "$root/config/fishloc.toml" >"$corpus/config/box.toml"
 
-# samples_locate and solver take structured input (the arbitrary crate): a few random seeds.
+# samples_locate, solver and command take structured input (the arbitrary crate): a few random seeds.
 for i in 1 2 3 4; do
     head -c 256 /dev/urandom >"$corpus/samples_locate/random-$i"
     head -c 256 /dev/urandom >"$corpus/solver/random-$i"
+    head -c 256 /dev/urandom >"$corpus/command/random-$i"
 done
 echo "seed.sh: corpora in $corpus"
