@@ -29,6 +29,10 @@ pub const SEARCH_BEFORE_S: f64 = 0.05;
 pub const SEARCH_AFTER_S: f64 = 0.05;
 /// Rayleigh noise: rms / median of the envelope.
 const RAYLEIGH_RMS_PER_MEDIAN: f64 = 1.201_122_4;
+/// A segment louder than this (2^64) is scaled down before filtering, so that the filters' f32
+/// sums (gain at most FFT size squared times template length, far below 3.4e38 / 2^64 = 1.8e19)
+/// cannot overflow to infinity.
+const MAX_SEGMENT_PEAK: f32 = 18_446_744_073_709_551_616.0;
 
 /// The three commands in bank order.
 pub const COMMANDS: [FinCommand; 3] = [FinCommand::Forward, FinCommand::Left, FinCommand::Right];
@@ -40,7 +44,8 @@ pub struct DetectedCommand {
     pub command: FinCommand,
     /// Post-correlation SNR of the best filter's peak (dB).
     pub snr_db: f64,
-    /// How far the best filter's SNR stands above the runner-up's (dB).
+    /// How far the best filter's SNR stands above the runner-up's (dB); a silent runner-up
+    /// counts as the lowest SNR a filter that hears anything can have (-1.6 dB).
     pub margin_db: f64,
 }
 
@@ -82,6 +87,8 @@ pub struct CommandBank {
     threshold_db: f64,
     margin_db: f64,
     sorted: Vec<f32>,
+    /// A too loud segment, scaled down.
+    scaled: Vec<f32>,
 }
 
 impl CommandBank {
@@ -103,6 +110,7 @@ impl CommandBank {
             threshold_db: config.commands.threshold_db,
             margin_db: config.commands.margin_db,
             sorted: Vec::new(),
+            scaled: Vec::new(),
         }
     }
 
@@ -111,14 +119,16 @@ impl CommandBank {
     pub fn classify(&mut self, samples: &[f32], transmission_start_s: f64, sample_clock_ppm: f64) -> CommandDecision {
         let mut snr_db = [f64::NEG_INFINITY; 3];
         if let Some(range) = self.search_segment(samples.len(), transmission_start_s, sample_clock_ppm) {
-            let segment = &samples[range];
+            let segment = tamed(&samples[range], &mut self.scaled);
             for (filter, snr) in self.filters.iter_mut().zip(&mut snr_db) {
                 *snr = peak_snr_db(filter, segment, &mut self.sorted);
             }
         }
         let mut order = [0, 1, 2];
         order.sort_by(|&a, &b| snr_db[b].total_cmp(&snr_db[a]));
-        let (best, runner_up) = (snr_db[order[0]], snr_db[order[1]]);
+        // A silent runner-up (-inf) counts as the lowest score a filter that hears anything can
+        // have, so that the margin stays finite (subnormal input silences whole bands).
+        let (best, runner_up) = (snr_db[order[0]], snr_db[order[1]].max(lowest_heard_snr_db()));
         let margin_db = best - runner_up;
         let detected = (best >= self.threshold_db && margin_db >= self.margin_db).then_some(DetectedCommand {
             command: COMMANDS[order[0]],
@@ -138,7 +148,7 @@ impl CommandBank {
     ) -> Option<[CommandTrace; 3]> {
         let range = self.search_segment(samples.len(), transmission_start_s, sample_clock_ppm)?;
         let first_sample = range.start;
-        let segment = &samples[range];
+        let segment = tamed(&samples[range], &mut self.scaled);
         let (filters, sorted) = (&mut self.filters, &mut self.sorted);
         Some(std::array::from_fn(|k| {
             let filter = &mut filters[k];
@@ -182,6 +192,19 @@ pub struct CommandTrace {
     pub noise: Option<f64>,
 }
 
+/// `segment`, or when it is louder than [`MAX_SEGMENT_PEAK`] (but finite) a copy scaled by a
+/// power of two into `scaled`: exact, and the SNR does not depend on the scale.
+fn tamed<'a>(segment: &'a [f32], scaled: &'a mut Vec<f32>) -> &'a [f32] {
+    let peak = segment.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+    if !(peak > MAX_SEGMENT_PEAK && peak.is_finite()) {
+        return segment;
+    }
+    let scale = 0.5f64.powi(f64::from(peak).log2().ceil() as i32);
+    scaled.clear();
+    scaled.extend(segment.iter().map(|&v| (f64::from(v) * scale) as f32));
+    scaled
+}
+
 /// The largest envelope sample of `segment` through `filter` over the envelope's noise floor (dB).
 fn peak_snr_db(filter: &mut MatchedFilter, segment: &[f32], sorted: &mut Vec<f32>) -> f64 {
     filter.coarse(segment);
@@ -191,6 +214,11 @@ fn peak_snr_db(filter: &mut MatchedFilter, segment: &[f32], sorted: &mut Vec<f32
     };
     let peak = envelope.iter().copied().fold(0.0f32, f32::max);
     20.0 * (f64::from(peak) / noise).log10()
+}
+
+/// The lowest SNR of a filter with a noise floor: its peak is at least the envelope's median.
+fn lowest_heard_snr_db() -> f64 {
+    -20.0 * RAYLEIGH_RMS_PER_MEDIAN.log10()
 }
 
 /// An envelope's noise floor: the Rayleigh rms from its median; `None` when silent or empty.

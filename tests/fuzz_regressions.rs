@@ -5,11 +5,13 @@
 
 use std::io::Cursor;
 use std::path::Path;
+use std::sync::Arc;
 
 use fishloc::arrivals::LocateHints;
+use fishloc::command::{self, CommandBank};
 use fishloc::config::{Config, DEFAULT_TOML};
 use fishloc::pipeline::{Locator, Status};
-use fishloc::sim::{Scenario, TankSimulator};
+use fishloc::sim::{Emission, Scenario, TankSimulator};
 use fishloc::solution::{self, Measurement, Rejection, SolverSettings};
 use fishloc::wav;
 
@@ -116,4 +118,54 @@ fn a_lying_data_length_neither_allocates_nor_panics() {
     bytes.extend_from_slice(b"data\xfe\xff\xff\xff\x01\x00\x02\x00");
     let e = wav::read_from(Cursor::new(&bytes), Path::new("liar.wav")).unwrap_err();
     assert!(matches!(e, wav::WavError::Truncated { found: 2, .. }), "{e}");
+}
+
+fn simulated_command_recording(config: &Config, command: usize) -> Vec<f32> {
+    let scenario = Scenario {
+        extra: vec![Emission {
+            chirp: Arc::clone(&command::command_chirps(config)[command]),
+            speaker: config.commands.speaker,
+            at_s: config.commands.at_s,
+            amplitude: 1.0,
+        }],
+        ..Scenario::at([0.77, -0.77, 1.87])
+    };
+    let mut recording = Vec::new();
+    TankSimulator::new(config).render(&scenario, &mut recording).unwrap();
+    recording
+}
+
+/// command crash: the simulated forward chirp scaled by 1.26e-43 (subnormal f32) silences the
+/// left and right filters' envelopes (SNR -inf), and the margin over the silent runner-up came
+/// out infinite: `margin_db: inf`, which the daemon's JSON record writes as `null`.
+#[test]
+fn a_silent_runner_up_leaves_the_command_margin_finite() {
+    let config = Config::default();
+    let mut recording = simulated_command_recording(&config, 0);
+    recording.iter_mut().for_each(|v| *v *= 1.26e-43);
+    let decision = CommandBank::new(&config).classify(&recording, config.capture.pre_roll_s, 0.0);
+    assert_eq!(decision.snr_db[1..], [f64::NEG_INFINITY; 2], "{decision:?}");
+    let detected = decision.detected.expect("the forward chirp is still there");
+    assert_eq!(detected.command, command::COMMANDS[0], "{decision:?}");
+    assert!(detected.margin_db.is_finite(), "{decision:?}");
+    assert!(detected.margin_db > detected.snr_db, "{decision:?}");
+}
+
+/// command crash: the same chirp scaled by -1.74115e38 (finite) overflowed the forward filter's
+/// envelope peak to infinity: `snr_db: inf, margin_db: inf`. Scale does not change an SNR, so
+/// the classification must match the unscaled recording's.
+#[test]
+fn a_huge_recording_is_classified_as_the_unscaled_one() {
+    let config = Config::default();
+    let mut bank = CommandBank::new(&config);
+    let mut recording = simulated_command_recording(&config, 0);
+    let unscaled = bank.classify(&recording, config.capture.pre_roll_s, 0.0);
+    recording.iter_mut().for_each(|v| *v *= -1.741_15e38);
+    let decision = bank.classify(&recording, config.capture.pre_roll_s, 0.0);
+    assert!(decision.snr_db.iter().all(|s| s.is_finite()), "{decision:?}");
+    let (detected, expected) = (decision.detected.unwrap(), unscaled.detected.unwrap());
+    assert_eq!(detected.command, expected.command, "{decision:?}");
+    for (scaled, unscaled) in decision.snr_db.iter().zip(unscaled.snr_db) {
+        assert!((scaled - unscaled).abs() < 0.5, "{decision:?} vs {unscaled:?}");
+    }
 }
