@@ -1,8 +1,22 @@
-//! Shared by the locate targets: the invariants every [`Outcome`] must keep, whatever went in.
+//! Shared by the locate targets: their config and the invariants every [`Outcome`] must keep,
+//! whatever went in.
 
-use fishloc::config::Config;
+use fishloc::config::{Config, DEFAULT_TOML};
 use fishloc::pipeline::{Outcome, Status};
 use fishloc::report::FixRecord;
+
+/// The default config with fuzz/seed.sh's short window (0.84 s from the transmission's start,
+/// the command chirp moved up to the sequence's end): a third of the default window, so a third
+/// of the matched filter's work per input, and the reference files (0.83 s) fit it.
+pub fn short_config() -> Config {
+    let text = DEFAULT_TOML
+        .replacen("\nwindow_s = 2.5\n", "\nwindow_s = 0.84\n", 1)
+        .replacen("\npre_roll_s = 0.5\n", "\npre_roll_s = 0.0\n", 1)
+        .replacen("\nat_s = 1.2\n", "\nat_s = 0.81\n", 1);
+    let config = Config::from_toml_str(&text, "short.toml").expect("the short window is valid");
+    assert_eq!(config.window_samples(), 40_320, "the short window's edits took");
+    config
+}
 
 /// A fix is finite, inside the tank and within the GDOP limit; anything else carries a reason;
 /// the record serialises.

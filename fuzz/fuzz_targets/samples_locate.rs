@@ -1,8 +1,9 @@
 //! Fuzz target: arbitrary samples (NaN, infinities, huge values included) and hints straight
 //! into `Locator::locate`, bypassing the capture stage's checks, so the matched filter, arrival
 //! detector and solver see whatever a buggy or hostile source could hand them. The samples are
-//! either raw f32 or a simulated recording of the default tank with fuzzer-chosen samples
-//! overwritten, which drives the detector and solver deep.
+//! either raw f32 or a simulated recording of the default tank (in the short window of
+//! `common::short_config`) with fuzzer-chosen samples overwritten, which drives the detector
+//! and solver deep.
 #![no_main]
 
 mod common;
@@ -42,7 +43,7 @@ struct State {
 
 thread_local! {
     static STATE: RefCell<State> = RefCell::new({
-        let config = Config::default();
+        let config = common::short_config();
         let mut simulated = Vec::new();
         TankSimulator::new(&config)
             .render(&Scenario::at([0.77, -0.77, 1.87]), &mut simulated)

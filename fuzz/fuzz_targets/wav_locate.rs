@@ -1,6 +1,7 @@
 //! Fuzz target: arbitrary bytes as a WAV file → the whole `fishloc locate` path (decode, sample
-//! rate check, channel pick, matched filter, arrivals, solver, JSON record). A decode error must
-//! name the input; an outcome must keep the invariants of `common::check_outcome`.
+//! rate check, channel pick, matched filter, arrivals, solver, clipping check, JSON record) with
+//! the short window of `common::short_config`. A decode error must name the input; an outcome
+//! must keep the invariants of `common::check_outcome`.
 #![no_main]
 
 mod common;
@@ -25,7 +26,7 @@ struct State {
 thread_local! {
     // Made once: planning the matched filter costs far more than one run.
     static STATE: RefCell<State> = RefCell::new({
-        let config = Config::default();
+        let config = common::short_config();
         State {
             locator: Locator::new(&config),
             hints: LocateHints::from_config(&config),
@@ -39,8 +40,11 @@ fuzz_target!(|data: &[u8]| {
     STATE.with_borrow_mut(|s| {
         let label = Path::new("fuzz.wav");
         match wav::read_recording_from(Cursor::new(data), label, &s.config, &mut s.samples) {
-            Ok(_) => {
-                let outcome = s.locator.locate(&s.samples, &s.hints);
+            Ok(info) => {
+                // At most one window, as the daemon captures: a longer input would re-plan the
+                // matched filter for its length, and every later input would pay for that plan.
+                let samples = &s.samples[..s.samples.len().min(s.config.window_samples())];
+                let outcome = s.locator.locate_capture(samples, &info, &s.hints);
                 common::check_outcome(&outcome, &s.config);
             }
             Err(e) => {
