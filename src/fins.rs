@@ -925,8 +925,9 @@ mod tests {
         }
         assert_eq!(watchdog.trips(), 0);
         driver.tick(now()).unwrap();
-        watchdog.feed();
+        // Read before feeding: the watchdog's deadline runs from the feed, never earlier.
         let fed_at = now();
+        watchdog.feed();
         assert!(pins.levels().tail);
         // The main loop stalls.
         std::thread::sleep(Duration::from_millis(600));

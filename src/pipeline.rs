@@ -295,9 +295,15 @@ impl Locator {
         };
         let mut moved = false;
         for (speaker, arrival) in self.config.speakers.iter().zip(self.arrivals.speakers.iter_mut()) {
+            // A chirp heard as one path has no reflection to separate: its first estimate is the
+            // single-path fit already, and a model with reflections that are not there only adds
+            // phantom paths to trade energy with it.
             let SpeakerArrival::Heard(arrival) = arrival else {
                 continue;
             };
+            if arrival.paths < 2 {
+                continue;
+            }
             propagation::paths(&self.config.tank, speaker.position_m, receiver, true, &mut self.paths);
             let direct = self.paths[0].length_m;
             self.relative.clear();
