@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Robot builds without Docker (used by CI): builds fishloc for the Pi Zero W (ARMv6 ARM1176, hard float),
-# runs the whole test suite under qemu-arm and checks the binary is ARMv6-clean.
+# runs the test suite under qemu-arm and checks the binary is ARMv6-clean.
 #
 # Runs as root on Debian 12 (bookworm) x86_64 that has only a Rust toolchain; installs what it lacks, so it is
 # safe to run again (a second run skips the installs and rebuilds only what changed). Run it from anywhere; it
@@ -11,7 +11,8 @@
 #             qemu-user, binutils-arm-linux-gnueabihf, libasound2-dev:armhf; pip venv: ziglang, cargo-zigbuild
 #   gnu-build arm-unknown-linux-gnueabihf.2.36 (glibc of Raspberry Pi OS bookworm), zig-linked, std rebuilt for
 #             ARMv6 with -Zbuild-std, --features alsa, release profile            -> target/arm-gnu
-#   gnu-test  the whole test suite under plain qemu-arm, built with the arm-test profile (release without LTO,
+#   gnu-test  the library's tests, the ALSA tests and the reference files under plain qemu-arm (the whole suite
+#             runs in the musl stage), built with the arm-test profile (release without LTO,
 #             16 codegen units: see Cargo.toml) in the same target dir, so build scripts are reused
 #   gnu-check readelf -A on the release binary: Tag_CPU_arch v6/v6KZ, no Thumb-2, no NEON; glibc <= 2.36
 #   musl      static arm-unknown-linux-musleabihf without ALSA (cpal cannot be static), tests (arm-test profile)
@@ -141,7 +142,10 @@ CARGO_TARGET_DIR=target/arm-gnu nice -n 10 cargo-zigbuild build --release "${gnu
 stage_done
 
 stage gnu-test
-CARGO_TARGET_DIR=target/arm-gnu nice -n 10 cargo-zigbuild test --profile arm-test "${gnu_args[@]}" --no-fail-fast ||
+# The whole suite runs once, in the musl stage on the ARM1176 model; here what only this build has: the
+# library with ALSA compiled in, the cpal capture and playback paths, and the reference files.
+CARGO_TARGET_DIR=target/arm-gnu nice -n 10 cargo-zigbuild test --profile arm-test "${gnu_args[@]}" --no-fail-fast \
+    --lib --test alsa_capture --test alsa_playback --test reference ||
     fail "tests failed under qemu-arm ($gnu_target)"
 stage_done
 
