@@ -3,14 +3,18 @@
 
 use criterion::{black_box, criterion_group, criterion_main, Criterion};
 
-use fishloc::arrivals::{ArrivalDetector, LocateHints};
+use fishloc::arrivals::{ArrivalDetector, LocateHints, SpeakerArrival};
 use fishloc::config::Config;
 use fishloc::pipeline::Locator;
+use fishloc::propagation;
 use fishloc::pseudorange;
+use fishloc::refine::{PathRefiner, RefineSettings};
 use fishloc::signal::chirp::Chirp;
 use fishloc::signal::matched_filter::MatchedFilter;
 use fishloc::sim::{Scenario, TankSimulator};
 use fishloc::solution::{self, SolverSettings};
+
+const RECEIVER_M: [f64; 3] = [0.77, -0.77, 1.87];
 
 fn recording(config: &Config) -> Vec<f32> {
     let mut samples = Vec::new();
@@ -18,7 +22,7 @@ fn recording(config: &Config) -> Vec<f32> {
         snr_db: 20.0,
         seed: 7,
         clock_offset_s: 0.013,
-        ..Scenario::at([0.77, -0.77, 1.87])
+        ..Scenario::at(RECEIVER_M)
     };
     TankSimulator::new(config)
         .render(&scenario, &mut samples)
@@ -51,6 +55,36 @@ fn stages(c: &mut Criterion) {
         .detect(&mut filter, &samples, &hints)
         .expect("chirps found")
         .clone();
+    // One chirp refitted with the paths predicted at the true position (the pipeline does
+    // this for each heard chirp, `detection.refine_passes` times).
+    let first = match arrivals.speakers[0] {
+        SpeakerArrival::Heard(a) => a.sample,
+        SpeakerArrival::Missing { .. } => panic!("speaker 0 heard"),
+    };
+    let mut paths = Vec::new();
+    propagation::paths(
+        &config.tank,
+        config.speakers[0].position_m,
+        RECEIVER_M,
+        true,
+        &mut paths,
+    );
+    let samples_per_m = config.fs() / config.sound_speed_m_s;
+    let mut relative: Vec<f64> = paths
+        .iter()
+        .map(|p| (p.length_m - paths[0].length_m) * samples_per_m)
+        .collect();
+    relative.sort_by(f64::total_cmp);
+    relative.dedup_by(|later, earlier| *later - *earlier < fishloc::refine::MIN_SEPARATION_SAMPLES);
+    let refine_settings = RefineSettings {
+        first_path_fraction: config.detection.first_path_fraction,
+        path_threshold: f64::from(arrivals.noise_rms) * 10f64.powf(config.detection.threshold_db / 20.0),
+    };
+    let mut refiner = PathRefiner::new(&filter);
+    c.bench_function("refine: one chirp", |b| {
+        b.iter(|| black_box(refiner.refine(&filter, black_box(&samples), first, &relative, &refine_settings)))
+    });
+
     let mut measurements = Vec::new();
     c.bench_function("pseudoranges", |b| {
         b.iter(|| pseudorange::measurements(&config, &hints, black_box(&arrivals), &mut measurements))
@@ -65,7 +99,7 @@ fn stages(c: &mut Criterion) {
     let mut out = Vec::new();
     let scenario = Scenario {
         snr_db: 20.0,
-        ..Scenario::at([0.77, -0.77, 1.87])
+        ..Scenario::at(RECEIVER_M)
     };
     c.bench_function("simulator: one 2.5 s window with multipath", |b| {
         b.iter(|| sim.render(black_box(&scenario), &mut out).is_ok())

@@ -112,6 +112,7 @@ impl Locator {
         let max_samples = config.window_samples();
         let filter = MatchedFilter::new(&chirp, max_samples);
         let detector = ArrivalDetector::new(config, max_samples, filter.decimation());
+        let refiner = PathRefiner::new(&filter);
         Locator {
             config: config.clone(),
             chirp,
@@ -119,7 +120,7 @@ impl Locator {
             detector,
             settings: SolverSettings::from_config(config),
             measurements: Vec::with_capacity(config.speakers.len()),
-            refiner: PathRefiner::new(),
+            refiner,
             arrivals: Arrivals {
                 speakers: Vec::with_capacity(config.speakers.len()),
                 sequence_start_s: 0.0,

@@ -13,31 +13,41 @@
 //! Fitting every delay and complex amplitude jointly is accurate (a few hundredths of a sample
 //! from the true delays) but only from a start near the truth, and the geometry gives one: the
 //! reflections' delays relative to the direct path barely change with centimetres of
-//! position error. So:
+//! position error.
+//!
+//! The model is the recording itself: x(n) = Re Σ_j α_j·a(n − d_j) + white noise, a the
+//! analytic chirp. Least squares in that model needs only inner products that are known in
+//! closed form: ⟨a(· − d_p), a(· − d_q)⟩/2 is the path kernel K(d_p − d_q), its derivatives
+//! come from the kernel's slope and curvature, and ⟨a(· − d), x⟩ is the fine correlation at
+//! the fractional lag d ([`FineBlock`]). Both are weighted to the chirp's band
+//! ([`MatchedFilter::band_kernel_at`]), which the fine block interpolates exactly enough. So a
+//! trial of K paths costs O(K²) table look-ups, whatever the chirp's length:
 //! 1. *Shift*: the predicted pattern slides over whole and half-sample shifts up to
-//!    [`MAX_SHIFT_SAMPLES`] around the first estimate; each shift's complex amplitudes are
-//!    linear least squares (the window slides with the pattern, so the Gram matrix depends only
-//!    on the half-sample phase and is factored twice); the least residual energy wins.
-//! 2. *Fit*: Levenberg–Marquardt over every path's delay with the amplitudes projected out
-//!    (variable projection with Kaufman's Jacobian). Each delay moves freely, so walls a little
-//!    off their configured place, or a position a few centimetres off, still converge.
+//!    [`MAX_SHIFT_SAMPLES`] around the first estimate. The Gram matrix depends only on the
+//!    delays' differences, so it is factored once; each shift's amplitudes are linear least
+//!    squares and the shift that explains the most energy wins.
+//! 2. *Fit*: Levenberg–Marquardt (Gauss–Newton normal equations in every delay and complex
+//!    amplitude, the amplitudes least squares at each trial). Each delay moves freely, so walls
+//!    a little off their configured place, or a position a few centimetres off, still converge.
 //!
 //! All buffers are sized in [`PathRefiner::new`]; refining allocates nothing.
 
 use num_complex::{Complex32, Complex64};
 
+use crate::signal::fine_block::FineBlock;
 use crate::signal::matched_filter::MatchedFilter;
 
-/// Fine-correlation lags fitted before the direct path.
-const BEFORE_SAMPLES: usize = 60;
-/// Fine-correlation lags fitted after the direct path: paths later than this plus
-/// [`GUARD_SAMPLES`] are left out (their main lobe does not reach into the window).
-const HORIZON_SAMPLES: f64 = 200.0;
-const GUARD_SAMPLES: f64 = 60.0;
+/// Paths this many samples or more after the direct path are left out: their chirps overlap
+/// the direct one by less than the kernel's main lobe carries.
+const HORIZON_SAMPLES: f64 = 260.0;
 /// Paths fitted at most (the earliest ones).
 pub const MAX_PATHS: usize = 16;
 /// How far (samples) the predicted pattern is slid around the first estimate.
 const MAX_SHIFT_SAMPLES: i64 = 6;
+/// How far (samples) beyond the slid pattern the fit may move a delay.
+const FIT_MARGIN_SAMPLES: i64 = 8;
+/// Correlation lags held for one chirp: every shift of every predicted path, and the margin.
+const BLOCK_LAGS: usize = (2 * (MAX_SHIFT_SAMPLES + FIT_MARGIN_SAMPLES)) as usize + HORIZON_SAMPLES as usize + 1;
 /// Predicted paths closer than this (samples) are fitted as one.
 pub const MIN_SEPARATION_SAMPLES: f64 = 1.0;
 /// Levenberg–Marquardt: iterations at most, the largest step per iteration (samples), and the
@@ -49,16 +59,10 @@ const FIRST_LAMBDA: f64 = 1e-3;
 const MAX_DAMPING_TRIES: usize = 8;
 const SETTLED_SAMPLES: f64 = 2e-3;
 /// Relative ridge on the Gram matrix: keeps two paths that drift together solvable.
-const RIDGE: f64 = 1e-9;
+const RIDGE: f64 = 1e-5;
 
 /// Delays and amplitudes (real and imaginary parts) of the most paths.
 const MAX_PARAMS: usize = 3 * MAX_PATHS;
-/// Lags between fitted correlation values: the correlation is analytic, its band 4 kHz wide
-/// plus the skirts of an unwindowed chirp, so every second lag (24 kHz complex sampling) holds
-/// it and halves the fit's cost (every fourth aliases the skirts: measurably worse fixes).
-const LAG_STEP: usize = 2;
-/// Fitted correlation values.
-const WINDOW: usize = (BEFORE_SAMPLES + HORIZON_SAMPLES as usize + 2 * MAX_SHIFT_SAMPLES as usize) / LAG_STEP + 1;
 const ZERO: Complex64 = Complex64::new(0.0, 0.0);
 
 /// A refined direct-path arrival.
@@ -82,41 +86,32 @@ pub struct RefineSettings {
 
 /// Refits arrivals; owns every buffer it needs.
 pub struct PathRefiner {
-    /// Fine correlation over the fitted lags.
-    window: Vec<Complex32>,
-    /// Path delays, relative to the window's first lag.
+    /// Fine correlation around the chirp being refined.
+    block: FineBlock,
+    /// Path delays: fractional recording samples where each path's chirp starts.
     delays: Vec<f64>,
     trial: Vec<f64>,
-    /// Column j (K×L, row-major by path): the kernel of path j over the window.
-    columns: Vec<Complex64>,
-    /// Its derivative by the path's delay.
-    slopes: Vec<Complex64>,
+    /// Fine correlation and its slope at each delay.
+    projections: Vec<Complex64>,
+    projection_slopes: Vec<Complex64>,
     /// Cholesky factor of the Gram matrix (K×K, lower).
     factor: Vec<Complex64>,
     amplitudes: Vec<Complex64>,
-    residual: Vec<Complex64>,
     normal: Vec<f64>,
     gradient: Vec<f64>,
     step: Vec<f64>,
 }
 
-impl Default for PathRefiner {
-    fn default() -> Self {
-        PathRefiner::new()
-    }
-}
-
 impl PathRefiner {
-    pub fn new() -> PathRefiner {
+    pub fn new(mf: &MatchedFilter) -> PathRefiner {
         PathRefiner {
-            window: vec![Complex32::new(0.0, 0.0); WINDOW],
+            block: mf.fine_block(BLOCK_LAGS),
             delays: Vec::with_capacity(MAX_PATHS),
             trial: Vec::with_capacity(MAX_PATHS),
-            columns: vec![ZERO; MAX_PATHS * WINDOW],
-            slopes: vec![ZERO; MAX_PATHS * WINDOW],
+            projections: vec![ZERO; MAX_PATHS],
+            projection_slopes: vec![ZERO; MAX_PATHS],
             factor: vec![ZERO; MAX_PATHS * MAX_PATHS],
             amplitudes: vec![ZERO; MAX_PATHS],
-            residual: vec![ZERO; WINDOW],
             normal: vec![0.0; MAX_PARAMS * MAX_PARAMS],
             gradient: vec![0.0; MAX_PARAMS],
             step: vec![0.0; MAX_PATHS],
@@ -138,24 +133,25 @@ impl PathRefiner {
             first_path_fraction,
             path_threshold,
         } = *settings;
-        if !first.is_finite() || relative.first() != Some(&0.0) {
+        if !first.is_finite() || first.abs() > 1e12 || relative.first() != Some(&0.0) {
             return None;
         }
-        let base = first.round();
-        // The window's first lag: room for the earliest shift's direct path and its lead-in.
-        let window_first = base as i64 - MAX_SHIFT_SAMPLES - BEFORE_SAMPLES as i64;
-        mf.fine_strided(x, window_first, LAG_STEP, &mut self.window);
-        let in_window = |r: &f64| *r < HORIZON_SAMPLES + GUARD_SAMPLES;
-        let pattern = || relative.iter().take_while(|r| in_window(r)).take(MAX_PATHS);
-        let direct_at = |shift: f64| first - window_first as f64 + shift;
+        self.block
+            .compute(x, first.round() as i64 - MAX_SHIFT_SAMPLES - FIT_MARGIN_SAMPLES);
+        let pattern = || relative.iter().take_while(|r| **r < HORIZON_SAMPLES).take(MAX_PATHS);
 
-        // 1. Shift.
+        // 1. Shift: one Gram matrix for every shift.
+        self.delays.clear();
+        self.delays.extend(pattern().map(|r| first + r));
+        if !self.factor_gram(mf) {
+            return None;
+        }
         let mut best = (f64::INFINITY, 0.0f64);
         for step in 0..=4 * MAX_SHIFT_SAMPLES {
             let shift = 0.5 * step as f64 - MAX_SHIFT_SAMPLES as f64;
             self.delays.clear();
-            self.delays.extend(pattern().map(|r| direct_at(shift) + r));
-            if let Some(cost) = self.evaluate(mf) {
+            self.delays.extend(pattern().map(|r| first + shift + r));
+            if let Some(cost) = self.project() {
                 if cost < best.0 {
                     best = (cost, shift);
                 }
@@ -165,27 +161,19 @@ impl PathRefiner {
             return None;
         }
         self.delays.clear();
-        self.delays.extend(pattern().map(|r| direct_at(best.1) + r));
+        self.delays.extend(pattern().map(|r| first + best.1 + r));
 
         // 2. Fit, then again without the predicted paths that hold nothing above the noise
-        // (a boundary that does not reflect, a tank model that predicts too much): left in, they
-        // would trade energy with the direct path. The earliest path kept is the direct one.
+        // (a boundary that does not reflect, a tank model that predicts too much), and with
+        // one of two paths the fit brought together: left in, they would trade energy with
+        // the direct path. The earliest path kept is the direct one.
         self.fit(mf)?;
-        let kernel_peak = f64::from(mf.kernel_peak());
-        let faint = |a: &Complex64| a.norm() * kernel_peak < path_threshold;
+        let least = path_threshold / f64::from(mf.kernel_peak());
         // Each round drops at least one path, so this ends.
-        while self.amplitudes[..self.delays.len()].iter().any(faint) {
-            let mut kept = 0;
-            for j in 0..self.delays.len() {
-                if !faint(&self.amplitudes[j]) {
-                    self.delays[kept] = self.delays[j];
-                    kept += 1;
-                }
-            }
-            if kept == 0 {
+        while self.prune(least) {
+            if self.delays.is_empty() {
                 return None;
             }
-            self.delays.truncate(kept);
             self.fit(mf)?;
         }
         let k = self.delays.len();
@@ -193,12 +181,47 @@ impl PathRefiner {
         if !(strongest > 0.0 && self.amplitudes[0].norm() >= first_path_fraction * strongest) {
             return None;
         }
-        let sample = self.delays[0] + window_first as f64;
+        let sample = self.delays[0];
         ((sample - first).abs() <= MAX_SHIFT_SAMPLES as f64 + 1.0).then_some(Refined { sample, paths: k })
     }
 
-    /// Levenberg–Marquardt from the current delays; leaves the amplitudes and residual of the
-    /// result. `None` when the Gram matrix turns singular.
+    /// Drops the paths with amplitudes below `least`, and of paths closer than
+    /// [`MIN_SEPARATION_SAMPLES`] all but the strongest; leaves the rest in order of delay.
+    /// True when it dropped any.
+    fn prune(&mut self, least: f64) -> bool {
+        let k = self.delays.len();
+        // Insertion sort by delay: a fit may have swapped two paths.
+        for j in 1..k {
+            let mut i = j;
+            while i > 0 && self.delays[i - 1] > self.delays[i] {
+                self.delays.swap(i - 1, i);
+                self.amplitudes.swap(i - 1, i);
+                i -= 1;
+            }
+        }
+        let mut kept = 0;
+        for j in 0..k {
+            let (delay, amplitude) = (self.delays[j], self.amplitudes[j]);
+            if amplitude.norm() < least {
+                continue;
+            }
+            if kept > 0 && delay - self.delays[kept - 1] < MIN_SEPARATION_SAMPLES {
+                if amplitude.norm() > self.amplitudes[kept - 1].norm() {
+                    self.delays[kept - 1] = delay;
+                    self.amplitudes[kept - 1] = amplitude;
+                }
+                continue;
+            }
+            self.delays[kept] = delay;
+            self.amplitudes[kept] = amplitude;
+            kept += 1;
+        }
+        self.delays.truncate(kept);
+        kept < k
+    }
+
+    /// Levenberg–Marquardt from the current delays; leaves the amplitudes of the result.
+    /// `None` when the Gram matrix turns singular or a delay leaves the block.
     fn fit(&mut self, mf: &MatchedFilter) -> Option<()> {
         let mut cost = self.evaluate(mf)?;
         let mut lambda = FIRST_LAMBDA;
@@ -236,30 +259,16 @@ impl PathRefiner {
         self.evaluate(mf).map(|_| ())
     }
 
-    /// Kernel columns for the current delays.
-    fn fill_columns(&mut self, mf: &MatchedFilter) {
-        for (j, &d) in self.delays.iter().enumerate() {
-            let column = &mut self.columns[j * WINDOW..][..WINDOW];
-            for (m, c) in column.iter_mut().enumerate() {
-                *c = widen(mf.kernel_at((m * LAG_STEP) as f64 - d));
-            }
-        }
-    }
-
-    /// Cholesky-factors the columns' Gram matrix (with a small ridge) into `factor`; false
-    /// when it is not positive definite.
-    fn factor_gram(&mut self) -> bool {
+    /// Cholesky-factors the paths' Gram matrix G_pq = K(d_p − d_q) (with a small ridge) into
+    /// `factor`; false when it is not positive definite.
+    fn factor_gram(&mut self, mf: &MatchedFilter) -> bool {
         let k = self.delays.len();
-        let trace: f64 = (0..k).map(|j| norm_sqr(&self.columns[j * WINDOW..][..WINDOW])).sum();
-        let ridge = RIDGE * trace / k as f64;
+        let ridge = RIDGE * f64::from(mf.band_kernel_at(0.0).re);
         for p in 0..k {
             for q in 0..=p {
-                let mut g = dot_conj(
-                    &self.columns[p * WINDOW..][..WINDOW],
-                    &self.columns[q * WINDOW..][..WINDOW],
-                );
+                let mut g = widen(mf.band_kernel_at(self.delays[p] - self.delays[q]));
                 if p == q {
-                    g += ridge;
+                    g = Complex64::new(g.re + ridge, 0.0);
                 }
                 self.factor[p * MAX_PATHS + q] = g;
             }
@@ -267,73 +276,70 @@ impl PathRefiner {
         cholesky(&mut self.factor, k)
     }
 
-    /// Least-squares amplitudes, residual and its energy for the current delays; `None` when
-    /// the Gram matrix is singular.
-    fn evaluate(&mut self, mf: &MatchedFilter) -> Option<f64> {
-        let k = self.delays.len();
-        self.fill_columns(mf);
-        if !self.factor_gram() {
-            return None;
-        }
-        let window = &self.window;
-        for j in 0..k {
-            let column = &self.columns[j * WINDOW..][..WINDOW];
-            self.amplitudes[j] = column.iter().zip(window).map(|(c, w)| c.conj() * widen(*w)).sum();
-        }
-        forward_substitute(&self.factor, &mut self.amplitudes, k);
-        back_substitute(&self.factor, &mut self.amplitudes, k);
-        for (m, r) in self.residual.iter_mut().enumerate() {
-            let model: Complex64 = (0..k).map(|j| self.amplitudes[j] * self.columns[j * WINDOW + m]).sum();
-            *r = widen(window[m]) - model;
-        }
-        Some(norm_sqr(&self.residual))
-    }
-
-    /// Gauss–Newton normal equations N = Re(JᴴJ), g = Re(Jᴴr) in every delay and amplitude
-    /// (real and imaginary parts), at the amplitudes and residual from `evaluate`:
-    /// ∂r/∂d_j = -a_j·∂K_j/∂d_j, ∂r/∂Re a_j = -K_j, ∂r/∂Im a_j = -i·K_j. The amplitudes are
-    /// least squares already, so only the delays' gradient is non-zero, but their block of
-    /// N carries how the amplitudes follow the delays.
-    fn normal_equations(&mut self, mf: &MatchedFilter) {
+    /// With the Gram matrix factored: the correlation at each delay, the least-squares
+    /// amplitudes, and the residual energy less the recording's (the energy it explains,
+    /// negated); `None` when a delay is outside the block.
+    fn project(&mut self) -> Option<f64> {
         let k = self.delays.len();
         for (j, &d) in self.delays.iter().enumerate() {
-            // d/dd K(m - d) = -K'(m - d).
-            let column = &mut self.slopes[j * WINDOW..][..WINDOW];
-            for (m, c) in column.iter_mut().enumerate() {
-                *c = -widen(mf.kernel_slope_at((m * LAG_STEP) as f64 - d));
-            }
+            let (value, slope) = self.block.at(d)?;
+            self.projections[j] = value;
+            self.projection_slopes[j] = slope;
         }
+        self.amplitudes[..k].copy_from_slice(&self.projections[..k]);
+        forward_substitute(&self.factor, &mut self.amplitudes, k);
+        back_substitute(&self.factor, &mut self.amplitudes, k);
+        let explained: f64 = (0..k)
+            .map(|j| (self.projections[j].conj() * self.amplitudes[j]).re)
+            .sum();
+        Some(-explained)
+    }
+
+    /// [`PathRefiner::factor_gram`] and [`PathRefiner::project`] for the current delays.
+    fn evaluate(&mut self, mf: &MatchedFilter) -> Option<f64> {
+        if !self.factor_gram(mf) {
+            return None;
+        }
+        self.project()
+    }
+
+    /// Gauss–Newton normal equations N = JᵀJ, g = Jᵀr in every delay and amplitude (real and
+    /// imaginary parts), at the amplitudes from `evaluate`. With D_p = ∂a(· − d_p)/∂d_p:
+    /// ⟨a_p, a_q⟩/2 = K(d_p − d_q), ⟨D_p, a_q⟩/2 = K′(d_p − d_q), ⟨D_p, D_q⟩/2 = −K″(d_p − d_q),
+    /// ⟨D_p, x⟩ = F′(d_p). The amplitudes are least squares already, so only the delays'
+    /// gradient is non-zero, but their block of N carries how the amplitudes follow the delays.
+    fn normal_equations(&mut self, mf: &MatchedFilter) {
+        let k = self.delays.len();
         let n = 3 * k;
         let mut set = |p: usize, q: usize, v: f64| {
             self.normal[p * MAX_PARAMS + q] = v;
             self.normal[q * MAX_PARAMS + p] = v;
         };
+        for p in 0..n {
+            self.gradient[p] = 0.0;
+        }
         for p in 0..k {
-            let sp = &self.slopes[p * WINDOW..][..WINDOW];
-            let cp = &self.columns[p * WINDOW..][..WINDOW];
             let ap = self.amplitudes[p];
+            // ⟨D_p, r⟩ with r the residual of the real recording.
+            let mut slope_residual = self.projection_slopes[p];
             for q in 0..k {
-                let sq = &self.slopes[q * WINDOW..][..WINDOW];
-                let cq = &self.columns[q * WINDOW..][..WINDOW];
+                let delta = self.delays[p] - self.delays[q];
+                let sc = widen(mf.band_kernel_slope_at(delta));
+                slope_residual -= self.amplitudes[q] * sc;
                 if q <= p {
-                    set(p, q, (ap.conj() * self.amplitudes[q] * dot_conj(sp, sq)).re);
-                    let cc = dot_conj(cp, cq);
+                    let ss = -widen(mf.band_kernel_curvature_at(delta));
+                    set(p, q, (ap.conj() * self.amplitudes[q] * ss).re);
+                    let cc = widen(mf.band_kernel_at(delta));
                     set(k + p, k + q, cc.re);
                     set(2 * k + p, 2 * k + q, cc.re);
                     set(k + p, 2 * k + q, -cc.im);
                     set(2 * k + p, k + q, cc.im);
                 }
-                let sc = ap.conj() * dot_conj(sp, cq);
+                let sc = ap.conj() * sc;
                 set(p, k + q, sc.re);
                 set(p, 2 * k + q, -sc.im);
             }
-        }
-        for p in 0..n {
-            self.gradient[p] = 0.0;
-        }
-        for p in 0..k {
-            let sp = &self.slopes[p * WINDOW..][..WINDOW];
-            self.gradient[p] = -(self.amplitudes[p].conj() * dot_conj(sp, &self.residual)).re;
+            self.gradient[p] = -(ap.conj() * slope_residual).re;
         }
     }
 
@@ -360,15 +366,6 @@ impl PathRefiner {
 
 fn widen(v: Complex32) -> Complex64 {
     Complex64::new(f64::from(v.re), f64::from(v.im))
-}
-
-/// Σ conj(a)·b.
-fn dot_conj(a: &[Complex64], b: &[Complex64]) -> Complex64 {
-    a.iter().zip(b).map(|(a, b)| a.conj() * b).sum()
-}
-
-fn norm_sqr(a: &[Complex64]) -> f64 {
-    a.iter().map(|v| v.norm_sqr()).sum()
 }
 
 /// In-place Cholesky of the Hermitian matrix whose lower triangle is in `a` (stride
@@ -503,7 +500,7 @@ mod tests {
         let start = 1500.37;
         let x = recording(&chirp, start, &CLUSTER, 0.003);
         let relative: Vec<f64> = CLUSTER.iter().map(|p| p.0).collect();
-        let mut refiner = PathRefiner::new();
+        let mut refiner = PathRefiner::new(&mf);
         for first_error in [-4.6, -1.2, 0.0, 2.3, 5.1] {
             let refined = refiner
                 .refine(&mf, &x, start + first_error, &relative, &SETTINGS)
@@ -525,7 +522,7 @@ mod tests {
             .zip([0.0, 0.5, -0.6, 0.7, -0.8, 1.5])
             .map(|(p, error)| p.0 + error)
             .collect();
-        let refined = PathRefiner::new()
+        let refined = PathRefiner::new(&mf)
             .refine(&mf, &x, start + 2.0, &relative, &SETTINGS)
             .unwrap();
         assert!((refined.sample - start).abs() < 0.1, "{refined:?}");
@@ -544,9 +541,8 @@ mod tests {
             path_threshold: f64::from(noise_rms) * 5.0,
             ..SETTINGS
         };
-        let refined = PathRefiner::new()
-            .refine(&mf, &x, start + 1.5, &relative, &settings)
-            .unwrap();
+        let mut r = PathRefiner::new(&mf);
+        let refined = r.refine(&mf, &x, start + 1.5, &relative, &settings).unwrap();
         assert!((refined.sample - start).abs() < 0.05, "{refined:?}");
         assert_eq!(refined.paths, 2);
     }
@@ -554,7 +550,7 @@ mod tests {
     #[test]
     fn silence_and_a_pattern_without_its_direct_path_are_refused() {
         let (chirp, mf) = setup();
-        let mut refiner = PathRefiner::new();
+        let mut refiner = PathRefiner::new(&mf);
         let relative: Vec<f64> = CLUSTER.iter().map(|p| p.0).collect();
         assert_eq!(
             refiner.refine(&mf, &vec![0.0; 4000], 1500.0, &relative, &SETTINGS),

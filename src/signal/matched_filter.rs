@@ -21,11 +21,16 @@ use num_complex::Complex32;
 use rustfft::{Fft, FftPlanner};
 
 use super::chirp::{bessel_i0, Chirp};
+use super::fine_block::FineBlock;
 
 /// Fine-grid oversampling of the path kernel (steps of 1/16 sample).
 const KERNEL_OVERSAMPLING: usize = 16;
 /// Stop-band attenuation of the decimation filter (dB).
 const DECIMATION_STOPBAND_DB: f64 = 45.0;
+/// The refinement's band weight: flat this far beyond the chirp's band, then rolling off over
+/// the next `BAND_ROLL_OFF_HZ` (see `band_weight`).
+const BAND_FLAT_MARGIN_HZ: f64 = 2500.0;
+const BAND_ROLL_OFF_HZ: f64 = 3000.0;
 
 pub struct MatchedFilter {
     decimation: usize,
@@ -47,11 +52,16 @@ pub struct MatchedFilter {
     analytic_im: Vec<f32>,
     /// Path kernel on a 1/KERNEL_OVERSAMPLING grid, index 0 at delay `-kernel_reach`.
     kernel: Vec<Complex32>,
-    /// dK/dδ on the same grid (per sample).
-    kernel_slope: Vec<Complex32>,
+    /// The band-weighted kernel of the refinement and its first two derivatives (per sample),
+    /// on the same grid.
+    band_kernel: [Vec<Complex32>; 3],
     kernel_reach: usize,
     /// Noise rms of the fine correlation per unit noise rms of the coarse envelope (white noise).
     fine_per_coarse_noise: f32,
+    fs: f64,
+    band_hz: (f64, f64),
+    /// The chirp band's centre (radians per sample).
+    centre_per_sample: f64,
 }
 
 impl MatchedFilter {
@@ -86,7 +96,12 @@ impl MatchedFilter {
 
         let analytic = analytic_signal(template);
         let analytic_conj: Vec<Complex32> = analytic.iter().map(|v| v.conj()).collect();
-        let (kernel, kernel_slope, kernel_reach) = path_kernel(template, &analytic_conj);
+        let weight = band_weight(fs, chirp.band_hz());
+        let PathKernels {
+            plain: kernel,
+            band: band_kernel,
+            reach: kernel_reach,
+        } = path_kernels(template, &analytic_conj, &weight);
 
         let fine_noise = analytic_conj.iter().map(|v| v.norm_sqr()).sum::<f32>().sqrt();
         let coarse_noise = coarse_noise_rms(&taps_re, &taps_im, decimation, &decimated_template);
@@ -106,9 +121,12 @@ impl MatchedFilter {
             analytic_im: analytic_conj.iter().map(|v| v.im).collect(),
             analytic_conj,
             kernel,
-            kernel_slope,
+            band_kernel,
             kernel_reach,
             fine_per_coarse_noise: fine_noise / coarse_noise,
+            fs,
+            band_hz: chirp.band_hz(),
+            centre_per_sample: 2.0 * PI * chirp.centre_hz() / fs,
         }
     }
 
@@ -159,13 +177,8 @@ impl MatchedFilter {
     /// Complex full-rate correlation with the analytic template at lags `first_lag ..
     /// first_lag + out.len()` (lag = recording sample where the template's first sample lands).
     pub fn fine(&self, x: &[f32], first_lag: i64, out: &mut [Complex32]) {
-        self.fine_strided(x, first_lag, 1, out);
-    }
-
-    /// The same at lags `first_lag + i * stride` for `i` in `0..out.len()`.
-    pub fn fine_strided(&self, x: &[f32], first_lag: i64, stride: usize, out: &mut [Complex32]) {
         for (i, slot) in out.iter_mut().enumerate() {
-            let lag = first_lag + (i * stride) as i64;
+            let lag = first_lag + i as i64;
             let lo = (-lag).max(0) as usize;
             let hi = (x.len() as i64 - lag).clamp(0, self.analytic_conj.len() as i64) as usize;
             let (re, im) = if lo < hi {
@@ -181,16 +194,37 @@ impl MatchedFilter {
     /// The fine correlation that a unit-amplitude copy of the template starting at fractional
     /// sample `d` produces at integer lag `lag`: K(lag - d). Zero beyond the template's length.
     pub fn kernel_at(&self, delta: f64) -> Complex32 {
-        self.interpolate(&self.kernel, delta)
+        self.interpolate(&self.kernel, None, delta)
     }
 
-    /// The path kernel's derivative dK/dδ (per sample) at `delta`.
-    pub fn kernel_slope_at(&self, delta: f64) -> Complex32 {
-        self.interpolate(&self.kernel_slope, delta)
+    /// The band-weighted kernel K_w(δ): what a unit-amplitude path at δ samples contributes to
+    /// a [`FineBlock`]'s correlation (and ⟨a(· − δ), a⟩/2 in the band's weighted inner product).
+    pub fn band_kernel_at(&self, delta: f64) -> Complex32 {
+        self.interpolate(&self.band_kernel[0], Some(&self.band_kernel[1]), delta)
     }
 
-    /// Linear interpolation in a table on the kernel's grid; zero outside it.
-    fn interpolate(&self, table: &[Complex32], delta: f64) -> Complex32 {
+    /// dK_w/dδ (per sample).
+    pub fn band_kernel_slope_at(&self, delta: f64) -> Complex32 {
+        self.interpolate(&self.band_kernel[1], Some(&self.band_kernel[2]), delta)
+    }
+
+    /// d²K_w/dδ² (per sample²).
+    pub fn band_kernel_curvature_at(&self, delta: f64) -> Complex32 {
+        self.interpolate(&self.band_kernel[2], None, delta)
+    }
+
+    /// A [`FineBlock`] for `lags` consecutive fine-correlation lags.
+    pub fn fine_block(&self, lags: usize) -> FineBlock {
+        let weight = band_weight(self.fs, self.band_hz);
+        // The real part of the analytic template is the template.
+        FineBlock::new(&self.analytic_re, &weight, self.centre_per_sample, lags)
+    }
+
+    /// Interpolation in a table on the kernel's grid, zero outside it: cubic (Hermite) where
+    /// the table's derivative is given, linear otherwise. Cubic is accurate to about 10⁻⁷ of
+    /// the peak, linear to 10⁻³: the refinement's least squares need the first (a table error
+    /// biases its optimum), its Gauss–Newton steps only the second.
+    fn interpolate(&self, table: &[Complex32], derivative: Option<&[Complex32]>, delta: f64) -> Complex32 {
         let pos = (delta + self.kernel_reach as f64) * KERNEL_OVERSAMPLING as f64;
         if pos.is_nan() || pos < 0.0 {
             return Complex32::new(0.0, 0.0);
@@ -200,8 +234,16 @@ impl MatchedFilter {
         if i + 1 >= table.len() {
             return Complex32::new(0.0, 0.0);
         }
-        let frac = (pos - i as f64) as f32;
-        table[i] * (1.0 - frac) + table[i + 1] * frac
+        let u = (pos - i as f64) as f32;
+        let Some(derivative) = derivative else {
+            return table[i] * (1.0 - u) + table[i + 1] * u;
+        };
+        let step = 1.0 / KERNEL_OVERSAMPLING as f32;
+        let (u2, u3) = (u * u, u * u * u);
+        table[i] * (2.0 * u3 - 3.0 * u2 + 1.0)
+            + table[i + 1] * (3.0 * u2 - 2.0 * u3)
+            + derivative[i] * ((u3 - 2.0 * u2 + u) * step)
+            + derivative[i + 1] * ((u3 - u2) * step)
     }
 
     /// |K(0)|: the fine correlation peak of a unit-amplitude template.
@@ -308,15 +350,24 @@ fn analytic_signal(x: &[f32]) -> Vec<Complex32> {
     buf
 }
 
-/// K(δ) = Σ_n t(n + δ)·conj(a[n]) and its derivative dK/dδ on a grid of 1/KERNEL_OVERSAMPLING
-/// samples over δ ∈ [-L, L], by band-limited (FFT zero-padding) interpolation of its
-/// integer-lag values; the derivative is the same interpolation of the spectrum times i·ω.
-#[allow(clippy::type_complexity)]
-fn path_kernel(template: &[f32], analytic_conj: &[Complex32]) -> (Vec<Complex32>, Vec<Complex32>, usize) {
+/// The path kernels on the fine grid, index 0 at δ = -`reach`.
+struct PathKernels {
+    plain: Vec<Complex32>,
+    /// The band-weighted kernel K_w and its first two derivatives.
+    band: [Vec<Complex32>; 3],
+    reach: usize,
+}
+
+/// K(δ) = Σ_n t(n + δ)·conj(a[n]) on a grid of 1/KERNEL_OVERSAMPLING samples over
+/// δ ∈ [-L, L], by band-limited (FFT zero-padding) interpolation of its integer-lag values;
+/// then the band kernel K_w(δ) = Σ_n t(n + δ)·conj(b[n]), b the template's exact analytic
+/// signal weighted by `band_weight` (of signed frequency, cycles per sample; the template of a
+/// [`FineBlock`]), and its derivatives: the spectrum times i·ω and (i·ω)².
+fn path_kernels(template: &[f32], analytic_conj: &[Complex32], band_weight: &dyn Fn(f64) -> f32) -> PathKernels {
     let len = template.len();
     let reach = len;
     let n = (4 * len).next_power_of_two();
-    let mut buf = vec![Complex32::new(0.0, 0.0); n];
+    let mut plain = vec![Complex32::new(0.0, 0.0); n];
     for delta in -(len as i64 - 1)..len as i64 {
         let mut acc = Complex32::new(0.0, 0.0);
         for (i, a) in analytic_conj.iter().enumerate() {
@@ -325,21 +376,31 @@ fn path_kernel(template: &[f32], analytic_conj: &[Complex32]) -> (Vec<Complex32>
                 acc += a * template[j as usize];
             }
         }
-        buf[delta.rem_euclid(n as i64) as usize] = acc;
+        plain[delta.rem_euclid(n as i64) as usize] = acc;
     }
     let mut planner = FftPlanner::<f32>::new();
-    planner.plan_fft_forward(n).process(&mut buf);
+    let forward = planner.plan_fft_forward(n);
+    forward.process(&mut plain);
+    // The band kernel's spectrum, 2·|T|²·w: real, so the kernel is exactly Hermitian
+    // (K_w(-δ) = conj K_w(δ)), as a Gram matrix built from it must be.
+    let mut band: Vec<Complex32> = template.iter().map(|&v| Complex32::new(v, 0.0)).collect();
+    band.resize(n, Complex32::new(0.0, 0.0));
+    forward.process(&mut band);
+    for (k, v) in band.iter_mut().enumerate() {
+        let signed = if k < n / 2 { k as f64 } else { k as f64 - n as f64 };
+        *v = Complex32::new(2.0 * v.norm_sqr() * band_weight(signed / n as f64), 0.0);
+    }
     let up = n * KERNEL_OVERSAMPLING;
     let half = n / 2;
     let inverse = planner.plan_fft_inverse(up);
     let steps = 2 * reach * KERNEL_OVERSAMPLING + 1;
     let scale = 1.0 / n as f32;
     // `weight(k)` multiplies spectral bin k (signed frequency k / n cycles per sample).
-    let interpolated = |weight: &dyn Fn(i64) -> Complex32| -> Vec<Complex32> {
+    let interpolated = |spectrum: &[Complex32], weight: &dyn Fn(i64) -> Complex32| -> Vec<Complex32> {
         let mut wide = vec![Complex32::new(0.0, 0.0); up];
         for k in 0..half {
-            wide[k] = buf[k] * weight(k as i64);
-            wide[up - half + k] = buf[half + k] * weight(k as i64 - half as i64);
+            wide[k] = spectrum[k] * weight(k as i64);
+            wide[up - half + k] = spectrum[half + k] * weight(k as i64 - half as i64);
         }
         inverse.process(&mut wide);
         (0..steps)
@@ -349,10 +410,36 @@ fn path_kernel(template: &[f32], analytic_conj: &[Complex32]) -> (Vec<Complex32>
             })
             .collect()
     };
-    let kernel = interpolated(&|_| Complex32::new(1.0, 0.0));
     let omega = 2.0 * std::f32::consts::PI / n as f32;
-    let slope = interpolated(&|k| Complex32::new(0.0, omega * k as f32));
-    (kernel, slope, reach)
+    PathKernels {
+        plain: interpolated(&plain, &|_| Complex32::new(1.0, 0.0)),
+        band: [
+            interpolated(&band, &|_| Complex32::new(1.0, 0.0)),
+            interpolated(&band, &|k| Complex32::new(0.0, omega * k as f32)),
+            interpolated(&band, &|k| Complex32::new(-(omega * k as f32).powi(2), 0.0)),
+        ],
+        reach,
+    }
+}
+
+/// The refinement's spectral weight (of signed frequency, cycles per sample): 1 over the
+/// chirp's band widened by `BAND_FLAT_MARGIN_HZ` on each side, falling as a raised cosine
+/// over `BAND_ROLL_OFF_HZ` more, 0 at and below 0 Hz. It cuts the far skirts that an
+/// unwindowed chirp's abrupt ends spread up to the Nyquist frequency, which the fine block's
+/// interpolation could not follow; the near skirts it keeps carry timing (the wider the
+/// weight, the better the fixes in `fishloc eval`, up to about this one).
+fn band_weight(fs: f64, (start_hz, end_hz): (f64, f64)) -> impl Fn(f64) -> f32 {
+    move |cycles_per_sample: f64| {
+        let f = cycles_per_sample * fs;
+        let outside = (start_hz - BAND_FLAT_MARGIN_HZ - f).max(f - end_hz - BAND_FLAT_MARGIN_HZ);
+        if f <= 0.0 || outside >= BAND_ROLL_OFF_HZ {
+            0.0
+        } else if outside <= 0.0 {
+            1.0
+        } else {
+            (0.5 + 0.5 * (PI * outside / BAND_ROLL_OFF_HZ).cos()) as f32
+        }
+    }
 }
 
 /// Rms of the coarse correlation for unit-variance white input noise, from the filter's
@@ -425,17 +512,33 @@ mod tests {
     }
 
     #[test]
-    fn kernel_slope_is_the_kernels_derivative() {
+    fn band_kernel_derivatives_are_its_derivatives() {
         let chirp = Chirp::localization(&crate::config::Config::default());
         let mf = MatchedFilter::new(&chirp, 4800);
         let h = 1e-3;
-        let scale = mf.kernel_slope_at(0.0).norm().max(mf.kernel_slope_at(2.0).norm());
+        let slope_scale = mf
+            .band_kernel_slope_at(0.0)
+            .norm()
+            .max(mf.band_kernel_slope_at(2.0).norm());
+        let curvature_scale = mf.band_kernel_curvature_at(0.0).norm();
         for delta in [-30.3, -7.0, -1.26, 0.0, 0.4, 3.77, 19.5, 120.1] {
-            let numeric = (mf.kernel_at(delta + h) - mf.kernel_at(delta - h)) / (2.0 * h as f32);
-            let slope = mf.kernel_slope_at(delta);
-            assert!((slope - numeric).norm() < 0.02 * scale, "{delta}: {slope} vs {numeric}");
+            let at = |f: &dyn Fn(f64) -> Complex32| (f(delta + h) - f(delta - h)) / (2.0 * h as f32);
+            let numeric = at(&|d| mf.band_kernel_at(d));
+            let slope = mf.band_kernel_slope_at(delta);
+            assert!(
+                (slope - numeric).norm() < 1e-3 * slope_scale,
+                "{delta}: {slope} vs {numeric}"
+            );
+            let numeric = at(&|d| mf.band_kernel_slope_at(d));
+            let curvature = mf.band_kernel_curvature_at(delta);
+            assert!(
+                (curvature - numeric).norm() < 2e-2 * curvature_scale,
+                "{delta}: {curvature} vs {numeric}"
+            );
         }
-        assert!(scale > 0.0);
+        // The weight keeps almost all of the chirp: the peak is the plain kernel's.
+        assert!((mf.band_kernel_at(0.0).norm() / mf.kernel_peak() - 1.0).abs() < 0.02);
+        assert!(slope_scale > 0.0 && curvature_scale > 0.0);
     }
 
     #[test]

@@ -1,4 +1,5 @@
-//! Signal processing: the chirp waveforms and the matched filter.
+//! Signal processing: the chirp waveforms, the matched filter and its fine blocks.
 
 pub mod chirp;
+pub mod fine_block;
 pub mod matched_filter;
