@@ -94,10 +94,16 @@ pub struct PathRefiner {
     /// Fine correlation and its slope at each delay.
     projections: Vec<Complex64>,
     projection_slopes: Vec<Complex64>,
-    /// Cholesky factor of the Gram matrix (K×K, lower).
+    /// The Gram matrix without its ridge (K×K, lower triangle) and its Cholesky factor.
+    gram: Vec<Complex64>,
     factor: Vec<Complex64>,
     amplitudes: Vec<Complex64>,
+    /// K_w′(d_p − d_q) (K×K).
+    slopes: Vec<Complex64>,
     normal: Vec<f64>,
+    /// The damped normal matrix and right-hand side being solved (n×n, packed).
+    damped: Vec<f64>,
+    rhs: Vec<f64>,
     gradient: Vec<f64>,
     step: Vec<f64>,
 }
@@ -110,9 +116,13 @@ impl PathRefiner {
             trial: Vec::with_capacity(MAX_PATHS),
             projections: vec![ZERO; MAX_PATHS],
             projection_slopes: vec![ZERO; MAX_PATHS],
+            gram: vec![ZERO; MAX_PATHS * MAX_PATHS],
             factor: vec![ZERO; MAX_PATHS * MAX_PATHS],
             amplitudes: vec![ZERO; MAX_PATHS],
+            slopes: vec![ZERO; MAX_PATHS * MAX_PATHS],
             normal: vec![0.0; MAX_PARAMS * MAX_PARAMS],
+            damped: vec![0.0; MAX_PARAMS * MAX_PARAMS],
+            rhs: vec![0.0; MAX_PARAMS],
             gradient: vec![0.0; MAX_PARAMS],
             step: vec![0.0; MAX_PATHS],
         }
@@ -266,11 +276,9 @@ impl PathRefiner {
         let ridge = RIDGE * f64::from(mf.band_kernel_at(0.0).re);
         for p in 0..k {
             for q in 0..=p {
-                let mut g = widen(mf.band_kernel_at(self.delays[p] - self.delays[q]));
-                if p == q {
-                    g = Complex64::new(g.re + ridge, 0.0);
-                }
-                self.factor[p * MAX_PATHS + q] = g;
+                let g = widen(mf.band_kernel_at(self.delays[p] - self.delays[q]));
+                self.gram[p * MAX_PATHS + q] = g;
+                self.factor[p * MAX_PATHS + q] = if p == q { Complex64::new(g.re + ridge, 0.0) } else { g };
             }
         }
         cholesky(&mut self.factor, k)
@@ -311,25 +319,34 @@ impl PathRefiner {
     fn normal_equations(&mut self, mf: &MatchedFilter) {
         let k = self.delays.len();
         let n = 3 * k;
+        let normal = &mut self.normal;
         let mut set = |p: usize, q: usize, v: f64| {
-            self.normal[p * MAX_PARAMS + q] = v;
-            self.normal[q * MAX_PARAMS + p] = v;
+            normal[p * MAX_PARAMS + q] = v;
+            normal[q * MAX_PARAMS + p] = v;
         };
         for p in 0..n {
             self.gradient[p] = 0.0;
+        }
+        // K_w(-δ) = conj K_w(δ), so K_w′(-δ) = -conj K_w′(δ): one look-up per pair.
+        for p in 0..k {
+            for q in 0..=p {
+                let delta = self.delays[p] - self.delays[q];
+                let slope = widen(mf.band_kernel_slope_at(delta));
+                self.slopes[p * MAX_PATHS + q] = slope;
+                self.slopes[q * MAX_PATHS + p] = -slope.conj();
+            }
         }
         for p in 0..k {
             let ap = self.amplitudes[p];
             // ⟨D_p, r⟩ with r the residual of the real recording.
             let mut slope_residual = self.projection_slopes[p];
             for q in 0..k {
-                let delta = self.delays[p] - self.delays[q];
-                let sc = widen(mf.band_kernel_slope_at(delta));
+                let sc = self.slopes[p * MAX_PATHS + q];
                 slope_residual -= self.amplitudes[q] * sc;
                 if q <= p {
-                    let ss = -widen(mf.band_kernel_curvature_at(delta));
+                    let ss = -widen(mf.band_kernel_curvature_at(self.delays[p] - self.delays[q]));
                     set(p, q, (ap.conj() * self.amplitudes[q] * ss).re);
-                    let cc = widen(mf.band_kernel_at(delta));
+                    let cc = self.gram[p * MAX_PATHS + q];
                     set(k + p, k + q, cc.re);
                     set(2 * k + p, 2 * k + q, cc.re);
                     set(k + p, 2 * k + q, -cc.im);
@@ -347,17 +364,15 @@ impl PathRefiner {
     /// when the damped system is not positive definite.
     fn damped_step(&mut self, k: usize, lambda: f64) -> bool {
         let n = 3 * k;
-        let mut a = [0.0f64; MAX_PARAMS * MAX_PARAMS];
-        let mut b = [0.0f64; MAX_PARAMS];
         for p in 0..n {
-            a[p * MAX_PARAMS..][..n].copy_from_slice(&self.normal[p * MAX_PARAMS..][..n]);
-            a[p * MAX_PARAMS + p] *= 1.0 + lambda;
-            b[p] = -self.gradient[p];
+            self.damped[p * n..][..n].copy_from_slice(&self.normal[p * MAX_PARAMS..][..n]);
+            self.damped[p * n + p] *= 1.0 + lambda;
+            self.rhs[p] = -self.gradient[p];
         }
-        if !real_cholesky_solve(&mut a, &mut b, n) {
+        if !real_cholesky_solve(&mut self.damped, &mut self.rhs, n) {
             return false;
         }
-        for (s, d) in self.step[..k].iter_mut().zip(&b) {
+        for (s, d) in self.step[..k].iter_mut().zip(&self.rhs) {
             *s = d.clamp(-MAX_STEP_SAMPLES, MAX_STEP_SAMPLES);
         }
         self.step[..k].iter().all(|s| s.is_finite())
@@ -414,39 +429,40 @@ fn back_substitute(l: &[Complex64], b: &mut [Complex64], k: usize) {
     }
 }
 
-/// Solves the real symmetric positive definite `a`·x = `b` in place (x into `b`).
+/// Solves the real symmetric positive definite `a`·x = `b` in place (x into `b`); `a` is
+/// `k`×`k`, packed.
 fn real_cholesky_solve(a: &mut [f64], b: &mut [f64], k: usize) -> bool {
     for j in 0..k {
-        let mut d = a[j * MAX_PARAMS + j];
+        let mut d = a[j * k + j];
         for m in 0..j {
-            d -= a[j * MAX_PARAMS + m] * a[j * MAX_PARAMS + m];
+            d -= a[j * k + m] * a[j * k + m];
         }
         if d.is_nan() || d <= 0.0 {
             return false;
         }
         let d = d.sqrt();
-        a[j * MAX_PARAMS + j] = d;
+        a[j * k + j] = d;
         for i in j + 1..k {
-            let mut s = a[i * MAX_PARAMS + j];
+            let mut s = a[i * k + j];
             for m in 0..j {
-                s -= a[i * MAX_PARAMS + m] * a[j * MAX_PARAMS + m];
+                s -= a[i * k + m] * a[j * k + m];
             }
-            a[i * MAX_PARAMS + j] = s / d;
+            a[i * k + j] = s / d;
         }
     }
     for i in 0..k {
         let mut s = b[i];
         for m in 0..i {
-            s -= a[i * MAX_PARAMS + m] * b[m];
+            s -= a[i * k + m] * b[m];
         }
-        b[i] = s / a[i * MAX_PARAMS + i];
+        b[i] = s / a[i * k + i];
     }
     for i in (0..k).rev() {
         let mut s = b[i];
         for m in i + 1..k {
-            s -= a[m * MAX_PARAMS + i] * b[m];
+            s -= a[m * k + i] * b[m];
         }
-        b[i] = s / a[i * MAX_PARAMS + i];
+        b[i] = s / a[i * k + i];
     }
     true
 }

@@ -7,12 +7,17 @@ mod common;
 
 use serde_json::Value;
 
-/// Allowed difference for a number at `key`: sub-millimetre positions, 0.01-sample arrivals.
+/// Allowed difference for a number at `key`: 0.01-sample arrivals, and the positions and
+/// clock bias those allow. The refinement's optimum is flat along a shift of a whole cluster of
+/// paths, so rounding-level differences (x86_64 against the ARM1176's FFT and libm) move an
+/// arrival by a few thousandths of a sample, a range by a tenth of a millimetre, and a position
+/// (VDOP about 4) by up to a millimetre.
 fn tolerance(key: &str) -> f64 {
     match key {
         "arrival_sample" => 0.01,
         "snr_db" => 0.05,
-        "clock_bias_s" => 1e-7,
+        "clock_bias_s" => 1e-6,
+        "position_m" => 2e-3,
         "statistic" | "threshold" | "gdop" | "pdop" | "hdop" | "vdop" => 2e-3,
         _ => 5e-4,
     }

@@ -77,7 +77,17 @@ pub fn hear_transmission(
         let played = Chirp::from_samples(&channel, fs, 4500.0, 8500.0).unwrap();
         let range = distance(speaker.position_m, receiver);
         let delay_s = start_s + range / config.sound_speed_m_s;
-        for (n, v) in out.iter_mut().enumerate() {
+        // Only where the channel plays: the interpolation is zero further than 1 ms from its
+        // non-zero samples, and evaluating it over a whole silent channel is what made these
+        // tests slow under qemu.
+        let Some(first) = channel.iter().position(|v| *v != 0.0) else {
+            continue;
+        };
+        let last = channel.iter().rposition(|v| *v != 0.0).unwrap_or(first);
+        let (t_lo, t_hi) = (first as f64 / fs - 0.001, last as f64 / fs + 0.001);
+        let n_lo = (((delay_s + t_lo) * fs).floor().max(0.0) as usize).min(out.len());
+        let n_hi = (((delay_s + t_hi) * fs).ceil().max(0.0) as usize + 1).min(out.len());
+        for (n, v) in out.iter_mut().enumerate().take(n_hi).skip(n_lo) {
             let t = n as f64 / fs - delay_s;
             if t > -0.001 && t < played.duration_s() + 0.001 {
                 *v += (0.2 / range * played.value_at(t)) as f32;
