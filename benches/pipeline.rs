@@ -85,7 +85,10 @@ fn stages(c: &mut Criterion) {
         b.iter(|| black_box(refiner.refine(&filter, black_box(&samples), first, &relative, &refine_settings)))
     });
 
+    // Filled here, not only inside the pseudoranges bench, so that the solution bench has them
+    // when a filter skips that one.
     let mut measurements = Vec::new();
+    pseudorange::measurements(&config, &hints, &arrivals, &mut measurements);
     c.bench_function("pseudoranges", |b| {
         b.iter(|| pseudorange::measurements(&config, &hints, black_box(&arrivals), &mut measurements))
     });

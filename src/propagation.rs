@@ -129,9 +129,14 @@ fn wall_horizontal_lengths(tank: &Tank, s: [f64; 2], r: [f64; 2], out: &mut [f64
 /// |s - W| + |W - r| over the wall point W, bracketed on a grid of angles and refined by
 /// golden-section search.
 fn cylinder_specular_lengths(radius: f64, s: [f64; 2], r: [f64; 2], out: &mut [f64; MAX_WALL_POINTS]) -> usize {
+    // Plain square roots, not `hypot` (a slow libm call): tank distances neither overflow nor
+    // underflow.
     let length = |theta: f64| {
-        let w = [radius * theta.cos(), radius * theta.sin()];
-        (s[0] - w[0]).hypot(s[1] - w[1]) + (w[0] - r[0]).hypot(w[1] - r[1])
+        let (sin, cos) = theta.sin_cos();
+        let w = [radius * cos, radius * sin];
+        let to_source = (s[0] - w[0]).powi(2) + (s[1] - w[1]).powi(2);
+        let to_receiver = (w[0] - r[0]).powi(2) + (w[1] - r[1]).powi(2);
+        to_source.sqrt() + to_receiver.sqrt()
     };
     let step = std::f64::consts::TAU / WALL_ANGLE_STEPS as f64;
     let mut angles = [0.0; MAX_WALL_POINTS];

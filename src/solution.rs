@@ -318,7 +318,8 @@ pub fn dop_at(speakers: &[[f64; 3]], position: [f64; 3]) -> Option<Dop> {
 }
 
 /// Radius (m) of the circle about the mean that holds `probability` of a zero-mean 2D Gaussian
-/// with covariance [[xx, xy], [xy, yy]], computed exactly (angular quadrature, then bisection).
+/// with covariance [[xx, xy], [xy, yy]], computed exactly (angular quadrature, then Newton's
+/// method kept inside a bisection bracket).
 pub fn horizontal_radius_m(xx: f64, xy: f64, yy: f64, probability: f64) -> f64 {
     let mean = (xx + yy) / 2.0;
     let half_gap = ((xx - yy) / 2.0).hypot(xy);
@@ -330,32 +331,47 @@ pub fn horizontal_radius_m(xx: f64, xy: f64, yy: f64, probability: f64) -> f64 {
     // In whitened polar coordinates (rho, phi) the point lies at distance rho * s(phi), with
     // s^2 = major cos^2 + minor sin^2 and rho Rayleigh-distributed: P(|X| <= r) is the angular mean
     // of 1 - exp(-r^2 / (2 s^2)). s^2 has period pi and is even, so a quarter turn suffices.
+    let mut s2 = [0.0f64; RADIUS_QUADRATURE_POINTS];
+    let step = std::f64::consts::FRAC_PI_2 / RADIUS_QUADRATURE_POINTS as f64;
+    for (k, v) in s2.iter_mut().enumerate() {
+        let phi = (k as f64 + 0.5) * step;
+        *v = major * phi.cos().powi(2) + minor * phi.sin().powi(2);
+    }
+    // The content at r and its derivative.
     let content = |r: f64| {
-        let step = std::f64::consts::FRAC_PI_2 / RADIUS_QUADRATURE_POINTS as f64;
-        let total: f64 = (0..RADIUS_QUADRATURE_POINTS)
-            .map(|k| {
-                let phi = (k as f64 + 0.5) * step;
-                let s2 = major * phi.cos().powi(2) + minor * phi.sin().powi(2);
-                -(-r * r / (2.0 * s2)).exp_m1()
-            })
-            .sum();
-        total / RADIUS_QUADRATURE_POINTS as f64
+        let (mut total, mut slope) = (0.0, 0.0);
+        for &v in &s2 {
+            let e = (-r * r / (2.0 * v)).exp();
+            total += 1.0 - e;
+            slope += r / v * e;
+        }
+        let n = RADIUS_QUADRATURE_POINTS as f64;
+        (total / n, slope / n)
     };
     // The circular case needs sqrt(-2 ln(1 - p)) sqrt(major), the most any ellipse needs.
     let mut low = 0.0;
     let mut high = (-2.0 * (1.0 - probability).ln()).sqrt() * major.sqrt() * 1.01;
+    let mut r = high / 1.01;
     for _ in 0..100 {
-        let mid = 0.5 * (low + high);
-        if content(mid) < probability {
-            low = mid;
+        let (c, slope) = content(r);
+        if c < probability {
+            low = r;
         } else {
-            high = mid;
+            high = r;
         }
-        if high - low <= 1e-12 * high {
+        let newton = r - (c - probability) / slope;
+        let next = if newton > low && newton < high {
+            newton
+        } else {
+            0.5 * (low + high)
+        };
+        let settled = (next - r).abs() <= 1e-12 * r || high - low <= 1e-12 * high;
+        r = next;
+        if settled {
             break;
         }
     }
-    0.5 * (low + high)
+    r
 }
 
 /// The chi-square value exceeded with probability `upper_tail` at `dof` degrees of freedom (the

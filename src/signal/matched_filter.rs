@@ -26,7 +26,7 @@ use super::fine_block::FineBlock;
 /// Fine-grid oversampling of the path kernel (steps of 1/16 sample).
 const KERNEL_OVERSAMPLING: usize = 16;
 /// Stop-band attenuation of the decimation filter (dB).
-const DECIMATION_STOPBAND_DB: f64 = 45.0;
+const DECIMATION_STOPBAND_DB: f64 = 35.0;
 /// The refinement's band weight: flat this far beyond the chirp's band, then rolling off over
 /// the next `BAND_ROLL_OFF_HZ` (see `band_weight`).
 const BAND_FLAT_MARGIN_HZ: f64 = 2500.0;
