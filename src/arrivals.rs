@@ -385,9 +385,9 @@ impl PathResolver {
     /// Sets path `j` to `delay` with its least-squares amplitude against the current residual
     /// (which must exclude path j), updating its contribution and the total.
     fn fit(&mut self, mf: &MatchedFilter, j: usize, first_lag: i64, delay: f64) {
+        mf.kernel_row(first_lag as f64 - delay, &mut self.kernel);
         let (mut num, mut den) = (Complex32::new(0.0, 0.0), 0.0f32);
-        for (i, (k, r)) in self.kernel.iter_mut().zip(&self.residual).enumerate() {
-            *k = mf.kernel_at((first_lag + i as i64) as f64 - delay);
+        for (k, r) in self.kernel.iter().zip(&self.residual) {
             num += r * k.conj();
             den += k.norm_sqr();
         }

@@ -28,8 +28,6 @@ pub struct FineBlock {
     scratch: Vec<Complex32>,
     /// e^{-iωl} for each lag l of the block.
     demodulation: Vec<Complex64>,
-    /// e^{iωj/FRACTION_STEPS} for j in 0..=FRACTION_STEPS: the carrier over a fraction of a lag.
-    fraction_phasors: Vec<Complex64>,
     /// The block at baseband: F(first_lag + l)·e^{-iωl}.
     baseband: Vec<Complex64>,
     first_lag: i64,
@@ -70,9 +68,6 @@ impl FineBlock {
             scratch,
             demodulation: (0..lags)
                 .map(|l| Complex64::from_polar(1.0, -omega * l as f64))
-                .collect(),
-            fraction_phasors: (0..=FRACTION_STEPS)
-                .map(|j| Complex64::from_polar(1.0, omega * j as f64 / FRACTION_STEPS as f64))
                 .collect(),
             baseband: vec![Complex64::new(0.0, 0.0); lags],
             first_lag: 0,
@@ -148,18 +143,7 @@ impl FineBlock {
             value += v * (p * q * LAGRANGE_SCALE[k]);
             slope += v * ((dp * q + p * dq) * LAGRANGE_SCALE[k]);
         }
-        // e^{iωt} from tables and a short series over the last 1/FRACTION_STEPS of a lag (error
-        // below 1e-11 for any carrier under the Nyquist frequency; `sin_cos` per call was a
-        // twentieth of a fix).
-        let steps = u * FRACTION_STEPS as f64;
-        let j = steps as usize;
-        let theta = self.omega * (steps - j as f64) / FRACTION_STEPS as f64;
-        let theta2 = theta * theta;
-        let small = Complex64::new(
-            1.0 - theta2 / 2.0 + theta2 * theta2 / 24.0,
-            theta * (1.0 - theta2 / 6.0),
-        );
-        let carrier = self.demodulation[i].conj() * self.fraction_phasors[j] * small;
+        let carrier = Complex64::from_polar(1.0, self.omega * t);
         Some((
             carrier * value,
             carrier * (slope + Complex64::new(0.0, self.omega) * value),
@@ -167,8 +151,6 @@ impl FineBlock {
     }
 }
 
-/// Table steps per lag for the carrier's fractional phase.
-const FRACTION_STEPS: usize = 256;
 /// Samples correlated before the block's first lag and after its last one's template, where
 /// the band-weighted template rings.
 const LEAD: usize = 96;

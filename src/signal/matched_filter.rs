@@ -197,6 +197,28 @@ impl MatchedFilter {
         self.interpolate(&self.kernel, None, delta)
     }
 
+    /// K(`first_delta` + i) for i in `0..out.len()`: [`MatchedFilter::kernel_at`] along a
+    /// window of lags. Whole-sample steps keep the interpolation weight, so it is computed once.
+    pub fn kernel_row(&self, first_delta: f64, out: &mut [Complex32]) {
+        let zero = Complex32::new(0.0, 0.0);
+        let pos = (first_delta + self.kernel_reach as f64) * KERNEL_OVERSAMPLING as f64;
+        if pos.is_nan() {
+            out.fill(zero);
+            return;
+        }
+        let base = pos.floor();
+        let u = (pos - base) as f32;
+        let base = base as i64;
+        let table = &self.kernel;
+        for (i, slot) in out.iter_mut().enumerate() {
+            let at = base + (i * KERNEL_OVERSAMPLING) as i64;
+            *slot = match usize::try_from(at) {
+                Ok(at) if at + 1 < table.len() => table[at] * (1.0 - u) + table[at + 1] * u,
+                _ => zero,
+            };
+        }
+    }
+
     /// The band-weighted kernel K_w(δ): what a unit-amplitude path at δ samples contributes to
     /// a [`FineBlock`]'s correlation (and ⟨a(· − δ), a⟩/2 in the band's weighted inner product).
     pub fn band_kernel_at(&self, delta: f64) -> Complex32 {
@@ -509,6 +531,21 @@ mod tests {
                     .norm()
             })
             .collect()
+    }
+
+    #[test]
+    fn kernel_row_is_kernel_at_along_the_row() {
+        let chirp = Chirp::localization(&crate::config::Config::default());
+        let mf = MatchedFilter::new(&chirp, 4800);
+        let peak = mf.kernel_peak();
+        let mut row = vec![Complex32::new(0.0, 0.0); 1200];
+        for first in [-600.37, -61.0, -3.999, 0.25] {
+            mf.kernel_row(first, &mut row);
+            for (i, v) in row.iter().enumerate() {
+                let k = mf.kernel_at(first + i as f64);
+                assert!((v - k).norm() <= 1e-5 * peak, "{first} + {i}: {v} vs {k}");
+            }
+        }
     }
 
     #[test]
