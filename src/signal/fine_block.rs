@@ -3,9 +3,9 @@
 //!
 //! Input: a mono recording and the block's first lag (the recording sample where the
 //! template's first sample lands; samples outside the recording count as zero).
-//! Output: F(d) = Σ_n x[n]·conj(a(n − d)) and dF/dd at fractional lags d, where a is the
-//! analytic template: the same correlation as [`super::matched_filter::MatchedFilter::fine`],
-//! between its integer lags.
+//! Output: F(d) = Σ_n x[n]·conj(b(n − d)) and dF/dd at fractional lags d, where b is the
+//! template's exact analytic signal weighted to a band (see
+//! [`super::matched_filter::MatchedFilter::band_kernel_at`], which is F for one unit path).
 //!
 //! How: one FFT correlation for the whole block (plans, the template's spectrum and every
 //! buffer are made in [`FineBlock::new`]), then the block is shifted down by the chirp band's
@@ -22,7 +22,8 @@ use rustfft::{Fft, FftPlanner};
 pub struct FineBlock {
     forward: Arc<dyn Fft<f32>>,
     inverse: Arc<dyn Fft<f32>>,
-    /// conj(FFT of the analytic template), scaled by 1/fft_len.
+    /// conj(FFT of b) = 2·conj(T)·w for the template's spectrum T and the weight w, scaled by
+    /// 1/fft_len.
     template_spectrum: Vec<Complex32>,
     buffer: Vec<Complex32>,
     scratch: Vec<Complex32>,
@@ -53,12 +54,7 @@ impl FineBlock {
         forward.process_with_scratch(&mut template_spectrum, &mut scratch);
         let scale = 1.0 / fft_len as f32;
         for (k, v) in template_spectrum.iter_mut().enumerate() {
-            let signed = if k < fft_len / 2 {
-                k as f64
-            } else {
-                k as f64 - fft_len as f64
-            };
-            *v = v.conj() * (2.0 * scale * band_weight(signed / fft_len as f64));
+            *v = v.conj() * (2.0 * scale * band_weight(signed_frequency(k, fft_len)));
         }
         FineBlock {
             forward,
@@ -73,11 +69,6 @@ impl FineBlock {
             first_lag: 0,
             omega,
         }
-    }
-
-    /// Lags in the block.
-    pub fn lags(&self) -> usize {
-        self.baseband.len()
     }
 
     /// Correlates `x` at lags `first_lag .. first_lag + lags()`.
@@ -151,6 +142,12 @@ impl FineBlock {
     }
 }
 
+/// Bin `k` of an `n`-point FFT as a signed frequency (cycles per sample).
+pub fn signed_frequency(k: usize, n: usize) -> f64 {
+    let k = if k < n / 2 { k as f64 } else { k as f64 - n as f64 };
+    k / n as f64
+}
+
 /// Samples correlated before the block's first lag and after its last one's template, where
 /// the band-weighted template rings.
 const LEAD: usize = 96;
@@ -218,7 +215,7 @@ mod tests {
         let big = 4096usize;
         let spectrum: Vec<Complex64> = (0..big)
             .map(|k| {
-                let signed = if k < big / 2 { k as f64 } else { k as f64 - big as f64 } / big as f64;
+                let signed = super::signed_frequency(k, big);
                 let tk: Complex64 = t
                     .iter()
                     .enumerate()

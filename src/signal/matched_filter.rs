@@ -21,7 +21,7 @@ use num_complex::Complex32;
 use rustfft::{Fft, FftPlanner};
 
 use super::chirp::{bessel_i0, Chirp};
-use super::fine_block::FineBlock;
+use super::fine_block::{signed_frequency, FineBlock};
 
 /// Fine-grid oversampling of the path kernel (steps of 1/16 sample).
 const KERNEL_OVERSAMPLING: usize = 16;
@@ -409,8 +409,7 @@ fn path_kernels(template: &[f32], analytic_conj: &[Complex32], band_weight: &dyn
     band.resize(n, Complex32::new(0.0, 0.0));
     forward.process(&mut band);
     for (k, v) in band.iter_mut().enumerate() {
-        let signed = if k < n / 2 { k as f64 } else { k as f64 - n as f64 };
-        *v = Complex32::new(2.0 * v.norm_sqr() * band_weight(signed / n as f64), 0.0);
+        *v = Complex32::new(2.0 * v.norm_sqr() * band_weight(signed_frequency(k, n)), 0.0);
     }
     let up = n * KERNEL_OVERSAMPLING;
     let half = n / 2;
