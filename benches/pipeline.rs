@@ -46,7 +46,7 @@ fn stages(c: &mut Criterion) {
         b.iter(|| filter.coarse(black_box(&samples)))
     });
 
-    let mut detector = ArrivalDetector::new(&config, samples.len(), filter.decimation());
+    let mut detector = ArrivalDetector::new(&config, &filter);
     c.bench_function("arrivals (coarse envelope + path resolution)", |b| {
         b.iter(|| black_box(detector.detect(&mut filter, black_box(&samples), &hints).is_ok()))
     });

@@ -10,8 +10,9 @@
 //!    takes the envelope's maximum over the flight times a speaker can have. The alignment that
 //!    detects the most chirps (then has the most energy) wins. With an end speaker silent, the
 //!    alignments one stagger apart detect equally many; the one nearest the expected start wins.
-//! 2. *Paths*: around each detected chirp, the full-rate analytic correlation is decomposed into
-//!    up to `max_paths` delayed copies of the known path kernel (RELAX: add the strongest
+//! 2. *Paths*: around each detected chirp, the full-rate analytic correlation (one FFT block,
+//!    [`FineBlock`], at baseband) is decomposed into up to `max_paths` delayed copies of the
+//!    known path kernel (RELAX: add the strongest
 //!    residual peak, then re-estimate every path with the others removed). Modelling whole paths
 //!    removes the strong path's side lobes (−13 dB, ~19 samples early) and separates the surface
 //!    and wall images (5–30 samples late, often stronger) from the direct path.
@@ -21,6 +22,8 @@
 use num_complex::Complex32;
 
 use crate::config::Config;
+use crate::pipeline::MAX_SAMPLE_CLOCK_PPM;
+use crate::signal::fine_block::FineBlock;
 use crate::signal::matched_filter::MatchedFilter;
 
 /// Full-rate samples searched before the coarse peak for an earlier (direct) path.
@@ -32,7 +35,7 @@ const SLOT_TOLERANCE: usize = 2;
 /// Refinement sweeps over all paths after each new path, at most, and the largest delay
 /// change (samples) at which the paths count as settled.
 const RELAX_MAX_SWEEPS: usize = 40;
-const RELAX_CONVERGED_SAMPLES: f64 = 0.002;
+const RELAX_CONVERGED_SAMPLES: f64 = 0.005;
 /// Paths closer than this (samples) are one path.
 const MIN_PATH_SEPARATION: f64 = 1.5;
 /// Rayleigh noise: rms / median of the envelope.
@@ -115,20 +118,32 @@ pub struct ArrivalDetector {
     max_paths: usize,
     max_flight_s: f64,
     sorted: Vec<f32>,
-    prefix_max: Vec<f32>,
-    suffix_max: Vec<f32>,
+    scratch: Vec<f32>,
+    /// Per alignment of the comb: chirps it detects, and the envelope energy it collects.
+    comb_count: Vec<u32>,
+    comb_sum: Vec<f32>,
     /// Maximum of the envelope over each slot-wide window starting at each coarse sample.
     slot_max: Vec<f32>,
     /// Coarse offset of each speaker's slot from the transmission start.
     offsets: Vec<i64>,
+    /// The fine correlation around a chirp, by FFT, and the same as `Complex32` for RELAX.
+    block: FineBlock,
     window: Vec<Complex32>,
     resolver: PathResolver,
     result: Arrivals,
 }
 
 impl ArrivalDetector {
-    pub fn new(config: &Config, max_samples: usize, decimation: usize) -> ArrivalDetector {
-        let coarse = max_samples.div_ceil(decimation);
+    /// A detector for the recordings `mf` was planned for.
+    pub fn new(config: &Config, mf: &MatchedFilter) -> ArrivalDetector {
+        let coarse = mf.max_samples().div_ceil(mf.decimation());
+        // The comb's alignments: the envelope, and the sequence's length and a slot before it,
+        // at the fastest sample clock a hint may claim.
+        let fastest_coarse_rate = config.fs() * (1.0 + MAX_SAMPLE_CLOCK_PPM * 1e-6) / mf.decimation() as f64;
+        let sequence_s = config.sequence.first_chirp_s
+            + config.speakers.len().saturating_sub(1) as f64 * config.sequence.stagger_s
+            + config.detection.max_range_m / config.sound_speed_m_s;
+        let alignments = coarse + (sequence_s * fastest_coarse_rate).ceil() as usize + 4 * SLOT_TOLERANCE + 2;
         let fine = (LOOKBACK_SAMPLES + LOOKAHEAD_SAMPLES) as usize + 1;
         ArrivalDetector {
             fs: config.fs(),
@@ -140,10 +155,12 @@ impl ArrivalDetector {
             max_paths: config.detection.max_paths,
             max_flight_s: config.detection.max_range_m / config.sound_speed_m_s,
             sorted: Vec::with_capacity(coarse),
-            prefix_max: Vec::with_capacity(coarse),
-            suffix_max: Vec::with_capacity(coarse),
+            scratch: Vec::with_capacity(coarse),
+            comb_count: Vec::with_capacity(alignments),
+            comb_sum: Vec::with_capacity(alignments),
             slot_max: Vec::with_capacity(coarse),
             offsets: Vec::with_capacity(config.speakers.len()),
+            block: mf.arrival_block(fine),
             window: vec![Complex32::new(0.0, 0.0); fine],
             resolver: PathResolver::new(config.detection.max_paths, fine),
             result: Arrivals {
@@ -178,13 +195,7 @@ impl ArrivalDetector {
         }
         let threshold = coarse_noise * db_to_amplitude(self.threshold_db);
         let width = (self.max_flight_s * coarse_rate).ceil() as usize + 2 * SLOT_TOLERANCE + 1;
-        sliding_max(
-            envelope,
-            width,
-            &mut self.prefix_max,
-            &mut self.suffix_max,
-            &mut self.slot_max,
-        );
+        sliding_max(envelope, width, &mut self.scratch, &mut self.slot_max);
         let slot_max = |i: i64| -> f32 {
             usize::try_from(i)
                 .ok()
@@ -205,14 +216,35 @@ impl ArrivalDetector {
             })
         };
         let (t_min, t_max) = (-offset(self.speakers - 1) - width as i64, envelope.len() as i64);
-        let mut best = (t_min, (0usize, 0.0f32));
-        for t in t_min..t_max {
-            let s = score(t);
-            if s.0 > best.1 .0 || (s.0 == best.1 .0 && s.1 > best.1 .1) {
-                best = (t, s);
+        // Every alignment's score at once, a tooth at a time (a shifted run of `slot_max`).
+        let alignments = (t_max - t_min) as usize;
+        self.comb_count.clear();
+        self.comb_count.resize(alignments, 0);
+        self.comb_sum.clear();
+        self.comb_sum.resize(alignments, 0.0);
+        for &o in offsets {
+            // Alignment index i puts this tooth at slot_max[i + t_min + o].
+            let shift = t_min + o;
+            let first = (-shift).clamp(0, alignments as i64) as usize;
+            let last = (self.slot_max.len() as i64 - shift).clamp(first as i64, alignments as i64) as usize;
+            let teeth = &self.slot_max[(first as i64 + shift) as usize..(last as i64 + shift) as usize];
+            for ((c, s), &m) in self.comb_count[first..last]
+                .iter_mut()
+                .zip(&mut self.comb_sum[first..last])
+                .zip(teeth)
+            {
+                *c += u32::from(m >= threshold);
+                *s += m;
             }
         }
-        let (mut start, (count, _)) = best;
+        let most = self.comb_count.iter().copied().max().unwrap_or(0);
+        let mut best = (0usize, f32::NEG_INFINITY);
+        for (i, (&c, &sum)) in self.comb_count.iter().zip(&self.comb_sum).enumerate() {
+            if c == most && sum > best.1 {
+                best = (i, sum);
+            }
+        }
+        let (mut start, count) = (best.0 as i64 + t_min, most as usize);
         if count == 0 {
             let peak = envelope.iter().fold(0.0f32, |m, &v| m.max(v));
             return Err(NoSignal::NoChirp {
@@ -260,7 +292,10 @@ impl ArrivalDetector {
                 })
                 .unwrap_or(peak.0);
             let first_lag = (anchor * d) as i64 - LOOKBACK_SAMPLES;
-            mf.fine(x, first_lag, &mut self.window);
+            self.block.compute(x, first_lag);
+            for (w, v) in self.window.iter_mut().zip(self.block.values()) {
+                *w = Complex32::new(v.re as f32, v.im as f32);
+            }
             let resolver = &mut self.resolver;
             let arrival = resolver
                 .resolve(mf, &self.window, first_lag, self.max_paths, path_threshold)
@@ -447,40 +482,27 @@ fn median(values: &[f32], scratch: &mut Vec<f32>) -> f32 {
     *scratch.select_nth_unstable_by(mid, f32::total_cmp).1
 }
 
-/// Van Herk / Gil-Werman running maximum: `out[i]` = max(values[i ..= i + width - 1]) (cut at
-/// the end), from per-block prefix and suffix maxima, in O(n) and without divisions (the Pi
-/// Zero's ARMv6 has no divide instruction).
-fn sliding_max(values: &[f32], width: usize, prefix: &mut Vec<f32>, suffix: &mut Vec<f32>, out: &mut Vec<f32>) {
+/// Running maximum: `out[i]` = max(values[i ..= i + width - 1]) (cut at the end), by doubling:
+/// after a pass with span s every element holds the maximum of 2s values, so ⌈log₂ width⌉
+/// passes of element-wise maxima (no serial chain: they vectorise) cover the width; the last
+/// pass overlaps the two halves. `scratch` and `out` take turns as source and destination.
+fn sliding_max(values: &[f32], width: usize, scratch: &mut Vec<f32>, out: &mut Vec<f32>) {
     let n = values.len();
-    prefix.clear();
-    prefix.extend_from_slice(values);
-    suffix.clear();
-    suffix.extend_from_slice(values);
     out.clear();
-    out.resize(n, 0.0);
-    let mut start = 0;
-    while start < n {
-        let end = (start + width).min(n);
-        for i in start + 1..end {
-            prefix[i] = prefix[i].max(prefix[i - 1]);
+    out.extend_from_slice(values);
+    scratch.clear();
+    scratch.resize(n, 0.0);
+    let mut covered = 1;
+    while covered < width {
+        let span = covered.min(width - covered);
+        std::mem::swap(scratch, out);
+        let (src, dst) = (&scratch[..n], &mut out[..n]);
+        let cut = n.saturating_sub(span);
+        for ((d, &a), &b) in dst[..cut].iter_mut().zip(&src[..cut]).zip(&src[span..]) {
+            *d = a.max(b);
         }
-        for i in (start..end - 1).rev() {
-            suffix[i] = suffix[i].max(suffix[i + 1]);
-        }
-        start = end;
-    }
-    let mut start = 0;
-    while start < n {
-        let end = (start + width).min(n);
-        let next_block_exists = start + width < n;
-        for i in start..end {
-            out[i] = if i == start || !next_block_exists {
-                suffix[i]
-            } else {
-                suffix[i].max(prefix[(i + width - 1).min(n - 1)])
-            };
-        }
-        start = end;
+        dst[cut..].copy_from_slice(&src[cut..]);
+        covered += span;
     }
 }
 
@@ -499,9 +521,9 @@ mod tests {
     #[test]
     fn sliding_max_matches_brute_force() {
         let values: Vec<f32> = (0..97).map(|i| ((i * 37 % 23) as f32).sin()).collect();
-        let (mut p, mut s, mut out) = (Vec::new(), Vec::new(), Vec::new());
+        let (mut scratch, mut out) = (Vec::new(), Vec::new());
         for width in [1usize, 2, 5, 13, 40, 97, 200] {
-            sliding_max(&values, width, &mut p, &mut s, &mut out);
+            sliding_max(&values, width, &mut scratch, &mut out);
             for i in 0..values.len() {
                 let end = (i + width - 1).min(values.len() - 1);
                 let brute = values[i..=end].iter().fold(f32::MIN, |m, &v| m.max(v));
@@ -537,7 +559,7 @@ mod detection_tests {
 
     fn detect(config: &Config, x: &[f32]) -> Result<Arrivals, NoSignal> {
         let mut mf = MatchedFilter::new(&Chirp::localization(config), x.len());
-        let mut det = ArrivalDetector::new(config, x.len(), mf.decimation());
+        let mut det = ArrivalDetector::new(config, &mf);
         det.detect(&mut mf, x, &LocateHints::from_config(config)).cloned()
     }
 

@@ -111,7 +111,7 @@ impl Locator {
         let chirp = Chirp::localization(config);
         let max_samples = config.window_samples();
         let filter = MatchedFilter::new(&chirp, max_samples);
-        let detector = ArrivalDetector::new(config, max_samples, filter.decimation());
+        let detector = ArrivalDetector::new(config, &filter);
         let refiner = PathRefiner::new(&filter);
         Locator {
             config: config.clone(),
@@ -182,7 +182,7 @@ impl Locator {
         if samples.len() > self.filter.max_samples() {
             log::info!("re-planning the matched filter for {} samples", samples.len());
             self.filter = MatchedFilter::new(&self.chirp, samples.len());
-            self.detector = ArrivalDetector::new(&self.config, samples.len(), self.filter.decimation());
+            self.detector = ArrivalDetector::new(&self.config, &self.filter);
         }
         let config = &self.config;
         let unheard = |status, reason, code| Outcome::unheard(config, status, reason, code);

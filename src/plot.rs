@@ -169,7 +169,7 @@ pub fn plot_recording(config: &Config, samples: &[f32], outcome: &Outcome, path:
     // Insets: the full-rate envelope around each heard speaker's direct arrival.
     let fine_threshold = f64::from(filter.fine_noise_from_coarse(coarse_noise)) * threshold_ratio;
     let insets = bottom.split_evenly((1, outcome.speakers.len().max(1)));
-    let mut fine = vec![num_complex::Complex32::new(0.0, 0.0); (INSET_BEFORE + INSET_AFTER + 1) as usize];
+    let mut block = filter.arrival_block((INSET_BEFORE + INSET_AFTER + 1) as usize);
     for (i, (area, speaker)) in insets.iter().zip(&outcome.speakers).enumerate() {
         let colour = speaker_colour(i);
         let Some(arrival) = speaker.arrival_sample else {
@@ -182,8 +182,9 @@ pub fn plot_recording(config: &Config, samples: &[f32], outcome: &Outcome, path:
             continue;
         };
         let first_lag = arrival.floor() as i64 - INSET_BEFORE;
-        filter.fine(samples, first_lag, &mut fine);
-        let fine_peak = fine.iter().fold(0.0f32, |m, v| m.max(v.norm())).max(f32::MIN_POSITIVE);
+        block.compute(samples, first_lag);
+        let fine = block.values();
+        let fine_peak = fine.iter().fold(0.0f64, |m, v| m.max(v.norm())).max(f64::MIN_POSITIVE);
         let mut inset = ChartBuilder::on(area)
             .caption(
                 format!(
@@ -213,11 +214,11 @@ pub fn plot_recording(config: &Config, samples: &[f32], outcome: &Outcome, path:
             .draw_series(LineSeries::new(
                 fine.iter()
                     .enumerate()
-                    .map(|(k, v)| ((first_lag + k as i64) as f64 - arrival, f64::from(v.norm() / fine_peak))),
+                    .map(|(k, v)| ((first_lag + k as i64) as f64 - arrival, v.norm() / fine_peak)),
                 BLACK.stroke_width(1),
             ))
             .map_err(e)?;
-        let level = fine_threshold / f64::from(fine_peak);
+        let level = fine_threshold / fine_peak;
         inset
             .draw_series(LineSeries::new(
                 [(-INSET_BEFORE as f64, level), (INSET_AFTER as f64, level)],

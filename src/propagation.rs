@@ -27,8 +27,9 @@ pub const WALL_REFLECTION: f64 = 0.6;
 const WALL_ANGLE_STEPS: usize = 720;
 /// Specular points closer than this on the wall are one reflection.
 const WALL_CLUSTER_RAD: f64 = 0.5;
-/// Golden-section iterations refining each specular point (brackets shrink below 1e-10 rad).
-const WALL_REFINE_ITERATIONS: usize = 48;
+/// Golden-section iterations refining each specular point: the bracket (two grid steps)
+/// shrinks below 2e-7 rad, and the length is stationary there, so its error is ~R·δ² < 1e-12 m.
+const WALL_REFINE_ITERATIONS: usize = 24;
 /// Specular points kept on a cylinder wall: a point inside a circle sees at most four.
 const MAX_WALL_POINTS: usize = 8;
 
@@ -139,11 +140,19 @@ fn cylinder_specular_lengths(radius: f64, s: [f64; 2], r: [f64; 2], out: &mut [f
         to_source.sqrt() + to_receiver.sqrt()
     };
     let step = std::f64::consts::TAU / WALL_ANGLE_STEPS as f64;
+    // The grid's lengths in one pass over the unit circle's table (no sin_cos; it vectorises).
+    let mut grid = [0.0; WALL_ANGLE_STEPS];
+    for (g, &(cos, sin)) in grid.iter_mut().zip(unit_circle()) {
+        let w = [radius * cos, radius * sin];
+        let to_source = (s[0] - w[0]) * (s[0] - w[0]) + (s[1] - w[1]) * (s[1] - w[1]);
+        let to_receiver = (w[0] - r[0]) * (w[0] - r[0]) + (w[1] - r[1]) * (w[1] - r[1]);
+        *g = to_source.sqrt() + to_receiver.sqrt();
+    }
     let mut angles = [0.0; MAX_WALL_POINTS];
     let mut count = 0;
-    let (mut prev, mut here) = (length((WALL_ANGLE_STEPS - 1) as f64 * step), length(0.0));
+    let (mut prev, mut here) = (grid[WALL_ANGLE_STEPS - 1], grid[0]);
     for i in 0..WALL_ANGLE_STEPS {
-        let next = length(((i + 1) % WALL_ANGLE_STEPS) as f64 * step);
+        let next = grid[(i + 1) % WALL_ANGLE_STEPS];
         let sign = if here < prev && here <= next {
             Some(1.0)
         } else if here > prev && here >= next {
@@ -173,6 +182,18 @@ fn cylinder_specular_lengths(radius: f64, s: [f64; 2], r: [f64; 2], out: &mut [f
         *slot = length(theta);
     }
     count
+}
+
+/// (cos θ, sin θ) at the [`WALL_ANGLE_STEPS`] grid angles, computed once.
+fn unit_circle() -> &'static [(f64, f64); WALL_ANGLE_STEPS] {
+    static TABLE: std::sync::OnceLock<[(f64, f64); WALL_ANGLE_STEPS]> = std::sync::OnceLock::new();
+    TABLE.get_or_init(|| {
+        let step = std::f64::consts::TAU / WALL_ANGLE_STEPS as f64;
+        std::array::from_fn(|i| {
+            let (sin, cos) = (i as f64 * step).sin_cos();
+            (cos, sin)
+        })
+    })
 }
 
 /// The minimiser of a unimodal `f` on [a, b].

@@ -22,8 +22,8 @@
 //! the fractional lag d ([`FineBlock`]). Both are weighted to the chirp's band
 //! ([`MatchedFilter::band_kernel_at`]), which the fine block interpolates exactly enough. So a
 //! trial of K paths costs O(K²) table look-ups, whatever the chirp's length:
-//! 1. *Shift*: the predicted pattern slides over whole and half-sample shifts up to
-//!    [`MAX_SHIFT_SAMPLES`] around the first estimate. The Gram matrix depends only on the
+//! 1. *Shift*: the predicted pattern slides over whole-sample shifts up to
+//!    [`MAX_SHIFT_SAMPLES`] around the first estimate, then half a sample either side of the best. The Gram matrix depends only on the
 //!    delays' differences, so it is factored once; each shift's amplitudes are linear least
 //!    squares and the shift that explains the most energy wins.
 //! 2. *Fit*: Levenberg–Marquardt (Gauss–Newton normal equations in every delay and complex
@@ -42,8 +42,11 @@ use crate::signal::matched_filter::MatchedFilter;
 const HORIZON_SAMPLES: f64 = 260.0;
 /// Paths fitted at most (the earliest ones).
 pub const MAX_PATHS: usize = 16;
-/// How far (samples) the predicted pattern is slid around the first estimate.
-const MAX_SHIFT_SAMPLES: i64 = 6;
+/// How far (samples) the predicted pattern is slid around the first estimate: the arrivals
+/// stage may take a reflection 9 samples late for the direct path when the surface image
+/// nearly cancels it; and every pass slides it as far, since a pass that took a wrong shift
+/// can find the right one from the next pass's better-predicted pattern.
+const MAX_SHIFT_SAMPLES: i64 = 10;
 /// How far (samples) beyond the slid pattern the fit may move a delay.
 const FIT_MARGIN_SAMPLES: i64 = 8;
 /// Correlation lags held for one chirp: every shift of every predicted path, and the margin.
@@ -148,30 +151,31 @@ impl PathRefiner {
         }
         self.block
             .compute(x, first.round() as i64 - MAX_SHIFT_SAMPLES - FIT_MARGIN_SAMPLES);
-        let pattern = || relative.iter().take_while(|r| **r < HORIZON_SAMPLES).take(MAX_PATHS);
+        let within = relative
+            .iter()
+            .take_while(|r| **r < HORIZON_SAMPLES)
+            .take(MAX_PATHS)
+            .count();
+        let pattern = &relative[..within];
 
         // 1. Shift: one Gram matrix for every shift.
         self.delays.clear();
-        self.delays.extend(pattern().map(|r| first + r));
+        self.delays.extend(pattern.iter().map(|r| first + r));
         if !self.factor_gram(mf) {
             return None;
         }
+        // Whole samples first, then the half samples either side of the best (the cost varies
+        // on the scale of the band's envelope, some five samples).
         let mut best = (f64::INFINITY, 0.0f64);
-        for step in 0..=4 * MAX_SHIFT_SAMPLES {
-            let shift = 0.5 * step as f64 - MAX_SHIFT_SAMPLES as f64;
-            self.delays.clear();
-            self.delays.extend(pattern().map(|r| first + shift + r));
-            if let Some(cost) = self.project() {
-                if cost < best.0 {
-                    best = (cost, shift);
-                }
-            }
-        }
+        let whole = (-MAX_SHIFT_SAMPLES..=MAX_SHIFT_SAMPLES).map(|s| s as f64);
+        self.consider_shifts(first, pattern, whole, &mut best);
+        let centre = best.1;
+        self.consider_shifts(first, pattern, [centre - 0.5, centre + 0.5].into_iter(), &mut best);
         if best.0 == f64::INFINITY {
             return None;
         }
         self.delays.clear();
-        self.delays.extend(pattern().map(|r| first + best.1 + r));
+        self.delays.extend(pattern.iter().map(|r| first + best.1 + r));
 
         // 2. Fit, then again without the predicted paths that hold nothing above the noise
         // (a boundary that does not reflect, a tank model that predicts too much), and with
@@ -303,6 +307,37 @@ impl PathRefiner {
         Some(-explained)
     }
 
+    /// Slides `pattern` (delays after the direct path) to `first` + each shift and keeps in
+    /// `best` the (cost, shift) that explains the most energy; the Gram matrix is factored.
+    fn consider_shifts(
+        &mut self,
+        first: f64,
+        pattern: &[f64],
+        shifts: impl Iterator<Item = f64>,
+        best: &mut (f64, f64),
+    ) {
+        for shift in shifts {
+            self.delays.clear();
+            self.delays.extend(pattern.iter().map(|r| first + shift + r));
+            if let Some(cost) = self.shift_cost() {
+                if cost < best.0 {
+                    *best = (cost, shift);
+                }
+            }
+        }
+    }
+
+    /// [`PathRefiner::project`]'s cost alone, for the shift search: with G = L·Lᴴ the energy
+    /// explained is pᴴ·G⁻¹·p = |L⁻¹·p|², one triangular solve (into `amplitudes`, as scratch).
+    fn shift_cost(&mut self) -> Option<f64> {
+        let k = self.delays.len();
+        for (a, &d) in self.amplitudes.iter_mut().zip(&self.delays) {
+            *a = self.block.value_at(d)?;
+        }
+        forward_substitute(&self.factor, &mut self.amplitudes, k);
+        Some(-self.amplitudes[..k].iter().map(|a| a.norm_sqr()).sum::<f64>())
+    }
+
     /// [`PathRefiner::factor_gram`] and [`PathRefiner::project`] for the current delays.
     fn evaluate(&mut self, mf: &MatchedFilter) -> Option<f64> {
         if !self.factor_gram(mf) {
@@ -384,7 +419,8 @@ fn widen(v: Complex32) -> Complex64 {
 }
 
 /// In-place Cholesky of the Hermitian matrix whose lower triangle is in `a` (stride
-/// [`MAX_PATHS`]), `k`×`k`: a = L·Lᴴ, L in the lower triangle.
+/// [`MAX_PATHS`]), `k`×`k`: a = L·Lᴴ, L in the lower triangle with 1/L_jj on the diagonal
+/// (the substitutions multiply by it: divisions are slow).
 fn cholesky(a: &mut [Complex64], k: usize) -> bool {
     for j in 0..k {
         let mut d = a[j * MAX_PATHS + j].re;
@@ -394,14 +430,14 @@ fn cholesky(a: &mut [Complex64], k: usize) -> bool {
         if d.is_nan() || d <= 0.0 {
             return false;
         }
-        let d = d.sqrt();
-        a[j * MAX_PATHS + j] = Complex64::new(d, 0.0);
+        let inverse = 1.0 / d.sqrt();
+        a[j * MAX_PATHS + j] = Complex64::new(inverse, 0.0);
         for i in j + 1..k {
             let mut s = a[i * MAX_PATHS + j];
             for m in 0..j {
                 s -= a[i * MAX_PATHS + m] * a[j * MAX_PATHS + m].conj();
             }
-            a[i * MAX_PATHS + j] = s / d;
+            a[i * MAX_PATHS + j] = s * inverse;
         }
     }
     true
@@ -414,7 +450,7 @@ fn forward_substitute(l: &[Complex64], b: &mut [Complex64], k: usize) {
         for m in 0..i {
             s -= l[i * MAX_PATHS + m] * b[m];
         }
-        b[i] = s / l[i * MAX_PATHS + i].re;
+        b[i] = s * l[i * MAX_PATHS + i].re;
     }
 }
 
@@ -425,46 +461,56 @@ fn back_substitute(l: &[Complex64], b: &mut [Complex64], k: usize) {
         for m in i + 1..k {
             s -= l[m * MAX_PATHS + i].conj() * b[m];
         }
-        b[i] = s / l[i * MAX_PATHS + i].re;
+        b[i] = s * l[i * MAX_PATHS + i].re;
     }
 }
 
 /// Solves the real symmetric positive definite `a`·x = `b` in place (x into `b`); `a` is
-/// `k`×`k`, packed.
+/// `k`×`k`, packed. Row slices and four partial sums keep the inner products free of bounds
+/// checks and of one serial chain of additions.
 fn real_cholesky_solve(a: &mut [f64], b: &mut [f64], k: usize) -> bool {
     for j in 0..k {
-        let mut d = a[j * k + j];
-        for m in 0..j {
-            d -= a[j * k + m] * a[j * k + m];
-        }
+        let (head, below) = a[..k * k].split_at_mut((j + 1) * k);
+        let row_j = &mut head[j * k..];
+        let d = row_j[j] - dot(&row_j[..j], &row_j[..j]);
         if d.is_nan() || d <= 0.0 {
             return false;
         }
         let d = d.sqrt();
-        a[j * k + j] = d;
-        for i in j + 1..k {
-            let mut s = a[i * k + j];
-            for m in 0..j {
-                s -= a[i * k + m] * a[j * k + m];
-            }
-            a[i * k + j] = s / d;
+        // The diagonal holds 1/L_jj: the solves below multiply (a division costs some twenty
+        // multiplications' time).
+        let inverse = 1.0 / d;
+        row_j[j] = inverse;
+        let row_j = &row_j[..j];
+        for row_i in below.chunks_exact_mut(k) {
+            row_i[j] = (row_i[j] - dot(&row_i[..j], row_j)) * inverse;
         }
     }
     for i in 0..k {
-        let mut s = b[i];
-        for m in 0..i {
-            s -= a[i * k + m] * b[m];
-        }
-        b[i] = s / a[i * k + i];
+        let row = &a[i * k..][..k];
+        b[i] = (b[i] - dot(&row[..i], &b[..i])) * row[i];
     }
     for i in (0..k).rev() {
         let mut s = b[i];
         for m in i + 1..k {
             s -= a[m * k + i] * b[m];
         }
-        b[i] = s / a[i * k + i];
+        b[i] = s * a[i * k + i];
     }
     true
+}
+
+/// Σ x·y with four partial sums.
+fn dot(x: &[f64], y: &[f64]) -> f64 {
+    let mut acc = [0.0f64; 4];
+    let (xc, yc) = (x.chunks_exact(4), y.chunks_exact(4));
+    let tail: f64 = xc.remainder().iter().zip(yc.remainder()).map(|(a, b)| a * b).sum();
+    for (xs, ys) in xc.zip(yc) {
+        for l in 0..4 {
+            acc[l] += xs[l] * ys[l];
+        }
+    }
+    (acc[0] + acc[1]) + (acc[2] + acc[3]) + tail
 }
 
 #[cfg(test)]

@@ -3,9 +3,11 @@
 //!
 //! Input: a mono recording and the block's first lag (the recording sample where the
 //! template's first sample lands; samples outside the recording count as zero).
-//! Output: F(d) = Σ_n x[n]·conj(b(n − d)) and dF/dd at fractional lags d, where b is the
-//! template's exact analytic signal weighted to a band (see
-//! [`super::matched_filter::MatchedFilter::band_kernel_at`], which is F for one unit path).
+//! Output: at baseband, F̃(d) = e^{-iω_c·(d − first lag)}·F(d) and dF̃/dd at fractional lags d,
+//! where F(d) = Σ_n x[n]·conj(b(n − d)), b is the template's exact analytic signal weighted to
+//! a band and ω_c the band's centre (see
+//! [`super::matched_filter::MatchedFilter::band_kernel_at`], which is F̃ for one unit path, up
+//! to that path's phase). The refinement works at baseband throughout: no carrier to evaluate.
 //!
 //! How: one FFT correlation for the whole block (plans, the template's spectrum and every
 //! buffer are made in [`FineBlock::new`]), then the block is shifted down by the chirp band's
@@ -22,8 +24,8 @@ use rustfft::{Fft, FftPlanner};
 pub struct FineBlock {
     forward: Arc<dyn Fft<f32>>,
     inverse: Arc<dyn Fft<f32>>,
-    /// conj(FFT of b) = 2·conj(T)·w for the template's spectrum T and the weight w, scaled by
-    /// 1/fft_len.
+    /// conj(FFT of b) (= 2·conj(T)·w for a real template's spectrum T and the weight w),
+    /// scaled by 1/fft_len.
     template_spectrum: Vec<Complex32>,
     buffer: Vec<Complex32>,
     scratch: Vec<Complex32>,
@@ -32,8 +34,6 @@ pub struct FineBlock {
     /// The block at baseband: F(first_lag + l)·e^{-iωl}.
     baseband: Vec<Complex64>,
     first_lag: i64,
-    /// The band's centre (radians per sample).
-    omega: f64,
 }
 
 impl FineBlock {
@@ -42,19 +42,43 @@ impl FineBlock {
     /// negative ones), the band centred on `omega` radians per sample.
     pub fn new(template: &[f32], band_weight: &dyn Fn(f64) -> f32, omega: f64, lags: usize) -> FineBlock {
         let fft_len = (lags + template.len() + 2 * LEAD).next_power_of_two();
+        let mut spectrum: Vec<Complex32> = template.iter().map(|&t| Complex32::new(t, 0.0)).collect();
+        spectrum.resize(fft_len, Complex32::new(0.0, 0.0));
+        FineBlock::with_spectrum(
+            spectrum,
+            |k, v| v * (2.0 * band_weight(signed_frequency(k, fft_len))),
+            omega,
+            lags,
+        )
+    }
+
+    /// Plans a block of `lags` lags correlated with a given complex template (a truncated
+    /// analytic signal: it does not ring beyond its ends).
+    pub fn with_template(template: &[Complex32], omega: f64, lags: usize) -> FineBlock {
+        let fft_len = (lags + template.len() + 2 * LEAD).next_power_of_two();
+        let mut spectrum = template.to_vec();
+        spectrum.resize(fft_len, Complex32::new(0.0, 0.0));
+        FineBlock::with_spectrum(spectrum, |_, v| v, omega, lags)
+    }
+
+    /// The block for a template zero-padded to the FFT length, its spectrum shaped by
+    /// `weight` (bin, value).
+    fn with_spectrum(
+        mut template_spectrum: Vec<Complex32>,
+        weight: impl Fn(usize, Complex32) -> Complex32,
+        omega: f64,
+        lags: usize,
+    ) -> FineBlock {
+        let fft_len = template_spectrum.len();
         let mut planner = FftPlanner::<f32>::new();
         let forward = planner.plan_fft_forward(fft_len);
         let inverse = planner.plan_fft_inverse(fft_len);
         let scratch_len = forward.get_inplace_scratch_len().max(inverse.get_inplace_scratch_len());
         let mut scratch = vec![Complex32::new(0.0, 0.0); scratch_len];
-        let mut template_spectrum = vec![Complex32::new(0.0, 0.0); fft_len];
-        for (slot, t) in template_spectrum.iter_mut().zip(template) {
-            *slot = Complex32::new(*t, 0.0);
-        }
         forward.process_with_scratch(&mut template_spectrum, &mut scratch);
         let scale = 1.0 / fft_len as f32;
         for (k, v) in template_spectrum.iter_mut().enumerate() {
-            *v = v.conj() * (2.0 * scale * band_weight(signed_frequency(k, fft_len)));
+            *v = weight(k, *v).conj() * scale;
         }
         FineBlock {
             forward,
@@ -67,7 +91,6 @@ impl FineBlock {
                 .collect(),
             baseband: vec![Complex64::new(0.0, 0.0); lags],
             first_lag: 0,
-            omega,
         }
     }
 
@@ -101,9 +124,33 @@ impl FineBlock {
         }
     }
 
-    /// F(`lag`) and dF/d`lag` at a fractional lag; `None` unless the interpolator's lags
-    /// around it are inside the block.
-    pub fn at(&self, lag: f64) -> Option<(Complex64, Complex64)> {
+    /// F̃ at the block's integer lags, from its first.
+    pub fn values(&self) -> &[Complex64] {
+        &self.baseband
+    }
+
+    /// F̃(`lag`) at a fractional lag: [`FineBlock::at`] without the slope, for half the work.
+    pub fn value_at(&self, lag: f64) -> Option<Complex64> {
+        let (i, u) = self.position(lag)?;
+        let node = |m: usize| m as f64 - BEFORE as f64;
+        let mut prefix = [1.0f64; TAPS + 1];
+        let mut suffix = [1.0f64; TAPS + 1];
+        for m in 0..TAPS {
+            prefix[m + 1] = prefix[m] * (u - node(m));
+            let back = TAPS - 1 - m;
+            suffix[back] = suffix[back + 1] * (u - node(back));
+        }
+        let g = &self.baseband[i - BEFORE..i - BEFORE + TAPS];
+        let mut value = Complex64::new(0.0, 0.0);
+        for (k, v) in g.iter().enumerate() {
+            value += v * (prefix[k] * suffix[k + 1] * LAGRANGE_SCALE[k]);
+        }
+        Some(value)
+    }
+
+    /// The whole lag before a fractional `lag` (from the block's first) and the fraction;
+    /// `None` unless the interpolator's lags around it are inside the block.
+    fn position(&self, lag: f64) -> Option<(usize, f64)> {
         let t = lag - self.first_lag as f64;
         let last = self.baseband.len() as f64 - (TAPS - BEFORE) as f64;
         if !(t >= BEFORE as f64 && t < last) {
@@ -111,7 +158,13 @@ impl FineBlock {
         }
         // t >= 0, so truncation is the floor.
         let i = t as usize;
-        let u = t - i as f64;
+        Some((i, t - i as f64))
+    }
+
+    /// F̃(`lag`) and dF̃/d`lag` at a fractional lag; `None` unless the interpolator's lags
+    /// around it are inside the block.
+    pub fn at(&self, lag: f64) -> Option<(Complex64, Complex64)> {
+        let (i, u) = self.position(lag)?;
         // Lagrange weights through lags i - BEFORE ..= i + TAPS - 1 - BEFORE and their
         // derivatives, from prefix and suffix products of (u - node) and their derivatives.
         let node = |m: usize| m as f64 - BEFORE as f64;
@@ -134,11 +187,7 @@ impl FineBlock {
             value += v * (p * q * LAGRANGE_SCALE[k]);
             slope += v * ((dp * q + p * dq) * LAGRANGE_SCALE[k]);
         }
-        let carrier = Complex64::from_polar(1.0, self.omega * t);
-        Some((
-            carrier * value,
-            carrier * (slope + Complex64::new(0.0, self.omega) * value),
-        ))
+        Some((value, slope))
     }
 }
 
@@ -236,7 +285,8 @@ mod tests {
                 (n, v)
             })
             .collect();
-        let mut block = FineBlock::new(t, &weight, 2.0 * PI * 6500.0 / fs, 300);
+        let omega = 2.0 * PI * 6500.0 / fs;
+        let mut block = FineBlock::new(t, &weight, omega, 300);
         for seed in 0..2u64 {
             let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
             let x: Vec<f32> = (0..3000).map(|_| rng.gen_range(-1.0..1.0)).collect();
@@ -248,6 +298,7 @@ mod tests {
                 let scale = naive.iter().fold(0.0f64, |m, v| m.max(v.norm()));
                 for (lag, n) in lags.iter().zip(&naive) {
                     let (value, _) = block.at(*lag as f64).unwrap();
+                    let value = value * Complex64::from_polar(1.0, omega * (lag - first_lag) as f64);
                     assert!(
                         (value - n).norm() < 1e-4 * scale,
                         "seed {seed} lag {lag}: {value} vs {n}"
@@ -273,14 +324,17 @@ mod tests {
                 .norm()
                 .max(mf.band_kernel_slope_at(2.0).norm()),
         );
+        // The unit path's phase at baseband, referred to the block's first lag.
+        let omega = 2.0 * PI * chirp.centre_hz() / 48000.0;
+        let phase = Complex64::from_polar(1.0, -omega * (d - 880.0));
         let (mut worst_value, mut worst_slope) = (0.0f64, 0.0f64);
         for step in 0..1900 {
             let lag = 905.0 + step as f64 * 0.137;
             let (value, slope) = block.at(lag).unwrap();
-            let k = mf.band_kernel_at(lag - d);
-            let ks = mf.band_kernel_slope_at(lag - d);
-            worst_value = worst_value.max((value - widen(k)).norm() / peak);
-            worst_slope = worst_slope.max((slope - widen(ks)).norm() / slope_scale);
+            let k = phase * widen(mf.band_kernel_at(lag - d));
+            let ks = phase * widen(mf.band_kernel_slope_at(lag - d));
+            worst_value = worst_value.max((value - k).norm() / peak);
+            worst_slope = worst_slope.max((slope - ks).norm() / slope_scale);
         }
         assert!(worst_value < 1e-4, "value off by {worst_value} of the peak");
         assert!(worst_slope < 1e-4, "slope off by {worst_slope} of its peak");

@@ -7,9 +7,10 @@
 //!   decimated rate. The recording is shifted to complex baseband around the chirp's centre,
 //!   low-pass filtered and decimated (4.5–8.5 kHz at 48 kHz → 6 kHz complex), then correlated with
 //!   the template treated alike, by FFT. Index m is the lag at full-rate sample m·D.
-//! - [`MatchedFilter::fine`]: the complex full-rate correlation with the analytic template at a
-//!   few hundred chosen lags, computed directly, where the arrivals stage resolves paths.
-//!   [`MatchedFilter::kernel_at`] is what one path at a fractional delay contributes to it.
+//! - [`MatchedFilter::fine_block`]: the complex full-rate correlation with the analytic template,
+//!   weighted to the chirp's band, over a block of a few hundred lags ([`FineBlock`]), where the
+//!   arrivals stage resolves paths and the refinement fits them.
+//!   [`MatchedFilter::band_kernel_at`] is what one path at a fractional delay contributes to it.
 //!
 //! FFT plans, the template spectrum and every buffer are made once in [`MatchedFilter::new`]
 //! for a maximum recording length; processing a recording allocates nothing.
@@ -17,10 +18,11 @@
 use std::f64::consts::PI;
 use std::sync::Arc;
 
-use num_complex::Complex32;
+use num_complex::{Complex32, Complex64};
 use rustfft::{Fft, FftPlanner};
 
 use super::chirp::{bessel_i0, Chirp};
+use super::decimator::Decimator;
 use super::fine_block::{signed_frequency, FineBlock};
 
 /// Fine-grid oversampling of the path kernel (steps of 1/16 sample).
@@ -35,9 +37,8 @@ const BAND_ROLL_OFF_HZ: f64 = 3000.0;
 pub struct MatchedFilter {
     decimation: usize,
     max_samples: usize,
-    /// Complex band-pass taps (baseband low-pass shifted to the chirp's centre), centred.
-    taps_re: Vec<f32>,
-    taps_im: Vec<f32>,
+    /// The complex band-pass (baseband low-pass shifted to the chirp's centre) at every D-th sample.
+    decimator: Decimator,
     forward: Arc<dyn Fft<f32>>,
     inverse: Arc<dyn Fft<f32>>,
     /// conj(FFT of the decimated template), scaled by 1/fft_len.
@@ -45,15 +46,13 @@ pub struct MatchedFilter {
     spectrum: Vec<Complex32>,
     scratch: Vec<Complex32>,
     envelope: Vec<f32>,
-    /// Full-rate analytic template, conjugated (ready to multiply).
-    analytic_conj: Vec<Complex32>,
-    /// The same, split into real and imaginary parts for vectorised dot products.
-    analytic_re: Vec<f32>,
-    analytic_im: Vec<f32>,
-    /// Path kernel on a 1/KERNEL_OVERSAMPLING grid, index 0 at delay `-kernel_reach`.
-    kernel: Vec<Complex32>,
-    /// The band-weighted kernel of the refinement and its first two derivatives (per sample),
-    /// on the same grid.
+    /// The full-rate template, and its analytic signal cut to its length.
+    template: Vec<f32>,
+    analytic: Vec<Complex32>,
+    /// The plain analytic kernel at baseband (the arrivals stage's), and the band-weighted one
+    /// with its first two derivatives (per sample; the refinement's), on a 1/KERNEL_OVERSAMPLING
+    /// grid, index 0 at delay `-kernel_reach`.
+    plain_kernel: Vec<Complex32>,
     band_kernel: [Vec<Complex32>; 3],
     kernel_reach: usize,
     /// Noise rms of the fine correlation per unit noise rms of the coarse envelope (white noise).
@@ -94,33 +93,32 @@ impl MatchedFilter {
         let scale = 1.0 / fft_len as f32;
         template_spectrum.iter_mut().for_each(|v| *v = v.conj() * scale);
 
-        let analytic = analytic_signal(template);
-        let analytic_conj: Vec<Complex32> = analytic.iter().map(|v| v.conj()).collect();
         let weight = band_weight(fs, chirp.band_hz());
-        let PathKernels {
-            plain: kernel,
-            band: band_kernel,
+        let centre = 2.0 * PI * chirp.centre_hz() / fs;
+        // The arrivals stage correlates with the template's analytic signal cut to the template:
+        // its paths resolve best so (`fishloc eval` with `refine_passes = 0`).
+        let analytic = analytic_signal(template);
+        let plain_kernel = plain_kernel(template, &analytic, centre);
+        let fine_noise = analytic.iter().map(|v| v.norm_sqr()).sum::<f32>().sqrt();
+        let WeightedKernel {
+            tables: band_kernel,
             reach: kernel_reach,
-        } = path_kernels(template, &analytic_conj, &weight);
-
-        let fine_noise = analytic_conj.iter().map(|v| v.norm_sqr()).sum::<f32>().sqrt();
+        } = weighted_kernel(template, &weight, centre);
         let coarse_noise = coarse_noise_rms(&taps_re, &taps_im, decimation, &decimated_template);
 
         MatchedFilter {
             decimation,
             max_samples,
-            taps_re,
-            taps_im,
+            decimator: Decimator::new(&taps_re, &taps_im, decimation),
             forward,
             inverse,
             template_spectrum,
             spectrum: vec![Complex32::new(0.0, 0.0); fft_len],
             scratch,
             envelope: Vec::with_capacity(decimated_len),
-            analytic_re: analytic_conj.iter().map(|v| v.re).collect(),
-            analytic_im: analytic_conj.iter().map(|v| v.im).collect(),
-            analytic_conj,
-            kernel,
+            template: template.to_vec(),
+            analytic,
+            plain_kernel,
             band_kernel,
             kernel_reach,
             fine_per_coarse_noise: fine_noise / coarse_noise,
@@ -141,7 +139,7 @@ impl MatchedFilter {
 
     /// Template length in samples.
     pub fn template_len(&self) -> usize {
-        self.analytic_conj.len()
+        self.template.len()
     }
 
     /// Fine-correlation noise rms that corresponds to a coarse-envelope noise rms.
@@ -154,19 +152,19 @@ impl MatchedFilter {
     pub fn coarse(&mut self, x: &[f32]) {
         let x = &x[..x.len().min(self.max_samples)];
         let n = x.len().div_ceil(self.decimation);
-        let zero = Complex32::new(0.0, 0.0);
-        self.spectrum.fill(zero);
-        let h = self.taps_re.len() as i64 / 2;
-        for (m, slot) in self.spectrum[..n].iter_mut().enumerate() {
-            *slot = decimated_sample(&self.taps_re, &self.taps_im, x, (m * self.decimation) as i64 - h);
-        }
+        self.decimator.run(x, &mut self.spectrum[..n]);
+        self.spectrum[n..].fill(Complex32::new(0.0, 0.0));
         self.forward.process_with_scratch(&mut self.spectrum, &mut self.scratch);
         for (s, t) in self.spectrum.iter_mut().zip(&self.template_spectrum) {
             *s *= *t;
         }
         self.inverse.process_with_scratch(&mut self.spectrum, &mut self.scratch);
         self.envelope.clear();
-        self.envelope.extend(self.spectrum[..n].iter().map(|v| v.norm()));
+        // |v| without libm's slow hypot, squared in f64, where no f32 overflows or underflows.
+        self.envelope.extend(self.spectrum[..n].iter().map(|v| {
+            let (re, im) = (f64::from(v.re), f64::from(v.im));
+            (re * re + im * im).sqrt() as f32
+        }));
     }
 
     /// The last coarse envelope: element m is the envelope at full-rate lag m·D.
@@ -174,31 +172,11 @@ impl MatchedFilter {
         &self.envelope
     }
 
-    /// Complex full-rate correlation with the analytic template at lags `first_lag ..
-    /// first_lag + out.len()` (lag = recording sample where the template's first sample lands).
-    pub fn fine(&self, x: &[f32], first_lag: i64, out: &mut [Complex32]) {
-        for (i, slot) in out.iter_mut().enumerate() {
-            let lag = first_lag + i as i64;
-            let lo = (-lag).max(0) as usize;
-            let hi = (x.len() as i64 - lag).clamp(0, self.analytic_conj.len() as i64) as usize;
-            let (re, im) = if lo < hi {
-                let xs = &x[(lag + lo as i64) as usize..(lag + hi as i64) as usize];
-                dot_complex(xs, &self.analytic_re[lo..hi], &self.analytic_im[lo..hi])
-            } else {
-                (0.0, 0.0)
-            };
-            *slot = Complex32::new(re, im);
-        }
-    }
-
-    /// The fine correlation that a unit-amplitude copy of the template starting at fractional
-    /// sample `d` produces at integer lag `lag`: K(lag - d). Zero beyond the template's length.
-    pub fn kernel_at(&self, delta: f64) -> Complex32 {
-        self.interpolate(&self.kernel, None, delta)
-    }
-
-    /// K(`first_delta` + i) for i in `0..out.len()`: [`MatchedFilter::kernel_at`] along a
-    /// window of lags. Whole-sample steps keep the interpolation weight, so it is computed once.
+    /// The plain analytic kernel at baseband, K̃(δ) = e^{-iω_c·δ}·K(δ), at `first_delta` + i for
+    /// i in `0..out.len()`: what a unit-amplitude path at δ samples contributes to an
+    /// [`MatchedFilter::arrival_block`], interpolated linearly (to about 10⁻³ of the peak:
+    /// enough for the arrivals stage). Whole-sample steps keep the interpolation weight, so it
+    /// is computed once.
     pub fn kernel_row(&self, first_delta: f64, out: &mut [Complex32]) {
         let zero = Complex32::new(0.0, 0.0);
         let pos = (first_delta + self.kernel_reach as f64) * KERNEL_OVERSAMPLING as f64;
@@ -209,7 +187,7 @@ impl MatchedFilter {
         let base = pos.floor();
         let u = (pos - base) as f32;
         let base = base as i64;
-        let table = &self.kernel;
+        let table = &self.plain_kernel;
         for (i, slot) in out.iter_mut().enumerate() {
             let at = base + (i * KERNEL_OVERSAMPLING) as i64;
             *slot = match usize::try_from(at) {
@@ -219,27 +197,35 @@ impl MatchedFilter {
         }
     }
 
-    /// The band-weighted kernel K_w(δ): what a unit-amplitude path at δ samples contributes to
-    /// a [`FineBlock`]'s correlation (and ⟨a(· − δ), a⟩/2 in the band's weighted inner product).
+    /// The band-weighted kernel at baseband, K̃(δ) = e^{-iω_c·δ}·K_w(δ) for the band's centre
+    /// ω_c: what a unit-amplitude path at δ samples contributes to a [`FineBlock`]'s baseband
+    /// correlation (and ⟨a(· − δ), a⟩/2 in the band's weighted inner product, each path's phase
+    /// referred to its own delay). At baseband it varies slowly, so it interpolates well.
     pub fn band_kernel_at(&self, delta: f64) -> Complex32 {
         self.interpolate(&self.band_kernel[0], Some(&self.band_kernel[1]), delta)
     }
 
-    /// dK_w/dδ (per sample).
+    /// dK̃/dδ (per sample).
     pub fn band_kernel_slope_at(&self, delta: f64) -> Complex32 {
         self.interpolate(&self.band_kernel[1], Some(&self.band_kernel[2]), delta)
     }
 
-    /// d²K_w/dδ² (per sample²).
+    /// d²K̃/dδ² (per sample²).
     pub fn band_kernel_curvature_at(&self, delta: f64) -> Complex32 {
         self.interpolate(&self.band_kernel[2], None, delta)
     }
 
-    /// A [`FineBlock`] for `lags` consecutive fine-correlation lags.
+    /// A band-weighted [`FineBlock`] (the refinement's) for `lags` consecutive lags.
     pub fn fine_block(&self, lags: usize) -> FineBlock {
         let weight = band_weight(self.fs, self.band_hz);
-        // The real part of the analytic template is the template.
-        FineBlock::new(&self.analytic_re, &weight, self.centre_per_sample, lags)
+        FineBlock::new(&self.template, &weight, self.centre_per_sample, lags)
+    }
+
+    /// A [`FineBlock`] with the analytic template cut to its length (the arrivals stage's, see
+    /// [`MatchedFilter::kernel_row`]) for `lags` consecutive lags. Only its integer lags are
+    /// meant to be read: its far skirts are beyond the fractional interpolator's reach.
+    pub fn arrival_block(&self, lags: usize) -> FineBlock {
+        FineBlock::with_template(&self.analytic, self.centre_per_sample, lags)
     }
 
     /// Interpolation in a table on the kernel's grid, zero outside it: cubic (Hermite) where
@@ -268,9 +254,9 @@ impl MatchedFilter {
             + derivative[i + 1] * ((u3 - u2) * step)
     }
 
-    /// |K(0)|: the fine correlation peak of a unit-amplitude template.
+    /// |K(0)|: the arrival block's correlation peak of a unit-amplitude template.
     pub fn kernel_peak(&self) -> f32 {
-        self.kernel_at(0.0).norm()
+        self.plain_kernel[self.kernel_reach * KERNEL_OVERSAMPLING].norm()
     }
 }
 
@@ -352,7 +338,8 @@ fn decimate_template(re: &[f32], im: &[f32], decimation: usize, template: &[f32]
         .collect()
 }
 
-/// Analytic signal of `x` (x + j·Hilbert(x)) by FFT, zero-padded to avoid wrap-around.
+/// Analytic signal of `x` (x + j·Hilbert(x)) by FFT, zero-padded against wrap-around, cut to
+/// the length of `x`.
 fn analytic_signal(x: &[f32]) -> Vec<Complex32> {
     let n = (4 * x.len()).next_power_of_two();
     let mut planner = FftPlanner::<f32>::new();
@@ -372,37 +359,60 @@ fn analytic_signal(x: &[f32]) -> Vec<Complex32> {
     buf
 }
 
-/// The path kernels on the fine grid, index 0 at δ = -`reach`.
-struct PathKernels {
-    plain: Vec<Complex32>,
-    /// The band-weighted kernel K_w and its first two derivatives.
-    band: [Vec<Complex32>; 3],
+/// K̃(δ) = e^{-iω_c·δ}·Σ_n t(n + δ)·conj(a[n]) for the analytic template `a` on the fine grid
+/// over δ ∈ [-L, L] (index 0 at -L), by band-limited (FFT zero-padding) interpolation of its
+/// integer-lag values.
+fn plain_kernel(template: &[f32], analytic: &[Complex32], centre_per_sample: f64) -> Vec<Complex32> {
+    let len = template.len();
+    let n = (4 * len).next_power_of_two();
+    let mut spectrum = vec![Complex32::new(0.0, 0.0); n];
+    for delta in -(len as i64 - 1)..len as i64 {
+        let mut acc = Complex32::new(0.0, 0.0);
+        for (i, a) in analytic.iter().enumerate() {
+            let j = i as i64 + delta;
+            if (0..len as i64).contains(&j) {
+                acc += a.conj() * template[j as usize];
+            }
+        }
+        spectrum[delta.rem_euclid(n as i64) as usize] = acc;
+    }
+    let mut planner = FftPlanner::<f32>::new();
+    planner.plan_fft_forward(n).process(&mut spectrum);
+    let up = n * KERNEL_OVERSAMPLING;
+    let half = n / 2;
+    let mut wide = vec![Complex32::new(0.0, 0.0); up];
+    wide[..half].copy_from_slice(&spectrum[..half]);
+    wide[up - half..].copy_from_slice(&spectrum[half..]);
+    planner.plan_fft_inverse(up).process(&mut wide);
+    let reach = len * KERNEL_OVERSAMPLING;
+    (0..2 * reach + 1)
+        .map(|s| {
+            let delta = (s as f64 - reach as f64) / KERNEL_OVERSAMPLING as f64;
+            let v = widen(wide[(s as i64 - reach as i64).rem_euclid(up as i64) as usize]) / n as f64;
+            let v = Complex64::from_polar(1.0, -centre_per_sample * delta) * v;
+            Complex32::new(v.re as f32, v.im as f32)
+        })
+        .collect()
+}
+
+/// A weighted kernel's tables on the fine grid, index 0 at δ = -`reach`.
+struct WeightedKernel {
+    /// K̃ and its first two derivatives.
+    tables: [Vec<Complex32>; 3],
     reach: usize,
 }
 
-/// K(δ) = Σ_n t(n + δ)·conj(a[n]) on a grid of 1/KERNEL_OVERSAMPLING samples over
-/// δ ∈ [-L, L], by band-limited (FFT zero-padding) interpolation of its integer-lag values;
-/// then the band kernel K_w(δ) = Σ_n t(n + δ)·conj(b[n]), b the template's exact analytic
+/// The weighted kernel K_w(δ) = Σ_n t(n + δ)·conj(b[n]), b the template's exact analytic
 /// signal weighted by `band_weight` (of signed frequency, cycles per sample; the template of a
-/// [`FineBlock`]), and its derivatives: the spectrum times i·ω and (i·ω)².
-fn path_kernels(template: &[f32], analytic_conj: &[Complex32], band_weight: &dyn Fn(f64) -> f32) -> PathKernels {
+/// [`FineBlock`]), on a grid of 1/KERNEL_OVERSAMPLING samples over δ ∈ [-L, L] by band-limited
+/// (FFT zero-padding) interpolation, and its derivatives (the spectrum times i·ω and (i·ω)²),
+/// shifted down to baseband by the band's centre.
+fn weighted_kernel(template: &[f32], band_weight: &dyn Fn(f64) -> f32, centre_per_sample: f64) -> WeightedKernel {
     let len = template.len();
     let reach = len;
     let n = (4 * len).next_power_of_two();
-    let mut plain = vec![Complex32::new(0.0, 0.0); n];
-    for delta in -(len as i64 - 1)..len as i64 {
-        let mut acc = Complex32::new(0.0, 0.0);
-        for (i, a) in analytic_conj.iter().enumerate() {
-            let j = i as i64 + delta;
-            if (0..len as i64).contains(&j) {
-                acc += a * template[j as usize];
-            }
-        }
-        plain[delta.rem_euclid(n as i64) as usize] = acc;
-    }
     let mut planner = FftPlanner::<f32>::new();
     let forward = planner.plan_fft_forward(n);
-    forward.process(&mut plain);
     // The band kernel's spectrum, 2·|T|²·w: real, so the kernel is exactly Hermitian
     // (K_w(-δ) = conj K_w(δ)), as a Gram matrix built from it must be.
     let mut band: Vec<Complex32> = template.iter().map(|&v| Complex32::new(v, 0.0)).collect();
@@ -417,11 +427,11 @@ fn path_kernels(template: &[f32], analytic_conj: &[Complex32], band_weight: &dyn
     let steps = 2 * reach * KERNEL_OVERSAMPLING + 1;
     let scale = 1.0 / n as f32;
     // `weight(k)` multiplies spectral bin k (signed frequency k / n cycles per sample).
-    let interpolated = |spectrum: &[Complex32], weight: &dyn Fn(i64) -> Complex32| -> Vec<Complex32> {
+    let interpolated = |weight: &dyn Fn(i64) -> Complex32| -> Vec<Complex32> {
         let mut wide = vec![Complex32::new(0.0, 0.0); up];
         for k in 0..half {
-            wide[k] = spectrum[k] * weight(k as i64);
-            wide[up - half + k] = spectrum[half + k] * weight(k as i64 - half as i64);
+            wide[k] = band[k] * weight(k as i64);
+            wide[up - half + k] = band[half + k] * weight(k as i64 - half as i64);
         }
         inverse.process(&mut wide);
         (0..steps)
@@ -432,15 +442,37 @@ fn path_kernels(template: &[f32], analytic_conj: &[Complex32], band_weight: &dyn
             .collect()
     };
     let omega = 2.0 * std::f32::consts::PI / n as f32;
-    PathKernels {
-        plain: interpolated(&plain, &|_| Complex32::new(1.0, 0.0)),
-        band: [
-            interpolated(&band, &|_| Complex32::new(1.0, 0.0)),
-            interpolated(&band, &|k| Complex32::new(0.0, omega * k as f32)),
-            interpolated(&band, &|k| Complex32::new(-(omega * k as f32).powi(2), 0.0)),
-        ],
+    let passband = [
+        interpolated(&|_| Complex32::new(1.0, 0.0)),
+        interpolated(&|k| Complex32::new(0.0, omega * k as f32)),
+        interpolated(&|k| Complex32::new(-(omega * k as f32).powi(2), 0.0)),
+    ];
+    WeightedKernel {
+        tables: to_baseband(&passband, reach, centre_per_sample),
         reach,
     }
+}
+
+/// K̃(δ) = e^{-iω_c·δ}·K(δ) and its first two derivatives from K, K′ and K″ on the fine grid
+/// (index 0 at δ = -`reach`), for the band centre ω_c (radians per sample).
+fn to_baseband(kernel: &[Vec<Complex32>; 3], reach: usize, centre_per_sample: f64) -> [Vec<Complex32>; 3] {
+    let wc = Complex64::new(0.0, centre_per_sample);
+    let mut out = [Vec::new(), Vec::new(), Vec::new()];
+    for (s, ((k, k1), k2)) in kernel[0].iter().zip(&kernel[1]).zip(&kernel[2]).enumerate() {
+        let delta = s as f64 / KERNEL_OVERSAMPLING as f64 - reach as f64;
+        let (k, k1, k2) = (widen(*k), widen(*k1), widen(*k2));
+        let carrier = Complex64::from_polar(1.0, -centre_per_sample * delta);
+        let values = [k, k1 - wc * k, k2 - 2.0 * wc * k1 + wc * wc * k];
+        for (table, v) in out.iter_mut().zip(values) {
+            let v = carrier * v;
+            table.push(Complex32::new(v.re as f32, v.im as f32));
+        }
+    }
+    out
+}
+
+fn widen(v: Complex32) -> Complex64 {
+    Complex64::new(f64::from(v.re), f64::from(v.im))
 }
 
 /// The refinement's spectral weight (of signed frequency, cycles per sample): 1 over the
@@ -513,10 +545,12 @@ mod tests {
     /// Naive oracle for the coarse stage: decimate directly, correlate directly.
     fn naive_coarse(mf: &MatchedFilter, chirp: &Chirp, x: &[f32]) -> Vec<f32> {
         let d = mf.decimation;
-        let h = mf.taps_re.len() as i64 / 2;
-        let base = |signal: &[f32], m: i64| decimated_sample(&mf.taps_re, &mf.taps_im, signal, m * d as i64 - h);
+        let (start, end) = chirp.band_hz();
+        let (taps_re, taps_im) = decimation_taps(chirp.sample_rate(), chirp.centre_hz(), end - start, d);
+        let h = taps_re.len() as i64 / 2;
+        let base = |signal: &[f32], m: i64| decimated_sample(&taps_re, &taps_im, signal, m * d as i64 - h);
         let n = x.len().div_ceil(d);
-        let reach = (chirp.len() + mf.taps_re.len()) / d + 2;
+        let reach = (chirp.len() + taps_re.len()) / d + 2;
         let y: Vec<Complex32> = (0..n as i64).map(|m| base(x, m)).collect();
         let t: Vec<(i64, Complex32)> = (-(reach as i64)..reach as i64)
             .map(|j| (j, base(chirp.samples(), j)))
@@ -533,16 +567,25 @@ mod tests {
     }
 
     #[test]
-    fn kernel_row_is_kernel_at_along_the_row() {
+    fn kernel_row_is_what_one_path_gives_the_arrival_block() {
         let chirp = Chirp::localization(&crate::config::Config::default());
-        let mf = MatchedFilter::new(&chirp, 4800);
+        let mf = MatchedFilter::new(&chirp, 6000);
         let peak = mf.kernel_peak();
-        let mut row = vec![Complex32::new(0.0, 0.0); 1200];
-        for first in [-600.37, -61.0, -3.999, 0.25] {
-            mf.kernel_row(first, &mut row);
-            for (i, v) in row.iter().enumerate() {
-                let k = mf.kernel_at(first + i as f64);
-                assert!((v - k).norm() <= 1e-5 * peak, "{first} + {i}: {v} vs {k}");
+        let mut block = mf.arrival_block(121);
+        let mut row = vec![Complex32::new(0.0, 0.0); 121];
+        for d in [1000.0, 1003.37, 1017.81] {
+            let x: Vec<f32> = (0..3000)
+                .map(|n| chirp.value_at((n as f64 - d) / 48000.0) as f32)
+                .collect();
+            let first_lag = 950;
+            block.compute(&x, first_lag);
+            mf.kernel_row(first_lag as f64 - d, &mut row);
+            // The block refers its phase to its first lag, the kernel to the path's delay.
+            let omega = 2.0 * PI * chirp.centre_hz() / 48000.0;
+            let phase = Complex64::from_polar(1.0, -omega * (d - first_lag as f64));
+            for (i, (k, v)) in row.iter().zip(block.values()).enumerate() {
+                let k = phase * Complex64::new(k.re.into(), k.im.into());
+                assert!((k - v).norm() <= 3e-3 * f64::from(peak), "{d}, lag {i}: {k} vs {v}");
             }
         }
     }
@@ -572,8 +615,10 @@ mod tests {
                 "{delta}: {curvature} vs {numeric}"
             );
         }
-        // The weight keeps almost all of the chirp: the peak is the plain kernel's.
-        assert!((mf.band_kernel_at(0.0).norm() / mf.kernel_peak() - 1.0).abs() < 0.02);
+        // The weight keeps almost all of the chirp: the peak is its energy (an unweighted
+        // analytic template's).
+        let energy: f32 = chirp.samples().iter().map(|v| v * v).sum();
+        assert!((mf.kernel_peak() / energy - 1.0).abs() < 0.02);
         assert!(slope_scale > 0.0 && curvature_scale > 0.0);
     }
 
@@ -596,36 +641,6 @@ mod tests {
     }
 
     #[test]
-    fn fine_matches_naive_oracle_and_kernel() {
-        let c = chirp();
-        let mf = MatchedFilter::new(&c, 4000);
-        let mut rng = ChaCha8Rng::seed_from_u64(7);
-        let x: Vec<f32> = (0..3000).map(|_| rng.gen_range(-1.0..1.0)).collect();
-        let mut out = vec![Complex32::new(0.0, 0.0); 40];
-        mf.fine(&x, -20, &mut out);
-        for (i, v) in out.iter().enumerate() {
-            let lag = i as i64 - 20;
-            let naive: Complex32 = (0..c.len() as i64)
-                .filter(|n| (0..x.len() as i64).contains(&(lag + n)))
-                .map(|n| mf.analytic_conj[n as usize] * x[(lag + n) as usize])
-                .sum();
-            assert!((v - naive).norm() < 1e-3, "lag {lag}: {v} vs {naive}");
-        }
-        // A template delayed by a fractional 100.3 samples: the fine correlation equals the kernel.
-        let d = 100.3;
-        let x: Vec<f32> = (0..1200).map(|n| c.value_at((n as f64 - d) / 48000.0) as f32).collect();
-        let mut out = vec![Complex32::new(0.0, 0.0); 30];
-        mf.fine(&x, 85, &mut out);
-        let peak = mf.kernel_peak();
-        let mut worst = 0.0f32;
-        for (i, v) in out.iter().enumerate() {
-            let k = mf.kernel_at((85 + i) as f64 - d);
-            worst = worst.max((v - k).norm() / peak);
-        }
-        assert!(worst < 1e-3, "kernel mismatch {worst}");
-    }
-
-    #[test]
     fn coarse_envelope_peaks_at_the_chirp_and_noise_calibration_holds() {
         let c = chirp();
         let n = 48000;
@@ -638,9 +653,10 @@ mod tests {
             let env = mf.envelope();
             (env.iter().map(|v| v * v).sum::<f32>() / env.len() as f32).sqrt()
         };
-        let mut fine = vec![Complex32::new(0.0, 0.0); 2000];
-        mf.fine(&x, 10000, &mut fine);
-        let fine_rms = (fine.iter().map(|v| v.norm_sqr()).sum::<f32>() / fine.len() as f32).sqrt();
+        let mut block = mf.arrival_block(2000);
+        block.compute(&x, 10000);
+        let fine = block.values();
+        let fine_rms = (fine.iter().map(|v| v.norm_sqr()).sum::<f64>() / fine.len() as f64).sqrt() as f32;
         let predicted = mf.fine_noise_from_coarse(coarse_rms);
         assert!(
             (predicted / fine_rms - 1.0).abs() < 0.1,

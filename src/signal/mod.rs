@@ -1,5 +1,6 @@
-//! Signal processing: the chirp waveforms, the matched filter and its fine blocks.
+//! Signal processing: the chirp waveforms, the matched filter, its decimator and its fine blocks.
 
 pub mod chirp;
+pub mod decimator;
 pub mod fine_block;
 pub mod matched_filter;
