@@ -421,11 +421,7 @@ impl PathResolver {
     /// (which must exclude path j), updating its contribution and the total.
     fn fit(&mut self, mf: &MatchedFilter, j: usize, first_lag: i64, delay: f64) {
         mf.kernel_row(first_lag as f64 - delay, &mut self.kernel);
-        let (mut num, mut den) = (Complex32::new(0.0, 0.0), 0.0f32);
-        for (k, r) in self.kernel.iter().zip(&self.residual) {
-            num += r * k.conj();
-            den += k.norm_sqr();
-        }
+        let (num, den) = project(&self.residual, &self.kernel);
         let amplitude = if den > 0.0 { num / den } else { Complex32::new(0.0, 0.0) };
         for ((c, t), k) in self.contributions[j]
             .iter_mut()
@@ -449,6 +445,30 @@ impl PathResolver {
     }
 }
 
+/// (Σ r·conj(k), Σ |k|²), in four partial sums (one running sum is a chain of dependent
+/// additions, and this is RELAX's innermost loop).
+fn project(residual: &[Complex32], kernel: &[Complex32]) -> (Complex32, f32) {
+    let mut sums = [[0.0f32; 4]; 3];
+    let (rc, kc) = (residual.chunks_exact(4), kernel.chunks_exact(4));
+    let (rr, kr) = (rc.remainder(), kc.remainder());
+    for (r4, k4) in rc.zip(kc) {
+        for l in 0..4 {
+            let (r, k) = (r4[l], k4[l]);
+            sums[0][l] += r.re * k.re + r.im * k.im;
+            sums[1][l] += r.im * k.re - r.re * k.im;
+            sums[2][l] += k.re * k.re + k.im * k.im;
+        }
+    }
+    let total = |s: [f32; 4]| (s[0] + s[1]) + (s[2] + s[3]);
+    let mut num = Complex32::new(total(sums[0]), total(sums[1]));
+    let mut den = total(sums[2]);
+    for (r, k) in rr.iter().zip(kr) {
+        num += r * k.conj();
+        den += k.norm_sqr();
+    }
+    (num, den)
+}
+
 /// Fractional lag of the residual's envelope peak (parabolic interpolation), over the interior
 /// of the window or within a few samples of `near`.
 fn residual_peak(residual: &[Complex32], first_lag: i64, near: Option<f64>) -> Option<f64> {
@@ -464,7 +484,9 @@ fn residual_peak(residual: &[Complex32], first_lag: i64, near: Option<f64>) -> O
         return None;
     }
     let i = (lo..hi).max_by(|&a, &b| residual[a].norm_sqr().total_cmp(&residual[b].norm_sqr()))?;
-    let (a, b, c) = (residual[i - 1].norm(), residual[i].norm(), residual[i + 1].norm());
+    // |v| without libm's slow hypot, squared in f64, where no f32 overflows or underflows.
+    let norm = |v: Complex32| (f64::from(v.re).powi(2) + f64::from(v.im).powi(2)).sqrt() as f32;
+    let (a, b, c) = (norm(residual[i - 1]), norm(residual[i]), norm(residual[i + 1]));
     let curvature = a - 2.0 * b + c;
     let shift = if curvature < 0.0 {
         (0.5 * (a - c) / curvature).clamp(-0.5, 0.5)

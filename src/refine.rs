@@ -60,7 +60,7 @@ const MAX_STEP_SAMPLES: f64 = 1.0;
 /// Damping: the first λ, and how many times one iteration may raise it before giving up.
 const FIRST_LAMBDA: f64 = 1e-3;
 const MAX_DAMPING_TRIES: usize = 8;
-const SETTLED_SAMPLES: f64 = 2e-3;
+const SETTLED_SAMPLES: f64 = 1e-2;
 /// Relative ridge on the Gram matrix: keeps two paths that drift together solvable.
 const RIDGE: f64 = 1e-5;
 
@@ -239,16 +239,23 @@ impl PathRefiner {
     fn fit(&mut self, mf: &MatchedFilter) -> Option<()> {
         let mut cost = self.evaluate(mf)?;
         let mut lambda = FIRST_LAMBDA;
-        for _ in 0..MAX_ITERATIONS {
+        // Whether the factor and amplitudes are the current delays' (a rejected trial leaves
+        // its own).
+        let mut evaluated = true;
+        'iterations: for _ in 0..MAX_ITERATIONS {
             self.normal_equations(mf);
             let k = self.delays.len();
             let mut accepted = false;
-            for _ in 0..MAX_DAMPING_TRIES {
+            for attempt in 0..MAX_DAMPING_TRIES {
                 if !self.damped_step(k, lambda) {
                     lambda *= 10.0;
                     continue;
                 }
                 let largest = self.step[..k].iter().fold(0.0f64, |m, s| m.max(s.abs()));
+                // An undamped-enough step this small: settled, no need to try it.
+                if attempt == 0 && largest < SETTLED_SAMPLES {
+                    break 'iterations;
+                }
                 std::mem::swap(&mut self.delays, &mut self.trial);
                 self.delays.clear();
                 self.delays
@@ -256,12 +263,14 @@ impl PathRefiner {
                 match self.evaluate(mf) {
                     Some(c) if c <= cost => {
                         cost = c;
+                        evaluated = true;
                         lambda = (lambda / 3.0).max(1e-12);
                         accepted = largest >= SETTLED_SAMPLES;
                         break;
                     }
                     _ => {
                         std::mem::swap(&mut self.delays, &mut self.trial);
+                        evaluated = false;
                         lambda *= 4.0;
                     }
                 }
@@ -269,6 +278,9 @@ impl PathRefiner {
             if !accepted {
                 break;
             }
+        }
+        if evaluated {
+            return Some(());
         }
         self.evaluate(mf).map(|_| ())
     }
@@ -490,12 +502,14 @@ fn real_cholesky_solve(a: &mut [f64], b: &mut [f64], k: usize) -> bool {
         let row = &a[i * k..][..k];
         b[i] = (b[i] - dot(&row[..i], &b[..i])) * row[i];
     }
+    // Lᵀ·x = y by rows of L: once x_i is known, take it out of every earlier equation.
     for i in (0..k).rev() {
-        let mut s = b[i];
-        for m in i + 1..k {
-            s -= a[m * k + i] * b[m];
+        let row = &a[i * k..][..i + 1];
+        let x = b[i] * row[i];
+        b[i] = x;
+        for (bm, l) in b[..i].iter_mut().zip(&row[..i]) {
+            *bm -= l * x;
         }
-        b[i] = s * a[i * k + i];
     }
     true
 }

@@ -13,6 +13,7 @@
 //! multiplications are the same as the direct form's, so the ARM1176 loses nothing.
 //! Every buffer is made in [`Decimator::new`].
 
+use multiversion::multiversion;
 use num_complex::Complex32;
 
 /// Outputs computed per block: the phases of one block stay in the L1 cache.
@@ -54,6 +55,7 @@ impl Decimator {
     }
 
     /// Σ_p Σ_j taps[p·per_phase + j]·u_p[at + j + l] for the LANES outputs l of a block.
+    #[inline(always)]
     fn sum_chunk(&self, at: usize, taps: &[f32]) -> [f32; LANES] {
         let (d, j_len) = (self.decimation, self.per_phase);
         let stride = BLOCK + j_len + LANES;
@@ -72,44 +74,51 @@ impl Decimator {
 
     /// Writes y[0 .. out.len()] of `x` into `out`.
     pub fn run(&mut self, x: &[f32], out: &mut [Complex32]) {
-        let (d, j_len) = (self.decimation, self.per_phase);
-        let stride = BLOCK + j_len + LANES;
-        for (block, out) in out.chunks_mut(BLOCK).enumerate() {
-            let first = block * BLOCK;
-            let n = out.len();
-            // u_p[first + i] = x[(first + i)·D + p − half] for i in 0..n + per_phase − 1.
-            let start = (first * d) as i64 - self.half as i64;
-            let span = (n + j_len - 1) * d;
-            match usize::try_from(start) {
-                Ok(s) if s + span <= x.len() => {
-                    let frames = &x[s..s + span];
-                    for p in 0..d {
-                        let phase = &mut self.phases[p * stride..][..n + j_len - 1];
-                        for (u, frame) in phase.iter_mut().zip(frames.chunks_exact(d)) {
-                            *u = frame[p];
-                        }
-                    }
-                }
-                // The recording's ends: zeros beyond them.
-                _ => {
-                    for i in 0..n + j_len - 1 {
-                        for p in 0..d {
-                            let at = start + (i * d + p) as i64;
-                            let v = usize::try_from(at).ok().and_then(|s| x.get(s)).copied();
-                            self.phases[p * stride + i] = v.unwrap_or(0.0);
-                        }
+        decimate(self, x, out);
+    }
+}
+
+/// [`Decimator::run`], compiled also for AVX2 and chosen at run time where the CPU has it
+/// (twice the vector width; the ARM1176 and other CPUs take the portable build).
+#[multiversion(targets("x86_64+avx2"))]
+fn decimate(this: &mut Decimator, x: &[f32], out: &mut [Complex32]) {
+    let (d, j_len) = (this.decimation, this.per_phase);
+    let stride = BLOCK + j_len + LANES;
+    for (block, out) in out.chunks_mut(BLOCK).enumerate() {
+        let first = block * BLOCK;
+        let n = out.len();
+        // u_p[first + i] = x[(first + i)·D + p − half] for i in 0..n + per_phase − 1.
+        let start = (first * d) as i64 - this.half as i64;
+        let span = (n + j_len - 1) * d;
+        match usize::try_from(start) {
+            Ok(s) if s + span <= x.len() => {
+                let frames = &x[s..s + span];
+                for p in 0..d {
+                    let phase = &mut this.phases[p * stride..][..n + j_len - 1];
+                    for (u, frame) in phase.iter_mut().zip(frames.chunks_exact(d)) {
+                        *u = frame[p];
                     }
                 }
             }
-            // LANES outputs at a time, their sums held in registers over every tap (the real
-            // and imaginary sums in turn, so that each is one vector operation per tap).
-            for (chunk, out) in out.chunks_mut(LANES).enumerate() {
-                let at = chunk * LANES;
-                let re = self.sum_chunk(at, &self.taps_re);
-                let im = self.sum_chunk(at, &self.taps_im);
-                for (l, slot) in out.iter_mut().enumerate() {
-                    *slot = Complex32::new(re[l], im[l]);
+            // The recording's ends: zeros beyond them.
+            _ => {
+                for i in 0..n + j_len - 1 {
+                    for p in 0..d {
+                        let at = start + (i * d + p) as i64;
+                        let v = usize::try_from(at).ok().and_then(|s| x.get(s)).copied();
+                        this.phases[p * stride + i] = v.unwrap_or(0.0);
+                    }
                 }
+            }
+        }
+        // LANES outputs at a time, their sums held in registers over every tap (the real
+        // and imaginary sums in turn, so that each is one vector operation per tap).
+        for (chunk, out) in out.chunks_mut(LANES).enumerate() {
+            let at = chunk * LANES;
+            let re = this.sum_chunk(at, &this.taps_re);
+            let im = this.sum_chunk(at, &this.taps_im);
+            for (l, slot) in out.iter_mut().enumerate() {
+                *slot = Complex32::new(re[l], im[l]);
             }
         }
     }

@@ -49,10 +49,12 @@ pub struct MatchedFilter {
     /// The full-rate template, and its analytic signal cut to its length.
     template: Vec<f32>,
     analytic: Vec<Complex32>,
-    /// The plain analytic kernel at baseband (the arrivals stage's), and the band-weighted one
-    /// with its first two derivatives (per sample; the refinement's), on a 1/KERNEL_OVERSAMPLING
-    /// grid, index 0 at delay `-kernel_reach`.
-    plain_kernel: Vec<Complex32>,
+    /// The plain analytic kernel at baseband (the arrivals stage's) by phase: element j of
+    /// phase q is at delay j + q/KERNEL_OVERSAMPLING − `kernel_reach`, so a row of whole-sample
+    /// steps reads two contiguous runs (phase KERNEL_OVERSAMPLING is phase 0 a sample later).
+    /// The band-weighted kernel with its first two derivatives (per sample; the refinement's),
+    /// on a 1/KERNEL_OVERSAMPLING grid, index 0 at delay `-kernel_reach`.
+    plain_kernel: Vec<Vec<Complex32>>,
     band_kernel: [Vec<Complex32>; 3],
     kernel_reach: usize,
     /// Noise rms of the fine correlation per unit noise rms of the coarse envelope (white noise).
@@ -179,21 +181,26 @@ impl MatchedFilter {
     /// is computed once.
     pub fn kernel_row(&self, first_delta: f64, out: &mut [Complex32]) {
         let zero = Complex32::new(0.0, 0.0);
+        out.fill(zero);
         let pos = (first_delta + self.kernel_reach as f64) * KERNEL_OVERSAMPLING as f64;
-        if pos.is_nan() {
-            out.fill(zero);
+        if !pos.is_finite() || pos.abs() > 1e12 {
             return;
         }
         let base = pos.floor();
         let u = (pos - base) as f32;
         let base = base as i64;
-        let table = &self.plain_kernel;
-        for (i, slot) in out.iter_mut().enumerate() {
-            let at = base + (i * KERNEL_OVERSAMPLING) as i64;
-            *slot = match usize::try_from(at) {
-                Ok(at) if at + 1 < table.len() => table[at] * (1.0 - u) + table[at + 1] * u,
-                _ => zero,
-            };
+        // Table entry base + i·OVERSAMPLING is lag base/OVERSAMPLING + i of one phase.
+        let (phase, lag) = (
+            base.rem_euclid(KERNEL_OVERSAMPLING as i64) as usize,
+            base.div_euclid(KERNEL_OVERSAMPLING as i64),
+        );
+        let (below, above) = (&self.plain_kernel[phase], &self.plain_kernel[phase + 1]);
+        let lags = below.len() as i64;
+        let first = (-lag).clamp(0, out.len() as i64) as usize;
+        let last = (lags - lag).clamp(first as i64, out.len() as i64) as usize;
+        let from = (lag + first as i64) as usize;
+        for ((slot, b), a) in out[first..last].iter_mut().zip(&below[from..]).zip(&above[from..]) {
+            *slot = b * (1.0 - u) + a * u;
         }
     }
 
@@ -256,7 +263,7 @@ impl MatchedFilter {
 
     /// |K(0)|: the arrival block's correlation peak of a unit-amplitude template.
     pub fn kernel_peak(&self) -> f32 {
-        self.plain_kernel[self.kernel_reach * KERNEL_OVERSAMPLING].norm()
+        self.plain_kernel[0][self.kernel_reach].norm()
     }
 }
 
@@ -360,9 +367,9 @@ fn analytic_signal(x: &[f32]) -> Vec<Complex32> {
 }
 
 /// K̃(δ) = e^{-iω_c·δ}·Σ_n t(n + δ)·conj(a[n]) for the analytic template `a` on the fine grid
-/// over δ ∈ [-L, L] (index 0 at -L), by band-limited (FFT zero-padding) interpolation of its
-/// integer-lag values.
-fn plain_kernel(template: &[f32], analytic: &[Complex32], centre_per_sample: f64) -> Vec<Complex32> {
+/// over δ ∈ [-L, L], zero beyond, by band-limited (FFT zero-padding) interpolation of its
+/// integer-lag values; by phase (see `MatchedFilter::plain_kernel`).
+fn plain_kernel(template: &[f32], analytic: &[Complex32], centre_per_sample: f64) -> Vec<Vec<Complex32>> {
     let len = template.len();
     let n = (4 * len).next_power_of_two();
     let mut spectrum = vec![Complex32::new(0.0, 0.0); n];
@@ -384,13 +391,21 @@ fn plain_kernel(template: &[f32], analytic: &[Complex32], centre_per_sample: f64
     wide[..half].copy_from_slice(&spectrum[..half]);
     wide[up - half..].copy_from_slice(&spectrum[half..]);
     planner.plan_fft_inverse(up).process(&mut wide);
-    let reach = len * KERNEL_OVERSAMPLING;
-    (0..2 * reach + 1)
-        .map(|s| {
-            let delta = (s as f64 - reach as f64) / KERNEL_OVERSAMPLING as f64;
-            let v = widen(wide[(s as i64 - reach as i64).rem_euclid(up as i64) as usize]) / n as f64;
-            let v = Complex64::from_polar(1.0, -centre_per_sample * delta) * v;
-            Complex32::new(v.re as f32, v.im as f32)
+    let reach = (len * KERNEL_OVERSAMPLING) as i64;
+    let at = |s: i64| {
+        if s.abs() > reach {
+            return Complex32::new(0.0, 0.0);
+        }
+        let delta = s as f64 / KERNEL_OVERSAMPLING as f64;
+        let v = widen(wide[s.rem_euclid(up as i64) as usize]) / n as f64;
+        let v = Complex64::from_polar(1.0, -centre_per_sample * delta) * v;
+        Complex32::new(v.re as f32, v.im as f32)
+    };
+    (0..=KERNEL_OVERSAMPLING as i64)
+        .map(|q| {
+            (0..=2 * len as i64)
+                .map(|j| at(j * KERNEL_OVERSAMPLING as i64 + q - reach))
+                .collect()
         })
         .collect()
 }
