@@ -47,6 +47,8 @@ pub const MAX_PATHS: usize = 16;
 /// nearly cancels it; and every pass slides it as far, since a pass that took a wrong shift
 /// can find the right one from the next pass's better-predicted pattern.
 const MAX_SHIFT_SAMPLES: i64 = 10;
+/// Whole shifts searched.
+const SHIFTS: usize = 2 * MAX_SHIFT_SAMPLES as usize + 1;
 /// How far (samples) beyond the slid pattern the fit may move a delay.
 const FIT_MARGIN_SAMPLES: i64 = 8;
 /// Correlation lags held for one chirp: every shift of every predicted path, and the margin.
@@ -94,6 +96,8 @@ pub struct PathRefiner {
     /// Path delays: fractional recording samples where each path's chirp starts.
     delays: Vec<f64>,
     trial: Vec<f64>,
+    /// Each path's correlation at each whole shift (path-major), for the shift search.
+    along: Vec<Option<Complex64>>,
     /// Fine correlation and its slope at each delay.
     projections: Vec<Complex64>,
     projection_slopes: Vec<Complex64>,
@@ -117,6 +121,7 @@ impl PathRefiner {
             block: mf.fine_block(BLOCK_LAGS),
             delays: Vec::with_capacity(MAX_PATHS),
             trial: Vec::with_capacity(MAX_PATHS),
+            along: vec![None; MAX_PATHS * SHIFTS],
             projections: vec![ZERO; MAX_PATHS],
             projection_slopes: vec![ZERO; MAX_PATHS],
             gram: vec![ZERO; MAX_PATHS * MAX_PATHS],
@@ -167,8 +172,7 @@ impl PathRefiner {
         // Whole samples first, then the half samples either side of the best (the cost varies
         // on the scale of the band's envelope, some five samples).
         let mut best = (f64::INFINITY, 0.0f64);
-        let whole = (-MAX_SHIFT_SAMPLES..=MAX_SHIFT_SAMPLES).map(|s| s as f64);
-        self.consider_shifts(first, pattern, whole, &mut best);
+        self.consider_whole_shifts(first, pattern, &mut best);
         let centre = best.1;
         self.consider_shifts(first, pattern, [centre - 0.5, centre + 0.5].into_iter(), &mut best);
         if best.0 == f64::INFINITY {
@@ -335,6 +339,29 @@ impl PathRefiner {
                 if cost < best.0 {
                     *best = (cost, shift);
                 }
+            }
+        }
+    }
+
+    /// [`PathRefiner::consider_shifts`] for every whole shift up to [`MAX_SHIFT_SAMPLES`]: each
+    /// path's correlation along the shifts first (one set of interpolation weights per path).
+    fn consider_whole_shifts(&mut self, first: f64, pattern: &[f64], best: &mut (f64, f64)) {
+        let k = pattern.len();
+        for (j, r) in pattern.iter().enumerate() {
+            let along = &mut self.along[j * SHIFTS..][..SHIFTS];
+            self.block.values_along(first - MAX_SHIFT_SAMPLES as f64 + r, along);
+        }
+        'shifts: for s in 0..SHIFTS {
+            for j in 0..k {
+                let Some(value) = self.along[j * SHIFTS + s] else {
+                    continue 'shifts;
+                };
+                self.amplitudes[j] = value;
+            }
+            forward_substitute(&self.factor, &mut self.amplitudes, k);
+            let cost = -self.amplitudes[..k].iter().map(|a| a.norm_sqr()).sum::<f64>();
+            if cost < best.0 {
+                *best = (cost, s as f64 - MAX_SHIFT_SAMPLES as f64);
             }
         }
     }

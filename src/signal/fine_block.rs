@@ -132,20 +132,32 @@ impl FineBlock {
     /// F̃(`lag`) at a fractional lag: [`FineBlock::at`] without the slope, for half the work.
     pub fn value_at(&self, lag: f64) -> Option<Complex64> {
         let (i, u) = self.position(lag)?;
-        let node = |m: usize| m as f64 - BEFORE as f64;
-        let mut prefix = [1.0f64; TAPS + 1];
-        let mut suffix = [1.0f64; TAPS + 1];
-        for m in 0..TAPS {
-            prefix[m + 1] = prefix[m] * (u - node(m));
-            let back = TAPS - 1 - m;
-            suffix[back] = suffix[back + 1] * (u - node(back));
+        Some(self.interpolate(i, &value_weights(u)))
+    }
+
+    /// F̃(`lag` + n) for n in `0..out.len()` (`None` outside the block): whole-sample steps keep
+    /// the interpolation weights, so they are computed once.
+    pub fn values_along(&self, lag: f64, out: &mut [Option<Complex64>]) {
+        let t = lag - self.first_lag as f64;
+        out.fill(None);
+        if !(t.is_finite() && t.abs() < 1e12) {
+            return;
         }
+        let whole = t.floor();
+        let weights = value_weights(t - whole);
+        let last = (self.baseband.len() - (TAPS - BEFORE)) as i64;
+        for (n, slot) in out.iter_mut().enumerate() {
+            let i = whole as i64 + n as i64;
+            if (BEFORE as i64..last).contains(&i) {
+                *slot = Some(self.interpolate(i as usize, &weights));
+            }
+        }
+    }
+
+    /// Σ_k weights[k]·F̃(i − BEFORE + k).
+    fn interpolate(&self, i: usize, weights: &[f64; TAPS]) -> Complex64 {
         let g = &self.baseband[i - BEFORE..i - BEFORE + TAPS];
-        let mut value = Complex64::new(0.0, 0.0);
-        for (k, v) in g.iter().enumerate() {
-            value += v * (prefix[k] * suffix[k + 1] * LAGRANGE_SCALE[k]);
-        }
-        Some(value)
+        g.iter().zip(weights).map(|(v, w)| v * w).sum()
     }
 
     /// The whole lag before a fractional `lag` (from the block's first) and the fraction;
@@ -189,6 +201,20 @@ impl FineBlock {
         }
         Some((value, slope))
     }
+}
+
+/// Lagrange weights at fraction `u` through the nodes −BEFORE ..= TAPS − 1 − BEFORE, from
+/// prefix and suffix products of (u − node).
+fn value_weights(u: f64) -> [f64; TAPS] {
+    let node = |m: usize| m as f64 - BEFORE as f64;
+    let mut prefix = [1.0f64; TAPS + 1];
+    let mut suffix = [1.0f64; TAPS + 1];
+    for m in 0..TAPS {
+        prefix[m + 1] = prefix[m] * (u - node(m));
+        let back = TAPS - 1 - m;
+        suffix[back] = suffix[back + 1] * (u - node(back));
+    }
+    std::array::from_fn(|k| prefix[k] * suffix[k + 1] * LAGRANGE_SCALE[k])
 }
 
 /// Bin `k` of an `n`-point FFT as a signed frequency (cycles per sample).
