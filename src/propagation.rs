@@ -132,21 +132,21 @@ fn wall_horizontal_lengths(tank: &Tank, s: [f64; 2], r: [f64; 2], out: &mut [f64
 fn cylinder_specular_lengths(radius: f64, s: [f64; 2], r: [f64; 2], out: &mut [f64; MAX_WALL_POINTS]) -> usize {
     // Plain square roots, not `hypot` (a slow libm call): tank distances neither overflow nor
     // underflow.
+    let via = |cos: f64, sin: f64| {
+        let w = [radius * cos, radius * sin];
+        let to_source = (s[0] - w[0]) * (s[0] - w[0]) + (s[1] - w[1]) * (s[1] - w[1]);
+        let to_receiver = (w[0] - r[0]) * (w[0] - r[0]) + (w[1] - r[1]) * (w[1] - r[1]);
+        to_source.sqrt() + to_receiver.sqrt()
+    };
     let length = |theta: f64| {
         let (sin, cos) = theta.sin_cos();
-        let w = [radius * cos, radius * sin];
-        let to_source = (s[0] - w[0]).powi(2) + (s[1] - w[1]).powi(2);
-        let to_receiver = (w[0] - r[0]).powi(2) + (w[1] - r[1]).powi(2);
-        to_source.sqrt() + to_receiver.sqrt()
+        via(cos, sin)
     };
     let step = std::f64::consts::TAU / WALL_ANGLE_STEPS as f64;
     // The grid's lengths in one pass over the unit circle's table (no sin_cos; it vectorises).
     let mut grid = [0.0; WALL_ANGLE_STEPS];
     for (g, &(cos, sin)) in grid.iter_mut().zip(unit_circle()) {
-        let w = [radius * cos, radius * sin];
-        let to_source = (s[0] - w[0]) * (s[0] - w[0]) + (s[1] - w[1]) * (s[1] - w[1]);
-        let to_receiver = (w[0] - r[0]) * (w[0] - r[0]) + (w[1] - r[1]) * (w[1] - r[1]);
-        *g = to_source.sqrt() + to_receiver.sqrt();
+        *g = via(cos, sin);
     }
     let mut angles = [0.0; MAX_WALL_POINTS];
     let mut count = 0;

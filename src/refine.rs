@@ -23,9 +23,10 @@
 //! ([`MatchedFilter::band_kernel_at`]), which the fine block interpolates exactly enough. So a
 //! trial of K paths costs O(K²) table look-ups, whatever the chirp's length:
 //! 1. *Shift*: the predicted pattern slides over whole-sample shifts up to
-//!    [`MAX_SHIFT_SAMPLES`] around the first estimate, then half a sample either side of the best. The Gram matrix depends only on the
-//!    delays' differences, so it is factored once; each shift's amplitudes are linear least
-//!    squares and the shift that explains the most energy wins.
+//!    [`MAX_SHIFT_SAMPLES`] around the first estimate, then half a sample either side of the
+//!    best. The Gram matrix depends only on the delays' differences, so it is factored once;
+//!    each shift's amplitudes are linear least squares and the shift that explains the most
+//!    energy wins.
 //! 2. *Fit*: Levenberg–Marquardt (Gauss–Newton normal equations in every delay and complex
 //!    amplitude, the amplitudes least squares at each trial). Each delay moves freely, so walls
 //!    a little off their configured place, or a position a few centimetres off, still converge.

@@ -30,7 +30,7 @@ pub struct Decimator {
     /// g[j·D + p] at index p·per_phase + j.
     taps_re: Vec<f32>,
     taps_im: Vec<f32>,
-    /// Phase p of the block's stretch of the recording at p·(BLOCK + per_phase) ...
+    /// Phase p of the block's stretch of the recording at p·[`Decimator::stride`] ...
     phases: Vec<f32>,
 }
 
@@ -44,21 +44,28 @@ impl Decimator {
             phase_re[p * per_phase + j] = re;
             phase_im[p * per_phase + j] = im;
         }
-        Decimator {
+        let mut decimator = Decimator {
             decimation,
             half: taps_re.len() / 2,
             per_phase,
             taps_re: phase_re,
             taps_im: phase_im,
-            phases: vec![0.0; decimation * (BLOCK + per_phase + LANES)],
-        }
+            phases: Vec::new(),
+        };
+        decimator.phases = vec![0.0; decimation * decimator.stride()];
+        decimator
+    }
+
+    /// Distance between phases in `phases`: a block's run of each, and room for the last
+    /// chunk of LANES outputs to read past the block's end.
+    fn stride(&self) -> usize {
+        BLOCK + self.per_phase + LANES
     }
 
     /// Σ_p Σ_j taps[p·per_phase + j]·u_p[at + j + l] for the LANES outputs l of a block.
     #[inline(always)]
     fn sum_chunk(&self, at: usize, taps: &[f32]) -> [f32; LANES] {
-        let (d, j_len) = (self.decimation, self.per_phase);
-        let stride = BLOCK + j_len + LANES;
+        let (d, j_len, stride) = (self.decimation, self.per_phase, self.stride());
         let mut sum = [0.0f32; LANES];
         for p in 0..d {
             let phase = &self.phases[p * stride + at..][..j_len - 1 + LANES];
@@ -82,8 +89,7 @@ impl Decimator {
 /// (twice the vector width; the ARM1176 and other CPUs take the portable build).
 #[multiversion(targets("x86_64+avx2"))]
 fn decimate(this: &mut Decimator, x: &[f32], out: &mut [Complex32]) {
-    let (d, j_len) = (this.decimation, this.per_phase);
-    let stride = BLOCK + j_len + LANES;
+    let (d, j_len, stride) = (this.decimation, this.per_phase, this.stride());
     for (block, out) in out.chunks_mut(BLOCK).enumerate() {
         let first = block * BLOCK;
         let n = out.len();

@@ -5,12 +5,13 @@
 //! template's first sample lands; samples outside the recording count as zero).
 //! Output: at baseband, F̃(d) = e^{-iω_c·(d − first lag)}·F(d) and dF̃/dd at fractional lags d,
 //! where F(d) = Σ_n x[n]·conj(b(n − d)), b is the template's exact analytic signal weighted to
-//! a band and ω_c the band's centre (see
+//! a band ([`FineBlock::new`]; or a given complex template, [`FineBlock::with_template`]) and
+//! ω_c the band's centre (see
 //! [`super::matched_filter::MatchedFilter::band_kernel_at`], which is F̃ for one unit path, up
 //! to that path's phase). The refinement works at baseband throughout: no carrier to evaluate.
 //!
 //! How: one FFT correlation for the whole block (plans, the template's spectrum and every
-//! buffer are made in [`FineBlock::new`]), then the block is shifted down by the chirp band's
+//! buffer are made when it is planned), then the block is shifted down by the chirp band's
 //! centre. There it spans a few kHz of a 48 kHz grid — some tenfold oversampled — so a
 //! polynomial through eight neighbouring lags interpolates it to better than 10⁻⁵ of its peak
 //! (the refinement's least squares need that: an interpolation error biases their optimum); the
@@ -332,6 +333,29 @@ mod tests {
                 }
             }
         }
+    }
+
+    #[test]
+    fn values_along_whole_steps_are_the_values_at_them() {
+        let chirp = Chirp::localization(&Config::default());
+        let mf = MatchedFilter::new(&chirp, 6000);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
+        let x: Vec<f32> = (0..3000).map(|_| rng.gen_range(-1.0..1.0)).collect();
+        let mut block = mf.fine_block(100);
+        block.compute(&x, 1000);
+        let mut along = vec![None; 30];
+        // From before the block's start to beyond its end: the ends must be None.
+        for lag in [990.37, 1040.0, 1081.71] {
+            block.values_along(lag, &mut along);
+            for (n, v) in along.iter().enumerate() {
+                // Equal but for the rounding of lag + n.
+                match (*v, block.value_at(lag + n as f64)) {
+                    (Some(a), Some(b)) => assert!((a - b).norm() <= 1e-9 * b.norm().max(1.0), "{lag} + {n}"),
+                    (a, b) => assert_eq!(a, b, "{lag} + {n}"),
+                }
+            }
+        }
+        assert!(along.first().unwrap().is_some() && along.last().unwrap().is_none());
     }
 
     #[test]

@@ -7,10 +7,12 @@
 //!   decimated rate. The recording is shifted to complex baseband around the chirp's centre,
 //!   low-pass filtered and decimated (4.5–8.5 kHz at 48 kHz → 6 kHz complex), then correlated with
 //!   the template treated alike, by FFT. Index m is the lag at full-rate sample m·D.
-//! - [`MatchedFilter::fine_block`]: the complex full-rate correlation with the analytic template,
-//!   weighted to the chirp's band, over a block of a few hundred lags ([`FineBlock`]), where the
-//!   arrivals stage resolves paths and the refinement fits them.
-//!   [`MatchedFilter::band_kernel_at`] is what one path at a fractional delay contributes to it.
+//! - The complex full-rate correlation with the analytic template over a block of a few hundred
+//!   lags ([`FineBlock`], at baseband): [`MatchedFilter::arrival_block`] (the template's analytic
+//!   signal cut to its length), where the arrivals stage resolves paths, and
+//!   [`MatchedFilter::fine_block`] (weighted to the chirp's band), where the refinement fits
+//!   them. [`MatchedFilter::kernel_row`] and [`MatchedFilter::band_kernel_at`] are what one path
+//!   at a fractional delay contributes to each.
 //!
 //! FFT plans, the template spectrum and every buffer are made once in [`MatchedFilter::new`]
 //! for a maximum recording length; processing a recording allocates nothing.
@@ -52,9 +54,9 @@ pub struct MatchedFilter {
     /// The plain analytic kernel at baseband (the arrivals stage's) by phase: element j of
     /// phase q is at delay j + q/KERNEL_OVERSAMPLING − `kernel_reach`, so a row of whole-sample
     /// steps reads two contiguous runs (phase KERNEL_OVERSAMPLING is phase 0 a sample later).
-    /// The band-weighted kernel with its first two derivatives (per sample; the refinement's),
-    /// on a 1/KERNEL_OVERSAMPLING grid, index 0 at delay `-kernel_reach`.
     plain_kernel: Vec<Vec<Complex32>>,
+    /// The band-weighted kernel at baseband with its first two derivatives (per sample; the
+    /// refinement's), on a 1/KERNEL_OVERSAMPLING grid, index 0 at delay `-kernel_reach`.
     band_kernel: [Vec<Complex32>; 3],
     kernel_reach: usize,
     /// Noise rms of the fine correlation per unit noise rms of the coarse envelope (white noise).
@@ -367,8 +369,8 @@ fn analytic_signal(x: &[f32]) -> Vec<Complex32> {
 }
 
 /// K̃(δ) = e^{-iω_c·δ}·Σ_n t(n + δ)·conj(a[n]) for the analytic template `a` on the fine grid
-/// over δ ∈ [-L, L], zero beyond, by band-limited (FFT zero-padding) interpolation of its
-/// integer-lag values; by phase (see `MatchedFilter::plain_kernel`).
+/// over δ ∈ [-L, L], zero beyond, by band-limited interpolation of its integer-lag values; by
+/// phase (see `MatchedFilter::plain_kernel`).
 fn plain_kernel(template: &[f32], analytic: &[Complex32], centre_per_sample: f64) -> Vec<Vec<Complex32>> {
     let len = template.len();
     let n = (4 * len).next_power_of_two();
@@ -383,31 +385,45 @@ fn plain_kernel(template: &[f32], analytic: &[Complex32], centre_per_sample: f64
         }
         spectrum[delta.rem_euclid(n as i64) as usize] = acc;
     }
-    let mut planner = FftPlanner::<f32>::new();
-    planner.plan_fft_forward(n).process(&mut spectrum);
-    let up = n * KERNEL_OVERSAMPLING;
-    let half = n / 2;
-    let mut wide = vec![Complex32::new(0.0, 0.0); up];
-    wide[..half].copy_from_slice(&spectrum[..half]);
-    wide[up - half..].copy_from_slice(&spectrum[half..]);
-    planner.plan_fft_inverse(up).process(&mut wide);
-    let reach = (len * KERNEL_OVERSAMPLING) as i64;
-    let at = |s: i64| {
-        if s.abs() > reach {
-            return Complex32::new(0.0, 0.0);
-        }
-        let delta = s as f64 / KERNEL_OVERSAMPLING as f64;
-        let v = widen(wide[s.rem_euclid(up as i64) as usize]) / n as f64;
-        let v = Complex64::from_polar(1.0, -centre_per_sample * delta) * v;
-        Complex32::new(v.re as f32, v.im as f32)
+    FftPlanner::<f32>::new().plan_fft_forward(n).process(&mut spectrum);
+    let grid = on_fine_grid(&spectrum, &|_| Complex32::new(1.0, 0.0), len);
+    let at = |s: usize| {
+        grid.get(s).map_or(Complex32::new(0.0, 0.0), |&k| {
+            let v = baseband_carrier(s, len, centre_per_sample) * widen(k);
+            Complex32::new(v.re as f32, v.im as f32)
+        })
     };
-    (0..=KERNEL_OVERSAMPLING as i64)
-        .map(|q| {
-            (0..=2 * len as i64)
-                .map(|j| at(j * KERNEL_OVERSAMPLING as i64 + q - reach))
-                .collect()
+    (0..=KERNEL_OVERSAMPLING)
+        .map(|q| (0..=2 * len).map(|j| at(j * KERNEL_OVERSAMPLING + q)).collect())
+        .collect()
+}
+
+/// Band-limited (FFT zero-padding) interpolation of the kernel whose n-point spectrum is
+/// `spectrum`, each bin k (signed, k / n cycles per sample) times `weight(k)`, onto the grid of
+/// 1/KERNEL_OVERSAMPLING samples over δ ∈ [-`reach`, `reach`], index 0 at -`reach`.
+fn on_fine_grid(spectrum: &[Complex32], weight: &dyn Fn(i64) -> Complex32, reach: usize) -> Vec<Complex32> {
+    let n = spectrum.len();
+    let (up, half) = (n * KERNEL_OVERSAMPLING, n / 2);
+    let mut wide = vec![Complex32::new(0.0, 0.0); up];
+    for k in 0..half {
+        wide[k] = spectrum[k] * weight(k as i64);
+        wide[up - half + k] = spectrum[half + k] * weight(k as i64 - half as i64);
+    }
+    FftPlanner::<f32>::new().plan_fft_inverse(up).process(&mut wide);
+    let scale = 1.0 / n as f32;
+    (0..2 * reach * KERNEL_OVERSAMPLING + 1)
+        .map(|s| {
+            let fine_index = s as i64 - (reach * KERNEL_OVERSAMPLING) as i64;
+            wide[fine_index.rem_euclid(up as i64) as usize] * scale
         })
         .collect()
+}
+
+/// e^{-iω_c·δ} at grid index `s` (δ = s / KERNEL_OVERSAMPLING − `reach`): what shifts a kernel
+/// down to baseband.
+fn baseband_carrier(s: usize, reach: usize, centre_per_sample: f64) -> Complex64 {
+    let delta = s as f64 / KERNEL_OVERSAMPLING as f64 - reach as f64;
+    Complex64::from_polar(1.0, -centre_per_sample * delta)
 }
 
 /// A weighted kernel's tables on the fine grid, index 0 at δ = -`reach`.
@@ -419,15 +435,13 @@ struct WeightedKernel {
 
 /// The weighted kernel K_w(δ) = Σ_n t(n + δ)·conj(b[n]), b the template's exact analytic
 /// signal weighted by `band_weight` (of signed frequency, cycles per sample; the template of a
-/// [`FineBlock`]), on a grid of 1/KERNEL_OVERSAMPLING samples over δ ∈ [-L, L] by band-limited
-/// (FFT zero-padding) interpolation, and its derivatives (the spectrum times i·ω and (i·ω)²),
+/// [`FineBlock`]), on the fine grid over δ ∈ [-L, L] ([`on_fine_grid`]), and its derivatives (the spectrum times i·ω and (i·ω)²),
 /// shifted down to baseband by the band's centre.
 fn weighted_kernel(template: &[f32], band_weight: &dyn Fn(f64) -> f32, centre_per_sample: f64) -> WeightedKernel {
     let len = template.len();
     let reach = len;
     let n = (4 * len).next_power_of_two();
-    let mut planner = FftPlanner::<f32>::new();
-    let forward = planner.plan_fft_forward(n);
+    let forward = FftPlanner::<f32>::new().plan_fft_forward(n);
     // The band kernel's spectrum, 2·|T|²·w: real, so the kernel is exactly Hermitian
     // (K_w(-δ) = conj K_w(δ)), as a Gram matrix built from it must be.
     let mut band: Vec<Complex32> = template.iter().map(|&v| Complex32::new(v, 0.0)).collect();
@@ -436,31 +450,11 @@ fn weighted_kernel(template: &[f32], band_weight: &dyn Fn(f64) -> f32, centre_pe
     for (k, v) in band.iter_mut().enumerate() {
         *v = Complex32::new(2.0 * v.norm_sqr() * band_weight(signed_frequency(k, n)), 0.0);
     }
-    let up = n * KERNEL_OVERSAMPLING;
-    let half = n / 2;
-    let inverse = planner.plan_fft_inverse(up);
-    let steps = 2 * reach * KERNEL_OVERSAMPLING + 1;
-    let scale = 1.0 / n as f32;
-    // `weight(k)` multiplies spectral bin k (signed frequency k / n cycles per sample).
-    let interpolated = |weight: &dyn Fn(i64) -> Complex32| -> Vec<Complex32> {
-        let mut wide = vec![Complex32::new(0.0, 0.0); up];
-        for k in 0..half {
-            wide[k] = band[k] * weight(k as i64);
-            wide[up - half + k] = band[half + k] * weight(k as i64 - half as i64);
-        }
-        inverse.process(&mut wide);
-        (0..steps)
-            .map(|s| {
-                let fine_index = s as i64 - (reach * KERNEL_OVERSAMPLING) as i64;
-                wide[fine_index.rem_euclid(up as i64) as usize] * scale
-            })
-            .collect()
-    };
     let omega = 2.0 * std::f32::consts::PI / n as f32;
     let passband = [
-        interpolated(&|_| Complex32::new(1.0, 0.0)),
-        interpolated(&|k| Complex32::new(0.0, omega * k as f32)),
-        interpolated(&|k| Complex32::new(-(omega * k as f32).powi(2), 0.0)),
+        on_fine_grid(&band, &|_| Complex32::new(1.0, 0.0), reach),
+        on_fine_grid(&band, &|k| Complex32::new(0.0, omega * k as f32), reach),
+        on_fine_grid(&band, &|k| Complex32::new(-(omega * k as f32).powi(2), 0.0), reach),
     ];
     WeightedKernel {
         tables: to_baseband(&passband, reach, centre_per_sample),
@@ -474,9 +468,8 @@ fn to_baseband(kernel: &[Vec<Complex32>; 3], reach: usize, centre_per_sample: f6
     let wc = Complex64::new(0.0, centre_per_sample);
     let mut out = [Vec::new(), Vec::new(), Vec::new()];
     for (s, ((k, k1), k2)) in kernel[0].iter().zip(&kernel[1]).zip(&kernel[2]).enumerate() {
-        let delta = s as f64 / KERNEL_OVERSAMPLING as f64 - reach as f64;
         let (k, k1, k2) = (widen(*k), widen(*k1), widen(*k2));
-        let carrier = Complex64::from_polar(1.0, -centre_per_sample * delta);
+        let carrier = baseband_carrier(s, reach, centre_per_sample);
         let values = [k, k1 - wc * k, k2 - 2.0 * wc * k1 + wc * wc * k];
         for (table, v) in out.iter_mut().zip(values) {
             let v = carrier * v;
@@ -633,7 +626,7 @@ mod tests {
         // The weight keeps almost all of the chirp: the peak is its energy (an unweighted
         // analytic template's).
         let energy: f32 = chirp.samples().iter().map(|v| v * v).sum();
-        assert!((mf.kernel_peak() / energy - 1.0).abs() < 0.02);
+        assert!((mf.band_kernel_at(0.0).norm() / energy - 1.0).abs() < 0.02);
         assert!(slope_scale > 0.0 && curvature_scale > 0.0);
     }
 
