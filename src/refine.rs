@@ -157,12 +157,7 @@ impl PathRefiner {
         }
         self.block
             .compute(x, first.round() as i64 - MAX_SHIFT_SAMPLES - FIT_MARGIN_SAMPLES);
-        let within = relative
-            .iter()
-            .take_while(|r| **r < HORIZON_SAMPLES)
-            .take(MAX_PATHS)
-            .count();
-        let pattern = &relative[..within];
+        let pattern = modelled(relative);
 
         // 1. Shift: one Gram matrix for every shift.
         self.delays.clear();
@@ -452,6 +447,17 @@ impl PathRefiner {
         }
         self.step[..k].iter().all(|s| s.is_finite())
     }
+}
+
+/// The part of `relative` (delays after the direct path, ascending) that
+/// [`PathRefiner::refine`] fits: the paths within the horizon, at most [`MAX_PATHS`].
+pub fn modelled(relative: &[f64]) -> &[f64] {
+    let within = relative
+        .iter()
+        .take_while(|r| **r < HORIZON_SAMPLES)
+        .take(MAX_PATHS)
+        .count();
+    &relative[..within]
 }
 
 fn widen(v: Complex32) -> Complex64 {
