@@ -22,7 +22,6 @@
 use num_complex::Complex32;
 
 use crate::config::Config;
-use crate::pipeline::MAX_SAMPLE_CLOCK_PPM;
 use crate::signal::fine_block::FineBlock;
 use crate::signal::matched_filter::MatchedFilter;
 
@@ -119,9 +118,6 @@ pub struct ArrivalDetector {
     max_flight_s: f64,
     sorted: Vec<f32>,
     scratch: Vec<f32>,
-    /// Per alignment of the comb: chirps it detects, and the envelope energy it collects.
-    comb_count: Vec<u32>,
-    comb_sum: Vec<f32>,
     /// Maximum of the envelope over each slot-wide window starting at each coarse sample.
     slot_max: Vec<f32>,
     /// Coarse offset of each speaker's slot from the transmission start.
@@ -137,13 +133,6 @@ impl ArrivalDetector {
     /// A detector for the recordings `mf` was planned for.
     pub fn new(config: &Config, mf: &MatchedFilter) -> ArrivalDetector {
         let coarse = mf.max_samples().div_ceil(mf.decimation());
-        // The comb's alignments: the envelope, and the sequence's length and a slot before it,
-        // at the fastest sample clock a hint may claim.
-        let fastest_coarse_rate = config.fs() * (1.0 + MAX_SAMPLE_CLOCK_PPM * 1e-6) / mf.decimation() as f64;
-        let sequence_s = config.sequence.first_chirp_s
-            + config.speakers.len().saturating_sub(1) as f64 * config.sequence.stagger_s
-            + config.detection.max_range_m / config.sound_speed_m_s;
-        let alignments = coarse + (sequence_s * fastest_coarse_rate).ceil() as usize + 4 * SLOT_TOLERANCE + 2;
         let fine = (LOOKBACK_SAMPLES + LOOKAHEAD_SAMPLES) as usize + 1;
         ArrivalDetector {
             fs: config.fs(),
@@ -156,8 +145,6 @@ impl ArrivalDetector {
             max_flight_s: config.detection.max_range_m / config.sound_speed_m_s,
             sorted: Vec::with_capacity(coarse),
             scratch: Vec::with_capacity(coarse),
-            comb_count: Vec::with_capacity(alignments),
-            comb_sum: Vec::with_capacity(alignments),
             slot_max: Vec::with_capacity(coarse),
             offsets: Vec::with_capacity(config.speakers.len()),
             block: mf.arrival_block(fine),
@@ -215,43 +202,40 @@ impl ArrivalDetector {
                 (count + usize::from(m >= threshold), sum + m)
             })
         };
-        let (t_min, t_max) = (-offset(self.speakers - 1) - width as i64, envelope.len() as i64);
-        // Every alignment's score at once, a tooth at a time (a shifted run of `slot_max`).
-        let alignments = (t_max - t_min) as usize;
-        self.comb_count.clear();
-        self.comb_count.resize(alignments, 0);
-        self.comb_sum.clear();
-        self.comb_sum.resize(alignments, 0.0);
-        for &o in offsets {
-            // Alignment index i puts this tooth at slot_max[i + t_min + o].
-            let shift = t_min + o;
-            let first = (-shift).clamp(0, alignments as i64) as usize;
-            let last = (self.slot_max.len() as i64 - shift).clamp(first as i64, alignments as i64) as usize;
-            let teeth = &self.slot_max[(first as i64 + shift) as usize..(last as i64 + shift) as usize];
-            for ((c, s), &m) in self.comb_count[first..last]
-                .iter_mut()
-                .zip(&mut self.comb_sum[first..last])
-                .zip(teeth)
-            {
-                *c += u32::from(m >= threshold);
-                *s += m;
+        // Only an alignment with a tooth on a slot above the threshold detects a chirp, so the
+        // candidates are those slots less each tooth's offset; the alignment that detects the
+        // most, then collects the most, wins (the earliest of equals). Scanned a run at a time:
+        // slots above the threshold are few.
+        let mut best: Option<(i64, usize, f32)> = None;
+        const RUN: usize = 64;
+        for (r, run) in self.slot_max.chunks(RUN).enumerate() {
+            if run.iter().fold(f32::NEG_INFINITY, |m, &v| m.max(v)) < threshold {
+                continue;
+            }
+            for (i, _) in run.iter().enumerate().filter(|(_, &m)| m >= threshold) {
+                for &o in offsets {
+                    let t = (r * RUN + i) as i64 - o;
+                    // An alignment starting after the envelope's end is no sequence.
+                    if t >= envelope.len() as i64 {
+                        continue;
+                    }
+                    let (count, sum) = score(t);
+                    let better = best.is_none_or(|(bt, bc, bs)| {
+                        count > bc || (count == bc && (sum > bs || (sum == bs && t < bt)))
+                    });
+                    if better {
+                        best = Some((t, count, sum));
+                    }
+                }
             }
         }
-        let most = self.comb_count.iter().copied().max().unwrap_or(0);
-        let mut best = (0usize, f32::NEG_INFINITY);
-        for (i, (&c, &sum)) in self.comb_count.iter().zip(&self.comb_sum).enumerate() {
-            if c == most && sum > best.1 {
-                best = (i, sum);
-            }
-        }
-        let (mut start, count) = (best.0 as i64 + t_min, most as usize);
-        if count == 0 {
+        let Some((mut start, count, _)) = best else {
             let peak = envelope.iter().fold(0.0f32, |m, &v| m.max(v));
             return Err(NoSignal::NoChirp {
                 threshold_db: self.threshold_db,
                 best_snr_db: amplitude_to_db(peak / coarse_noise),
             });
-        }
+        };
         // An end speaker silent: alignments a whole stagger apart explain the same chirps.
         let stagger = (self.stagger_s * coarse_rate).round() as i64;
         let expected = (hints.expected_start_s * coarse_rate).round() as i64;
