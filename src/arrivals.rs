@@ -220,9 +220,8 @@ impl ArrivalDetector {
                         continue;
                     }
                     let (count, sum) = score(t);
-                    let better = best.is_none_or(|(bt, bc, bs)| {
-                        count > bc || (count == bc && (sum > bs || (sum == bs && t < bt)))
-                    });
+                    let better = best
+                        .is_none_or(|(bt, bc, bs)| count > bc || (count == bc && (sum > bs || (sum == bs && t < bt))));
                     if better {
                         best = Some((t, count, sum));
                     }

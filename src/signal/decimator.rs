@@ -99,10 +99,14 @@ fn decimate(this: &mut Decimator, x: &[f32], out: &mut [Complex32]) {
         match usize::try_from(start) {
             Ok(s) if s + span <= x.len() => {
                 let frames = &x[s..s + span];
-                for p in 0..d {
-                    let phase = &mut this.phases[p * stride..][..n + j_len - 1];
-                    for (u, frame) in phase.iter_mut().zip(frames.chunks_exact(d)) {
-                        *u = frame[p];
+                if d == 8 {
+                    transpose::<8>(frames, &mut this.phases, stride);
+                } else {
+                    for p in 0..d {
+                        let phase = &mut this.phases[p * stride..][..n + j_len - 1];
+                        for (u, frame) in phase.iter_mut().zip(frames.chunks_exact(d)) {
+                            *u = frame[p];
+                        }
                     }
                 }
             }
@@ -126,6 +130,24 @@ fn decimate(this: &mut Decimator, x: &[f32], out: &mut [Complex32]) {
             for (l, slot) in out.iter_mut().enumerate() {
                 *slot = Complex32::new(re[l], im[l]);
             }
+        }
+    }
+}
+
+/// Phase p of `frames` (D samples each) to `phases[p·stride ..]`, for a D known at compile
+/// time: the loop then reads whole frames and the compiler can vectorise it.
+#[inline(always)]
+fn transpose<const D: usize>(frames: &[f32], phases: &mut [f32], stride: usize) {
+    let len = frames.len() / D;
+    let mut rows = phases.chunks_exact_mut(stride);
+    let rows: [&mut [f32]; D] = std::array::from_fn(|_| match rows.next() {
+        Some(row) => &mut row[..len],
+        None => &mut [],
+    });
+    for (i, frame) in frames.chunks_exact(D).enumerate() {
+        let frame: &[f32; D] = frame.try_into().unwrap_or(&[0.0; D]);
+        for p in 0..D {
+            rows[p][i] = frame[p];
         }
     }
 }
