@@ -19,11 +19,12 @@
 //! 3. *First arrival*: the earliest path of at least `first_path_fraction` of the strongest one
 //!    and above the detection threshold.
 
-use num_complex::Complex32;
+use num_complex::{Complex32, Complex64};
 
 use crate::config::Config;
 use crate::signal::fine_block::FineBlock;
 use crate::signal::matched_filter::MatchedFilter;
+use crate::signal::split::SplitComplex;
 
 /// Full-rate samples searched before the coarse peak for an earlier (direct) path.
 const LOOKBACK_SAMPLES: i64 = 56;
@@ -122,9 +123,8 @@ pub struct ArrivalDetector {
     slot_max: Vec<f32>,
     /// Coarse offset of each speaker's slot from the transmission start.
     offsets: Vec<i64>,
-    /// The fine correlation around a chirp, by FFT, and the same as `Complex32` for RELAX.
+    /// The fine correlation around a chirp, by FFT.
     block: FineBlock,
-    window: Vec<Complex32>,
     resolver: PathResolver,
     result: Arrivals,
 }
@@ -148,7 +148,6 @@ impl ArrivalDetector {
             slot_max: Vec::with_capacity(coarse),
             offsets: Vec::with_capacity(config.speakers.len()),
             block: mf.arrival_block(fine),
-            window: vec![Complex32::new(0.0, 0.0); fine],
             resolver: PathResolver::new(config.detection.max_paths, fine),
             result: Arrivals {
                 speakers: Vec::with_capacity(config.speakers.len()),
@@ -276,12 +275,9 @@ impl ArrivalDetector {
                 .unwrap_or(peak.0);
             let first_lag = (anchor * d) as i64 - LOOKBACK_SAMPLES;
             self.block.compute(x, first_lag);
-            for (w, v) in self.window.iter_mut().zip(self.block.values()) {
-                *w = Complex32::new(v.re as f32, v.im as f32);
-            }
             let resolver = &mut self.resolver;
             let arrival = resolver
-                .resolve(mf, &self.window, first_lag, self.max_paths, path_threshold)
+                .resolve(mf, self.block.values(), first_lag, self.max_paths, path_threshold)
                 .and_then(|()| {
                     let paths = &mut resolver.paths;
                     let strongest = paths.iter().fold(0.0f32, |m, p| m.max(p.amplitude.norm()));
@@ -309,25 +305,26 @@ impl ArrivalDetector {
 }
 
 /// RELAX decomposition of a fine-correlation window into delayed copies of the path kernel,
-/// with every buffer made once. Each path's contribution to the window is kept so that
-/// re-estimating one path costs one kernel evaluation per lag.
+/// with every buffer made once. Each path's contribution to the window is kept, and the
+/// residual (the window less every contribution), so that re-estimating one path costs one
+/// kernel row and two passes over the window.
 struct PathResolver {
     paths: Vec<Path>,
-    contributions: Vec<Vec<Complex32>>,
-    total: Vec<Complex32>,
-    residual: Vec<Complex32>,
-    kernel: Vec<Complex32>,
+    contributions: Vec<SplitComplex>,
+    residual: SplitComplex,
+    kernel: SplitComplex,
+    /// The residual with the path being fitted added back.
+    with_own: SplitComplex,
 }
 
 impl PathResolver {
     fn new(max_paths: usize, window: usize) -> PathResolver {
-        let zeros = vec![Complex32::new(0.0, 0.0); window];
         PathResolver {
             paths: Vec::with_capacity(max_paths),
-            contributions: vec![zeros.clone(); max_paths],
-            total: zeros.clone(),
-            residual: zeros.clone(),
-            kernel: zeros,
+            contributions: vec![SplitComplex::zeros(window); max_paths],
+            residual: SplitComplex::zeros(window),
+            kernel: SplitComplex::zeros(window),
+            with_own: SplitComplex::zeros(window),
         }
     }
 
@@ -336,26 +333,26 @@ impl PathResolver {
     fn resolve(
         &mut self,
         mf: &MatchedFilter,
-        window: &[Complex32],
+        window: &[Complex64],
         first_lag: i64,
         max_paths: usize,
         threshold: f32,
     ) -> Option<()> {
         self.paths.clear();
-        self.total.fill(Complex32::new(0.0, 0.0));
+        let residual = &mut self.residual;
+        for ((re, im), v) in residual.re.iter_mut().zip(&mut residual.im).zip(window) {
+            (*re, *im) = (v.re as f32, v.im as f32);
+        }
         let kernel_peak = mf.kernel_peak();
         while self.paths.len() < max_paths.min(self.contributions.len()) {
-            for ((r, w), t) in self.residual.iter_mut().zip(window).zip(&self.total) {
-                *r = w - t;
-            }
-            let Some(delay) = residual_peak(&self.residual, first_lag, None) else {
+            let Some(delay) = residual_peak(&self.residual, None, first_lag, None) else {
                 break;
             };
             if self.paths.iter().any(|p| (p.delay - delay).abs() < MIN_PATH_SEPARATION) {
                 break;
             }
             let j = self.paths.len();
-            self.contributions[j].fill(Complex32::new(0.0, 0.0));
+            self.contributions[j].fill_zero();
             self.paths.push(Path {
                 delay,
                 amplitude: Complex32::new(0.0, 0.0),
@@ -368,17 +365,9 @@ impl PathResolver {
             for _ in 0..RELAX_MAX_SWEEPS {
                 let mut largest_move = 0.0f64;
                 for j in 0..self.paths.len() {
-                    for (((r, w), t), c) in self
-                        .residual
-                        .iter_mut()
-                        .zip(window)
-                        .zip(&self.total)
-                        .zip(&self.contributions[j])
-                    {
-                        *r = w - t + c;
-                    }
                     let old = self.paths[j].delay;
-                    if let Some(delay) = residual_peak(&self.residual, first_lag, Some(old)) {
+                    let own = Some(&self.contributions[j]);
+                    if let Some(delay) = residual_peak(&self.residual, own, first_lag, Some(old)) {
                         self.fit(mf, j, first_lag, delay);
                         largest_move = largest_move.max((delay - old).abs());
                     }
@@ -400,61 +389,73 @@ impl PathResolver {
         (!self.paths.is_empty()).then_some(())
     }
 
-    /// Sets path `j` to `delay` with its least-squares amplitude against the current residual
-    /// (which must exclude path j), updating its contribution and the total.
+    /// Sets path `j` to `delay` with its least-squares amplitude against the residual with
+    /// path j's own contribution added back, updating the contribution and the residual.
     fn fit(&mut self, mf: &MatchedFilter, j: usize, first_lag: i64, delay: f64) {
         mf.kernel_row(first_lag as f64 - delay, &mut self.kernel);
-        let (num, den) = project(&self.residual, &self.kernel);
-        let amplitude = if den > 0.0 { num / den } else { Complex32::new(0.0, 0.0) };
-        for ((c, t), k) in self.contributions[j]
-            .iter_mut()
-            .zip(self.total.iter_mut())
-            .zip(&self.kernel)
-        {
-            let new = amplitude * k;
-            *t += new - *c;
-            *c = new;
+        let own = &mut self.contributions[j];
+        let (num, den) = project(&self.residual, own, &self.kernel, &mut self.with_own);
+        let a = if den > 0.0 { num / den } else { Complex32::new(0.0, 0.0) };
+        let (r, k) = (&mut self.residual, &self.kernel);
+        let lanes = r.re.iter_mut().zip(&mut r.im).zip(own.re.iter_mut().zip(&mut own.im));
+        for (((r_re, r_im), (c_re, c_im)), (k_re, k_im)) in lanes.zip(k.re.iter().zip(&k.im)) {
+            let (new_re, new_im) = (a.re * k_re - a.im * k_im, a.re * k_im + a.im * k_re);
+            *r_re -= new_re - *c_re;
+            *r_im -= new_im - *c_im;
+            (*c_re, *c_im) = (new_re, new_im);
         }
-        self.paths[j] = Path { delay, amplitude };
+        self.paths[j] = Path { delay, amplitude: a };
     }
 
     fn remove_last(&mut self) {
         if self.paths.pop().is_some() {
-            let j = self.paths.len();
-            for (t, c) in self.total.iter_mut().zip(&self.contributions[j]) {
-                *t -= c;
-            }
+            let (r, c) = (&mut self.residual, &self.contributions[self.paths.len()]);
+            r.re.iter_mut().zip(&c.re).for_each(|(r, c)| *r += c);
+            r.im.iter_mut().zip(&c.im).for_each(|(r, c)| *r += c);
         }
     }
 }
 
-/// (Σ r·conj(k), Σ |k|²), in four partial sums (one running sum is a chain of dependent
-/// additions, and this is RELAX's innermost loop).
-fn project(residual: &[Complex32], kernel: &[Complex32]) -> (Complex32, f32) {
-    let mut sums = [[0.0f32; 4]; 3];
-    let (rc, kc) = (residual.chunks_exact(4), kernel.chunks_exact(4));
-    let (rr, kr) = (rc.remainder(), kc.remainder());
-    for (r4, k4) in rc.zip(kc) {
-        for l in 0..4 {
-            let (r, k) = (r4[l], k4[l]);
-            sums[0][l] += r.re * k.re + r.im * k.im;
-            sums[1][l] += r.im * k.re - r.re * k.im;
-            sums[2][l] += k.re * k.re + k.im * k.im;
-        }
+/// (Σ v·conj(k), Σ |k|²) for v = r + c (into `v`), each sum a few real dot products: a
+/// shape the compiler vectorises, where one loop over all the sums it does not.
+fn project(r: &SplitComplex, c: &SplitComplex, k: &SplitComplex, v: &mut SplitComplex) -> (Complex32, f32) {
+    for (v, (r, c)) in v.re.iter_mut().zip(r.re.iter().zip(&c.re)) {
+        *v = r + c;
     }
-    let total = |s: [f32; 4]| (s[0] + s[1]) + (s[2] + s[3]);
-    let mut num = Complex32::new(total(sums[0]), total(sums[1]));
-    let mut den = total(sums[2]);
-    for (r, k) in rr.iter().zip(kr) {
-        num += r * k.conj();
-        den += k.norm_sqr();
+    for (v, (r, c)) in v.im.iter_mut().zip(r.im.iter().zip(&c.im)) {
+        *v = r + c;
     }
-    (num, den)
+    let num = Complex32::new(
+        dot(&v.re, &k.re) + dot(&v.im, &k.im),
+        dot(&v.im, &k.re) - dot(&v.re, &k.im),
+    );
+    (num, dot(&k.re, &k.re) + dot(&k.im, &k.im))
 }
 
-/// Fractional lag of the residual's envelope peak (parabolic interpolation), over the interior
-/// of the window or within a few samples of `near`.
-fn residual_peak(residual: &[Complex32], first_lag: i64, near: Option<f64>) -> Option<f64> {
+/// Σ x·y in four partial sums (one running sum is a chain of dependent additions, and this is
+/// RELAX's innermost loop).
+fn dot(x: &[f32], y: &[f32]) -> f32 {
+    const LANES: usize = 4;
+    let (xc, yc) = (x.chunks_exact(LANES), y.chunks_exact(LANES));
+    let tail: f32 = xc.remainder().iter().zip(yc.remainder()).map(|(a, b)| a * b).sum();
+    let mut sum = [0.0f32; LANES];
+    for (xs, ys) in xc.zip(yc) {
+        for l in 0..LANES {
+            sum[l] += xs[l] * ys[l];
+        }
+    }
+    (sum[0] + sum[1]) + (sum[2] + sum[3]) + tail
+}
+
+/// Fractional lag of the envelope peak of `residual` (plus `own`, a path's contribution, when
+/// given; parabolic interpolation), over the interior of the window or within a few samples of
+/// `near`.
+fn residual_peak(
+    residual: &SplitComplex,
+    own: Option<&SplitComplex>,
+    first_lag: i64,
+    near: Option<f64>,
+) -> Option<f64> {
     let n = residual.len();
     let (lo, hi) = match near {
         Some(d) => {
@@ -466,10 +467,19 @@ fn residual_peak(residual: &[Complex32], first_lag: i64, near: Option<f64>) -> O
     if lo >= hi {
         return None;
     }
-    let i = (lo..hi).max_by(|&a, &b| residual[a].norm_sqr().total_cmp(&residual[b].norm_sqr()))?;
+    let value = |i: usize| residual.at(i) + own.map_or(Complex32::new(0.0, 0.0), |c| c.at(i));
+    // The last of equal maxima, as `Iterator::max_by`, each power computed once.
+    let mut i = lo;
+    let mut most = value(lo).norm_sqr();
+    for j in lo + 1..hi {
+        let power = value(j).norm_sqr();
+        if power.total_cmp(&most).is_ge() {
+            (i, most) = (j, power);
+        }
+    }
     // |v| without libm's slow hypot, squared in f64, where no f32 overflows or underflows.
     let norm = |v: Complex32| (f64::from(v.re).powi(2) + f64::from(v.im).powi(2)).sqrt() as f32;
-    let (a, b, c) = (norm(residual[i - 1]), norm(residual[i]), norm(residual[i + 1]));
+    let (a, b, c) = (norm(value(i - 1)), norm(value(i)), norm(value(i + 1)));
     let curvature = a - 2.0 * b + c;
     let shift = if curvature < 0.0 {
         (0.5 * (a - c) / curvature).clamp(-0.5, 0.5)

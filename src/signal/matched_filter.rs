@@ -26,6 +26,7 @@ use rustfft::{Fft, FftPlanner};
 use super::chirp::{bessel_i0, Chirp};
 use super::decimator::Decimator;
 use super::fine_block::{signed_frequency, FineBlock};
+use super::split::SplitComplex;
 
 /// Fine-grid oversampling of the path kernel (steps of 1/16 sample).
 const KERNEL_OVERSAMPLING: usize = 16;
@@ -54,7 +55,7 @@ pub struct MatchedFilter {
     /// The plain analytic kernel at baseband (the arrivals stage's) by phase: element j of
     /// phase q is at delay j + q/KERNEL_OVERSAMPLING − `kernel_reach`, so a row of whole-sample
     /// steps reads two contiguous runs (phase KERNEL_OVERSAMPLING is phase 0 a sample later).
-    plain_kernel: Vec<Vec<Complex32>>,
+    plain_kernel: Vec<SplitComplex>,
     /// The band-weighted kernel at baseband with its first two derivatives (per sample; the
     /// refinement's), on a 1/KERNEL_OVERSAMPLING grid, index 0 at delay `-kernel_reach`.
     band_kernel: [Vec<Complex32>; 3],
@@ -181,9 +182,8 @@ impl MatchedFilter {
     /// [`MatchedFilter::arrival_block`], interpolated linearly (to about 10⁻³ of the peak:
     /// enough for the arrivals stage). Whole-sample steps keep the interpolation weight, so it
     /// is computed once.
-    pub fn kernel_row(&self, first_delta: f64, out: &mut [Complex32]) {
-        let zero = Complex32::new(0.0, 0.0);
-        out.fill(zero);
+    pub fn kernel_row(&self, first_delta: f64, out: &mut SplitComplex) {
+        out.fill_zero();
         let pos = (first_delta + self.kernel_reach as f64) * KERNEL_OVERSAMPLING as f64;
         if !pos.is_finite() || pos.abs() > 1e12 {
             return;
@@ -201,9 +201,13 @@ impl MatchedFilter {
         let first = (-lag).clamp(0, out.len() as i64) as usize;
         let last = (lags - lag).clamp(first as i64, out.len() as i64) as usize;
         let from = (lag + first as i64) as usize;
-        for ((slot, b), a) in out[first..last].iter_mut().zip(&below[from..]).zip(&above[from..]) {
-            *slot = b * (1.0 - u) + a * u;
-        }
+        let lerp = |slots: &mut [f32], below: &[f32], above: &[f32]| {
+            for ((slot, b), a) in slots.iter_mut().zip(&below[from..]).zip(&above[from..]) {
+                *slot = b * (1.0 - u) + a * u;
+            }
+        };
+        lerp(&mut out.re[first..last], &below.re, &above.re);
+        lerp(&mut out.im[first..last], &below.im, &above.im);
     }
 
     /// The band-weighted kernel at baseband, K̃(δ) = e^{-iω_c·δ}·K_w(δ) for the band's centre
@@ -265,7 +269,7 @@ impl MatchedFilter {
 
     /// |K(0)|: the arrival block's correlation peak of a unit-amplitude template.
     pub fn kernel_peak(&self) -> f32 {
-        self.plain_kernel[0][self.kernel_reach].norm()
+        self.plain_kernel[0].at(self.kernel_reach).norm()
     }
 }
 
@@ -371,7 +375,7 @@ fn analytic_signal(x: &[f32]) -> Vec<Complex32> {
 /// K̃(δ) = e^{-iω_c·δ}·Σ_n t(n + δ)·conj(a[n]) for the analytic template `a` on the fine grid
 /// over δ ∈ [-L, L], zero beyond, by band-limited interpolation of its integer-lag values; by
 /// phase (see `MatchedFilter::plain_kernel`).
-fn plain_kernel(template: &[f32], analytic: &[Complex32], centre_per_sample: f64) -> Vec<Vec<Complex32>> {
+fn plain_kernel(template: &[f32], analytic: &[Complex32], centre_per_sample: f64) -> Vec<SplitComplex> {
     let len = template.len();
     let n = (4 * len).next_power_of_two();
     let mut spectrum = vec![Complex32::new(0.0, 0.0); n];
@@ -580,7 +584,7 @@ mod tests {
         let mf = MatchedFilter::new(&chirp, 6000);
         let peak = mf.kernel_peak();
         let mut block = mf.arrival_block(121);
-        let mut row = vec![Complex32::new(0.0, 0.0); 121];
+        let mut row = SplitComplex::zeros(121);
         for d in [1000.0, 1003.37, 1017.81] {
             let x: Vec<f32> = (0..3000)
                 .map(|n| chirp.value_at((n as f64 - d) / 48000.0) as f32)
@@ -591,7 +595,8 @@ mod tests {
             // The block refers its phase to its first lag, the kernel to the path's delay.
             let omega = 2.0 * PI * chirp.centre_hz() / 48000.0;
             let phase = Complex64::from_polar(1.0, -omega * (d - first_lag as f64));
-            for (i, (k, v)) in row.iter().zip(block.values()).enumerate() {
+            for (i, v) in block.values().iter().enumerate() {
+                let k = row.at(i);
                 let k = phase * Complex64::new(k.re.into(), k.im.into());
                 assert!((k - v).norm() <= 3e-3 * f64::from(peak), "{d}, lag {i}: {k} vs {v}");
             }

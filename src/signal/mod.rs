@@ -4,3 +4,4 @@ pub mod chirp;
 pub mod decimator;
 pub mod fine_block;
 pub mod matched_filter;
+pub mod split;
