@@ -38,6 +38,10 @@ const RELAX_MAX_SWEEPS: usize = 40;
 const RELAX_CONVERGED_SAMPLES: f64 = 0.005;
 /// Paths closer than this (samples) are one path.
 const MIN_PATH_SEPARATION: f64 = 1.5;
+/// The noise median is taken over every this many coarse envelope samples: neighbours are
+/// correlated (a 4 kHz band sampled at 6 kHz), and a quarter of a window's 15000 still puts
+/// the median within about 1 % (in a quarter of the time).
+const NOISE_MEDIAN_STRIDE: usize = 4;
 /// Rayleigh noise: rms / median of the envelope.
 const RAYLEIGH_RMS_PER_MEDIAN: f32 = 1.201_122_4;
 
@@ -175,7 +179,7 @@ impl ArrivalDetector {
         mf.coarse(x);
         let mf: &MatchedFilter = mf;
         let envelope = mf.envelope();
-        let coarse_noise = median(envelope, &mut self.sorted) * RAYLEIGH_RMS_PER_MEDIAN;
+        let coarse_noise = median(envelope, NOISE_MEDIAN_STRIDE, &mut self.sorted) * RAYLEIGH_RMS_PER_MEDIAN;
         if coarse_noise.is_nan() || coarse_noise <= 0.0 {
             return Err(NoSignal::Silent);
         }
@@ -489,10 +493,10 @@ fn residual_peak(
     Some((first_lag + i as i64) as f64 + f64::from(shift))
 }
 
-/// Median of `values`, using `scratch` (capacity reused).
-fn median(values: &[f32], scratch: &mut Vec<f32>) -> f32 {
+/// Median of every `stride`-th of `values`, using `scratch` (capacity reused).
+fn median(values: &[f32], stride: usize, scratch: &mut Vec<f32>) -> f32 {
     scratch.clear();
-    scratch.extend_from_slice(values);
+    scratch.extend(values.iter().step_by(stride).copied());
     let mid = scratch.len() / 2;
     *scratch.select_nth_unstable_by(mid, f32::total_cmp).1
 }
