@@ -471,7 +471,10 @@ fn residual_peak(
     if lo >= hi {
         return None;
     }
-    let value = |i: usize| residual.at(i) + own.map_or(Complex32::new(0.0, 0.0), |c| c.at(i));
+    let value = |i: usize| match own {
+        Some(c) => Complex32::new(residual.re[i] + c.re[i], residual.im[i] + c.im[i]),
+        None => Complex32::new(residual.re[i], residual.im[i]),
+    };
     // The last of equal maxima, as `Iterator::max_by`, each power computed once.
     let mut i = lo;
     let mut most = value(lo).norm_sqr();

@@ -72,9 +72,13 @@ pub fn paths(tank: &Tank, source_m: [f64; 3], receiver_m: [f64; 3], multipath: b
     }
     let depth = tank.depth_m();
     let (zs, zr) = (source_m[2], receiver_m[2]);
-    let horizontal = (source_m[0] - receiver_m[0]).hypot(source_m[1] - receiver_m[1]);
+    // Plain square roots, not `hypot` (a slow libm call): tank distances neither overflow nor
+    // underflow.
+    let (dx, dy) = (source_m[0] - receiver_m[0], source_m[1] - receiver_m[1]);
+    let horizontal = (dx * dx + dy * dy).sqrt();
     let mut push = |kind, horizontal: f64, source_image_z: f64, coefficient: f64| {
-        let length_m = horizontal.hypot(source_image_z - zr);
+        let dz = source_image_z - zr;
+        let length_m = (horizontal * horizontal + dz * dz).sqrt();
         out.push(Path {
             length_m,
             gain: coefficient / length_m,
@@ -117,7 +121,8 @@ fn wall_horizontal_lengths(tank: &Tank, s: [f64; 2], r: [f64; 2], out: &mut [f64
                 [s[0], -2.0 * hy - s[1]],
             ];
             for (slot, i) in out.iter_mut().zip(&images) {
-                *slot = (i[0] - r[0]).hypot(i[1] - r[1]);
+                let (dx, dy) = (i[0] - r[0], i[1] - r[1]);
+                *slot = (dx * dx + dy * dy).sqrt();
             }
             images.len()
         }
@@ -130,8 +135,6 @@ fn wall_horizontal_lengths(tank: &Tank, s: [f64; 2], r: [f64; 2], out: &mut [f64
 /// |s - W| + |W - r| over the wall point W, bracketed on a grid of angles and refined by
 /// golden-section search.
 fn cylinder_specular_lengths(radius: f64, s: [f64; 2], r: [f64; 2], out: &mut [f64; MAX_WALL_POINTS]) -> usize {
-    // Plain square roots, not `hypot` (a slow libm call): tank distances neither overflow nor
-    // underflow.
     let via = |cos: f64, sin: f64| {
         let w = [radius * cos, radius * sin];
         let to_source = (s[0] - w[0]) * (s[0] - w[0]) + (s[1] - w[1]) * (s[1] - w[1]);

@@ -183,9 +183,9 @@ impl MatchedFilter {
     /// enough for the arrivals stage). Whole-sample steps keep the interpolation weight, so it
     /// is computed once.
     pub fn kernel_row(&self, first_delta: f64, out: &mut SplitComplex) {
-        out.fill_zero();
         let pos = (first_delta + self.kernel_reach as f64) * KERNEL_OVERSAMPLING as f64;
         if !pos.is_finite() || pos.abs() > 1e12 {
+            out.fill_zero();
             return;
         }
         let base = pos.floor();
@@ -208,6 +208,11 @@ impl MatchedFilter {
         };
         lerp(&mut out.re[first..last], &below.re, &above.re);
         lerp(&mut out.im[first..last], &below.im, &above.im);
+        // Beyond the kernel's reach (seldom: the reach is the template's length).
+        for part in [&mut out.re, &mut out.im] {
+            part[..first].fill(0.0);
+            part[last..].fill(0.0);
+        }
     }
 
     /// The band-weighted kernel at baseband, K̃(δ) = e^{-iω_c·δ}·K_w(δ) for the band's centre
