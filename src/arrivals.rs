@@ -19,6 +19,7 @@
 //! 3. *First arrival*: the earliest path of at least `first_path_fraction` of the strongest one
 //!    and above the detection threshold.
 
+use multiversion::multiversion;
 use num_complex::{Complex32, Complex64};
 
 use crate::config::Config;
@@ -342,59 +343,12 @@ impl PathResolver {
         max_paths: usize,
         threshold: f32,
     ) -> Option<()> {
-        self.paths.clear();
-        let residual = &mut self.residual;
-        for ((re, im), v) in residual.re.iter_mut().zip(&mut residual.im).zip(window) {
-            (*re, *im) = (v.re as f32, v.im as f32);
-        }
-        let kernel_peak = mf.kernel_peak();
-        while self.paths.len() < max_paths.min(self.contributions.len()) {
-            let Some(delay) = residual_peak(&self.residual, None, first_lag, None) else {
-                break;
-            };
-            if self.paths.iter().any(|p| (p.delay - delay).abs() < MIN_PATH_SEPARATION) {
-                break;
-            }
-            let j = self.paths.len();
-            self.contributions[j].fill_zero();
-            self.paths.push(Path {
-                delay,
-                amplitude: Complex32::new(0.0, 0.0),
-            });
-            self.fit(mf, j, first_lag, delay);
-            if self.paths[j].amplitude.norm() * kernel_peak < threshold {
-                self.remove_last();
-                break;
-            }
-            for _ in 0..RELAX_MAX_SWEEPS {
-                let mut largest_move = 0.0f64;
-                for j in 0..self.paths.len() {
-                    let old = self.paths[j].delay;
-                    let own = Some(&self.contributions[j]);
-                    if let Some(delay) = residual_peak(&self.residual, own, first_lag, Some(old)) {
-                        self.fit(mf, j, first_lag, delay);
-                        largest_move = largest_move.max((delay - old).abs());
-                    }
-                }
-                if largest_move < RELAX_CONVERGED_SAMPLES {
-                    break;
-                }
-            }
-            // Two paths that converged onto one another are one path.
-            if self.paths.iter().enumerate().any(|(i, p)| {
-                self.paths[..i]
-                    .iter()
-                    .any(|q| (q.delay - p.delay).abs() < MIN_PATH_SEPARATION)
-            }) {
-                self.remove_last();
-                break;
-            }
-        }
-        (!self.paths.is_empty()).then_some(())
+        resolve_paths(self, mf, window, first_lag, max_paths, threshold)
     }
 
     /// Sets path `j` to `delay` with its least-squares amplitude against the residual with
     /// path j's own contribution added back, updating the contribution and the residual.
+    #[inline(always)]
     fn fit(&mut self, mf: &MatchedFilter, j: usize, first_lag: i64, delay: f64) {
         mf.kernel_row(first_lag as f64 - delay, &mut self.kernel);
         let own = &mut self.contributions[j];
@@ -411,6 +365,7 @@ impl PathResolver {
         self.paths[j] = Path { delay, amplitude: a };
     }
 
+    #[inline(always)]
     fn remove_last(&mut self) {
         if self.paths.pop().is_some() {
             let (r, c) = (&mut self.residual, &self.contributions[self.paths.len()]);
@@ -420,8 +375,72 @@ impl PathResolver {
     }
 }
 
+/// [`PathResolver::resolve`], compiled also for AVX2 and chosen at run time where the CPU has
+/// it (RELAX's loops over the window, inlined here, take twice the vector width; the ARM1176
+/// and other CPUs take the portable build).
+#[multiversion(targets("x86_64+avx2"))]
+fn resolve_paths(
+    this: &mut PathResolver,
+    mf: &MatchedFilter,
+    window: &[Complex64],
+    first_lag: i64,
+    max_paths: usize,
+    threshold: f32,
+) -> Option<()> {
+    this.paths.clear();
+    let residual = &mut this.residual;
+    for ((re, im), v) in residual.re.iter_mut().zip(&mut residual.im).zip(window) {
+        (*re, *im) = (v.re as f32, v.im as f32);
+    }
+    let kernel_peak = mf.kernel_peak();
+    while this.paths.len() < max_paths.min(this.contributions.len()) {
+        let Some(delay) = residual_peak(&this.residual, None, first_lag, None) else {
+            break;
+        };
+        if this.paths.iter().any(|p| (p.delay - delay).abs() < MIN_PATH_SEPARATION) {
+            break;
+        }
+        let j = this.paths.len();
+        this.contributions[j].fill_zero();
+        this.paths.push(Path {
+            delay,
+            amplitude: Complex32::new(0.0, 0.0),
+        });
+        this.fit(mf, j, first_lag, delay);
+        if this.paths[j].amplitude.norm() * kernel_peak < threshold {
+            this.remove_last();
+            break;
+        }
+        for _ in 0..RELAX_MAX_SWEEPS {
+            let mut largest_move = 0.0f64;
+            for j in 0..this.paths.len() {
+                let old = this.paths[j].delay;
+                let own = Some(&this.contributions[j]);
+                if let Some(delay) = residual_peak(&this.residual, own, first_lag, Some(old)) {
+                    this.fit(mf, j, first_lag, delay);
+                    largest_move = largest_move.max((delay - old).abs());
+                }
+            }
+            if largest_move < RELAX_CONVERGED_SAMPLES {
+                break;
+            }
+        }
+        // Two paths that converged onto one another are one path.
+        if this.paths.iter().enumerate().any(|(i, p)| {
+            this.paths[..i]
+                .iter()
+                .any(|q| (q.delay - p.delay).abs() < MIN_PATH_SEPARATION)
+        }) {
+            this.remove_last();
+            break;
+        }
+    }
+    (!this.paths.is_empty()).then_some(())
+}
+
 /// (Σ v·conj(k), Σ |k|²) for v = r + c (into `v`), each sum a few real dot products: a
 /// shape the compiler vectorises, where one loop over all the sums it does not.
+#[inline(always)]
 fn project(r: &SplitComplex, c: &SplitComplex, k: &SplitComplex, v: &mut SplitComplex) -> (Complex32, f32) {
     for (v, (r, c)) in v.re.iter_mut().zip(r.re.iter().zip(&c.re)) {
         *v = r + c;
@@ -438,6 +457,7 @@ fn project(r: &SplitComplex, c: &SplitComplex, k: &SplitComplex, v: &mut SplitCo
 
 /// Σ x·y in four partial sums (one running sum is a chain of dependent additions, and this is
 /// RELAX's innermost loop).
+#[inline(always)]
 fn dot(x: &[f32], y: &[f32]) -> f32 {
     const LANES: usize = 4;
     let (xc, yc) = (x.chunks_exact(LANES), y.chunks_exact(LANES));
@@ -454,6 +474,7 @@ fn dot(x: &[f32], y: &[f32]) -> f32 {
 /// Fractional lag of the envelope peak of `residual` (plus `own`, a path's contribution, when
 /// given; parabolic interpolation), over the interior of the window or within a few samples of
 /// `near`.
+#[inline(always)]
 fn residual_peak(
     residual: &SplitComplex,
     own: Option<&SplitComplex>,

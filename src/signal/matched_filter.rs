@@ -182,6 +182,7 @@ impl MatchedFilter {
     /// [`MatchedFilter::arrival_block`], interpolated linearly (to about 10⁻³ of the peak:
     /// enough for the arrivals stage). Whole-sample steps keep the interpolation weight, so it
     /// is computed once.
+    #[inline(always)]
     pub fn kernel_row(&self, first_delta: f64, out: &mut SplitComplex) {
         let pos = (first_delta + self.kernel_reach as f64) * KERNEL_OVERSAMPLING as f64;
         if !pos.is_finite() || pos.abs() > 1e12 {
