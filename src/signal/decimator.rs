@@ -13,7 +13,7 @@
 //! multiplications are the same as the direct form's, so the ARM1176 loses nothing.
 //! Every buffer is made in [`Decimator::new`].
 
-use multiversion::multiversion;
+use multiversion::{multiversion, target::selected_target};
 use num_complex::Complex32;
 
 /// Outputs computed per block: the phases of one block stay in the L1 cache.
@@ -79,16 +79,43 @@ impl Decimator {
         sum
     }
 
+    /// [`Decimator::sum_chunk`] for the real and the imaginary taps at once, each term a fused
+    /// multiply-add: each run of the recording is loaded once, and twice as many sums are in
+    /// flight (a sum's chain of additions waits on its last). Only for CPUs with FMA (elsewhere
+    /// `mul_add` is a library call) and registers for both sums (AVX2 has sixteen).
+    #[inline(always)]
+    fn sum_chunk_fused(&self, at: usize) -> ([f32; LANES], [f32; LANES]) {
+        let (d, j_len, stride) = (self.decimation, self.per_phase, self.stride());
+        let (mut re, mut im) = ([0.0f32; LANES], [0.0f32; LANES]);
+        for p in 0..d {
+            let phase = &self.phases[p * stride + at..][..j_len - 1 + LANES];
+            let taps = self.taps_re[p * j_len..][..j_len]
+                .iter()
+                .zip(&self.taps_im[p * j_len..][..j_len]);
+            for (j, (&g_re, &g_im)) in taps.enumerate() {
+                let u: &[f32; LANES] = phase[j..j + LANES].try_into().unwrap_or(&[0.0; LANES]);
+                for l in 0..LANES {
+                    re[l] = g_re.mul_add(u[l], re[l]);
+                    im[l] = g_im.mul_add(u[l], im[l]);
+                }
+            }
+        }
+        (re, im)
+    }
+
     /// Writes y[0 .. out.len()] of `x` into `out`.
     pub fn run(&mut self, x: &[f32], out: &mut [Complex32]) {
         decimate(self, x, out);
     }
 }
 
-/// [`Decimator::run`], compiled also for AVX2 and chosen at run time where the CPU has it
-/// (twice the vector width; the ARM1176 and other CPUs take the portable build).
-#[multiversion(targets("x86_64+avx2"))]
+/// [`Decimator::run`], compiled also for AVX2 with FMA and chosen at run time where the CPU has
+/// them (twice the vector width, both sums in one pass of fused multiply-adds; the ARM1176 and
+/// other CPUs take the portable build).
+#[multiversion(targets("x86_64+avx2+fma"))]
 fn decimate(this: &mut Decimator, x: &[f32], out: &mut [Complex32]) {
+    // Decided when compiling each version.
+    const FUSED: bool = selected_target!().supports_feature_str("fma");
     let (d, j_len, stride) = (this.decimation, this.per_phase, this.stride());
     for (block, out) in out.chunks_mut(BLOCK).enumerate() {
         let first = block * BLOCK;
@@ -125,8 +152,11 @@ fn decimate(this: &mut Decimator, x: &[f32], out: &mut [Complex32]) {
         // and imaginary sums in turn, so that each is one vector operation per tap).
         for (chunk, out) in out.chunks_mut(LANES).enumerate() {
             let at = chunk * LANES;
-            let re = this.sum_chunk(at, &this.taps_re);
-            let im = this.sum_chunk(at, &this.taps_im);
+            let (re, im) = if FUSED {
+                this.sum_chunk_fused(at)
+            } else {
+                (this.sum_chunk(at, &this.taps_re), this.sum_chunk(at, &this.taps_im))
+            };
             for (l, slot) in out.iter_mut().enumerate() {
                 *slot = Complex32::new(re[l], im[l]);
             }
