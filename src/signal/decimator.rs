@@ -114,8 +114,8 @@ impl Decimator {
 /// other CPUs take the portable build).
 #[multiversion(targets("x86_64+avx2+fma"))]
 fn decimate(this: &mut Decimator, x: &[f32], out: &mut [Complex32]) {
-    // Decided when compiling each version.
-    const FUSED: bool = selected_target!().supports_feature_str("fma");
+    // Decided when compiling each version (x86_64 first: other architectures know no "fma").
+    const FUSED: bool = cfg!(target_arch = "x86_64") && selected_target!().supports_feature_str("fma");
     let (d, j_len, stride) = (this.decimation, this.per_phase, this.stride());
     for (block, out) in out.chunks_mut(BLOCK).enumerate() {
         let first = block * BLOCK;
