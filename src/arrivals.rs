@@ -281,9 +281,9 @@ impl ArrivalDetector {
             let first_lag = (anchor * d) as i64 - LOOKBACK_SAMPLES;
             self.block.compute(x, first_lag);
             let resolver = &mut self.resolver;
-            let arrival = resolver
-                .resolve(mf, self.block.values(), first_lag, self.max_paths, path_threshold)
-                .and_then(|()| {
+            let window = self.block.values();
+            let arrival =
+                resolve_paths(resolver, mf, window, first_lag, self.max_paths, path_threshold).and_then(|()| {
                     let paths = &mut resolver.paths;
                     let strongest = paths.iter().fold(0.0f32, |m, p| m.max(p.amplitude.norm()));
                     paths.sort_by(|a, b| a.delay.total_cmp(&b.delay));
@@ -333,19 +333,6 @@ impl PathResolver {
         }
     }
 
-    /// Decomposes `window` (fine correlation at lags `first_lag..`) into at most `max_paths`
-    /// paths stronger than `threshold`. Returns `None` when not even one is.
-    fn resolve(
-        &mut self,
-        mf: &MatchedFilter,
-        window: &[Complex64],
-        first_lag: i64,
-        max_paths: usize,
-        threshold: f32,
-    ) -> Option<()> {
-        resolve_paths(self, mf, window, first_lag, max_paths, threshold)
-    }
-
     /// Sets path `j` to `delay` with its least-squares amplitude against the residual with
     /// path j's own contribution added back, updating the contribution and the residual.
     #[inline(always)]
@@ -375,9 +362,10 @@ impl PathResolver {
     }
 }
 
-/// [`PathResolver::resolve`], compiled also for AVX2 and chosen at run time where the CPU has
-/// it (RELAX's loops over the window, inlined here, take twice the vector width; the ARM1176
-/// and other CPUs take the portable build).
+/// Decomposes `window` (fine correlation at lags `first_lag..`) into at most `max_paths` paths
+/// stronger than `threshold`, left in `this.paths`; `None` when not even one is. Compiled also
+/// for AVX2 and chosen at run time where the CPU has it (RELAX's loops over the window, inlined
+/// here, take twice the vector width; the ARM1176 and other CPUs take the portable build).
 #[multiversion(targets("x86_64+avx2"))]
 fn resolve_paths(
     this: &mut PathResolver,
