@@ -1,7 +1,8 @@
 //! Pipeline: one recording → one [`Outcome`], chaining matched filter → arrivals →
 //! pseudoranges → solution, then `detection.refine_passes` times refine (each chirp re-fitted
-//! with the reflections the tank predicts at the latest position) → pseudoranges → solution,
-//! with buffers and FFT plans made once in [`Locator::new`].
+//! with the reflections the tank predicts at the latest position; a later pass leaves a
+//! well-heard chirp whose predicted paths barely moved) → pseudoranges → solution, with
+//! buffers and FFT plans made once in [`Locator::new`].
 //!
 //! Input: mono samples (DC removed, see [`crate::capture`]) and [`LocateHints`].
 //! Output: `Fix`, `NoSignal` (nothing heard: a valid answer) or `Rejected` (heard, but the
