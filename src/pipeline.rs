@@ -48,10 +48,11 @@ const PREDICTION_MARGIN_M: f64 = 0.3;
 /// A later pass refits a chirp heard at least `REFIT_SNR_DB` above the noise only when one of
 /// its predicted delays moved by more than `REFIT_PATTERN_CHANGE_SAMPLES` since its last fit,
 /// or paths came or went: the fit moves every delay freely, so from a pattern this close it
-/// finds the same optimum again (over `fishloc eval`'s positions at 20 dB, 184 such refits moved
-/// no arrival by more than 0.02 samples). Fainter chirps are always refitted: there the cost
-/// has several optima within a few samples and the better-predicted pattern picks the right
-/// one (at 10 dB, 6 of 213 such refits moved their arrival by more than 0.02 samples, one by 2.2).
+/// finds the same optimum again (measured once with an instrumented build over `fishloc eval`'s
+/// positions at 20 dB: 184 such refits moved no arrival by more than 0.02 samples). Fainter
+/// chirps are always refitted: there the cost has several optima within a few samples and the
+/// better-predicted pattern picks the right one (at 10 dB, 6 of 213 such refits moved their
+/// arrival by more than 0.02 samples, one by 2.2).
 const REFIT_PATTERN_CHANGE_SAMPLES: f64 = 4.0;
 const REFIT_SNR_DB: f64 = 40.0;
 /// Largest receiver sample-clock error a hint may claim (ppm): 10 %, far beyond any crystal.

@@ -148,8 +148,9 @@ fn decimate(this: &mut Decimator, x: &[f32], out: &mut [Complex32]) {
                 }
             }
         }
-        // LANES outputs at a time, their sums held in registers over every tap (the real
-        // and imaginary sums in turn, so that each is one vector operation per tap).
+        // LANES outputs at a time, their sums held in registers over every tap (with FMA both
+        // sums in one pass; otherwise the real and imaginary sums in turn, so that each is one
+        // vector operation per tap and fits the registers).
         for (chunk, out) in out.chunks_mut(LANES).enumerate() {
             let at = chunk * LANES;
             let (re, im) = if FUSED {
