@@ -3,16 +3,16 @@
 
 use criterion::{black_box, criterion_group, criterion_main, Criterion};
 
-use fishloc::arrivals::{ArrivalDetector, LocateHints, SpeakerArrival};
 use fishloc::config::Config;
-use fishloc::pipeline::Locator;
-use fishloc::propagation;
-use fishloc::pseudorange;
-use fishloc::refine::{PathRefiner, RefineSettings};
-use fishloc::signal::chirp::Chirp;
-use fishloc::signal::matched_filter::MatchedFilter;
-use fishloc::sim::{Scenario, TankSimulator};
-use fishloc::solution::{self, SolverSettings};
+use fishloc::core::arrivals::{ArrivalDetector, LocateHints, SpeakerArrival};
+use fishloc::core::pipeline::Locator;
+use fishloc::core::propagation;
+use fishloc::core::pseudorange;
+use fishloc::core::refine::{PathRefiner, RefineSettings};
+use fishloc::core::signal::chirp::Chirp;
+use fishloc::core::signal::matched_filter::MatchedFilter;
+use fishloc::core::solution::{self, SolverSettings};
+use fishloc::sim::tank::{Scenario, TankSimulator};
 
 const RECEIVER_M: [f64; 3] = [0.77, -0.77, 1.87];
 
@@ -24,7 +24,7 @@ fn recording(config: &Config) -> Vec<f32> {
         clock_offset_s: 0.013,
         ..Scenario::at(RECEIVER_M)
     };
-    TankSimulator::new(config)
+    TankSimulator::new(&config.setup())
         .render(&scenario, &mut samples)
         .expect("scenario inside the tank");
     samples
@@ -33,20 +33,20 @@ fn recording(config: &Config) -> Vec<f32> {
 fn stages(c: &mut Criterion) {
     let config = Config::default();
     let samples = recording(&config);
-    let hints = LocateHints::from_config(&config);
+    let hints = LocateHints::from_setup(&config.setup());
 
-    let mut locator = Locator::new(&config);
+    let mut locator = Locator::new(&config.setup());
     c.bench_function("locate (whole pipeline, 2.5 s recording)", |b| {
         b.iter(|| black_box(locator.locate(black_box(&samples), &hints)))
     });
 
-    let chirp = Chirp::localization(&config);
+    let chirp = Chirp::localization(&config.setup());
     let mut filter = MatchedFilter::new(&chirp, samples.len());
     c.bench_function("matched filter: coarse envelope", |b| {
         b.iter(|| filter.coarse(black_box(&samples)))
     });
 
-    let mut detector = ArrivalDetector::new(&config, &filter);
+    let mut detector = ArrivalDetector::new(&config.setup(), &filter);
     c.bench_function("arrivals (coarse envelope + path resolution)", |b| {
         b.iter(|| black_box(detector.detect(&mut filter, black_box(&samples), &hints).is_ok()))
     });
@@ -75,7 +75,7 @@ fn stages(c: &mut Criterion) {
         .map(|p| (p.length_m - paths[0].length_m) * samples_per_m)
         .collect();
     relative.sort_by(f64::total_cmp);
-    relative.dedup_by(|later, earlier| *later - *earlier < fishloc::refine::MIN_SEPARATION_SAMPLES);
+    relative.dedup_by(|later, earlier| *later - *earlier < fishloc::core::refine::MIN_SEPARATION_SAMPLES);
     let refine_settings = RefineSettings {
         first_path_fraction: config.detection.first_path_fraction,
         path_threshold: f64::from(arrivals.noise_rms) * 10f64.powf(config.detection.threshold_db / 20.0),
@@ -88,17 +88,17 @@ fn stages(c: &mut Criterion) {
     // Filled here, not only inside the pseudoranges bench, so that the solution bench has them
     // when a filter skips that one.
     let mut measurements = Vec::new();
-    pseudorange::measurements(&config, &hints, &arrivals, &mut measurements);
+    pseudorange::measurements(&config.setup(), &hints, &arrivals, &mut measurements);
     c.bench_function("pseudoranges", |b| {
-        b.iter(|| pseudorange::measurements(&config, &hints, black_box(&arrivals), &mut measurements))
+        b.iter(|| pseudorange::measurements(&config.setup(), &hints, black_box(&arrivals), &mut measurements))
     });
 
-    let settings = SolverSettings::from_config(&config);
+    let settings = SolverSettings::new(&config.setup());
     c.bench_function("solution (Bancroft + weighted least squares)", |b| {
         b.iter(|| black_box(solution::solve(&settings, black_box(&measurements)).is_ok()))
     });
 
-    let sim = TankSimulator::new(&config);
+    let sim = TankSimulator::new(&config.setup());
     let mut out = Vec::new();
     let scenario = Scenario {
         snr_db: 20.0,

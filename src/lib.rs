@@ -1,37 +1,23 @@
 //! fishloc: acoustic self-localization for small robot fish.
 //!
-//! The pure core turns one recording into a position fix, one module per stage:
-//! [`capture`] (frames → mono samples) → [`signal::matched_filter`] (samples → correlation
-//! envelope) → [`arrivals`] (envelope → each speaker's first arrival) → [`pseudorange`]
-//! (arrivals → pseudoranges) → [`solution`] (pseudoranges → position, clock bias, integrity),
-//! then [`refine`] (a first fix → each chirp refitted with the reflections [`propagation`]
-//! predicts there) and the solution again → [`report`] (→ one JSON record). [`pipeline`] chains them with buffers made once;
-//! [`sim`] synthesises recordings of a tank. The edges (files, devices, the clock) live in
-//! [`wav`] and the daemon modules. Around the receiver: [`transmit`] (the transmitter file and
-//! its command schedule), [`planner`] (GDOP and solvability over the tank volume) and [`plot`]
-//! (a recording's matched-filter output as a PNG).
+//! The crate is layered, and dependencies run one way only (a module may import from the rooms
+//! before it in this list, never from one after it; `tests/layering.rs` checks it):
+//!
+//! 1. [`core`]: pure signal processing and estimation, one module per stage, from one recording's
+//!    samples to a fix record. No files, threads, clocks or devices.
+//! 2. [`config`]: the configuration file's schema and validation; it builds the core's settings.
+//! 3. [`io`]: files: WAV recordings and reading a config file with its chirp template.
+//! 4. [`robot`]: the receiver's runtime: the daemon loop and its edges (audio capture, fins,
+//!    clock, schedule, drift, results sink, service notification), each edge one trait with its
+//!    real backends behind cargo features.
+//! 5. [`sim`] and [`tools`]: bench tools around the receiver: the tank simulator (which
+//!    implements the robot's edge traits), evaluation, the speaker planner, plots, and the
+//!    transmitter. The `fishloc` binary (`src/bin/fishloc/`, the only user of clap) assembles
+//!    them.
 
-pub mod arrivals;
-pub mod audio;
-pub mod capture;
-pub mod clock;
-pub mod command;
 pub mod config;
-pub mod daemon;
-pub mod drift;
-pub mod eval;
-pub mod fins;
-pub mod pipeline;
-pub mod planner;
-pub mod plot;
-pub mod propagation;
-pub mod pseudorange;
-pub mod refine;
-pub mod report;
-pub mod schedule;
-pub mod signal;
+pub mod core;
+pub mod io;
+pub mod robot;
 pub mod sim;
-pub mod sink;
-pub mod solution;
-pub mod transmit;
-pub mod wav;
+pub mod tools;

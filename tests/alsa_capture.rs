@@ -10,10 +10,10 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{mpsc, Arc, Mutex, MutexGuard, OnceLock};
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
-use fishloc::audio::alsa::{AlsaSettings, AlsaSource};
-use fishloc::audio::{AudioError, AudioSource, CaptureWindow};
 use fishloc::config::SampleFormatChoice;
-use fishloc::signal::chirp::Chirp;
+use fishloc::core::signal::chirp::Chirp;
+use fishloc::robot::audio::alsa::{AlsaSettings, AlsaSource};
+use fishloc::robot::audio::{AudioError, AudioSource, CaptureWindow};
 
 const FS: u32 = 48_000;
 /// Frames per FIFO write and ALSA buffer: 10 ms, 3840 bytes of S32 stereo -- below PIPE_BUF, so
@@ -119,7 +119,7 @@ fn settings(device: &str) -> AlsaSettings {
 fn file_plugin_samples_arrive_exactly_and_in_place() {
     let fixture = fixture();
     let chirp = Chirp::sweep(
-        fishloc::signal::chirp::Sweep::Exponential,
+        fishloc::core::signal::chirp::Sweep::Exponential,
         4500.0,
         8500.0,
         0.010,

@@ -19,12 +19,12 @@ use std::sync::{Mutex, MutexGuard, OnceLock};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
-use fishloc::audio::playback::run_transmitter;
-use fishloc::command::command_chirp;
 use fishloc::config::{Config, DEFAULT_TOML};
-use fishloc::fins::FinCommand;
-use fishloc::signal::chirp::Chirp;
-use fishloc::transmit::{Command, CommandSource, ExtraChirp};
+use fishloc::core::command::command_chirp;
+use fishloc::core::protocol::FinCommand;
+use fishloc::core::signal::chirp::Chirp;
+use fishloc::tools::transmit::playback::run_transmitter;
+use fishloc::tools::transmit::{Command, CommandSource, ExtraChirp};
 
 const FS: usize = 48_000;
 const CHANNELS: usize = 4;
@@ -130,7 +130,7 @@ fn play_one_cycle(config: &Config, commands: &CommandSource) -> (Vec<Vec<f32>>, 
             Command::Right => FinCommand::Right,
         };
         Some(ExtraChirp {
-            chirp: command_chirp(config, fin),
+            chirp: command_chirp(&config.setup(), fin),
             channel: config.commands.speaker,
             at_s: config.commands.at_s,
         })
@@ -170,7 +170,7 @@ fn correlation_peak(signal: &[f32], template: &[f32]) -> usize {
 /// channel, `extra` (if any) on its speaker's channel, silence elsewhere, starting near a period
 /// boundary by the drain's clock.
 fn assert_transmission(config: &Config, channels: &[Vec<f32>], first_byte_s: f64, extra: Option<&ExtraChirp>) {
-    let chirp = Chirp::localization(config);
+    let chirp = Chirp::localization(&config.setup());
     let chirp = chirp.samples();
     let stagger = (config.sequence.stagger_s * FS as f64).round() as usize;
     let first_chirp = (config.sequence.first_chirp_s * FS as f64).round() as usize;
@@ -243,7 +243,7 @@ fn left_command_chirp_plays_on_the_command_speakers_channel() {
     let config = config(1);
     let (channels, first_byte_s) = play_one_cycle(&config, &CommandSource::Every(Command::Left));
     let extra = ExtraChirp {
-        chirp: command_chirp(&config, FinCommand::Left),
+        chirp: command_chirp(&config.setup(), FinCommand::Left),
         channel: 1,
         at_s: config.commands.at_s,
     };

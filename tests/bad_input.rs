@@ -12,7 +12,7 @@ use std::process::Stdio;
 use std::time::{Duration, Instant};
 
 use fishloc::config::DEFAULT_TOML;
-use fishloc::wav::{self, OutputFormat};
+use fishloc::io::wav::{self, OutputFormat};
 
 /// A debug build locates one 2.5 s window in about a second; anything near this is a hang.
 const DEADLINE: Duration = Duration::from_secs(120);

@@ -9,15 +9,16 @@ mod common;
 use std::path::Path;
 use std::sync::{Arc, Mutex};
 
-use fishloc::audio::deferred::{DeferredSource, Opener};
-use fishloc::audio::sim_source::{CaptureTruth, CommandPlan, SimSettings, SimSource};
-use fishloc::audio::{AudioError, AudioSource, CaptureReport, CaptureWindow};
-use fishloc::clock::{Clock, SimClock};
 use fishloc::config::{distance, Config, DEFAULT_TOML};
-use fishloc::daemon::{CycleReport, Daemon, DaemonParts, StopReason};
-use fishloc::fins::{Fin, FinLevels, PinTransition, SharedFins, SimFins};
-use fishloc::pipeline::Status;
-use fishloc::sink::{JsonlFile, ResultSink, SinkError};
+use fishloc::core::pipeline::Status;
+use fishloc::core::protocol::Fin;
+use fishloc::robot::audio::deferred::{DeferredSource, Opener};
+use fishloc::robot::audio::{AudioError, AudioSource, CaptureReport, CaptureWindow};
+use fishloc::robot::clock::{Clock, SimClock};
+use fishloc::robot::daemon::{CycleReport, Daemon, DaemonParts, StopReason};
+use fishloc::robot::fins::{FinLevels, PinTransition, SharedFins, SimFins};
+use fishloc::robot::sink::{JsonlFile, ResultSink, SinkError};
+use fishloc::sim::source::{CaptureTruth, CommandPlan, SimSettings, SimSource};
 
 const START: f64 = 1_797_000_003.3;
 
@@ -129,7 +130,7 @@ fn run(
     config: Config,
     clock: &Arc<SimClock>,
     source: Box<dyn AudioSource>,
-    truths: fishloc::audio::sim_source::TruthLog,
+    truths: fishloc::sim::source::TruthLog,
     sink: Box<dyn ResultSink>,
     cycles: u64,
 ) -> Run {

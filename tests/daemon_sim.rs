@@ -3,14 +3,15 @@
 
 use std::sync::Arc;
 
-use fishloc::audio::sim_source::{CaptureTruth, CommandPlan, SimSettings, SimSource, TruthLog};
-use fishloc::audio::{AudioError, AudioSource, CaptureReport, CaptureWindow};
-use fishloc::clock::{Clock, SimClock};
 use fishloc::config::{distance, Config, DEFAULT_TOML};
-use fishloc::daemon::{CycleReport, Daemon, DaemonError, DaemonParts, StopReason};
-use fishloc::drift::DriftRejection;
-use fishloc::fins::{Fin, FinCommand, FinLevels, FinStateMachine, SharedFins, SimFins};
-use fishloc::sink::JsonlFile;
+use fishloc::core::protocol::{Fin, FinCommand};
+use fishloc::robot::audio::{AudioError, AudioSource, CaptureReport, CaptureWindow};
+use fishloc::robot::clock::{Clock, SimClock};
+use fishloc::robot::daemon::{CycleReport, Daemon, DaemonError, DaemonParts, StopReason};
+use fishloc::robot::drift::DriftRejection;
+use fishloc::robot::fins::{FinLevels, FinStateMachine, SharedFins, SimFins};
+use fishloc::robot::sink::JsonlFile;
+use fishloc::sim::source::{CaptureTruth, CommandPlan, SimSettings, SimSource, TruthLog};
 
 const START: f64 = 1_797_000_003.3;
 
@@ -26,7 +27,7 @@ fn settings() -> SimSettings {
 struct Run {
     reports: Vec<CycleReport>,
     truths: Vec<CaptureTruth>,
-    transitions: Vec<fishloc::fins::PinTransition>,
+    transitions: Vec<fishloc::robot::fins::PinTransition>,
     lines: Vec<serde_json::Value>,
     stop: Result<StopReason, DaemonError>,
 }

@@ -7,13 +7,13 @@ use std::io::Cursor;
 use std::path::Path;
 use std::sync::Arc;
 
-use fishloc::arrivals::LocateHints;
-use fishloc::command::{self, CommandBank};
 use fishloc::config::{Config, DEFAULT_TOML};
-use fishloc::pipeline::{Locator, Status};
-use fishloc::sim::{Emission, Scenario, TankSimulator};
-use fishloc::solution::{self, Measurement, Rejection, SolverSettings};
-use fishloc::wav;
+use fishloc::core::arrivals::LocateHints;
+use fishloc::core::command::{self, CommandBank};
+use fishloc::core::pipeline::{Locator, Status};
+use fishloc::core::solution::{self, Measurement, Rejection, SolverSettings};
+use fishloc::io::wav;
+use fishloc::sim::tank::{Emission, Scenario, TankSimulator};
 
 fn config_error(text: &str) -> String {
     Config::from_toml_str(text, "regression.toml")
@@ -35,7 +35,7 @@ fn huge_speaker_coordinates_are_refused() {
 /// The solver's own coplanarity check had the same NaN hole; such geometry must be degenerate.
 #[test]
 fn solver_treats_overflowing_geometry_as_degenerate() {
-    let mut settings = SolverSettings::from_config(&Config::default());
+    let mut settings = SolverSettings::new(&Config::default().setup());
     settings.speakers = vec![
         [-1e200, -1e200, 2.0],
         [-1e200, 1e200, 2.0],
@@ -84,11 +84,11 @@ fn unbounded_capture_window_is_refused() {
 fn absurd_hints_are_refused_not_overflowed() {
     let config = Config::default();
     let mut recording = Vec::new();
-    TankSimulator::new(&config)
+    TankSimulator::new(&config.setup())
         .render(&Scenario::at([0.77, -0.77, 1.87]), &mut recording)
         .unwrap();
     recording.iter_mut().for_each(|v| *v *= -2.931_973_5e19);
-    let mut locator = Locator::new(&config);
+    let mut locator = Locator::new(&config.setup());
     for (expected_start_s, sample_clock_ppm) in [
         (-7.591_661_382_143_598e286, 4.319_052_852_743_774e203),
         (0.5, f64::NAN),
@@ -123,7 +123,7 @@ fn a_lying_data_length_neither_allocates_nor_panics() {
 fn simulated_command_recording(config: &Config, command: usize) -> Vec<f32> {
     let scenario = Scenario {
         extra: vec![Emission {
-            chirp: Arc::clone(&command::command_chirps(config)[command]),
+            chirp: Arc::clone(&command::command_chirps(&config.setup())[command]),
             speaker: config.commands.speaker,
             at_s: config.commands.at_s,
             amplitude: 1.0,
@@ -131,7 +131,9 @@ fn simulated_command_recording(config: &Config, command: usize) -> Vec<f32> {
         ..Scenario::at([0.77, -0.77, 1.87])
     };
     let mut recording = Vec::new();
-    TankSimulator::new(config).render(&scenario, &mut recording).unwrap();
+    TankSimulator::new(&config.setup())
+        .render(&scenario, &mut recording)
+        .unwrap();
     recording
 }
 
@@ -143,7 +145,7 @@ fn a_silent_runner_up_leaves_the_command_margin_finite() {
     let config = Config::default();
     let mut recording = simulated_command_recording(&config, 0);
     recording.iter_mut().for_each(|v| *v *= 1.26e-43);
-    let decision = CommandBank::new(&config).classify(&recording, config.capture.pre_roll_s, 0.0);
+    let decision = CommandBank::new(&config.setup()).classify(&recording, config.capture.pre_roll_s, 0.0);
     assert_eq!(decision.snr_db[1..], [f64::NEG_INFINITY; 2], "{decision:?}");
     let detected = decision.detected.expect("the forward chirp is still there");
     assert_eq!(detected.command, command::COMMANDS[0], "{decision:?}");
@@ -157,7 +159,7 @@ fn a_silent_runner_up_leaves_the_command_margin_finite() {
 #[test]
 fn a_huge_recording_is_classified_as_the_unscaled_one() {
     let config = Config::default();
-    let mut bank = CommandBank::new(&config);
+    let mut bank = CommandBank::new(&config.setup());
     let mut recording = simulated_command_recording(&config, 0);
     let unscaled = bank.classify(&recording, config.capture.pre_roll_s, 0.0);
     recording.iter_mut().for_each(|v| *v *= -1.741_15e38);

@@ -3,8 +3,8 @@
 mod common;
 
 use fishloc::config::Config;
-use fishloc::planner;
-use fishloc::solution::SolverSettings;
+use fishloc::core::solution::SolverSettings;
+use fishloc::tools::planner;
 
 /// Inverse of a symmetric positive-definite 4x4 matrix by Gauss-Jordan elimination with
 /// partial pivoting (independent of the library's Cholesky).
@@ -99,7 +99,7 @@ fn converges(speakers: &[[f64; 3]], truth: [f64; 3], start: [f64; 3], iterations
 fn planner_matches_a_brute_force_computation_on_a_coarse_grid() {
     let config = Config::default();
     let speakers = config.speaker_positions();
-    let settings = SolverSettings::from_config(&config);
+    let settings = SolverSettings::new(&config.setup());
     let sigmas: Vec<f64> = config.speakers.iter().map(|s| s.sigma_m).collect();
     let start = [0.0, 0.0, 1.0];
     let grid = planner::grid(&config.tank, 0.5).unwrap();
@@ -191,7 +191,7 @@ fn suggest_finds_a_move_that_helps_a_poor_layout() {
     let mut config = Config::default();
     config.speakers[2].position_m = [2.42, 2.42, 1.9];
     config.speakers[3].position_m = [3.0, 0.0, 1.7];
-    let settings = SolverSettings::from_config(&config);
+    let settings = SolverSettings::new(&config.setup());
     let sigmas = vec![0.03; 4];
     let grid = planner::grid(&config.tank, 0.9).unwrap();
     let before = planner::analyse(&settings, &sigmas, &grid, 0.9, [0.0, 0.0, 1.0], &mut |_| {}).unwrap();

@@ -3,7 +3,7 @@
 mod common;
 
 use fishloc::config::Config;
-use fishloc::wav::{self, OutputFormat};
+use fishloc::io::wav::{self, OutputFormat};
 
 #[test]
 fn plot_command_draws_a_png() {
@@ -32,7 +32,7 @@ fn plot_command_draws_a_png() {
         .output()
         .unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    assert_eq!(common::png_size(&png), fishloc::plot::recording_png_size());
+    assert_eq!(common::png_size(&png), fishloc::tools::plot::recording_png_size());
 }
 
 #[test]
@@ -58,7 +58,7 @@ fn plot_of_a_recording_with_a_command_chirp_draws_a_png() {
         .output()
         .unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    assert_eq!(common::png_size(&png), fishloc::plot::recording_png_size());
+    assert_eq!(common::png_size(&png), fishloc::tools::plot::recording_png_size());
 }
 
 #[test]

@@ -2,24 +2,24 @@
 
 mod common;
 
-use fishloc::arrivals::LocateHints;
 use fishloc::config::{distance, Config};
-use fishloc::pipeline::{Locator, Status};
-use fishloc::signal::chirp::Chirp;
-use fishloc::wav;
+use fishloc::core::arrivals::LocateHints;
+use fishloc::core::pipeline::{Locator, Status};
+use fishloc::core::signal::chirp::Chirp;
+use fishloc::io::wav;
 
 #[test]
 fn reference_sequences_decode_to_the_true_position() {
     let Some(dir) = common::reference_dir() else { return };
     let config = Config::default();
-    let mut locator = Locator::new(&config);
+    let mut locator = Locator::new(&config.setup());
     for file in ["10ms_chirp_seq.wav", "10ms_chirp_seq2.wav"] {
         let seq = wav::read(&dir.join(file)).unwrap();
         assert_eq!((seq.channels, seq.sample_rate), (4, 48000), "{file}");
         for receiver in [[0.77, -0.77, 1.87], [-1.9, 0.0, 1.23], [1.05, 1.05, 2.36]] {
             let start_s = 0.4871;
             let x = common::hear_transmission(&config, &seq, receiver, start_s, 12345);
-            let outcome = locator.locate(&x, &LocateHints::from_config(&config));
+            let outcome = locator.locate(&x, &LocateHints::from_setup(&config.setup()));
             assert_eq!(
                 outcome.status,
                 Status::Fix,
@@ -46,7 +46,7 @@ fn reference_sequences_decode_to_the_true_position() {
 fn reference_template_is_the_default_chirp() {
     let Some(dir) = common::reference_dir() else { return };
     let template = wav::read_template(&dir.join("10ms_template.wav"), 48000).unwrap();
-    let ours = Chirp::localization(&Config::default());
+    let ours = Chirp::localization(&Config::default().setup());
     assert_eq!(template.len(), ours.len());
     let dot: f64 = template
         .iter()
@@ -68,12 +68,12 @@ fn a_config_naming_the_reference_template_locates_too() {
     );
     let path = tmp.path().join("fishloc.toml");
     std::fs::write(&path, text).unwrap();
-    let config = Config::load(&path).unwrap();
+    let config = fishloc::io::config_file::load(&path).unwrap();
     assert_eq!(config.chirp.template.as_ref().map(Vec::len), Some(480));
     let seq = wav::read(&dir.join("10ms_chirp_seq.wav")).unwrap();
     let receiver = [-0.3, -1.58, 1.87];
     let x = common::hear_transmission(&config, &seq, receiver, 0.5, 12345);
-    let outcome = Locator::new(&config).locate(&x, &LocateHints::from_config(&config));
+    let outcome = Locator::new(&config.setup()).locate(&x, &LocateHints::from_setup(&config.setup()));
     let s = outcome
         .solution
         .filter(|_| outcome.status == Status::Fix)

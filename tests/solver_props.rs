@@ -2,7 +2,7 @@
 //! pseudoranges, typed rejection of degenerate speaker layouts, and no panic on garbage.
 
 use fishloc::config::Tank;
-use fishloc::solution::{solve, Measurement, Rejection, SolverSettings};
+use fishloc::core::solution::{solve, Measurement, Rejection, SolverSettings};
 use proptest::prelude::*;
 
 /// The speakers and receiver live in this box (x, y centred on 0, floor at z = 0).

@@ -3,12 +3,12 @@
 
 mod common;
 
-use fishloc::command::CommandBank;
 use fishloc::config::{distance, Config};
-use fishloc::fins::FinCommand;
-use fishloc::pipeline::{Locator, Status};
-use fishloc::signal::chirp::Chirp;
-use fishloc::wav::{self, OutputFormat};
+use fishloc::core::command::CommandBank;
+use fishloc::core::pipeline::{Locator, Status};
+use fishloc::core::protocol::FinCommand;
+use fishloc::core::signal::chirp::Chirp;
+use fishloc::io::wav::{self, OutputFormat};
 
 fn channel(audio: &wav::WavAudio, ch: usize) -> Vec<f32> {
     audio
@@ -55,7 +55,7 @@ fn transmitter_file_reproduces_the_reference_layout() {
         (reference.channels, reference.sample_rate)
     );
     assert_eq!(ours.interleaved.len(), reference.interleaved.len(), "frames");
-    let template = Chirp::localization(&Config::default());
+    let template = Chirp::localization(&Config::default().setup());
     for ch in 0..ours.channels {
         let (a, b) = (channel(&ours, ch), channel(&reference, ch));
         let (ours_at, reference_at) = (best_lag(&a, template.samples()), best_lag(&b, template.samples()));
@@ -109,7 +109,7 @@ fn transmitter_file_heard_in_the_tank_locates_to_the_truth() {
         let png = plots.join(format!("rec{k}.png"));
         assert_eq!(
             common::png_size(&png),
-            fishloc::plot::recording_png_size(),
+            fishloc::tools::plot::recording_png_size(),
             "{}",
             png.display()
         );
@@ -123,9 +123,9 @@ fn command_chirp_in_the_transmitter_file_is_classified_after_the_tank() {
     let fs = config.fs();
     let receiver = [0.77, -0.77, 1.87];
     let start_s = 0.4871;
-    let mut bank = CommandBank::new(&config);
-    let mut locator = Locator::new(&config);
-    let hints = fishloc::arrivals::LocateHints::from_config(&config);
+    let mut bank = CommandBank::new(&config.setup());
+    let mut locator = Locator::new(&config.setup());
+    let hints = fishloc::core::arrivals::LocateHints::from_setup(&config.setup());
     for (args, expected) in [(&["--command", "left"][..], Some(FinCommand::Left)), (&[][..], None)] {
         let tx = write_transmitter_file(tmp.path(), args);
         let frames = tx.interleaved.len() / tx.channels;

@@ -11,9 +11,9 @@ use std::cell::RefCell;
 use std::sync::Arc;
 
 use arbitrary::Arbitrary;
-use fishloc::command::{self, CommandBank, CommandDecision, COMMANDS, SEARCH_BEFORE_S};
+use fishloc::core::command::{self, CommandBank, CommandDecision, COMMANDS, SEARCH_BEFORE_S};
 use fishloc::config::{Config, DEFAULT_TOML};
-use fishloc::sim::{Emission, Scenario, TankSimulator};
+use fishloc::sim::tank::{Emission, Scenario, TankSimulator};
 use libfuzzer_sys::fuzz_target;
 
 #[derive(Debug, Arbitrary)]
@@ -116,7 +116,7 @@ fn nominal_start_s(config: &Config) -> f64 {
 }
 
 fn render(config: &Config, command: Option<usize>) -> Vec<f32> {
-    let chirps = command::command_chirps(config);
+    let chirps = command::command_chirps(&config.setup());
     let scenario = Scenario {
         extra: command
             .map(|k| Emission {
@@ -130,7 +130,7 @@ fn render(config: &Config, command: Option<usize>) -> Vec<f32> {
         ..Scenario::at([0.77, -0.77, 1.87])
     };
     let mut out = Vec::new();
-    TankSimulator::new(config)
+    TankSimulator::new(&config.setup())
         .render(&scenario, &mut out)
         .expect("the scenario renders");
     out
@@ -141,7 +141,7 @@ thread_local! {
         let config = Config::default();
         State {
             recordings: [None, Some(0), Some(1), Some(2)].map(|c| render(&config, c)),
-            default: (config.clone(), CommandBank::new(&config)),
+            default: (config.clone(), CommandBank::new(&config.setup())),
             custom: None,
             samples: Vec::new(),
         }
@@ -180,7 +180,7 @@ fuzz_target!(|input: Input| {
                     let Ok(config) = Config::from_toml_str(&knobs.toml(), "fuzz.toml") else {
                         return;
                     };
-                    let bank = CommandBank::new(&config);
+                    let bank = CommandBank::new(&config.setup());
                     s.custom = Some((knobs, config, bank));
                 }
                 let (_, config, bank) = s.custom.as_mut().expect("just built");

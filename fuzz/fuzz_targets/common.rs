@@ -2,8 +2,8 @@
 //! whatever went in.
 
 use fishloc::config::{Config, DEFAULT_TOML};
-use fishloc::pipeline::{Outcome, Status};
-use fishloc::report::FixRecord;
+use fishloc::core::pipeline::{Outcome, Status};
+use fishloc::core::report::FixRecord;
 
 /// The default config with fuzz/seed.sh's short window (0.84 s from the transmission's start,
 /// the command chirp moved up to the sequence's end): a third of the default window, so a third

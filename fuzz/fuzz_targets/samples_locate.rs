@@ -11,10 +11,10 @@ mod common;
 use std::cell::RefCell;
 
 use arbitrary::Arbitrary;
-use fishloc::arrivals::LocateHints;
+use fishloc::core::arrivals::LocateHints;
 use fishloc::config::Config;
-use fishloc::pipeline::Locator;
-use fishloc::sim::{Scenario, TankSimulator};
+use fishloc::core::pipeline::Locator;
+use fishloc::sim::tank::{Scenario, TankSimulator};
 use libfuzzer_sys::fuzz_target;
 
 #[derive(Debug, Arbitrary)]
@@ -45,11 +45,11 @@ thread_local! {
     static STATE: RefCell<State> = RefCell::new({
         let config = common::short_config();
         let mut simulated = Vec::new();
-        TankSimulator::new(&config)
+        TankSimulator::new(&config.setup())
             .render(&Scenario::at([0.77, -0.77, 1.87]), &mut simulated)
             .expect("the default scenario renders");
         State {
-            locator: Locator::new(&config),
+            locator: Locator::new(&config.setup()),
             simulated,
             samples: Vec::new(),
             config,

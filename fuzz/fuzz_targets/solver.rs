@@ -7,7 +7,7 @@ use std::sync::LazyLock;
 
 use arbitrary::Arbitrary;
 use fishloc::config::Config;
-use fishloc::solution::{self, Measurement, SolverSettings};
+use fishloc::core::solution::{self, Measurement, SolverSettings};
 use libfuzzer_sys::fuzz_target;
 
 /// Parsed once: parsing costs more than most solves.

@@ -10,10 +10,10 @@ use std::cell::RefCell;
 use std::io::Cursor;
 use std::path::Path;
 
-use fishloc::arrivals::LocateHints;
+use fishloc::core::arrivals::LocateHints;
 use fishloc::config::Config;
-use fishloc::pipeline::Locator;
-use fishloc::wav;
+use fishloc::core::pipeline::Locator;
+use fishloc::io::wav;
 use libfuzzer_sys::fuzz_target;
 
 struct State {
@@ -28,8 +28,8 @@ thread_local! {
     static STATE: RefCell<State> = RefCell::new({
         let config = common::short_config();
         State {
-            locator: Locator::new(&config),
-            hints: LocateHints::from_config(&config),
+            locator: Locator::new(&config.setup()),
+            hints: LocateHints::from_setup(&config.setup()),
             samples: Vec::new(),
             config,
         }

@@ -63,13 +63,13 @@ pub fn png_size(path: &std::path::Path) -> (u32, u32) {
 /// delay, as the speaker's DAC plays it), spread as 1/range, plus a little seeded noise.
 pub fn hear_transmission(
     config: &fishloc::config::Config,
-    tx: &fishloc::wav::WavAudio,
+    tx: &fishloc::io::wav::WavAudio,
     receiver: [f64; 3],
     start_s: f64,
     seed: u64,
 ) -> Vec<f32> {
     use fishloc::config::distance;
-    use fishloc::signal::chirp::Chirp;
+    use fishloc::core::signal::chirp::Chirp;
     let fs = config.fs();
     let mut out = vec![0.0f32; config.window_samples()];
     for (ch, speaker) in config.speakers.iter().enumerate() {

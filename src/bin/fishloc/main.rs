@@ -1,0 +1,450 @@
+//! The `fishloc` command: thin wrappers over the library, one function per subcommand.
+
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand, ValueEnum};
+
+mod tools;
+
+use fishloc::config::Config;
+use fishloc::core::arrivals::LocateHints;
+use fishloc::core::pipeline::{Locator, Status};
+use fishloc::core::report::FixRecord;
+use fishloc::io::wav::{self, OutputFormat};
+use fishloc::sim::tank::{Scenario, TankSimulator};
+
+mod run;
+
+#[derive(Parser)]
+#[command(
+    name = "fishloc",
+    version,
+    about = "Acoustic self-localization for robot fish with one microphone"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Locate the receiver in recordings: one JSON FIX record per file on stdout.
+    Locate {
+        /// Configuration file (default: the built-in authors' tank, config/fishloc.toml).
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Where the transmission starts in each recording, seconds after its first sample
+        /// (default: capture.pre_roll_s). Only settles which chirp is which when an end speaker is silent.
+        #[arg(long)]
+        expect_start_s: Option<f64>,
+        /// Receiver sample-clock error in ppm, if known.
+        #[arg(long, default_value_t = 0.0)]
+        drift_ppm: f64,
+        /// Also draw each recording's matched-filter output to DIR/<name>.png.
+        #[arg(long, value_name = "DIR")]
+        plot: Option<PathBuf>,
+        /// Recordings (WAV: 16/24/32-bit integer or 32-bit float, any channel count).
+        #[arg(required = true)]
+        recordings: Vec<PathBuf>,
+    },
+    /// Write a simulated recording of the configured tank.
+    Simulate {
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// True receiver position X,Y,Z in metres.
+        #[arg(long, value_parser = parse_point, allow_hyphen_values = true)]
+        position: [f64; 3],
+        /// Signal-to-noise ratio of the direct paths in the recording (dB).
+        #[arg(long, default_value_t = 30.0)]
+        snr_db: f64,
+        /// Receiver clock error (s): the transmission appears this much later in the window.
+        #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
+        clock_offset_s: f64,
+        /// Receiver sample-clock error (ppm).
+        #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
+        drift_ppm: f64,
+        /// Surface, floor and wall reflections.
+        #[arg(long, value_enum, default_value_t = OnOff::On)]
+        multipath: OnOff,
+        /// Noise seed.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Silence these speakers (0-based play order), e.g. --silent 0 --silent 3.
+        #[arg(long)]
+        silent: Vec<usize>,
+        /// Sample layout of the output file.
+        #[arg(long, default_value = "s32-stereo", value_parser = format_parser())]
+        format: OutputFormat,
+        /// Output WAV file.
+        #[arg(short, long)]
+        output: PathBuf,
+    },
+    /// Simulate one recording in the built-in tank, locate it, and print the fix and its true error.
+    Demo {
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// True receiver position X,Y,Z in metres.
+        #[arg(long, value_parser = parse_point, allow_hyphen_values = true, default_value = "0.77,-0.77,1.87")]
+        position: [f64; 3],
+        #[arg(long, default_value_t = 20.0)]
+        snr_db: f64,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+    },
+    /// The robot daemon: wake on the transmitter's schedule, capture, locate, track the clock,
+    /// obey command chirps, drive the fins, append one JSON line per cycle to the results log.
+    Run {
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Run on the simulated tank with simulated fins and a simulated, drifting receiver
+        /// clock (no hardware), printing each cycle.
+        #[arg(long)]
+        sim: bool,
+        /// Simulated seconds per real second with --sim (or audio.backend = "sim"); 0 runs as
+        /// fast as it computes.
+        #[arg(long, default_value_t = 0.0)]
+        speed: f64,
+        /// Stop after this many cycles (default: 30 on the simulated tank, no limit otherwise).
+        #[arg(long)]
+        cycles: Option<u64>,
+        /// Results log (default: output.results_log from the config).
+        #[arg(long)]
+        results: Option<PathBuf>,
+        /// Simulated receiver clock drift (ppm).
+        #[arg(long, default_value_t = 50.0, allow_hyphen_values = true)]
+        sim_drift_ppm: f64,
+        /// Simulated receiver clock offset at the start (s).
+        #[arg(long, default_value_t = 0.03, allow_hyphen_values = true)]
+        sim_clock_offset_s: f64,
+    },
+    /// Drive every fin pin off on the GPIO (for systemd's ExecStopPost).
+    FinsOff {
+        #[arg(long)]
+        config: Option<PathBuf>,
+    },
+    /// Accuracy evaluation on the paper's positions at several SNRs, multipath on (prints figures).
+    Eval {
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Seeds per position and SNR.
+        #[arg(long, default_value_t = 5)]
+        seeds: u64,
+        /// SNRs to evaluate (dB).
+        #[arg(long, value_delimiter = ',', default_value = "40,20,10")]
+        snr_db: Vec<f64>,
+        /// Simulate a tank this much wider (m: cylinder radius, or each half-width of a box)
+        /// than configured, to see what a misjudged geometry costs.
+        #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
+        tank_wider_m: f64,
+        /// Simulate water this much deeper (m) than configured.
+        #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
+        tank_deeper_m: f64,
+    },
+    /// Build the transmitter file (--write) and/or play it on every scheduled period (--play, Pi 4).
+    Transmit {
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Write the N-channel 16-bit transmitter file here.
+        #[arg(long, required_unless_present = "play")]
+        write: Option<PathBuf>,
+        /// Play the sequence on [transmit].device at every period of [schedule] (needs `--features alsa`).
+        #[arg(long)]
+        play: bool,
+        /// Command chirp after every sequence: forward, left or right.
+        #[arg(long, conflicts_with = "commands")]
+        command: Option<fishloc::tools::transmit::Command>,
+        /// Command schedule file: lines `<period index or RFC 3339 UTC time> <forward|left|right|none>`.
+        #[arg(long)]
+        commands: Option<PathBuf>,
+        /// Stop after this many periods (default: run until stopped).
+        #[arg(long)]
+        cycles: Option<u64>,
+    },
+    /// Geometry planner: GDOP and solver convergence over the tank volume for the configured speakers.
+    Gdop {
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Grid spacing (m).
+        #[arg(long, default_value_t = 0.1)]
+        resolution: f64,
+        /// Solver start guess X,Y,Z (m).
+        #[arg(long, value_parser = parse_point, default_value = "0,0,1", allow_hyphen_values = true)]
+        start: [f64; 3],
+        /// Write every grid cell (x, y, z, GDOP, converged) here.
+        #[arg(long)]
+        csv: Option<PathBuf>,
+        /// Draw horizontal slices coloured by GDOP here.
+        #[arg(long)]
+        png: Option<PathBuf>,
+        /// Also find the single speaker move that most enlarges the usable volume.
+        #[arg(long)]
+        suggest: bool,
+    },
+    /// Draw a recording's matched-filter output, threshold and detected first arrivals (PNG).
+    Plot {
+        #[arg(long)]
+        config: Option<PathBuf>,
+        recording: PathBuf,
+        #[arg(short, long)]
+        output: PathBuf,
+    },
+}
+
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum OnOff {
+    On,
+    Off,
+}
+
+fn parse_point(s: &str) -> Result<[f64; 3], String> {
+    let v: Vec<f64> = s
+        .split(',')
+        .map(|p| p.trim().parse::<f64>().map_err(|e| format!("`{p}`: {e}")))
+        .collect::<Result<_, _>>()?;
+    match v.as_slice() {
+        [x, y, z] if v.iter().all(|c| c.is_finite()) => Ok([*x, *y, *z]),
+        _ => Err(format!("expected three finite numbers X,Y,Z, got `{s}`")),
+    }
+}
+
+fn load_config(path: Option<&Path>) -> Result<Config, String> {
+    match path {
+        Some(p) => fishloc::io::config_file::load(p).map_err(|e| e.to_string()),
+        None => Ok(Config::default()),
+    }
+}
+
+fn main() -> ExitCode {
+    env_logger::Builder::from_env(env_logger::Env::default().default_filter_or("info")).init();
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Locate {
+            config,
+            expect_start_s,
+            drift_ppm,
+            plot,
+            recordings,
+        } => locate(
+            config.as_deref(),
+            expect_start_s,
+            drift_ppm,
+            plot.as_deref(),
+            &recordings,
+        ),
+        Command::Simulate {
+            config,
+            position,
+            snr_db,
+            clock_offset_s,
+            drift_ppm,
+            multipath,
+            seed,
+            silent,
+            format,
+            output,
+        } => load_config(config.as_deref()).and_then(|config| {
+            let scenario = Scenario {
+                snr_db,
+                clock_offset_s,
+                drift_ppm,
+                multipath: multipath == OnOff::On,
+                seed,
+                silent_speakers: silent,
+                ..Scenario::at(position)
+            };
+            simulate(&config, &scenario, format, &output)
+        }),
+        Command::Demo {
+            config,
+            position,
+            snr_db,
+            seed,
+        } => load_config(config.as_deref()).and_then(|config| demo(&config, position, snr_db, seed)),
+        Command::Run {
+            config,
+            sim,
+            speed,
+            cycles,
+            results,
+            sim_drift_ppm,
+            sim_clock_offset_s,
+        } => load_config(config.as_deref()).and_then(|config| {
+            let options = run::RunOptions {
+                sim,
+                speed,
+                cycles,
+                results,
+                sim_drift_ppm,
+                sim_clock_offset_s,
+            };
+            run::run(config, &options)
+        }),
+        Command::FinsOff { config } => load_config(config.as_deref())
+            .and_then(|config| fishloc::robot::fins::fins_off(&config).map_err(|e| e.to_string())),
+        Command::Eval {
+            config,
+            seeds,
+            snr_db,
+            tank_wider_m,
+            tank_deeper_m,
+        } => load_config(config.as_deref()).and_then(|config| {
+            let tank_error = fishloc::sim::eval::TankError {
+                wider_m: tank_wider_m,
+                deeper_m: tank_deeper_m,
+            };
+            let results =
+                fishloc::sim::eval::evaluate(&config, &snr_db, seeds, tank_error).map_err(|e| e.to_string())?;
+            print!("{}", fishloc::sim::eval::format_results(&results));
+            Ok(())
+        }),
+        Command::Transmit {
+            config,
+            write,
+            play,
+            command,
+            commands,
+            cycles,
+        } => load_config(config.as_deref())
+            .and_then(|config| tools::transmit(&config, write.as_deref(), play, command, commands.as_deref(), cycles)),
+        Command::Gdop {
+            config,
+            resolution,
+            start,
+            csv,
+            png,
+            suggest,
+        } => load_config(config.as_deref())
+            .and_then(|config| tools::gdop(&config, resolution, start, csv.as_deref(), png.as_deref(), suggest)),
+        Command::Plot {
+            config,
+            recording,
+            output,
+        } => load_config(config.as_deref()).and_then(|config| tools::plot(&config, &recording, &output)),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(message) => {
+            eprintln!("fishloc: {message}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn locate(
+    config: Option<&Path>,
+    expect_start_s: Option<f64>,
+    drift_ppm: f64,
+    plot_dir: Option<&Path>,
+    recordings: &[PathBuf],
+) -> Result<(), String> {
+    let config = load_config(config)?;
+    if let Some(dir) = plot_dir {
+        std::fs::create_dir_all(dir).map_err(|e| format!("cannot create {}: {e}", dir.display()))?;
+    }
+    let mut locator = Locator::new(&config.setup());
+    let mut hints = LocateHints::from_setup(&config.setup());
+    hints.sample_clock_ppm = drift_ppm;
+    if let Some(s) = expect_start_s {
+        hints.expected_start_s = s;
+    }
+    let mut samples = Vec::with_capacity(config.window_samples());
+    let mut failures = Vec::new();
+    for path in recordings {
+        match wav::read_recording(path, &config, &mut samples) {
+            Ok(info) => {
+                let outcome = locator.locate_capture(&samples, &info, &hints);
+                let record = FixRecord::new(
+                    &outcome,
+                    Some(path.display().to_string()),
+                    config.sound_speed_m_s,
+                    info.clipped_samples,
+                );
+                println!("{}", record.to_json_line());
+                if let Some(dir) = plot_dir {
+                    let png = tools::plot_path(dir, path);
+                    if let Err(e) = fishloc::tools::plot::plot_recording(&config, &samples, &outcome, &png) {
+                        eprintln!("fishloc: {e}");
+                        failures.push(path.display().to_string());
+                    }
+                }
+            }
+            Err(e) => {
+                eprintln!("fishloc: {e}");
+                failures.push(path.display().to_string());
+            }
+        }
+    }
+    if failures.is_empty() {
+        Ok(())
+    } else {
+        Err(format!(
+            "{} of {} recording(s) could not be read or plotted",
+            failures.len(),
+            recordings.len()
+        ))
+    }
+}
+
+/// `--format`: the names [`OutputFormat::NAMES`] gives, listed in `--help`.
+fn format_parser() -> impl clap::builder::TypedValueParser<Value = OutputFormat> {
+    use clap::builder::TypedValueParser;
+    clap::builder::PossibleValuesParser::new(OutputFormat::NAMES.map(|(name, _)| name))
+        .map(|name| name.parse::<OutputFormat>().expect("a listed name parses"))
+}
+
+fn simulate(config: &Config, scenario: &Scenario, format: OutputFormat, output: &Path) -> Result<(), String> {
+    let mut samples = Vec::new();
+    TankSimulator::new(&config.setup())
+        .render(scenario, &mut samples)
+        .map_err(|e| e.to_string())?;
+    wav::write_mono(output, &samples, config.sample_rate_hz, format).map_err(|e| e.to_string())
+}
+
+fn demo(config: &Config, position: [f64; 3], snr_db: f64, seed: u64) -> Result<(), String> {
+    let scenario = Scenario {
+        snr_db,
+        seed,
+        clock_offset_s: 0.0123,
+        ..Scenario::at(position)
+    };
+    let mut samples = Vec::new();
+    let truth = TankSimulator::new(&config.setup())
+        .render(&scenario, &mut samples)
+        .map_err(|e| e.to_string())?;
+    let mut locator = Locator::new(&config.setup());
+    let outcome = locator.locate(&samples, &LocateHints::from_setup(&config.setup()));
+    println!(
+        "simulated tank: {} speakers, receiver at ({:.3}, {:.3}, {:.3}) m, SNR {snr_db} dB, multipath on",
+        config.speakers.len(),
+        position[0],
+        position[1],
+        position[2]
+    );
+    match (&outcome.status, &outcome.solution) {
+        (Status::Fix, Some(s)) => {
+            let e = [
+                s.position_m[0] - position[0],
+                s.position_m[1] - position[1],
+                s.position_m[2] - position[2],
+            ];
+            let err = (e[0] * e[0] + e[1] * e[1] + e[2] * e[2]).sqrt();
+            println!(
+                "fix: ({:.4}, {:.4}, {:.4}) m  true error {:.1} mm  (estimated 95%: {:.1} mm horizontal, {:.1} mm vertical)  GDOP {:.2}",
+                s.position_m[0], s.position_m[1], s.position_m[2], err * 1000.0,
+                s.error.horizontal_95_m * 1000.0, s.error.vertical_95_m * 1000.0, s.dop.gdop
+            );
+            println!(
+                "clock bias: {:.6} s (true transmission start {:.6} s)",
+                s.clock_bias_m / config.sound_speed_m_s,
+                truth.transmission_start_s
+            );
+        }
+        _ => println!("no fix: {}", outcome.reason.as_deref().unwrap_or("unknown")),
+    }
+    println!(
+        "{}",
+        FixRecord::new(&outcome, None, config.sound_speed_m_s, 0).to_json_line()
+    );
+    Ok(())
+}

@@ -1,0 +1,219 @@
+//! `fishloc run`: assembles the daemon's parts (clock, audio source, fins, results log, the
+//! fail-safes) from the config and the flags, runs it, and prints each cycle for a user.
+
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::time::Duration;
+
+use fishloc::config::{distance, AudioBackend, Config};
+use fishloc::robot::audio::wav_source::WavReplaySource;
+use fishloc::robot::audio::AudioSource;
+use fishloc::robot::clock::{Clock, SimClock, SystemClock};
+use fishloc::robot::daemon::{CycleReport, Daemon, DaemonParts, StopReason};
+use fishloc::robot::fins::{install_panic_failsafe, GpioFins, SharedFins, SignalFailsafe, SimFins};
+use fishloc::robot::sink::JsonlFile;
+use fishloc::sim::source::{SimSettings, SimSource, TruthLog};
+
+/// Cycles a simulated run does unless told otherwise.
+const DEFAULT_SIM_CYCLES: u64 = 30;
+/// After SIGTERM / SIGINT (fins already off) the loop gets this long to finish a cycle in
+/// progress before the process exits anyway: a wait for the next window is not worth finishing,
+/// and systemd's TimeoutStopSec is 10 s.
+const STOP_GRACE: Duration = Duration::from_secs(3);
+
+/// Clock, audio source, fins, whether the clock runs by itself, and the simulator's truths.
+type Edges = (
+    Arc<dyn Clock>,
+    Box<dyn AudioSource>,
+    Arc<SharedFins>,
+    bool,
+    Option<TruthLog>,
+);
+
+pub struct RunOptions {
+    pub sim: bool,
+    pub speed: f64,
+    pub cycles: Option<u64>,
+    pub results: Option<PathBuf>,
+    pub sim_drift_ppm: f64,
+    pub sim_clock_offset_s: f64,
+}
+
+pub fn run(config: Config, options: &RunOptions) -> Result<(), String> {
+    let backend = if options.sim {
+        AudioBackend::Sim
+    } else {
+        config.audio.backend
+    };
+    // A simulated run is not the robot's: unless told otherwise it logs to the temp folder,
+    // never into the robot's results log.
+    let results = options.results.clone().unwrap_or_else(|| match backend {
+        AudioBackend::Sim => std::env::temp_dir().join("fishloc-sim-results.jsonl"),
+        _ => PathBuf::from(&config.output.results_log),
+    });
+    let sink = JsonlFile::open(&results).map_err(|e| e.to_string())?;
+
+    let (clock, source, fins, clock_runs_by_itself, truths): Edges = match backend {
+        AudioBackend::Sim => {
+            let clock = Arc::new(
+                SimClock::new(SystemClock.now_s(), options.speed)
+                    .map_err(|e| e.to_string())?
+                    .with_drift_ppm(options.sim_drift_ppm)
+                    .with_offset_s(options.sim_clock_offset_s),
+            );
+            let source =
+                SimSource::new(&config, Arc::clone(&clock), SimSettings::default()).map_err(|e| e.to_string())?;
+            let truths = source.truths();
+            let fins = SimFins::new(clock.clone());
+            (
+                clock,
+                Box::new(source),
+                SharedFins::new(fins),
+                options.speed > 0.0,
+                Some(truths),
+            )
+        }
+        AudioBackend::Wav => {
+            let source = WavReplaySource::from_config(&config.audio).map_err(|e| e.to_string())?;
+            let fins = GpioFins::open(&config.fins).map_err(|e| e.to_string())?;
+            (
+                Arc::new(SystemClock),
+                Box::new(source),
+                SharedFins::new(fins),
+                true,
+                None,
+            )
+        }
+        AudioBackend::Alsa => {
+            let clock: Arc<dyn Clock> = Arc::new(SystemClock);
+            let source = alsa_source(&config, Arc::clone(&clock))?;
+            let fins = GpioFins::open(&config.fins).map_err(|e| e.to_string())?;
+            (clock, source, SharedFins::new(fins), true, None)
+        }
+    };
+    install_panic_failsafe(Arc::clone(&fins));
+    let signals = SignalFailsafe::install(Arc::clone(&fins)).map_err(|e| e.to_string())?;
+    exit_after_stop_grace(Arc::clone(&fins))?;
+
+    let cycles = options
+        .cycles
+        .or((backend == AudioBackend::Sim).then_some(DEFAULT_SIM_CYCLES));
+    let mut daemon = Daemon::new(DaemonParts {
+        config,
+        clock,
+        source,
+        sink: Box::new(sink),
+        fins,
+        clock_runs_by_itself,
+    })
+    .map_err(|e| e.to_string())?;
+    if truths.is_some() {
+        println!(
+            "simulated tank: receiver clock {:+.1} ms, {:+.1} ppm; results to {}",
+            options.sim_clock_offset_s * 1e3,
+            options.sim_drift_ppm,
+            results.display()
+        );
+    }
+    let mut print = |report: &CycleReport| println!("{}", describe(report, truths.as_ref()));
+    match daemon.run(&|| signals.stop_requested(), cycles, &mut print) {
+        Ok(StopReason::Requested) => {
+            log::info!("stopped on request");
+            Ok(())
+        }
+        Ok(StopReason::CyclesDone | StopReason::SourceExhausted) => Ok(()),
+        Err(e) => Err(e.to_string()),
+    }
+}
+
+/// The microphone: opened now if it is there, else retried with back-off while the daemon runs
+/// (the stream's later losses are repaired inside [`AlsaSource`]).
+#[cfg(feature = "alsa")]
+fn alsa_source(config: &Config, clock: Arc<dyn Clock>) -> Result<Box<dyn AudioSource>, String> {
+    use fishloc::robot::audio::alsa::{AlsaSettings, AlsaSource};
+    use fishloc::robot::audio::deferred::DeferredSource;
+    let settings = AlsaSettings::from_config(config);
+    let name = format!("ALSA capture device `{}`", settings.device);
+    let backoff_max = settings.reopen_backoff_max;
+    let open =
+        Box::new(move || AlsaSource::open(settings.clone()).map(|source| Box::new(source) as Box<dyn AudioSource>));
+    Ok(Box::new(DeferredSource::open(name, clock, backoff_max, open)))
+}
+
+#[cfg(not(feature = "alsa"))]
+fn alsa_source(_config: &Config, _clock: Arc<dyn Clock>) -> Result<Box<dyn AudioSource>, String> {
+    Err(
+        "audio.backend = \"alsa\" needs live capture, which this build lacks: build with \
+         `cargo build --release --features alsa` (needs libasound2-dev), or use `run --sim`"
+            .into(),
+    )
+}
+
+/// On SIGTERM / SIGINT, turns the fins off and exits once [`STOP_GRACE`] has passed, in case
+/// the loop is still asleep waiting for a window (it exits by itself between phases).
+fn exit_after_stop_grace(fins: Arc<SharedFins>) -> Result<(), String> {
+    use signal_hook::consts::{SIGINT, SIGTERM};
+    let mut signals = signal_hook::iterator::Signals::new([SIGTERM, SIGINT]).map_err(|e| e.to_string())?;
+    std::thread::Builder::new()
+        .name("fishloc-stop".into())
+        .spawn(move || {
+            if signals.forever().next().is_some() {
+                if let Err(e) = fins.shut_down() {
+                    log::error!("could not turn the fins off: {e}");
+                }
+                std::thread::sleep(STOP_GRACE);
+                log::info!("stopped on request while waiting");
+                let _ = sd_notify::notify(&[sd_notify::NotifyState::Stopping]);
+                std::process::exit(0);
+            }
+        })
+        .map(drop)
+        .map_err(|e| e.to_string())
+}
+
+/// One line per cycle: what a user watching the fish wants to see.
+fn describe(report: &CycleReport, truths: Option<&TruthLog>) -> String {
+    let r = &report.record;
+    let truth = truths.and_then(TruthLog::last);
+    let position = match (r.fix.position_m, &r.fix.error_m) {
+        (Some(p), Some(e)) => {
+            let true_error = truth
+                .map(|t| format!(" (true error {:.1} cm)", distance(p, t.position_m) * 100.0))
+                .unwrap_or_default();
+            format!(
+                "at ({:+.3}, {:+.3}, {:+.3}) m ±{:.1} cm{true_error}",
+                p[0],
+                p[1],
+                p[2],
+                e.horizontal_95 * 100.0
+            )
+        }
+        _ => format!("no fix: {}", r.fix.reason.as_deref().unwrap_or("unknown")),
+    };
+    let command = match (&r.command, truth.and_then(|t| t.command)) {
+        (Some(c), _) => format!(
+            "{} ({:.0} dB, margin {:.0} dB)",
+            format!("{:?}", c.command).to_lowercase(),
+            c.snr_db,
+            c.margin_db
+        ),
+        (None, Some(sent)) => format!("none (missed {sent:?})").to_lowercase(),
+        (None, None) => "none".into(),
+    };
+    let on = |b: bool| if b { "on " } else { "off" };
+    let mut line = format!(
+        "#{:<4} {}  {position}  clock {:+.3} ms {:+.1} ppm{}  command {command}  fins tail {} left {} right {}",
+        r.cycle,
+        r.time_utc,
+        r.clock.offset_s * 1e3,
+        r.clock.drift_ppm,
+        if r.clock.window_moved { " (window moved)" } else { "" },
+        on(r.fins.tail),
+        on(r.fins.left),
+        on(r.fins.right),
+    );
+    if let Some(e) = &report.sink_error {
+        line.push_str(&format!("  [results log: {e}]"));
+    }
+    line
+}

@@ -1,0 +1,170 @@
+//! The `transmit`, `gdop` and `plot` subcommands of the `fishloc` binary (thin wrappers over
+//! [`fishloc::tools::transmit`], [`fishloc::tools::planner`] and [`fishloc::tools::plot`]).
+
+use std::io::IsTerminal;
+use std::path::{Path, PathBuf};
+
+use fishloc::config::Config;
+use fishloc::core::command;
+use fishloc::core::protocol::FinCommand;
+use fishloc::core::solution::SolverSettings;
+use fishloc::tools::planner;
+use fishloc::tools::transmit::{self, Command, CommandSchedule, CommandSource, ExtraChirp};
+
+/// Candidate spacing (m) of `gdop --suggest`, and the coarsest evaluation grid it uses.
+const SUGGEST_CANDIDATE_SPACING_M: f64 = 0.6;
+const SUGGEST_MIN_RESOLUTION_M: f64 = 0.3;
+
+/// The command chirp appended after the sequence for `command`: its `[commands]` waveform on
+/// `commands.speaker` at `commands.at_s`.
+fn command_chirp(config: &Config, command: Command) -> ExtraChirp {
+    let fin_command = match command {
+        Command::Forward => FinCommand::Forward,
+        Command::Left => FinCommand::Left,
+        Command::Right => FinCommand::Right,
+    };
+    ExtraChirp {
+        chirp: command::command_chirp(&config.setup(), fin_command),
+        channel: config.commands.speaker,
+        at_s: config.commands.at_s,
+    }
+}
+
+pub fn transmit(
+    config: &Config,
+    write: Option<&Path>,
+    play: bool,
+    command: Option<Command>,
+    commands: Option<&Path>,
+    cycles: Option<u64>,
+) -> Result<(), String> {
+    let source = match (command, commands) {
+        (Some(c), _) => CommandSource::Every(c),
+        (None, Some(path)) => CommandSource::Schedule(CommandSchedule::load(path, config).map_err(|e| e.to_string())?),
+        (None, None) => CommandSource::Nothing,
+    };
+    if let Some(path) = write {
+        let extra = command.map(|c| command_chirp(config, c));
+        let file = transmit::build(config, extra.as_ref()).map_err(|e| e.to_string())?;
+        file.write_wav(path).map_err(|e| e.to_string())?;
+        eprintln!(
+            "wrote {}: {} channels, {} frames at {} Hz",
+            path.display(),
+            file.channels,
+            file.frames(),
+            file.sample_rate
+        );
+    }
+    if play {
+        return play_transmitter(config, &source, cycles);
+    }
+    Ok(())
+}
+
+#[cfg(feature = "alsa")]
+fn play_transmitter(config: &Config, source: &CommandSource, cycles: Option<u64>) -> Result<(), String> {
+    let chirp_for = |c: Command| Some(command_chirp(config, c));
+    fishloc::tools::transmit::playback::run_transmitter(config, source, &chirp_for, cycles).map_err(|e| e.to_string())
+}
+
+#[cfg(not(feature = "alsa"))]
+fn play_transmitter(_config: &Config, _source: &CommandSource, _cycles: Option<u64>) -> Result<(), String> {
+    Err("`transmit --play` needs audio output: build with `cargo build --release --features alsa`".into())
+}
+
+fn progress_bar(len: usize, what: &str) -> indicatif::ProgressBar {
+    if !std::io::stderr().is_terminal() {
+        return indicatif::ProgressBar::hidden();
+    }
+    let bar = indicatif::ProgressBar::new(len as u64);
+    if let Ok(style) = indicatif::ProgressStyle::with_template("{msg} [{bar:40}] {pos}/{len} ({eta})") {
+        bar.set_style(style.progress_chars("=> "));
+    }
+    bar.set_message(what.to_string());
+    bar
+}
+
+pub fn gdop(
+    config: &Config,
+    resolution_m: f64,
+    start_m: [f64; 3],
+    csv: Option<&Path>,
+    png: Option<&Path>,
+    suggest: bool,
+) -> Result<(), String> {
+    let settings = SolverSettings::new(&config.setup());
+    let sigmas: Vec<f64> = config.speakers.iter().map(|s| s.sigma_m).collect();
+    let grid = planner::grid(&config.tank, resolution_m).map_err(|e| e.to_string())?;
+    let bar = progress_bar(grid.len(), "cells");
+    let analysis = planner::analyse(&settings, &sigmas, &grid, resolution_m, start_m, &mut |n| {
+        bar.set_position(n as u64)
+    })
+    .map_err(|e| e.to_string())?;
+    bar.finish_and_clear();
+    print!("{}", planner::format_summary(&analysis));
+    if let Some(path) = csv {
+        planner::write_csv(&analysis, path).map_err(|e| e.to_string())?;
+    }
+    if let Some(path) = png {
+        planner::write_png(&analysis, &config.tank, path).map_err(|e| e.to_string())?;
+    }
+    if suggest {
+        let coarse = resolution_m.max(SUGGEST_MIN_RESOLUTION_M);
+        let coarse_grid = planner::grid(&config.tank, coarse).map_err(|e| e.to_string())?;
+        let moves = planner::suggest_moves(&config.tank, config.speakers.len(), SUGGEST_CANDIDATE_SPACING_M)
+            .map_err(|e| e.to_string())?;
+        let bar = progress_bar(moves, "moves");
+        let best = planner::suggest(
+            &settings,
+            &sigmas,
+            &coarse_grid,
+            coarse,
+            start_m,
+            SUGGEST_CANDIDATE_SPACING_M,
+            &mut |n| bar.set_position(n as u64),
+        )
+        .map_err(|e| e.to_string())?;
+        bar.finish_and_clear();
+        match best {
+            None => println!("suggest: no single move of a speaker (candidates {SUGGEST_CANDIDATE_SPACING_M} m apart) enlarges the usable volume"),
+            Some(s) => {
+                let mut moved = settings.clone();
+                moved.speakers[s.speaker] = s.to_m;
+                let full = planner::analyse(&moved, &sigmas, &grid, resolution_m, start_m, &mut |_| {})
+                    .map_err(|e| e.to_string())?;
+                let [fx, fy, fz] = s.from_m;
+                let [tx, ty, tz] = s.to_m;
+                println!(
+                    "suggest: move {} from ({fx:.2}, {fy:.2}, {fz:.2}) to ({tx:.2}, {ty:.2}, {tz:.2}) m: usable volume \
+                     {:.1} % -> {:.1} % (at {coarse} m), {:.1} % -> {:.1} % (at {resolution_m} m), mean GDOP there {:.2}",
+                    config.speakers[s.speaker].name,
+                    100.0 * s.usable_before,
+                    100.0 * s.usable_after,
+                    100.0 * analysis.summary.usable,
+                    100.0 * full.summary.usable,
+                    full.summary.mean_gdop_usable
+                );
+            }
+        }
+    }
+    Ok(())
+}
+
+pub fn plot(config: &Config, recording: &Path, output: &Path) -> Result<(), String> {
+    let mut samples = Vec::new();
+    fishloc::io::wav::read_recording(recording, config, &mut samples).map_err(|e| e.to_string())?;
+    let mut locator = fishloc::core::pipeline::Locator::new(&config.setup());
+    let outcome = locator.locate(
+        &samples,
+        &fishloc::core::arrivals::LocateHints::from_setup(&config.setup()),
+    );
+    fishloc::tools::plot::plot_recording(config, &samples, &outcome, output).map_err(|e| e.to_string())
+}
+
+/// Where `locate --plot DIR` draws the plot of `recording`.
+pub fn plot_path(dir: &Path, recording: &Path) -> PathBuf {
+    let stem = recording
+        .file_stem()
+        .map_or_else(|| "recording".into(), |s| s.to_string_lossy());
+    dir.join(format!("{stem}.png"))
+}

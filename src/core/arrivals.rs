@@ -1,0 +1,655 @@
+//! Arrivals: correlation → each speaker's direct-path arrival, to a fraction of a sample.
+//!
+//! Input: the recording and its [`MatchedFilter`]; the protocol (speakers in play order,
+//! first-chirp time and stagger) and detection settings; hints (where the transmission is
+//! expected, the receiver's sample-clock error).
+//! Output: [`Arrivals`]: for each speaker either `Heard` (fractional sample where its direct
+//! chirp starts, post-correlation SNR, paths resolved) or `Missing` — never a substitute.
+//!
+//! 1. *Sequence*: a comb with one tooth per speaker slides over the coarse envelope; each tooth
+//!    takes the envelope's maximum over the flight times a speaker can have. The alignment that
+//!    detects the most chirps (then has the most energy) wins. With an end speaker silent, the
+//!    alignments one stagger apart detect equally many; the one nearest the expected start wins.
+//! 2. *Paths*: around each detected chirp, the full-rate analytic correlation (one FFT block,
+//!    [`FineBlock`], at baseband) is decomposed into up to `max_paths` delayed copies of the
+//!    known path kernel (RELAX: add the strongest
+//!    residual peak, then re-estimate every path with the others removed). Modelling whole paths
+//!    removes the strong path's side lobes (−13 dB, ~19 samples early) and separates the surface
+//!    and wall images (5–30 samples late, often stronger) from the direct path.
+//! 3. *First arrival*: the earliest path of at least `first_path_fraction` of the strongest one
+//!    and above the detection threshold.
+
+use multiversion::multiversion;
+use num_complex::{Complex32, Complex64};
+
+use crate::core::setup::Setup;
+use crate::core::signal::fine_block::FineBlock;
+use crate::core::signal::matched_filter::MatchedFilter;
+use crate::core::signal::split::SplitComplex;
+
+/// Full-rate samples searched before the coarse peak for an earlier (direct) path.
+const LOOKBACK_SAMPLES: i64 = 56;
+/// Full-rate samples kept after the coarse peak.
+const LOOKAHEAD_SAMPLES: i64 = 64;
+/// Coarse samples of slack on each side of a slot (sample-clock error over the sequence).
+const SLOT_TOLERANCE: usize = 2;
+/// Refinement sweeps over all paths after each new path, at most, and the largest delay
+/// change (samples) at which the paths count as settled.
+const RELAX_MAX_SWEEPS: usize = 40;
+const RELAX_CONVERGED_SAMPLES: f64 = 0.005;
+/// Paths closer than this (samples) are one path.
+const MIN_PATH_SEPARATION: f64 = 1.5;
+/// The noise median is taken over every this many coarse envelope samples: neighbours are
+/// correlated (a 4 kHz band sampled at 6 kHz), and a quarter of a window's 15000 still puts
+/// the median within about 1 % (in a quarter of the time).
+const NOISE_MEDIAN_STRIDE: usize = 4;
+/// Rayleigh noise: rms / median of the envelope.
+const RAYLEIGH_RMS_PER_MEDIAN: f32 = 1.201_122_4;
+
+/// Where the transmission should be and how the receiver's sample clock runs.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LocateHints {
+    /// Expected transmission start, seconds after the first sample.
+    pub expected_start_s: f64,
+    /// Receiver sample-clock error (positive: more samples per second than nominal).
+    pub sample_clock_ppm: f64,
+}
+
+impl LocateHints {
+    /// The configured expectation: the transmission starts `capture.pre_roll_s` into the window.
+    pub fn from_setup(setup: &Setup) -> LocateHints {
+        LocateHints {
+            expected_start_s: setup.capture.pre_roll_s,
+            sample_clock_ppm: 0.0,
+        }
+    }
+}
+
+/// One speaker's direct-path arrival.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Arrival {
+    /// Fractional recording sample where the direct-path chirp starts.
+    pub sample: f64,
+    /// Post-correlation SNR of the direct path (dB, power).
+    pub snr_db: f64,
+    /// Paths resolved in this chirp (direct + reflections).
+    pub paths: usize,
+    /// Where the strongest path starts (often a reflection).
+    pub strongest_sample: f64,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum SpeakerArrival {
+    Heard(Arrival),
+    /// Nothing above the threshold in this speaker's slot; `peak_snr_db` is the best seen there.
+    Missing {
+        peak_snr_db: f64,
+    },
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct Arrivals {
+    pub speakers: Vec<SpeakerArrival>,
+    /// Coarse estimate of the transmission start, seconds after the first sample.
+    pub sequence_start_s: f64,
+    /// Noise rms of the fine correlation (the unit of every SNR here).
+    pub noise_rms: f32,
+}
+
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum NoSignal {
+    #[error("recording is silent")]
+    Silent,
+    #[error("recording too short: {samples} samples, a sequence needs {needed}")]
+    TooShort { samples: usize, needed: usize },
+    #[error("no chirp stands {threshold_db} dB above the noise (best {best_snr_db:.1} dB)")]
+    NoChirp { threshold_db: f64, best_snr_db: f64 },
+}
+
+#[derive(Debug, Clone, Copy)]
+struct Path {
+    delay: f64,
+    amplitude: Complex32,
+}
+
+/// Finds arrivals; owns every buffer it needs, sized once.
+pub struct ArrivalDetector {
+    fs: f64,
+    first_chirp_s: f64,
+    stagger_s: f64,
+    speakers: usize,
+    threshold_db: f64,
+    first_path_fraction: f32,
+    max_paths: usize,
+    max_flight_s: f64,
+    sorted: Vec<f32>,
+    scratch: Vec<f32>,
+    /// Maximum of the envelope over each slot-wide window starting at each coarse sample.
+    slot_max: Vec<f32>,
+    /// Coarse offset of each speaker's slot from the transmission start.
+    offsets: Vec<i64>,
+    /// The fine correlation around a chirp, by FFT.
+    block: FineBlock,
+    resolver: PathResolver,
+    result: Arrivals,
+}
+
+impl ArrivalDetector {
+    /// A detector for the recordings `mf` was planned for.
+    pub fn new(setup: &Setup, mf: &MatchedFilter) -> ArrivalDetector {
+        let coarse = mf.max_samples().div_ceil(mf.decimation());
+        let fine = (LOOKBACK_SAMPLES + LOOKAHEAD_SAMPLES) as usize + 1;
+        ArrivalDetector {
+            fs: setup.fs(),
+            first_chirp_s: setup.sequence.first_chirp_s,
+            stagger_s: setup.sequence.stagger_s,
+            speakers: setup.speakers.len(),
+            threshold_db: setup.detection.threshold_db,
+            first_path_fraction: setup.detection.first_path_fraction as f32,
+            max_paths: setup.detection.max_paths,
+            max_flight_s: setup.detection.max_range_m / setup.sound_speed_m_s,
+            sorted: Vec::with_capacity(coarse),
+            scratch: Vec::with_capacity(coarse),
+            slot_max: Vec::with_capacity(coarse),
+            offsets: Vec::with_capacity(setup.speakers.len()),
+            block: mf.arrival_block(fine),
+            resolver: PathResolver::new(setup.detection.max_paths, fine),
+            result: Arrivals {
+                speakers: Vec::with_capacity(setup.speakers.len()),
+                sequence_start_s: 0.0,
+                noise_rms: 0.0,
+            },
+        }
+    }
+
+    /// Finds every speaker's arrival in `x`.
+    pub fn detect(&mut self, mf: &mut MatchedFilter, x: &[f32], hints: &LocateHints) -> Result<&Arrivals, NoSignal> {
+        let d = mf.decimation();
+        let fs = self.fs * (1.0 + hints.sample_clock_ppm * 1e-6);
+        let coarse_rate = fs / d as f64;
+        let needed = (mf.template_len() + 2 * d).max(64);
+        if x.len() < needed {
+            return Err(NoSignal::TooShort {
+                samples: x.len(),
+                needed,
+            });
+        }
+        if x.iter().all(|&v| v == 0.0) {
+            return Err(NoSignal::Silent);
+        }
+        mf.coarse(x);
+        let mf: &MatchedFilter = mf;
+        let envelope = mf.envelope();
+        let coarse_noise = median(envelope, NOISE_MEDIAN_STRIDE, &mut self.sorted) * RAYLEIGH_RMS_PER_MEDIAN;
+        if coarse_noise.is_nan() || coarse_noise <= 0.0 {
+            return Err(NoSignal::Silent);
+        }
+        let threshold = coarse_noise * db_to_amplitude(self.threshold_db);
+        let width = (self.max_flight_s * coarse_rate).ceil() as usize + 2 * SLOT_TOLERANCE + 1;
+        sliding_max(envelope, width, &mut self.scratch, &mut self.slot_max);
+        let slot_max = |i: i64| -> f32 {
+            usize::try_from(i)
+                .ok()
+                .and_then(|i| self.slot_max.get(i))
+                .copied()
+                .unwrap_or(0.0)
+        };
+        self.offsets.clear();
+        self.offsets.extend((0..self.speakers).map(|k| {
+            ((self.first_chirp_s + k as f64 * self.stagger_s) * coarse_rate).round() as i64 - SLOT_TOLERANCE as i64
+        }));
+        let offsets = &self.offsets;
+        let offset = |k: usize| -> i64 { offsets[k] };
+        let score = |t: i64| -> (usize, f32) {
+            offsets.iter().fold((0, 0.0), |(count, sum), &o| {
+                let m = slot_max(t + o);
+                (count + usize::from(m >= threshold), sum + m)
+            })
+        };
+        // Only an alignment with a tooth on a slot above the threshold detects a chirp, so the
+        // candidates are those slots less each tooth's offset; the alignment that detects the
+        // most, then collects the most, wins (the earliest of equals). Scanned a run at a time:
+        // slots above the threshold are few.
+        let mut best: Option<(i64, usize, f32)> = None;
+        const RUN: usize = 64;
+        for (r, run) in self.slot_max.chunks(RUN).enumerate() {
+            if run.iter().fold(f32::NEG_INFINITY, |m, &v| m.max(v)) < threshold {
+                continue;
+            }
+            for (i, _) in run.iter().enumerate().filter(|(_, &m)| m >= threshold) {
+                for &o in offsets {
+                    let t = (r * RUN + i) as i64 - o;
+                    // An alignment starting after the envelope's end is no sequence.
+                    if t >= envelope.len() as i64 {
+                        continue;
+                    }
+                    let (count, sum) = score(t);
+                    let better = best
+                        .is_none_or(|(bt, bc, bs)| count > bc || (count == bc && (sum > bs || (sum == bs && t < bt))));
+                    if better {
+                        best = Some((t, count, sum));
+                    }
+                }
+            }
+        }
+        let Some((mut start, count, _)) = best else {
+            let peak = envelope.iter().fold(0.0f32, |m, &v| m.max(v));
+            return Err(NoSignal::NoChirp {
+                threshold_db: self.threshold_db,
+                best_snr_db: amplitude_to_db(peak / coarse_noise),
+            });
+        };
+        // An end speaker silent: alignments a whole stagger apart explain the same chirps.
+        let stagger = (self.stagger_s * coarse_rate).round() as i64;
+        let expected = (hints.expected_start_s * coarse_rate).round() as i64;
+        let base = start;
+        for j in -(self.speakers as i64 - 1)..self.speakers as i64 {
+            let t = base + j * stagger;
+            if j != 0 && score(t).0 == count && (t - expected).abs() < (start - expected).abs() {
+                start = t;
+            }
+        }
+
+        let noise_rms = mf.fine_noise_from_coarse(coarse_noise);
+        let path_threshold = noise_rms * db_to_amplitude(self.threshold_db);
+        let kernel_peak = mf.kernel_peak();
+        self.result.speakers.clear();
+        self.result.sequence_start_s = (start + SLOT_TOLERANCE as i64) as f64 / coarse_rate;
+        self.result.noise_rms = noise_rms;
+        for k in 0..self.speakers {
+            let lo = (start + offset(k)).max(0) as usize;
+            let hi = ((start + offset(k) + width as i64) as usize).min(envelope.len());
+            let peak = (lo..hi).fold(
+                (lo, 0.0f32),
+                |b, i| if envelope[i] > b.1 { (i, envelope[i]) } else { b },
+            );
+            if lo >= hi || peak.1 < threshold {
+                let snr = amplitude_to_db(peak.1 / coarse_noise);
+                self.result.speakers.push(SpeakerArrival::Missing { peak_snr_db: snr });
+                continue;
+            }
+            // The first significant peak: a reflection far behind the direct path can be the
+            // strongest in the slot (a focused far-wall echo), so anchor on the earliest peak.
+            let significant = threshold.max(self.first_path_fraction * peak.1);
+            let anchor = (lo..=peak.0)
+                .find(|&i| {
+                    envelope[i] >= significant
+                        && (i == 0 || envelope[i] >= envelope[i - 1])
+                        && envelope.get(i + 1).is_none_or(|&next| envelope[i] >= next)
+                })
+                .unwrap_or(peak.0);
+            let first_lag = (anchor * d) as i64 - LOOKBACK_SAMPLES;
+            self.block.compute(x, first_lag);
+            let resolver = &mut self.resolver;
+            let window = self.block.values();
+            let arrival =
+                resolve_paths(resolver, mf, window, first_lag, self.max_paths, path_threshold).and_then(|()| {
+                    let paths = &mut resolver.paths;
+                    let strongest = paths.iter().fold(0.0f32, |m, p| m.max(p.amplitude.norm()));
+                    paths.sort_by(|a, b| a.delay.total_cmp(&b.delay));
+                    let direct = paths
+                        .iter()
+                        .find(|p| p.amplitude.norm() >= self.first_path_fraction * strongest)?;
+                    let strongest_sample = paths.iter().find(|p| p.amplitude.norm() == strongest)?.delay;
+                    Some(Arrival {
+                        sample: direct.delay,
+                        snr_db: amplitude_to_db(direct.amplitude.norm() * kernel_peak / noise_rms),
+                        paths: paths.len(),
+                        strongest_sample,
+                    })
+                });
+            self.result.speakers.push(match arrival {
+                Some(a) => SpeakerArrival::Heard(a),
+                None => SpeakerArrival::Missing {
+                    peak_snr_db: amplitude_to_db(peak.1 / coarse_noise),
+                },
+            });
+        }
+        Ok(&self.result)
+    }
+}
+
+/// RELAX decomposition of a fine-correlation window into delayed copies of the path kernel,
+/// with every buffer made once. Each path's contribution to the window is kept, and the
+/// residual (the window less every contribution), so that re-estimating one path costs one
+/// kernel row and two passes over the window.
+struct PathResolver {
+    paths: Vec<Path>,
+    contributions: Vec<SplitComplex>,
+    residual: SplitComplex,
+    kernel: SplitComplex,
+    /// The residual with the path being fitted added back.
+    with_own: SplitComplex,
+}
+
+impl PathResolver {
+    fn new(max_paths: usize, window: usize) -> PathResolver {
+        PathResolver {
+            paths: Vec::with_capacity(max_paths),
+            contributions: vec![SplitComplex::zeros(window); max_paths],
+            residual: SplitComplex::zeros(window),
+            kernel: SplitComplex::zeros(window),
+            with_own: SplitComplex::zeros(window),
+        }
+    }
+
+    /// Sets path `j` to `delay` with its least-squares amplitude against the residual with
+    /// path j's own contribution added back, updating the contribution and the residual.
+    #[inline(always)]
+    fn fit(&mut self, mf: &MatchedFilter, j: usize, first_lag: i64, delay: f64) {
+        mf.kernel_row(first_lag as f64 - delay, &mut self.kernel);
+        let own = &mut self.contributions[j];
+        let (num, den) = project(&self.residual, own, &self.kernel, &mut self.with_own);
+        let a = if den > 0.0 { num / den } else { Complex32::new(0.0, 0.0) };
+        let (r, k) = (&mut self.residual, &self.kernel);
+        let lanes = r.re.iter_mut().zip(&mut r.im).zip(own.re.iter_mut().zip(&mut own.im));
+        for (((r_re, r_im), (c_re, c_im)), (k_re, k_im)) in lanes.zip(k.re.iter().zip(&k.im)) {
+            let (new_re, new_im) = (a.re * k_re - a.im * k_im, a.re * k_im + a.im * k_re);
+            *r_re -= new_re - *c_re;
+            *r_im -= new_im - *c_im;
+            (*c_re, *c_im) = (new_re, new_im);
+        }
+        self.paths[j] = Path { delay, amplitude: a };
+    }
+
+    #[inline(always)]
+    fn remove_last(&mut self) {
+        if self.paths.pop().is_some() {
+            let (r, c) = (&mut self.residual, &self.contributions[self.paths.len()]);
+            r.re.iter_mut().zip(&c.re).for_each(|(r, c)| *r += c);
+            r.im.iter_mut().zip(&c.im).for_each(|(r, c)| *r += c);
+        }
+    }
+}
+
+/// Decomposes `window` (fine correlation at lags `first_lag..`) into at most `max_paths` paths
+/// stronger than `threshold`, left in `this.paths`; `None` when not even one is. Compiled also
+/// for AVX2 and chosen at run time where the CPU has it (RELAX's loops over the window, inlined
+/// here, take twice the vector width; the ARM1176 and other CPUs take the portable build).
+#[multiversion(targets("x86_64+avx2"))]
+fn resolve_paths(
+    this: &mut PathResolver,
+    mf: &MatchedFilter,
+    window: &[Complex64],
+    first_lag: i64,
+    max_paths: usize,
+    threshold: f32,
+) -> Option<()> {
+    this.paths.clear();
+    let residual = &mut this.residual;
+    for ((re, im), v) in residual.re.iter_mut().zip(&mut residual.im).zip(window) {
+        (*re, *im) = (v.re as f32, v.im as f32);
+    }
+    let kernel_peak = mf.kernel_peak();
+    while this.paths.len() < max_paths.min(this.contributions.len()) {
+        let Some(delay) = residual_peak(&this.residual, None, first_lag, None) else {
+            break;
+        };
+        if this.paths.iter().any(|p| (p.delay - delay).abs() < MIN_PATH_SEPARATION) {
+            break;
+        }
+        let j = this.paths.len();
+        this.contributions[j].fill_zero();
+        this.paths.push(Path {
+            delay,
+            amplitude: Complex32::new(0.0, 0.0),
+        });
+        this.fit(mf, j, first_lag, delay);
+        if this.paths[j].amplitude.norm() * kernel_peak < threshold {
+            this.remove_last();
+            break;
+        }
+        for _ in 0..RELAX_MAX_SWEEPS {
+            let mut largest_move = 0.0f64;
+            for j in 0..this.paths.len() {
+                let old = this.paths[j].delay;
+                let own = Some(&this.contributions[j]);
+                if let Some(delay) = residual_peak(&this.residual, own, first_lag, Some(old)) {
+                    this.fit(mf, j, first_lag, delay);
+                    largest_move = largest_move.max((delay - old).abs());
+                }
+            }
+            if largest_move < RELAX_CONVERGED_SAMPLES {
+                break;
+            }
+        }
+        // Two paths that converged onto one another are one path.
+        if this.paths.iter().enumerate().any(|(i, p)| {
+            this.paths[..i]
+                .iter()
+                .any(|q| (q.delay - p.delay).abs() < MIN_PATH_SEPARATION)
+        }) {
+            this.remove_last();
+            break;
+        }
+    }
+    (!this.paths.is_empty()).then_some(())
+}
+
+/// (Σ v·conj(k), Σ |k|²) for v = r + c (into `v`), each sum a few real dot products: a
+/// shape the compiler vectorises, where one loop over all the sums it does not.
+#[inline(always)]
+fn project(r: &SplitComplex, c: &SplitComplex, k: &SplitComplex, v: &mut SplitComplex) -> (Complex32, f32) {
+    for (v, (r, c)) in v.re.iter_mut().zip(r.re.iter().zip(&c.re)) {
+        *v = r + c;
+    }
+    for (v, (r, c)) in v.im.iter_mut().zip(r.im.iter().zip(&c.im)) {
+        *v = r + c;
+    }
+    let num = Complex32::new(
+        dot(&v.re, &k.re) + dot(&v.im, &k.im),
+        dot(&v.im, &k.re) - dot(&v.re, &k.im),
+    );
+    (num, dot(&k.re, &k.re) + dot(&k.im, &k.im))
+}
+
+/// Σ x·y in four partial sums (one running sum is a chain of dependent additions, and this is
+/// RELAX's innermost loop).
+#[inline(always)]
+fn dot(x: &[f32], y: &[f32]) -> f32 {
+    const LANES: usize = 4;
+    let (xc, yc) = (x.chunks_exact(LANES), y.chunks_exact(LANES));
+    let tail: f32 = xc.remainder().iter().zip(yc.remainder()).map(|(a, b)| a * b).sum();
+    let mut sum = [0.0f32; LANES];
+    for (xs, ys) in xc.zip(yc) {
+        for l in 0..LANES {
+            sum[l] += xs[l] * ys[l];
+        }
+    }
+    (sum[0] + sum[1]) + (sum[2] + sum[3]) + tail
+}
+
+/// Fractional lag of the envelope peak of `residual` (plus `own`, a path's contribution, when
+/// given; parabolic interpolation), over the interior of the window or within a few samples of
+/// `near`.
+#[inline(always)]
+fn residual_peak(
+    residual: &SplitComplex,
+    own: Option<&SplitComplex>,
+    first_lag: i64,
+    near: Option<f64>,
+) -> Option<f64> {
+    let n = residual.len();
+    let (lo, hi) = match near {
+        Some(d) => {
+            let c = (d - first_lag as f64).round() as i64;
+            ((c - 4).max(1) as usize, ((c + 5).max(1) as usize).min(n - 1))
+        }
+        None => (1, n - 1),
+    };
+    if lo >= hi {
+        return None;
+    }
+    let value = |i: usize| match own {
+        Some(c) => Complex32::new(residual.re[i] + c.re[i], residual.im[i] + c.im[i]),
+        None => Complex32::new(residual.re[i], residual.im[i]),
+    };
+    // The last of equal maxima, as `Iterator::max_by`, each power computed once.
+    let mut i = lo;
+    let mut most = value(lo).norm_sqr();
+    for j in lo + 1..hi {
+        let power = value(j).norm_sqr();
+        if power.total_cmp(&most).is_ge() {
+            (i, most) = (j, power);
+        }
+    }
+    // |v| without libm's slow hypot, squared in f64, where no f32 overflows or underflows.
+    let norm = |v: Complex32| (f64::from(v.re).powi(2) + f64::from(v.im).powi(2)).sqrt() as f32;
+    let (a, b, c) = (norm(value(i - 1)), norm(value(i)), norm(value(i + 1)));
+    let curvature = a - 2.0 * b + c;
+    let shift = if curvature < 0.0 {
+        (0.5 * (a - c) / curvature).clamp(-0.5, 0.5)
+    } else {
+        0.0
+    };
+    Some((first_lag + i as i64) as f64 + f64::from(shift))
+}
+
+/// Median of every `stride`-th of `values`, using `scratch` (capacity reused).
+fn median(values: &[f32], stride: usize, scratch: &mut Vec<f32>) -> f32 {
+    scratch.clear();
+    scratch.extend(values.iter().step_by(stride).copied());
+    let mid = scratch.len() / 2;
+    *scratch.select_nth_unstable_by(mid, f32::total_cmp).1
+}
+
+/// Running maximum: `out[i]` = max(values[i ..= i + width - 1]) (cut at the end), by doubling:
+/// after a pass with span s every element holds the maximum of 2s values, so ⌈log₂ width⌉
+/// passes of element-wise maxima (no serial chain: they vectorise) cover the width; the last
+/// pass overlaps the two halves. `scratch` and `out` take turns as source and destination.
+fn sliding_max(values: &[f32], width: usize, scratch: &mut Vec<f32>, out: &mut Vec<f32>) {
+    let n = values.len();
+    out.clear();
+    out.extend_from_slice(values);
+    scratch.clear();
+    scratch.resize(n, 0.0);
+    let mut covered = 1;
+    while covered < width {
+        let span = covered.min(width - covered);
+        std::mem::swap(scratch, out);
+        let (src, dst) = (&scratch[..n], &mut out[..n]);
+        let cut = n.saturating_sub(span);
+        for ((d, &a), &b) in dst[..cut].iter_mut().zip(&src[..cut]).zip(&src[span..]) {
+            *d = a.max(b);
+        }
+        dst[cut..].copy_from_slice(&src[cut..]);
+        covered += span;
+    }
+}
+
+fn db_to_amplitude(db: f64) -> f32 {
+    10f64.powf(db / 20.0) as f32
+}
+
+fn amplitude_to_db(ratio: f32) -> f64 {
+    20.0 * f64::from(ratio.max(1e-12)).log10()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn sliding_max_matches_brute_force() {
+        let values: Vec<f32> = (0..97).map(|i| ((i * 37 % 23) as f32).sin()).collect();
+        let (mut scratch, mut out) = (Vec::new(), Vec::new());
+        for width in [1usize, 2, 5, 13, 40, 97, 200] {
+            sliding_max(&values, width, &mut scratch, &mut out);
+            for i in 0..values.len() {
+                let end = (i + width - 1).min(values.len() - 1);
+                let brute = values[i..=end].iter().fold(f32::MIN, |m, &v| m.max(v));
+                assert_eq!(out[i], brute, "width {width} at {i}");
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod detection_tests {
+    use super::*;
+    use crate::core::signal::chirp::Chirp;
+    use rand::{Rng, SeedableRng};
+
+    /// A window with each speaker's chirp at `starts[k]` (fractional samples), an inverted echo
+    /// `echo_delay` later with `echo_gain`, and white noise of rms `noise`.
+    fn window(setup: &Setup, starts: &[Option<f64>], echo_delay: f64, echo_gain: f64, noise: f32) -> Vec<f32> {
+        let chirp = Chirp::localization(setup);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+        let normal = rand_distr::Normal::new(0.0f32, noise).unwrap();
+        let mut x: Vec<f32> = (0..setup.window_samples()).map(|_| rng.sample(normal)).collect();
+        for &s in starts.iter().flatten() {
+            for (path_start, gain) in [(s, 0.3), (s + echo_delay, 0.3 * echo_gain)] {
+                let first = path_start.floor() as usize - 30;
+                for (n, v) in x.iter_mut().enumerate().skip(first).take(chirp.len() + 60) {
+                    *v += (gain * chirp.value_at((n as f64 - path_start) / 48000.0)) as f32;
+                }
+            }
+        }
+        x
+    }
+
+    fn detect(setup: &Setup, x: &[f32]) -> Result<Arrivals, NoSignal> {
+        let mut mf = MatchedFilter::new(&Chirp::localization(setup), x.len());
+        let mut det = ArrivalDetector::new(setup, &mf);
+        det.detect(&mut mf, x, &LocateHints::from_setup(setup)).cloned()
+    }
+
+    fn nominal_starts(flight: [f64; 4]) -> Vec<Option<f64>> {
+        (0..4)
+            .map(|k| Some((0.5 + 0.2 + 0.2 * k as f64) * 48000.0 + flight[k]))
+            .collect()
+    }
+
+    #[test]
+    fn finds_first_arrivals_under_a_stronger_echo() {
+        let setup = crate::config::Config::default().setup();
+        let starts = nominal_starts([101.3, 57.75, 180.2, 33.5]);
+        // The echo arrives 7 samples later (well inside the main lobe) and 1.4 times stronger:
+        // the direct path must win, to a quarter of a sample.
+        let x = window(&setup, &starts, 7.0, -1.4, 0.01);
+        let found = detect(&setup, &x).unwrap();
+        for (k, (a, s)) in found.speakers.iter().zip(&starts).enumerate() {
+            let SpeakerArrival::Heard(a) = a else {
+                panic!("speaker {k} missing")
+            };
+            assert!(
+                (a.sample - s.unwrap()).abs() < 0.25,
+                "speaker {k}: {} vs {}",
+                a.sample,
+                s.unwrap()
+            );
+            assert!(a.paths >= 2);
+        }
+    }
+
+    #[test]
+    fn missing_speaker_is_reported_missing_and_slots_hold() {
+        let setup = crate::config::Config::default().setup();
+        for silent in [0usize, 2, 3] {
+            let mut starts = nominal_starts([101.3, 57.75, 180.2, 33.5]);
+            starts[silent] = None;
+            let x = window(&setup, &starts, 12.0, -0.8, 0.01);
+            let found = detect(&setup, &x).unwrap();
+            for (k, a) in found.speakers.iter().enumerate() {
+                match (a, starts[k]) {
+                    (SpeakerArrival::Missing { .. }, None) => {}
+                    (SpeakerArrival::Heard(a), Some(s)) => assert!((a.sample - s).abs() < 0.1),
+                    other => panic!("silent {silent}, speaker {k}: {other:?}"),
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn noise_and_silence_are_no_signal() {
+        let setup = crate::config::Config::default().setup();
+        let x = window(&setup, &[None, None, None, None], 0.0, 0.0, 0.01);
+        assert!(
+            matches!(detect(&setup, &x), Err(NoSignal::NoChirp { .. })),
+            "{:?}",
+            detect(&setup, &x)
+        );
+        let zeros = vec![0.0; setup.window_samples()];
+        assert_eq!(detect(&setup, &zeros), Err(NoSignal::Silent));
+    }
+}

@@ -1,0 +1,64 @@
+//! Pseudoranges: arrivals → one range measurement per heard speaker.
+//!
+//! Input: [`Arrivals`] (fractional sample of each direct-path arrival), the protocol timing
+//! and the receiver's sample-clock error. Output: [`Measurement`]s for the solver,
+//! P_i = c·(s_i/Fs' − first_chirp − i·stagger), Fs' = Fs·(1 + ppm): the range from speaker i
+//! plus the common clock bias c·(transmission start on the recording's time axis). Each one's
+//! sigma combines the speaker's configured sigma with the Cramér–Rao bound for the measured SNR.
+
+use crate::core::arrivals::{Arrivals, LocateHints, SpeakerArrival};
+use crate::core::setup::Setup;
+use crate::core::solution::Measurement;
+
+/// Pseudorange (m) of an arrival at `sample` from speaker `index` in play order.
+pub fn pseudorange_m(setup: &Setup, hints: &LocateHints, index: usize, sample: f64) -> f64 {
+    let fs = setup.fs() * (1.0 + hints.sample_clock_ppm * 1e-6);
+    let emitted_s = setup.sequence.first_chirp_s + index as f64 * setup.sequence.stagger_s;
+    setup.sound_speed_m_s * (sample / fs - emitted_s)
+}
+
+/// 1-sigma range error (m) of an envelope delay estimate at post-correlation SNR `snr_db`:
+/// c / (2π·β·√SNR), β the rms bandwidth of a flat band (B/√12).
+pub fn crlb_sigma_m(setup: &Setup, snr_db: f64) -> f64 {
+    let beta = (setup.chirp.end_hz - setup.chirp.start_hz) / 12f64.sqrt();
+    let snr = 10f64.powf(snr_db / 10.0);
+    setup.sound_speed_m_s / (2.0 * std::f64::consts::PI * beta * snr.sqrt())
+}
+
+/// Measurements for every heard speaker, in play order, into `out` (cleared first).
+pub fn measurements(setup: &Setup, hints: &LocateHints, arrivals: &Arrivals, out: &mut Vec<Measurement>) {
+    out.clear();
+    for (i, a) in arrivals.speakers.iter().enumerate() {
+        if let SpeakerArrival::Heard(a) = a {
+            let configured = setup.speakers[i].sigma_m;
+            out.push(Measurement {
+                speaker: i,
+                pseudorange_m: pseudorange_m(setup, hints, i, a.sample),
+                sigma_m: configured.hypot(crlb_sigma_m(setup, a.snr_db)),
+            });
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn stagger_and_first_chirp_are_removed() {
+        let c = crate::config::Config::default().setup();
+        let hints = LocateHints::from_setup(&c);
+        // Speaker 2's chirp at 0.5 + 0.2 + 0.4 s plus 1 m of flight.
+        let sample = (1.1 + 1.0 / 1480.0) * 48000.0;
+        let p = pseudorange_m(&c, &hints, 2, sample);
+        assert!((p - (0.5 * 1480.0 + 1.0)).abs() < 1e-9, "{p}");
+    }
+
+    #[test]
+    fn crlb_shrinks_with_snr() {
+        let c = crate::config::Config::default().setup();
+        let (lo, hi) = (crlb_sigma_m(&c, 20.0), crlb_sigma_m(&c, 40.0));
+        assert!((lo / hi - 10.0).abs() < 1e-9);
+        assert!(hi < 0.005 && lo > 0.005, "{lo} {hi}");
+    }
+}

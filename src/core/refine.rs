@@ -1,0 +1,672 @@
+//! Refine: a first fix → each heard speaker's direct-path arrival re-fitted with the paths the
+//! tank predicts.
+//!
+//! Input: the recording and its [`MatchedFilter`], one speaker's first-arrival estimate from
+//! [`crate::core::arrivals`], and the delays (samples after the direct path, ascending, the first 0)
+//! at which [`crate::core::propagation`] puts that speaker's reflections for the receiver at a first
+//! fix. Output: [`Refined`]: the direct path's arrival to a fraction of a sample, or `None`
+//! when the fit is ill-posed (the first estimate then stands).
+//!
+//! Why: within the chirp correlation's main lobe (about 24 samples) a tank packs 7–13 paths:
+//! surface, floor and wall images 3–30 samples behind the direct path, often stronger. Peeling
+//! them off one at a time ([`crate::core::arrivals`]) leaves the direct path 0.5–2.5 samples off.
+//! Fitting every delay and complex amplitude jointly is accurate (a few hundredths of a sample
+//! from the true delays) but only from a start near the truth, and the geometry gives one: the
+//! reflections' delays relative to the direct path barely change with centimetres of
+//! position error.
+//!
+//! The model is the recording itself: x(n) = Re Σ_j α_j·a(n − d_j) + white noise, a the
+//! analytic chirp. Least squares in that model needs only inner products that are known in
+//! closed form: ⟨a(· − d_p), a(· − d_q)⟩/2 is the path kernel K(d_p − d_q), its derivatives
+//! come from the kernel's slope and curvature, and ⟨a(· − d), x⟩ is the fine correlation at
+//! the fractional lag d ([`FineBlock`]). Both are weighted to the chirp's band
+//! ([`MatchedFilter::band_kernel_at`]), which the fine block interpolates exactly enough. So a
+//! trial of K paths costs O(K²) table look-ups, whatever the chirp's length:
+//! 1. *Shift*: the predicted pattern slides over whole-sample shifts up to
+//!    [`MAX_SHIFT_SAMPLES`] around the first estimate, then half a sample either side of the
+//!    best. The Gram matrix depends only on the delays' differences, so it is factored once;
+//!    each shift's amplitudes are linear least squares and the shift that explains the most
+//!    energy wins.
+//! 2. *Fit*: Levenberg–Marquardt (Gauss–Newton normal equations in every delay and complex
+//!    amplitude, the amplitudes least squares at each trial). Each delay moves freely, so walls
+//!    a little off their configured place, or a position a few centimetres off, still converge.
+//!
+//! All buffers are sized in [`PathRefiner::new`]; refining allocates nothing.
+
+use num_complex::{Complex32, Complex64};
+
+use crate::core::signal::fine_block::FineBlock;
+use crate::core::signal::matched_filter::MatchedFilter;
+
+/// Paths this many samples or more after the direct path are left out: their chirps overlap
+/// the direct one by less than the kernel's main lobe carries.
+const HORIZON_SAMPLES: f64 = 260.0;
+/// Paths fitted at most (the earliest ones).
+pub const MAX_PATHS: usize = 16;
+/// How far (samples) the predicted pattern is slid around the first estimate: the arrivals
+/// stage may take a reflection 9 samples late for the direct path when the surface image
+/// nearly cancels it; and every pass slides it as far, since a pass that took a wrong shift
+/// can find the right one from the next pass's better-predicted pattern.
+const MAX_SHIFT_SAMPLES: i64 = 10;
+/// Whole shifts searched.
+const SHIFTS: usize = 2 * MAX_SHIFT_SAMPLES as usize + 1;
+/// How far (samples) beyond the slid pattern the fit may move a delay.
+const FIT_MARGIN_SAMPLES: i64 = 8;
+/// Correlation lags held for one chirp: every shift of every predicted path, and the margin.
+const BLOCK_LAGS: usize = (2 * (MAX_SHIFT_SAMPLES + FIT_MARGIN_SAMPLES)) as usize + HORIZON_SAMPLES as usize + 1;
+/// Predicted paths closer than this (samples) are fitted as one.
+pub const MIN_SEPARATION_SAMPLES: f64 = 1.0;
+/// Levenberg–Marquardt: iterations at most, the largest step per iteration (samples), and the
+/// step (samples) below which the delays count as settled.
+const MAX_ITERATIONS: usize = 30;
+const MAX_STEP_SAMPLES: f64 = 1.0;
+/// Damping: the first λ, and how many times one iteration may raise it before giving up.
+const FIRST_LAMBDA: f64 = 1e-3;
+const MAX_DAMPING_TRIES: usize = 8;
+const SETTLED_SAMPLES: f64 = 1e-2;
+/// Relative ridge on the Gram matrix: keeps two paths that drift together solvable.
+const RIDGE: f64 = 1e-5;
+
+/// Delays and amplitudes (real and imaginary parts) of the most paths.
+const MAX_PARAMS: usize = 3 * MAX_PATHS;
+const ZERO: Complex64 = Complex64::new(0.0, 0.0);
+
+/// A refined direct-path arrival.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Refined {
+    /// Fractional recording sample where the direct-path chirp starts.
+    pub sample: f64,
+    /// Paths fitted.
+    pub paths: usize,
+}
+
+/// What a fitted path must hold.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RefineSettings {
+    /// The direct path's amplitude, at least, as a fraction of the strongest path's.
+    pub first_path_fraction: f64,
+    /// A reflection's correlation peak, at least (the fine correlation's units: the detection
+    /// threshold above its noise rms); fainter ones are dropped from the model.
+    pub path_threshold: f64,
+}
+
+/// Refits arrivals; owns every buffer it needs.
+pub struct PathRefiner {
+    /// Fine correlation around the chirp being refined.
+    block: FineBlock,
+    /// Path delays: fractional recording samples where each path's chirp starts.
+    delays: Vec<f64>,
+    trial: Vec<f64>,
+    /// Each path's correlation at each whole shift (path-major), for the shift search.
+    along: Vec<Option<Complex64>>,
+    /// Fine correlation and its slope at each delay.
+    projections: Vec<Complex64>,
+    projection_slopes: Vec<Complex64>,
+    /// The Gram matrix without its ridge (K×K, lower triangle) and its Cholesky factor.
+    gram: Vec<Complex64>,
+    factor: Vec<Complex64>,
+    amplitudes: Vec<Complex64>,
+    /// K_w′(d_p − d_q) (K×K).
+    slopes: Vec<Complex64>,
+    normal: Vec<f64>,
+    /// The damped normal matrix and right-hand side being solved (n×n, packed).
+    damped: Vec<f64>,
+    rhs: Vec<f64>,
+    gradient: Vec<f64>,
+    step: Vec<f64>,
+}
+
+impl PathRefiner {
+    pub fn new(mf: &MatchedFilter) -> PathRefiner {
+        PathRefiner {
+            block: mf.fine_block(BLOCK_LAGS),
+            delays: Vec::with_capacity(MAX_PATHS),
+            trial: Vec::with_capacity(MAX_PATHS),
+            along: vec![None; MAX_PATHS * SHIFTS],
+            projections: vec![ZERO; MAX_PATHS],
+            projection_slopes: vec![ZERO; MAX_PATHS],
+            gram: vec![ZERO; MAX_PATHS * MAX_PATHS],
+            factor: vec![ZERO; MAX_PATHS * MAX_PATHS],
+            amplitudes: vec![ZERO; MAX_PATHS],
+            slopes: vec![ZERO; MAX_PATHS * MAX_PATHS],
+            normal: vec![0.0; MAX_PARAMS * MAX_PARAMS],
+            damped: vec![0.0; MAX_PARAMS * MAX_PARAMS],
+            rhs: vec![0.0; MAX_PARAMS],
+            gradient: vec![0.0; MAX_PARAMS],
+            step: vec![0.0; MAX_PATHS],
+        }
+    }
+
+    /// Refits the chirp whose direct path was first estimated at `first` (fractional sample of
+    /// `x`) with paths at `relative` samples after it (ascending, starting at 0; those beyond
+    /// the horizon and all but the first [`MAX_PATHS`] are ignored).
+    pub fn refine(
+        &mut self,
+        mf: &MatchedFilter,
+        x: &[f32],
+        first: f64,
+        relative: &[f64],
+        settings: &RefineSettings,
+    ) -> Option<Refined> {
+        let RefineSettings {
+            first_path_fraction,
+            path_threshold,
+        } = *settings;
+        if !first.is_finite() || first.abs() > 1e12 || relative.first() != Some(&0.0) {
+            return None;
+        }
+        self.block
+            .compute(x, first.round() as i64 - MAX_SHIFT_SAMPLES - FIT_MARGIN_SAMPLES);
+        let pattern = modelled(relative);
+
+        // 1. Shift: one Gram matrix for every shift.
+        self.delays.clear();
+        self.delays.extend(pattern.iter().map(|r| first + r));
+        if !self.factor_gram(mf) {
+            return None;
+        }
+        // Whole samples first, then the half samples either side of the best (the cost varies
+        // on the scale of the band's envelope, some five samples).
+        let mut best = (f64::INFINITY, 0.0f64);
+        self.consider_whole_shifts(first, pattern, &mut best);
+        let centre = best.1;
+        self.consider_shifts(first, pattern, [centre - 0.5, centre + 0.5].into_iter(), &mut best);
+        if best.0 == f64::INFINITY {
+            return None;
+        }
+        self.delays.clear();
+        self.delays.extend(pattern.iter().map(|r| first + best.1 + r));
+
+        // 2. Fit, then again without the predicted paths that hold nothing above the noise
+        // (a boundary that does not reflect, a tank model that predicts too much), and with
+        // one of two paths the fit brought together: left in, they would trade energy with
+        // the direct path. The earliest path kept is the direct one.
+        self.fit(mf)?;
+        let least = path_threshold / f64::from(mf.kernel_peak());
+        // Each round drops at least one path, so this ends.
+        while self.prune(least) {
+            if self.delays.is_empty() {
+                return None;
+            }
+            self.fit(mf)?;
+        }
+        let k = self.delays.len();
+        let strongest = self.amplitudes[..k].iter().fold(0.0f64, |m, a| m.max(a.norm()));
+        if !(strongest > 0.0 && self.amplitudes[0].norm() >= first_path_fraction * strongest) {
+            return None;
+        }
+        let sample = self.delays[0];
+        ((sample - first).abs() <= MAX_SHIFT_SAMPLES as f64 + 1.0).then_some(Refined { sample, paths: k })
+    }
+
+    /// Drops the paths with amplitudes below `least`, and of paths closer than
+    /// [`MIN_SEPARATION_SAMPLES`] all but the strongest; leaves the rest in order of delay.
+    /// True when it dropped any.
+    fn prune(&mut self, least: f64) -> bool {
+        let k = self.delays.len();
+        // Insertion sort by delay: a fit may have swapped two paths.
+        for j in 1..k {
+            let mut i = j;
+            while i > 0 && self.delays[i - 1] > self.delays[i] {
+                self.delays.swap(i - 1, i);
+                self.amplitudes.swap(i - 1, i);
+                i -= 1;
+            }
+        }
+        let mut kept = 0;
+        for j in 0..k {
+            let (delay, amplitude) = (self.delays[j], self.amplitudes[j]);
+            if amplitude.norm() < least {
+                continue;
+            }
+            if kept > 0 && delay - self.delays[kept - 1] < MIN_SEPARATION_SAMPLES {
+                if amplitude.norm() > self.amplitudes[kept - 1].norm() {
+                    self.delays[kept - 1] = delay;
+                    self.amplitudes[kept - 1] = amplitude;
+                }
+                continue;
+            }
+            self.delays[kept] = delay;
+            self.amplitudes[kept] = amplitude;
+            kept += 1;
+        }
+        self.delays.truncate(kept);
+        kept < k
+    }
+
+    /// Levenberg–Marquardt from the current delays; leaves the amplitudes of the result.
+    /// `None` when the Gram matrix turns singular or a delay leaves the block.
+    fn fit(&mut self, mf: &MatchedFilter) -> Option<()> {
+        let mut cost = self.evaluate(mf)?;
+        let mut lambda = FIRST_LAMBDA;
+        // Whether the factor and amplitudes are the current delays' (a rejected trial leaves
+        // its own).
+        let mut evaluated = true;
+        'iterations: for _ in 0..MAX_ITERATIONS {
+            self.normal_equations(mf);
+            let k = self.delays.len();
+            let mut accepted = false;
+            for attempt in 0..MAX_DAMPING_TRIES {
+                if !self.damped_step(k, lambda) {
+                    lambda *= 10.0;
+                    continue;
+                }
+                let largest = self.step[..k].iter().fold(0.0f64, |m, s| m.max(s.abs()));
+                // An undamped-enough step this small: settled, no need to try it.
+                if attempt == 0 && largest < SETTLED_SAMPLES {
+                    break 'iterations;
+                }
+                std::mem::swap(&mut self.delays, &mut self.trial);
+                self.delays.clear();
+                self.delays
+                    .extend(self.trial.iter().zip(&self.step).map(|(d, s)| d + s));
+                match self.evaluate(mf) {
+                    Some(c) if c <= cost => {
+                        cost = c;
+                        evaluated = true;
+                        lambda = (lambda / 3.0).max(1e-12);
+                        accepted = largest >= SETTLED_SAMPLES;
+                        break;
+                    }
+                    _ => {
+                        std::mem::swap(&mut self.delays, &mut self.trial);
+                        evaluated = false;
+                        lambda *= 4.0;
+                    }
+                }
+            }
+            if !accepted {
+                break;
+            }
+        }
+        if evaluated {
+            return Some(());
+        }
+        self.evaluate(mf).map(|_| ())
+    }
+
+    /// Cholesky-factors the paths' Gram matrix G_pq = K(d_p − d_q) (with a small ridge) into
+    /// `factor`; false when it is not positive definite.
+    fn factor_gram(&mut self, mf: &MatchedFilter) -> bool {
+        let k = self.delays.len();
+        let ridge = RIDGE * f64::from(mf.band_kernel_at(0.0).re);
+        for p in 0..k {
+            for q in 0..=p {
+                let g = widen(mf.band_kernel_at(self.delays[p] - self.delays[q]));
+                self.gram[p * MAX_PATHS + q] = g;
+                self.factor[p * MAX_PATHS + q] = if p == q { Complex64::new(g.re + ridge, 0.0) } else { g };
+            }
+        }
+        cholesky(&mut self.factor, k)
+    }
+
+    /// With the Gram matrix factored: the correlation at each delay, the least-squares
+    /// amplitudes, and the residual energy less the recording's (the energy it explains,
+    /// negated); `None` when a delay is outside the block.
+    fn project(&mut self) -> Option<f64> {
+        let k = self.delays.len();
+        for (j, &d) in self.delays.iter().enumerate() {
+            let (value, slope) = self.block.at(d)?;
+            self.projections[j] = value;
+            self.projection_slopes[j] = slope;
+        }
+        self.amplitudes[..k].copy_from_slice(&self.projections[..k]);
+        forward_substitute(&self.factor, &mut self.amplitudes, k);
+        back_substitute(&self.factor, &mut self.amplitudes, k);
+        let explained: f64 = (0..k)
+            .map(|j| (self.projections[j].conj() * self.amplitudes[j]).re)
+            .sum();
+        Some(-explained)
+    }
+
+    /// Slides `pattern` (delays after the direct path) to `first` + each shift and keeps in
+    /// `best` the (cost, shift) that explains the most energy; the Gram matrix is factored.
+    fn consider_shifts(
+        &mut self,
+        first: f64,
+        pattern: &[f64],
+        shifts: impl Iterator<Item = f64>,
+        best: &mut (f64, f64),
+    ) {
+        for shift in shifts {
+            self.delays.clear();
+            self.delays.extend(pattern.iter().map(|r| first + shift + r));
+            if let Some(cost) = self.shift_cost() {
+                if cost < best.0 {
+                    *best = (cost, shift);
+                }
+            }
+        }
+    }
+
+    /// [`PathRefiner::consider_shifts`] for every whole shift up to [`MAX_SHIFT_SAMPLES`]: each
+    /// path's correlation along the shifts first (one set of interpolation weights per path).
+    fn consider_whole_shifts(&mut self, first: f64, pattern: &[f64], best: &mut (f64, f64)) {
+        let k = pattern.len();
+        for (j, r) in pattern.iter().enumerate() {
+            let along = &mut self.along[j * SHIFTS..][..SHIFTS];
+            self.block.values_along(first - MAX_SHIFT_SAMPLES as f64 + r, along);
+        }
+        'shifts: for s in 0..SHIFTS {
+            for j in 0..k {
+                let Some(value) = self.along[j * SHIFTS + s] else {
+                    continue 'shifts;
+                };
+                self.amplitudes[j] = value;
+            }
+            forward_substitute(&self.factor, &mut self.amplitudes, k);
+            let cost = -self.amplitudes[..k].iter().map(|a| a.norm_sqr()).sum::<f64>();
+            if cost < best.0 {
+                *best = (cost, s as f64 - MAX_SHIFT_SAMPLES as f64);
+            }
+        }
+    }
+
+    /// [`PathRefiner::project`]'s cost alone, for the shift search: with G = L·Lᴴ the energy
+    /// explained is pᴴ·G⁻¹·p = |L⁻¹·p|², one triangular solve (into `amplitudes`, as scratch).
+    fn shift_cost(&mut self) -> Option<f64> {
+        let k = self.delays.len();
+        for (a, &d) in self.amplitudes.iter_mut().zip(&self.delays) {
+            *a = self.block.value_at(d)?;
+        }
+        forward_substitute(&self.factor, &mut self.amplitudes, k);
+        Some(-self.amplitudes[..k].iter().map(|a| a.norm_sqr()).sum::<f64>())
+    }
+
+    /// [`PathRefiner::factor_gram`] and [`PathRefiner::project`] for the current delays.
+    fn evaluate(&mut self, mf: &MatchedFilter) -> Option<f64> {
+        if !self.factor_gram(mf) {
+            return None;
+        }
+        self.project()
+    }
+
+    /// Gauss–Newton normal equations N = JᵀJ, g = Jᵀr in every delay and amplitude (real and
+    /// imaginary parts), at the amplitudes from `evaluate`. With D_p = ∂a(· − d_p)/∂d_p:
+    /// ⟨a_p, a_q⟩/2 = K(d_p − d_q), ⟨D_p, a_q⟩/2 = K′(d_p − d_q), ⟨D_p, D_q⟩/2 = −K″(d_p − d_q),
+    /// ⟨D_p, x⟩ = F′(d_p). The amplitudes are least squares already, so only the delays'
+    /// gradient is non-zero, but their block of N carries how the amplitudes follow the delays.
+    fn normal_equations(&mut self, mf: &MatchedFilter) {
+        let k = self.delays.len();
+        let n = 3 * k;
+        let normal = &mut self.normal;
+        let mut set = |p: usize, q: usize, v: f64| {
+            normal[p * MAX_PARAMS + q] = v;
+            normal[q * MAX_PARAMS + p] = v;
+        };
+        for p in 0..n {
+            self.gradient[p] = 0.0;
+        }
+        // K_w(-δ) = conj K_w(δ), so K_w′(-δ) = -conj K_w′(δ): one look-up per pair.
+        for p in 0..k {
+            for q in 0..=p {
+                let delta = self.delays[p] - self.delays[q];
+                let slope = widen(mf.band_kernel_slope_at(delta));
+                self.slopes[p * MAX_PATHS + q] = slope;
+                self.slopes[q * MAX_PATHS + p] = -slope.conj();
+            }
+        }
+        for p in 0..k {
+            let ap = self.amplitudes[p];
+            // ⟨D_p, r⟩ with r the residual of the real recording.
+            let mut slope_residual = self.projection_slopes[p];
+            for q in 0..k {
+                let sc = self.slopes[p * MAX_PATHS + q];
+                slope_residual -= self.amplitudes[q] * sc;
+                if q <= p {
+                    let ss = -widen(mf.band_kernel_curvature_at(self.delays[p] - self.delays[q]));
+                    set(p, q, (ap.conj() * self.amplitudes[q] * ss).re);
+                    let cc = self.gram[p * MAX_PATHS + q];
+                    set(k + p, k + q, cc.re);
+                    set(2 * k + p, 2 * k + q, cc.re);
+                    set(k + p, 2 * k + q, -cc.im);
+                    set(2 * k + p, k + q, cc.im);
+                }
+                let sc = ap.conj() * sc;
+                set(p, k + q, sc.re);
+                set(p, 2 * k + q, -sc.im);
+            }
+            self.gradient[p] = -(ap.conj() * slope_residual).re;
+        }
+    }
+
+    /// Solves (N + λ·diag N) δ = -g for the delays' steps into `step`, each clamped; false
+    /// when the damped system is not positive definite.
+    fn damped_step(&mut self, k: usize, lambda: f64) -> bool {
+        let n = 3 * k;
+        for p in 0..n {
+            self.damped[p * n..][..n].copy_from_slice(&self.normal[p * MAX_PARAMS..][..n]);
+            self.damped[p * n + p] *= 1.0 + lambda;
+            self.rhs[p] = -self.gradient[p];
+        }
+        if !real_cholesky_solve(&mut self.damped, &mut self.rhs, n) {
+            return false;
+        }
+        for (s, d) in self.step[..k].iter_mut().zip(&self.rhs) {
+            *s = d.clamp(-MAX_STEP_SAMPLES, MAX_STEP_SAMPLES);
+        }
+        self.step[..k].iter().all(|s| s.is_finite())
+    }
+}
+
+/// The part of `relative` (delays after the direct path, ascending) that
+/// [`PathRefiner::refine`] fits: the paths within the horizon, at most [`MAX_PATHS`].
+pub fn modelled(relative: &[f64]) -> &[f64] {
+    let within = relative
+        .iter()
+        .take_while(|r| **r < HORIZON_SAMPLES)
+        .take(MAX_PATHS)
+        .count();
+    &relative[..within]
+}
+
+fn widen(v: Complex32) -> Complex64 {
+    Complex64::new(f64::from(v.re), f64::from(v.im))
+}
+
+/// In-place Cholesky of the Hermitian matrix whose lower triangle is in `a` (stride
+/// [`MAX_PATHS`]), `k`×`k`: a = L·Lᴴ, L in the lower triangle with 1/L_jj on the diagonal
+/// (the substitutions multiply by it: divisions are slow).
+fn cholesky(a: &mut [Complex64], k: usize) -> bool {
+    for j in 0..k {
+        let mut d = a[j * MAX_PATHS + j].re;
+        for m in 0..j {
+            d -= a[j * MAX_PATHS + m].norm_sqr();
+        }
+        if d.is_nan() || d <= 0.0 {
+            return false;
+        }
+        let inverse = 1.0 / d.sqrt();
+        a[j * MAX_PATHS + j] = Complex64::new(inverse, 0.0);
+        for i in j + 1..k {
+            let mut s = a[i * MAX_PATHS + j];
+            for m in 0..j {
+                s -= a[i * MAX_PATHS + m] * a[j * MAX_PATHS + m].conj();
+            }
+            a[i * MAX_PATHS + j] = s * inverse;
+        }
+    }
+    true
+}
+
+/// b ← L⁻¹ b.
+fn forward_substitute(l: &[Complex64], b: &mut [Complex64], k: usize) {
+    for i in 0..k {
+        let mut s = b[i];
+        for m in 0..i {
+            s -= l[i * MAX_PATHS + m] * b[m];
+        }
+        b[i] = s * l[i * MAX_PATHS + i].re;
+    }
+}
+
+/// b ← L⁻ᴴ b.
+fn back_substitute(l: &[Complex64], b: &mut [Complex64], k: usize) {
+    for i in (0..k).rev() {
+        let mut s = b[i];
+        for m in i + 1..k {
+            s -= l[m * MAX_PATHS + i].conj() * b[m];
+        }
+        b[i] = s * l[i * MAX_PATHS + i].re;
+    }
+}
+
+/// Solves the real symmetric positive definite `a`·x = `b` in place (x into `b`); `a` is
+/// `k`×`k`, packed. Row slices and four partial sums keep the inner products free of bounds
+/// checks and of one serial chain of additions.
+fn real_cholesky_solve(a: &mut [f64], b: &mut [f64], k: usize) -> bool {
+    for j in 0..k {
+        let (head, below) = a[..k * k].split_at_mut((j + 1) * k);
+        let row_j = &mut head[j * k..];
+        let d = row_j[j] - dot(&row_j[..j], &row_j[..j]);
+        if d.is_nan() || d <= 0.0 {
+            return false;
+        }
+        let d = d.sqrt();
+        // The diagonal holds 1/L_jj: the solves below multiply (a division costs some twenty
+        // multiplications' time).
+        let inverse = 1.0 / d;
+        row_j[j] = inverse;
+        let row_j = &row_j[..j];
+        for row_i in below.chunks_exact_mut(k) {
+            row_i[j] = (row_i[j] - dot(&row_i[..j], row_j)) * inverse;
+        }
+    }
+    for i in 0..k {
+        let row = &a[i * k..][..k];
+        b[i] = (b[i] - dot(&row[..i], &b[..i])) * row[i];
+    }
+    // Lᵀ·x = y by rows of L: once x_i is known, take it out of every earlier equation.
+    for i in (0..k).rev() {
+        let row = &a[i * k..][..i + 1];
+        let x = b[i] * row[i];
+        b[i] = x;
+        for (bm, l) in b[..i].iter_mut().zip(&row[..i]) {
+            *bm -= l * x;
+        }
+    }
+    true
+}
+
+/// Σ x·y with four partial sums.
+fn dot(x: &[f64], y: &[f64]) -> f64 {
+    let mut acc = [0.0f64; 4];
+    let (xc, yc) = (x.chunks_exact(4), y.chunks_exact(4));
+    let tail: f64 = xc.remainder().iter().zip(yc.remainder()).map(|(a, b)| a * b).sum();
+    for (xs, ys) in xc.zip(yc) {
+        for l in 0..4 {
+            acc[l] += xs[l] * ys[l];
+        }
+    }
+    (acc[0] + acc[1]) + (acc[2] + acc[3]) + tail
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const SETTINGS: RefineSettings = RefineSettings {
+        first_path_fraction: 0.2,
+        path_threshold: 0.0,
+    };
+    use crate::core::signal::chirp::Chirp;
+    use rand::{Rng, SeedableRng};
+
+    /// The chirp at `start` and each (delay, gain) path after it, plus white noise of rms `noise`.
+    fn recording(chirp: &Chirp, start: f64, paths: &[(f64, f64)], noise: f32) -> Vec<f32> {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        let normal = rand_distr::Normal::new(0.0f32, noise).unwrap();
+        let mut x: Vec<f32> = (0..4000).map(|_| rng.sample(normal)).collect();
+        for &(delay, gain) in paths {
+            let at = start + delay;
+            for (n, v) in x.iter_mut().enumerate().skip(at as usize - 40).take(chirp.len() + 80) {
+                *v += (gain * chirp.value_at((n as f64 - at) / 48000.0)) as f32;
+            }
+        }
+        x
+    }
+
+    /// A dense tank-like cluster: inverted surface image 3.3 samples late, stronger than the
+    /// direct path; floor, wall and second-order images behind it.
+    const CLUSTER: [(f64, f64); 6] = [
+        (0.0, 0.3),
+        (3.3, -0.36),
+        (7.9, 0.2),
+        (12.6, 0.24),
+        (19.4, -0.15),
+        (47.0, 0.1),
+    ];
+
+    fn setup() -> (Chirp, MatchedFilter) {
+        let chirp = Chirp::localization(&crate::config::Config::default().setup());
+        let mf = MatchedFilter::new(&chirp, 4000);
+        (chirp, mf)
+    }
+
+    #[test]
+    fn finds_the_direct_path_under_a_stronger_image_from_a_start_samples_off() {
+        let (chirp, mf) = setup();
+        let start = 1500.37;
+        let x = recording(&chirp, start, &CLUSTER, 0.003);
+        let relative: Vec<f64> = CLUSTER.iter().map(|p| p.0).collect();
+        let mut refiner = PathRefiner::new(&mf);
+        for first_error in [-4.6, -1.2, 0.0, 2.3, 5.1] {
+            let refined = refiner
+                .refine(&mf, &x, start + first_error, &relative, &SETTINGS)
+                .unwrap();
+            // Six overlapping paths at this SNR: the bound is a few hundredths of a sample.
+            assert!((refined.sample - start).abs() < 0.1, "from {first_error}: {refined:?}");
+            assert_eq!(refined.paths, CLUSTER.len());
+        }
+    }
+
+    #[test]
+    fn predicted_delays_a_little_off_still_converge() {
+        let (chirp, mf) = setup();
+        let start = 2100.81;
+        let x = recording(&chirp, start, &CLUSTER, 0.003);
+        // The geometry from a fix a few centimetres off, or walls not quite where configured.
+        let relative: Vec<f64> = CLUSTER
+            .iter()
+            .zip([0.0, 0.5, -0.6, 0.7, -0.8, 1.5])
+            .map(|(p, error)| p.0 + error)
+            .collect();
+        let refined = PathRefiner::new(&mf)
+            .refine(&mf, &x, start + 2.0, &relative, &SETTINGS)
+            .unwrap();
+        assert!((refined.sample - start).abs() < 0.1, "{refined:?}");
+    }
+
+    #[test]
+    fn predicted_paths_that_are_not_there_are_dropped() {
+        let (chirp, mf) = setup();
+        let start = 1800.62;
+        // Only the direct path and one image; the geometry predicts five more.
+        let x = recording(&chirp, start, &[CLUSTER[0], CLUSTER[2]], 0.003);
+        let relative: Vec<f64> = CLUSTER.iter().map(|p| p.0).collect();
+        // White noise through the analytic template: rms σ·sqrt(Σ|a|²), |a|² about 2t².
+        let noise_rms = 0.003 * (2.0 * chirp.samples().iter().map(|v| v * v).sum::<f32>()).sqrt();
+        let settings = RefineSettings {
+            path_threshold: f64::from(noise_rms) * 5.0,
+            ..SETTINGS
+        };
+        let mut r = PathRefiner::new(&mf);
+        let refined = r.refine(&mf, &x, start + 1.5, &relative, &settings).unwrap();
+        assert!((refined.sample - start).abs() < 0.05, "{refined:?}");
+        assert_eq!(refined.paths, 2);
+    }
+
+    #[test]
+    fn silence_and_a_pattern_without_its_direct_path_are_refused() {
+        let (chirp, mf) = setup();
+        let mut refiner = PathRefiner::new(&mf);
+        let relative: Vec<f64> = CLUSTER.iter().map(|p| p.0).collect();
+        assert_eq!(
+            refiner.refine(&mf, &vec![0.0; 4000], 1500.0, &relative, &SETTINGS),
+            None
+        );
+        let x = recording(&chirp, 1500.0, &CLUSTER, 0.003);
+        assert_eq!(refiner.refine(&mf, &x, 1500.0, &relative[1..], &SETTINGS), None);
+        assert_eq!(refiner.refine(&mf, &x, f64::NAN, &relative, &SETTINGS), None);
+    }
+}

@@ -1,0 +1,128 @@
+//! What the pure core is told about a deployment: the rig (water, speakers, tank), the protocol
+//! (chirp, sequence, command chirps) and the receiver's processing settings (capture window,
+//! detection, solver limits).
+//!
+//! Input: none; [`crate::config`] builds a [`Setup`] from a validated configuration file (its
+//! sections are these types). Output: the values every core constructor takes, so the core never
+//! sees the file's schema, its other sections or where it came from.
+
+use serde::{Deserialize, Serialize};
+
+use crate::core::capture::ChannelChoice;
+use crate::core::geometry::Tank;
+use crate::core::signal::chirp::Sweep;
+
+/// Everything the core needs of a configuration. Field names match the configuration file's.
+#[derive(Debug, Clone)]
+pub struct Setup {
+    pub sound_speed_m_s: f64,
+    pub sample_rate_hz: u32,
+    pub chirp: ChirpSpec,
+    pub sequence: SequenceTiming,
+    pub speakers: Vec<Speaker>,
+    pub tank: Tank,
+    pub capture: CaptureSettings,
+    pub detection: DetectionSettings,
+    pub solver: SolverLimits,
+    pub commands: CommandSettings,
+}
+
+impl Setup {
+    /// Speaker positions in play order.
+    pub fn speaker_positions(&self) -> Vec<[f64; 3]> {
+        self.speakers.iter().map(|s| s.position_m).collect()
+    }
+
+    /// Samples per second as a float.
+    pub fn fs(&self) -> f64 {
+        f64::from(self.sample_rate_hz)
+    }
+
+    /// Samples in one capture window.
+    pub fn window_samples(&self) -> usize {
+        (self.capture.window_s * self.fs()).round() as usize
+    }
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ChirpSpec {
+    pub sweep: Sweep,
+    pub start_hz: f64,
+    pub end_hz: f64,
+    pub duration_s: f64,
+    /// Path of a recorded template; empty for the synthetic chirp.
+    pub template_wav: String,
+    /// The template's samples, loaded with the config file when `template_wav` is set.
+    #[serde(skip)]
+    pub template: Option<Vec<f32>>,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SequenceTiming {
+    pub first_chirp_s: f64,
+    pub stagger_s: f64,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Speaker {
+    pub name: String,
+    pub position_m: [f64; 3],
+    pub sigma_m: f64,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CaptureSettings {
+    pub window_s: f64,
+    pub pre_roll_s: f64,
+    pub channel: ChannelChoice,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DetectionSettings {
+    pub threshold_db: f64,
+    pub first_path_fraction: f64,
+    pub max_paths: usize,
+    pub max_range_m: f64,
+    pub refine_passes: usize,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SolverLimits {
+    pub gdop_limit: f64,
+    pub max_iterations: usize,
+    pub convergence_m: f64,
+    pub false_alarm_probability: f64,
+}
+
+/// The command chirps played after the localization sequence, and how they are detected.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CommandSettings {
+    /// When a command chirp starts, seconds after the start of the transmission.
+    pub at_s: f64,
+    /// The speaker (play-order index) that plays it.
+    pub speaker: usize,
+    /// The best command filter must stand this far above its noise floor (dB).
+    pub threshold_db: f64,
+    /// ... and this far above the runner-up (dB).
+    pub margin_db: f64,
+    pub forward: CommandChirpSpec,
+    pub left: CommandChirpSpec,
+    pub right: CommandChirpSpec,
+}
+
+/// One command chirp's waveform.
+#[derive(Debug, Clone, Copy, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CommandChirpSpec {
+    pub sweep: Sweep,
+    pub start_hz: f64,
+    pub end_hz: f64,
+    pub duration_s: f64,
+}

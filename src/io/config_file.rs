@@ -1,0 +1,53 @@
+//! Reading a configuration file: its text, then the chirp template and replay files it names,
+//! relative to the file's folder.
+//!
+//! Input: a path. Output: a validated [`Config`] with `chirp.template` loaded, or a
+//! [`ConfigError`] naming the file and the key.
+
+use std::path::Path;
+
+use crate::config::{Config, ConfigError};
+
+/// Reads, parses and validates a config file, loading the chirp template it names.
+pub fn load(path: &Path) -> Result<Config, ConfigError> {
+    let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    let label = path.display().to_string();
+    let mut config = Config::from_toml_str(&text, &label)?;
+    let base = path.parent().unwrap_or_else(|| Path::new("."));
+    for entry in &mut config.audio.replay {
+        *entry = base.join(&*entry).display().to_string();
+    }
+    if !config.chirp.template_wav.is_empty() {
+        let template_path = base.join(&config.chirp.template_wav);
+        let template = crate::io::wav::read_template(&template_path, config.sample_rate_hz).map_err(|e| {
+            ConfigError::Template {
+                path: label.clone(),
+                message: e.to_string(),
+            }
+        })?;
+        config.chirp.template = Some(template);
+    }
+    Ok(config)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn relative_replay_paths_follow_the_config_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("robot.toml");
+        std::fs::write(
+            &path,
+            crate::config::DEFAULT_TOML.replace("replay = []", "replay = [\"rec\", \"/abs/x.wav\"]"),
+        )
+        .unwrap();
+        let c = load(&path).unwrap();
+        assert_eq!(c.audio.replay[0], dir.path().join("rec").display().to_string());
+        assert_eq!(c.audio.replay[1], "/abs/x.wav");
+    }
+}

@@ -1,0 +1,570 @@
+//! The daemon loop (`fishloc run`): it only orchestrates the edges, once per transmission.
+//!
+//! Input: [`DaemonParts`]: the config, a [`Clock`], an [`AudioSource`], a [`ResultSink`] and
+//! the [`SharedFins`]. Output, per cycle: one [`CycleRecord`] written to the sink (the FIX
+//! record flattened, plus `cycle`, `time_utc`, `command`, `clock`, `xruns`, `fins`, `timing`
+//! and, after a short capture, `frames_captured`) and handed
+//! to the caller as a [`CycleReport`]; fin levels on the output; sd_notify `READY=1` at start,
+//! `WATCHDOG=1` after every completed cycle, `STOPPING=1` at the end.
+//!
+//! One cycle: wait for the window ([`Schedule::wait_for_window`], moved by the drift
+//! tracker's predicted offset) → capture → [`to_mono`] → [`Locator::locate`] → an accepted
+//! fix's clock offset to the [`DriftTracker`] → classify the command chirp → drive the fins →
+//! write the record → feed the watchdog. Fins are ticked at every on/off edge while the loop
+//! waits, and from a helper thread during a capture when the clock runs by itself (an
+//! instant simulated clock only moves when the loop sleeps, and nothing runs during its
+//! captures).
+//!
+//! Clock offset: the window opens `pre_roll` before the transmission expected at
+//! `period * k + offset + correction` on the receiver clock. A receiver ahead of the
+//! transmitter by `d` sees the transmission `d - correction` late, so the fix's clock bias
+//! (the transmission's start on the recording's axis) is `expected_start + d - correction` and
+//! `d = bias - expected_start + correction`.
+//!
+//! Clock steps: the tracker's time axis is the receiver clock with its steps taken out
+//! (measured against [`Clock::monotonic_s`]), so a step is never extrapolated as drift: a step of
+//! whole periods (a manual set by 100 s, a day) leaves the measured offset as it was, and any
+//! other step shows as a jump in the offset, which the tracker rejects until `drift.reinit_after`
+//! fixes agree on it. The record's `clock.stepped_s` is the step seen since the first cycle.
+//!
+//! Faults: a capture that fails gives a `no_signal` record with reason code `capture` (the
+//! fins run out their command as usual) and the loop goes on; a capture that ran short is
+//! located on the frames it holds, never on what the buffer held before, and says so in
+//! `frames_captured`; a results log that cannot be written is logged and the loop goes on. A panic
+//! inside a cycle is caught: the fins are shut down (latched off) and [`Daemon::run`] returns
+//! [`DaemonError::Panicked`], so the process exits non-zero and systemd restarts it
+//! (`Restart=on-failure`) from a known state, rather than running on with latched fins and
+//! state a panic may have left half-updated; `StartLimitBurst` ends a crash loop.
+
+use std::panic::{catch_unwind, AssertUnwindSafe};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex, MutexGuard};
+use std::time::{Duration, Instant};
+
+use chrono::SecondsFormat;
+use sd_notify::NotifyState;
+use serde::Serialize;
+
+use crate::config::Config;
+use crate::core::arrivals::LocateHints;
+use crate::core::capture::{to_mono, CaptureInfo};
+use crate::core::command::{CommandBank, DetectedCommand};
+use crate::core::pipeline::{Locator, Outcome, Status};
+use crate::core::report::FixRecord;
+use crate::robot::audio::{AudioError, AudioSource, CaptureWindow};
+use crate::robot::clock::Clock;
+use crate::robot::drift::{ClockSample, DriftError, DriftRejection, DriftTracker};
+use crate::robot::fins::{FinDriver, FinError, FinLevels, SharedFins, Watchdog};
+use crate::robot::schedule::{Schedule, ScheduleError, Window};
+use crate::robot::sink::ResultSink;
+
+/// While a capture runs, the helper thread re-reads the clock at least this often (clock s),
+/// so it ends soon after the capture.
+const CAPTURE_TICK_CHUNK_S: f64 = 0.1;
+
+#[derive(Debug, thiserror::Error)]
+pub enum DaemonError {
+    #[error(transparent)]
+    Schedule(#[from] ScheduleError),
+    #[error(transparent)]
+    Drift(#[from] DriftError),
+    #[error(transparent)]
+    Fins(#[from] FinError),
+    #[error("cycle {cycle} panicked: {message}; fins are off")]
+    Panicked { cycle: u64, message: String },
+}
+
+/// What the daemon runs on.
+pub struct DaemonParts {
+    pub config: Config,
+    pub clock: Arc<dyn Clock>,
+    pub source: Box<dyn AudioSource>,
+    pub sink: Box<dyn ResultSink>,
+    pub fins: Arc<SharedFins>,
+    /// Whether time passes on its own while a capture blocks (the system clock, a paced
+    /// simulated clock): then a helper thread keeps the fins oscillating during captures.
+    pub clock_runs_by_itself: bool,
+}
+
+/// The receiver clock as the cycle record reports it.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct ClockRecord {
+    /// Receiver minus transmitter clock (s): the tracker's estimate after this cycle.
+    pub offset_s: f64,
+    pub drift_ppm: f64,
+    /// The offset this cycle's window was moved by (s).
+    pub correction_s: f64,
+    /// Whether the correction changed by at least one sample since the previous cycle.
+    pub window_moved: bool,
+    /// This cycle's measured offset, from an accepted fix.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub measured_offset_s: Option<f64>,
+    /// How far the receiver clock has been stepped since the first cycle (s): the change in
+    /// wall-clock minus monotonic time, read at the window's opening.
+    pub stepped_s: f64,
+    /// Why the tracker did not learn the measured offset.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub rejected: Option<DriftRejection>,
+}
+
+/// One line of the results log.
+#[derive(Debug, Clone, Serialize)]
+pub struct CycleRecord {
+    #[serde(flatten)]
+    pub fix: FixRecord,
+    pub cycle: u64,
+    /// When the transmission was expected, on the receiver clock (UTC).
+    pub time_utc: String,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub command: Option<DetectedCommand>,
+    pub clock: ClockRecord,
+    /// Capture overruns since the source started (the last count known, when a capture failed).
+    pub xruns: u64,
+    /// The fins right after this cycle's command (if any) was applied.
+    pub fins: FinLevels,
+    pub timing: CycleTiming,
+    /// Frames the capture delivered, when fewer than the window's.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub frames_captured: Option<usize>,
+}
+
+/// Where a cycle's time went (real milliseconds, monotonic clock).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct CycleTiming {
+    /// From the window's opening to the capture's return: the recording itself on a live
+    /// device (about `capture.window_s`), the rendering on the simulated tank.
+    pub capture_ms: f64,
+    /// From the capture's return to the record: localization, clock tracking, command
+    /// classification and the fins. It must stay well below `schedule.period_s`.
+    pub processing_ms: f64,
+}
+
+/// A completed cycle, for the caller.
+#[derive(Debug, Clone)]
+pub struct CycleReport {
+    pub record: CycleRecord,
+    pub window: Window,
+    /// Set when the record could not be written to the sink.
+    pub sink_error: Option<String>,
+}
+
+/// Why [`Daemon::run`] ended without an error.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum StopReason {
+    /// The stop flag was raised (SIGTERM / SIGINT).
+    Requested,
+    CyclesDone,
+    /// The audio source has nothing more (the end of a replay list).
+    SourceExhausted,
+}
+
+enum CycleEnd {
+    Completed(Box<CycleReport>),
+    Stopped,
+    SourceExhausted,
+}
+
+pub struct Daemon {
+    config: Config,
+    clock: Arc<dyn Clock>,
+    source: Box<dyn AudioSource>,
+    sink: Box<dyn ResultSink>,
+    shared_fins: Arc<SharedFins>,
+    fins: Mutex<FinDriver>,
+    clock_runs_by_itself: bool,
+    schedule: Schedule,
+    drift: DriftTracker,
+    locator: Locator,
+    commands: CommandBank,
+    frames: Vec<f32>,
+    mono: Vec<f32>,
+    cycle: u64,
+    previous_correction_s: f64,
+    /// Wall-clock minus monotonic time at the first cycle (s).
+    unstepped_gap_s: Option<f64>,
+    /// The source's overrun count at its latest successful capture.
+    xruns: u64,
+}
+
+impl Daemon {
+    pub fn new(parts: DaemonParts) -> Result<Daemon, DaemonError> {
+        let config = parts.config;
+        Ok(Daemon {
+            schedule: Schedule::from_config(&config)?,
+            drift: DriftTracker::new(&config.drift)?,
+            locator: Locator::new(&config.setup()),
+            commands: CommandBank::new(&config.setup()),
+            fins: Mutex::new(FinDriver::new(&config.fins, Arc::clone(&parts.fins))),
+            shared_fins: parts.fins,
+            clock: parts.clock,
+            source: parts.source,
+            sink: parts.sink,
+            clock_runs_by_itself: parts.clock_runs_by_itself,
+            frames: Vec::with_capacity(config.window_samples() * usize::from(config.audio.channels)),
+            mono: Vec::with_capacity(config.window_samples()),
+            cycle: 0,
+            previous_correction_s: 0.0,
+            unstepped_gap_s: None,
+            xruns: 0,
+            config,
+        })
+    }
+
+    /// Runs cycles until `stop()` says so, `max_cycles` are done or the source is exhausted,
+    /// calling `on_cycle` after each; the fins end neutral.
+    pub fn run(
+        &mut self,
+        stop: &dyn Fn() -> bool,
+        max_cycles: Option<u64>,
+        on_cycle: &mut dyn FnMut(&CycleReport),
+    ) -> Result<StopReason, DaemonError> {
+        let watchdog = Watchdog::start(
+            Arc::clone(&self.shared_fins),
+            Duration::from_secs_f64(self.config.fins.watchdog_s),
+        )?;
+        notify(NotifyState::Ready);
+        log::info!(
+            "running: capturing from {}, results to {}",
+            self.source.describe(),
+            self.sink.describe()
+        );
+        let result = loop {
+            if max_cycles.is_some_and(|max| self.cycle >= max) {
+                break Ok(StopReason::CyclesDone);
+            }
+            match catch_unwind(AssertUnwindSafe(|| self.run_cycle(stop))) {
+                Ok(CycleEnd::Completed(report)) => {
+                    watchdog.feed();
+                    notify(NotifyState::Watchdog);
+                    on_cycle(&report);
+                }
+                Ok(CycleEnd::Stopped) => break Ok(StopReason::Requested),
+                Ok(CycleEnd::SourceExhausted) => break Ok(StopReason::SourceExhausted),
+                Err(panic) => {
+                    let message = panic_message(&*panic);
+                    if let Err(e) = self.shared_fins.shut_down() {
+                        log::error!("could not turn the fins off after a panic: {e}");
+                    }
+                    log::error!(
+                        "cycle {} panicked: {message}; fins off, exiting for a restart",
+                        self.cycle
+                    );
+                    break Err(DaemonError::Panicked {
+                        cycle: self.cycle,
+                        message,
+                    });
+                }
+            }
+        };
+        if let Err(e) = lock(&self.fins).neutral() {
+            log::error!("could not turn the fins off: {e}");
+        }
+        notify(NotifyState::Stopping);
+        result
+    }
+
+    fn run_cycle(&mut self, stop: &dyn Fn() -> bool) -> CycleEnd {
+        let unstepped_now_s = self.clock.now_s() - self.stepped_s();
+        let correction_s = self.drift.predict_offset_s(unstepped_now_s);
+        let waiting = FinTickingClock {
+            clock: &*self.clock,
+            fins: &self.fins,
+        };
+        let window = self.schedule.wait_for_window(&waiting, correction_s);
+        if stop() {
+            return CycleEnd::Stopped;
+        }
+        let stepped_s = self.stepped_s();
+        let hints = LocateHints {
+            expected_start_s: window.transmission_local_s - window.opens_local_s,
+            sample_clock_ppm: self.drift.state().drift_ppm,
+        };
+        let capture_started = Instant::now();
+        let captured = self.capture(&window);
+        let processing_started = Instant::now();
+        let (outcome, clipped, frames_captured) = match captured {
+            Ok(captured) => (
+                self.locator.locate_capture(&self.mono, &captured.info, &hints),
+                captured.info.clipped_samples,
+                captured.short_of_window,
+            ),
+            Err(CaptureFailure::Exhausted) => return CycleEnd::SourceExhausted,
+            Err(CaptureFailure::Failed(reason)) => {
+                log::error!("cycle {}: capture failed: {reason}", self.cycle);
+                (capture_failed(&self.config, reason), 0, None)
+            }
+        };
+        let fix = FixRecord::new(&outcome, None, self.config.sound_speed_m_s, clipped);
+        let bias_s = outcome
+            .solution
+            .as_ref()
+            .filter(|_| outcome.status == Status::Fix)
+            .map(|s| s.clock_bias_m / self.config.sound_speed_m_s);
+        let clock = self.track_clock(&outcome, bias_s, &hints, &window, correction_s, stepped_s);
+        let command = match outcome.reason_code {
+            Some("capture") => None,
+            _ => {
+                let start_s = bias_s.or(outcome.sequence_start_s).unwrap_or(hints.expected_start_s);
+                self.commands
+                    .classify(&self.mono, start_s, hints.sample_clock_ppm)
+                    .detected
+            }
+        };
+        let fins = self.drive_fins(command);
+        let record = CycleRecord {
+            fix,
+            cycle: self.cycle,
+            time_utc: window
+                .transmission_utc()
+                .map(|t| t.to_rfc3339_opts(SecondsFormat::Millis, true))
+                .unwrap_or_default(),
+            command,
+            clock,
+            xruns: self.xruns,
+            fins,
+            timing: CycleTiming {
+                capture_ms: milliseconds(processing_started - capture_started),
+                processing_ms: milliseconds(processing_started.elapsed()),
+            },
+            frames_captured,
+        };
+        let sink_error = match serde_json::to_string(&record) {
+            Ok(line) => self.sink.write_line(&line).err().map(|e| e.to_string()),
+            Err(e) => Some(format!("cannot serialise the record: {e}")),
+        };
+        if let Some(e) = &sink_error {
+            log::error!("cycle {}: {e}", self.cycle);
+        }
+        self.cycle += 1;
+        CycleEnd::Completed(Box::new(CycleReport {
+            record,
+            window,
+            sink_error,
+        }))
+    }
+
+    /// Captures `window` into `self.mono` and notes the source's overrun count.
+    fn capture(&mut self, window: &Window) -> Result<Captured, CaptureFailure> {
+        let capture = CaptureWindow {
+            start_local_s: window.opens_local_s,
+            frames: self.config.window_samples(),
+            sample_rate: self.config.sample_rate_hz,
+        };
+        let report = if self.clock_runs_by_itself {
+            let done = AtomicBool::new(false);
+            let (clock, fins, source, frames) = (&*self.clock, &self.fins, &mut self.source, &mut self.frames);
+            std::thread::scope(|scope| {
+                let ticker = std::thread::Builder::new()
+                    .name("fishloc-fins".into())
+                    .spawn_scoped(scope, || tick_fins_until(clock, fins, &done));
+                if let Err(e) = &ticker {
+                    log::warn!("no fin ticks during this capture: cannot start the thread: {e}");
+                }
+                let report = source.capture(&capture, frames);
+                done.store(true, Ordering::SeqCst);
+                report
+            })
+        } else {
+            self.source.capture(&capture, &mut self.frames)
+        };
+        let report = report.map_err(|e| match e {
+            AudioError::Exhausted => CaptureFailure::Exhausted,
+            other => CaptureFailure::Failed(other.to_string()),
+        })?;
+        self.xruns = report.overruns;
+        // Only what the source says it wrote: never samples left over from an earlier window.
+        let samples = report.frames.saturating_mul(report.channels);
+        let Some(frames) = self.frames.get(..samples) else {
+            return Err(CaptureFailure::Failed(format!(
+                "the source reported {} frames of {} channel(s) but delivered {} samples",
+                report.frames,
+                report.channels,
+                self.frames.len()
+            )));
+        };
+        let info = to_mono(frames, report.channels, self.config.capture.channel, &mut self.mono)
+            .map_err(|e| CaptureFailure::Failed(e.to_string()))?;
+        let short_of_window = (report.frames < capture.frames).then_some(report.frames);
+        if let Some(got) = short_of_window {
+            log::warn!(
+                "cycle {}: the capture ran short: {got} of {} frames",
+                self.cycle,
+                capture.frames
+            );
+        }
+        Ok(Captured { info, short_of_window })
+    }
+
+    /// Feeds an accepted fix's clock offset to the tracker and reports the clock.
+    fn track_clock(
+        &mut self,
+        outcome: &Outcome,
+        bias_s: Option<f64>,
+        hints: &LocateHints,
+        window: &Window,
+        correction_s: f64,
+        stepped_s: f64,
+    ) -> ClockRecord {
+        let measured_offset_s = bias_s.map(|bias| bias - hints.expected_start_s + correction_s);
+        let mut rejected = None;
+        if let (Some(offset_s), Some(solution)) = (measured_offset_s, &outcome.solution) {
+            let sigma_s = solution.covariance_m2[3][3].max(0.0).sqrt() / self.config.sound_speed_m_s;
+            let state = self.drift.update(ClockSample {
+                at_local_s: window.transmission_local_s - stepped_s,
+                offset_s,
+                sigma_s,
+            });
+            rejected = state.last_update_rejected;
+            if let Some(r) = rejected {
+                log::warn!("cycle {}: clock offset not learned: {r}", self.cycle);
+            }
+        }
+        let one_sample_s = 1.0 / self.config.fs();
+        let window_moved = (correction_s - self.previous_correction_s).abs() >= one_sample_s;
+        self.previous_correction_s = correction_s;
+        let state = self.drift.state();
+        ClockRecord {
+            offset_s: state.offset_s,
+            drift_ppm: state.drift_ppm,
+            correction_s,
+            window_moved,
+            measured_offset_s,
+            stepped_s,
+            rejected,
+        }
+    }
+
+    /// How far the receiver clock has been stepped since the first call (s).
+    fn stepped_s(&mut self) -> f64 {
+        let gap_s = self.clock.now_s() - self.clock.monotonic_s();
+        gap_s - *self.unstepped_gap_s.get_or_insert(gap_s)
+    }
+
+    /// Gives the fins this cycle's command, if any; returns their levels now.
+    fn drive_fins(&mut self, command: Option<DetectedCommand>) -> FinLevels {
+        let now = self.clock.now_s();
+        let mut driver = lock(&self.fins);
+        if let Some(c) = command {
+            log::info!(
+                "cycle {}: command {:?} ({:.1} dB, margin {:.1} dB)",
+                self.cycle,
+                c.command,
+                c.snr_db,
+                c.margin_db
+            );
+            driver.command(c.command, now);
+        }
+        tick(&mut driver, now)
+    }
+}
+
+struct Captured {
+    info: CaptureInfo,
+    /// The frames delivered, when fewer than the window's.
+    short_of_window: Option<usize>,
+}
+
+enum CaptureFailure {
+    Exhausted,
+    Failed(String),
+}
+
+fn milliseconds(d: Duration) -> f64 {
+    (d.as_secs_f64() * 1e4).round() / 10.0
+}
+
+/// The outcome of a cycle whose capture failed.
+fn capture_failed(config: &Config, reason: String) -> Outcome {
+    Outcome::unheard(
+        &config.setup(),
+        Status::NoSignal,
+        format!("capture failed: {reason}"),
+        "capture",
+    )
+}
+
+/// The loop's clock for waiting: sleeps from fin edge to fin edge, ticking the fins at each.
+struct FinTickingClock<'a> {
+    clock: &'a dyn Clock,
+    fins: &'a Mutex<FinDriver>,
+}
+
+impl Clock for FinTickingClock<'_> {
+    fn now_s(&self) -> f64 {
+        self.clock.now_s()
+    }
+
+    fn monotonic_s(&self) -> f64 {
+        self.clock.monotonic_s()
+    }
+
+    fn sleep_until_s(&self, t: f64) {
+        loop {
+            let now = self.clock.now_s();
+            let next_edge = {
+                let mut driver = lock(self.fins);
+                tick(&mut driver, now);
+                driver.machine().next_change_s(now)
+            };
+            if now.partial_cmp(&t) != Some(std::cmp::Ordering::Less) {
+                return;
+            }
+            match next_edge {
+                Some(edge) if edge < t => {
+                    self.clock.sleep_until_s(edge);
+                    if self.clock.now_s() < edge {
+                        // Woken early: the clock was stepped back; the caller re-plans.
+                        tick(&mut lock(self.fins), self.clock.now_s());
+                        return;
+                    }
+                }
+                _ => {
+                    self.clock.sleep_until_s(t);
+                    tick(&mut lock(self.fins), self.clock.now_s());
+                    return;
+                }
+            }
+        }
+    }
+}
+
+/// Ticks the fins at their edges until `done` or they are neutral (only the loop commands
+/// them, and it is busy capturing).
+fn tick_fins_until(clock: &dyn Clock, fins: &Mutex<FinDriver>, done: &AtomicBool) {
+    while !done.load(Ordering::SeqCst) {
+        let now = clock.now_s();
+        let next_edge = {
+            let mut driver = lock(fins);
+            tick(&mut driver, now);
+            driver.machine().next_change_s(now)
+        };
+        let Some(edge) = next_edge else { return };
+        clock.sleep_until_s(edge.min(now + CAPTURE_TICK_CHUNK_S));
+    }
+}
+
+/// Writes the fin levels at `now`; a failed write is logged and reported as all off.
+fn tick(driver: &mut FinDriver, now: f64) -> FinLevels {
+    driver.tick(now).unwrap_or_else(|e| {
+        log::error!("fins: {e}");
+        FinLevels::OFF
+    })
+}
+
+fn lock<T>(mutex: &Mutex<T>) -> MutexGuard<'_, T> {
+    mutex.lock().unwrap_or_else(|poisoned| poisoned.into_inner())
+}
+
+fn notify(state: NotifyState) {
+    if let Err(e) = sd_notify::notify(&[state]) {
+        log::warn!("sd_notify: {e}");
+    }
+}
+
+fn panic_message(panic: &(dyn std::any::Any + Send)) -> String {
+    panic
+        .downcast_ref::<&str>()
+        .map(|s| s.to_string())
+        .or_else(|| panic.downcast_ref::<String>().cloned())
+        .unwrap_or_else(|| "(no message)".into())
+}

@@ -1,0 +1,416 @@
+//! The simulated tank as an [`AudioSource`]: a robot moving on a circle, a transmitter on the
+//! true clock and a receiver whose clock drifts, for `fishloc run --sim` and the daemon tests.
+//!
+//! Input: the [`Config`], an `Arc<SimClock>` shared with the daemon (true time is the
+//! transmitter's clock, the clock's local reading the receiver's), and [`SimSettings`] (the
+//! robot's path, SNR, multipath, noise seed, which periods carry which command chirp).
+//! Output: per [`AudioSource::capture`], the window whose first sample is taken when the
+//! receiver clock reads `window.start_local_s`, rendered by [`TankSimulator`] with
+//! `config.audio.channels` channels (the microphone in the slot `capture.channel` names, the
+//! others silent, as the ICS43434 fills a stereo frame), after which the clock has advanced to
+//! the window's end, as a live capture would. The [`CaptureTruth`] of every capture (true
+//! position, command, where the sequence landed) is kept in a shared [`TruthLog`].
+//!
+//! Timing: true time is the transmitter's clock until a leap second (see
+//! [`SimSettings::leap_seconds_utc_s`]). The simulator puts the first sample at true time 0 and the transmission at
+//! `pre_roll_s + clock_offset_s`. A window opening at true time `W` holds the transmission of
+//! period `k` (true time `T_k = k * period + offset`), the one closest to `W + pre_roll`, so
+//! `clock_offset_s = T_k - W - pre_roll`; the sample clock drifts with the receiver clock.
+
+use std::collections::VecDeque;
+use std::sync::{Arc, Mutex, MutexGuard};
+
+use crate::config::{ChannelChoice, Config};
+use crate::core::command::{command_chirps, COMMANDS};
+use crate::core::protocol::FinCommand;
+use crate::core::signal::chirp::Chirp;
+use crate::robot::audio::{AudioError, AudioSource, CaptureReport, CaptureWindow};
+use crate::robot::clock::{Clock, SimClock};
+use crate::sim::tank::{Emission, Scenario, TankSimulator};
+
+/// The robot's path: a horizontal circle, one turn every `period_s` of true time (a radius of
+/// 0 keeps it still).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RobotCircle {
+    pub centre_m: [f64; 3],
+    pub radius_m: f64,
+    pub period_s: f64,
+}
+
+impl RobotCircle {
+    /// Where the robot is at true time `true_s`.
+    pub fn position_at(&self, true_s: f64) -> [f64; 3] {
+        let angle = std::f64::consts::TAU * (true_s / self.period_s).rem_euclid(1.0);
+        [
+            self.centre_m[0] + self.radius_m * angle.cos(),
+            self.centre_m[1] + self.radius_m * angle.sin(),
+            self.centre_m[2],
+        ]
+    }
+}
+
+/// Which transmissions carry a command chirp, by the transmitter's period index.
+#[derive(Debug, Clone, PartialEq)]
+pub enum CommandPlan {
+    Never,
+    /// Every `k`-th period (index divisible by k), cycling forward, left, right.
+    EveryKth {
+        k: i64,
+    },
+    /// These periods, these commands.
+    At(Vec<(i64, FinCommand)>),
+}
+
+impl CommandPlan {
+    pub fn command_for(&self, period_index: i64) -> Option<FinCommand> {
+        match self {
+            CommandPlan::Never => None,
+            CommandPlan::EveryKth { k } if *k > 0 && period_index.rem_euclid(*k) == 0 => {
+                Some(COMMANDS[period_index.div_euclid(*k).rem_euclid(3) as usize])
+            }
+            CommandPlan::EveryKth { .. } => None,
+            CommandPlan::At(list) => list.iter().find(|(p, _)| *p == period_index).map(|(_, c)| *c),
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct SimSettings {
+    pub path: RobotCircle,
+    /// SNR of the direct paths (dB, as [`Scenario::snr_db`]).
+    pub snr_db: f64,
+    pub multipath: bool,
+    /// Noise seed; each period mixes in its index.
+    pub seed: u64,
+    pub commands: CommandPlan,
+    /// UTC readings (s since the epoch, ascending, a few) at which the transmitter's
+    /// NTP-disciplined clock inserts a leap second: it repeats the second before, so every
+    /// transmission due at or after one starts a second later in true time.
+    pub leap_seconds_utc_s: Vec<f64>,
+}
+
+impl Default for SimSettings {
+    /// A robot circling 0.8 m around (0.3, -0.3) at 1.8 m above the floor, where the speakers'
+    /// geometry is good, once every 15 minutes (0.6 cm/s); 30 dB SNR with multipath, a command
+    /// every third period.
+    fn default() -> Self {
+        SimSettings {
+            path: RobotCircle {
+                centre_m: [0.3, -0.3, 1.8],
+                radius_m: 0.8,
+                period_s: 900.0,
+            },
+            snr_db: 30.0,
+            multipath: true,
+            seed: 1,
+            commands: CommandPlan::EveryKth { k: 3 },
+            leap_seconds_utc_s: Vec::new(),
+        }
+    }
+}
+
+/// What one simulated capture really held.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CaptureTruth {
+    /// The transmitter's period index of the transmission nearest the window's expectation.
+    pub period_index: i64,
+    /// True time of the window's first sample.
+    pub window_true_s: f64,
+    /// True time the transmission started.
+    pub transmission_true_s: f64,
+    /// The robot's true position (at the middle of the sequence).
+    pub position_m: [f64; 3],
+    /// The command chirp played after the sequence, if any.
+    pub command: Option<FinCommand>,
+    /// Receiver clock minus true time at the window's opening (s).
+    pub clock_error_s: f64,
+    /// Whether every speaker's direct-path chirp lies wholly inside the window.
+    pub sequence_inside: bool,
+}
+
+/// The truths of the latest captures, shared between the source and whoever checks it.
+#[derive(Debug, Clone, Default)]
+pub struct TruthLog(Arc<Mutex<VecDeque<CaptureTruth>>>);
+
+/// Captures whose truth is kept: a long simulated run must not grow without bound.
+pub const TRUTH_LOG_CAPACITY: usize = 1024;
+
+impl TruthLog {
+    fn lock(&self) -> MutexGuard<'_, VecDeque<CaptureTruth>> {
+        self.0.lock().unwrap_or_else(|poisoned| poisoned.into_inner())
+    }
+
+    /// The latest [`TRUTH_LOG_CAPACITY`] truths, oldest first.
+    pub fn all(&self) -> Vec<CaptureTruth> {
+        self.lock().iter().copied().collect()
+    }
+
+    pub fn last(&self) -> Option<CaptureTruth> {
+        self.lock().back().copied()
+    }
+
+    fn push(&self, truth: CaptureTruth) {
+        let mut log = self.lock();
+        if log.len() == TRUTH_LOG_CAPACITY {
+            log.pop_front();
+        }
+        log.push_back(truth);
+    }
+}
+
+pub struct SimSource {
+    simulator: TankSimulator,
+    clock: Arc<SimClock>,
+    settings: SimSettings,
+    chirps: [Arc<Chirp>; 3],
+    fs: f64,
+    sample_rate: u32,
+    pre_roll_s: f64,
+    period_s: f64,
+    offset_s: f64,
+    command_at_s: f64,
+    command_speaker: usize,
+    /// Time from the transmission's start to the middle of the sequence (s).
+    sequence_middle_s: f64,
+    chirp_len: f64,
+    channels: usize,
+    mic_channel: usize,
+    mono: Vec<f32>,
+    truths: TruthLog,
+}
+
+impl SimSource {
+    pub fn new(config: &Config, clock: Arc<SimClock>, settings: SimSettings) -> Result<SimSource, AudioError> {
+        let channels = usize::from(config.audio.channels);
+        let mic_channel = match config.capture.channel {
+            ChannelChoice::Index(c) => c,
+            ChannelChoice::Auto(_) => 0,
+        };
+        if mic_channel >= channels {
+            return Err(AudioError::Capture(format!(
+                "simulated microphone on channel {mic_channel}, but audio.channels = {channels}"
+            )));
+        }
+        let speakers = config.speakers.len() as f64;
+        Ok(SimSource {
+            simulator: TankSimulator::new(&config.setup()),
+            clock,
+            settings,
+            chirps: command_chirps(&config.setup()),
+            fs: config.fs(),
+            sample_rate: config.sample_rate_hz,
+            pre_roll_s: config.capture.pre_roll_s,
+            period_s: config.schedule.period_s,
+            offset_s: config.schedule.offset_s,
+            command_at_s: config.commands.at_s,
+            command_speaker: config.commands.speaker,
+            sequence_middle_s: config.sequence.first_chirp_s + 0.5 * (speakers - 1.0) * config.sequence.stagger_s,
+            chirp_len: config.chirp.duration_s * config.fs(),
+            channels,
+            mic_channel,
+            mono: Vec::with_capacity(config.window_samples()),
+            truths: TruthLog::default(),
+        })
+    }
+
+    /// A handle on the truths of the latest captures, in order.
+    pub fn truths(&self) -> TruthLog {
+        self.truths.clone()
+    }
+
+    /// True time at which the transmission of period `k` starts.
+    fn transmission_true_s(&self, k: i64) -> f64 {
+        let utc_s = k as f64 * self.period_s + self.offset_s;
+        let leaps = self
+            .settings
+            .leap_seconds_utc_s
+            .iter()
+            .filter(|&&leap| leap <= utc_s)
+            .count();
+        utc_s + leaps as f64
+    }
+
+    fn chirp_of(&self, command: FinCommand) -> Arc<Chirp> {
+        let index = COMMANDS.iter().position(|&c| c == command).unwrap_or(0);
+        Arc::clone(&self.chirps[index])
+    }
+}
+
+impl AudioSource for SimSource {
+    fn capture(&mut self, window: &CaptureWindow, out: &mut Vec<f32>) -> Result<CaptureReport, AudioError> {
+        if window.sample_rate != self.sample_rate {
+            return Err(AudioError::Capture(format!(
+                "window at {} Hz, the simulated tank runs at {} Hz",
+                window.sample_rate, self.sample_rate
+            )));
+        }
+        self.clock.sleep_until_s(window.start_local_s);
+        let drift_ppm = self.clock.drift_ppm();
+        let rate = 1.0 + drift_ppm * 1e-6;
+        let window_true_s = self.clock.true_s() - (self.clock.now_s() - window.start_local_s) / rate;
+
+        let expected_true_s = window_true_s + self.pre_roll_s;
+        let guess = ((expected_true_s - self.offset_s) / self.period_s).round() as i64;
+        let (period_index, transmission_true_s) = (guess - 1..=guess + 1)
+            .map(|k| (k, self.transmission_true_s(k)))
+            .min_by(|a, b| (a.1 - expected_true_s).abs().total_cmp(&(b.1 - expected_true_s).abs()))
+            .unwrap_or((guess, self.transmission_true_s(guess)));
+        let position_m = self
+            .settings
+            .path
+            .position_at(transmission_true_s + self.sequence_middle_s);
+        let command = self.settings.commands.command_for(period_index);
+        let scenario = Scenario {
+            receiver_m: position_m,
+            snr_db: self.settings.snr_db,
+            clock_offset_s: transmission_true_s - window_true_s - self.pre_roll_s,
+            drift_ppm,
+            multipath: self.settings.multipath,
+            seed: self.settings.seed ^ (period_index as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15),
+            silent_speakers: Vec::new(),
+            extra: command
+                .map(|c| Emission {
+                    chirp: self.chirp_of(c),
+                    speaker: self.command_speaker,
+                    at_s: self.command_at_s,
+                    amplitude: 1.0,
+                })
+                .into_iter()
+                .collect(),
+        };
+        let truth = self
+            .simulator
+            .render(&scenario, &mut self.mono)
+            .map_err(|e| AudioError::Capture(format!("simulated tank: {e}")))?;
+        self.mono.resize(window.frames, 0.0);
+
+        out.clear();
+        out.resize(window.frames * self.channels, 0.0);
+        for (frame, &v) in out.chunks_exact_mut(self.channels).zip(&self.mono) {
+            frame[self.mic_channel] = v;
+        }
+        let last_start = window.frames as f64 - self.chirp_len;
+        let sequence_inside = truth
+            .direct_arrival_samples
+            .iter()
+            .all(|&s| (0.0..=last_start).contains(&s));
+        self.truths.push(CaptureTruth {
+            period_index,
+            window_true_s,
+            transmission_true_s,
+            position_m,
+            command,
+            clock_error_s: window.start_local_s - window_true_s,
+            sequence_inside,
+        });
+        self.clock
+            .sleep_until_true_s(window_true_s + window.frames as f64 / (self.fs * rate));
+        Ok(CaptureReport {
+            channels: self.channels,
+            frames: window.frames,
+            overruns: 0,
+            reopened: false,
+        })
+    }
+
+    fn describe(&self) -> String {
+        format!(
+            "simulated tank (robot circling r = {} m, SNR {} dB)",
+            self.settings.path.radius_m, self.settings.snr_db
+        )
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::core::arrivals::LocateHints;
+    use crate::core::capture::to_mono;
+    use crate::core::pipeline::{Locator, Status};
+
+    const START: f64 = 1_797_000_000.0;
+
+    #[test]
+    fn the_window_holds_the_transmission_where_the_receiver_clock_puts_it() {
+        let config = Config::default();
+        for (offset_s, drift_ppm) in [(0.0, 0.0), (0.03, 50.0), (-0.02, -80.0)] {
+            let clock = Arc::new(
+                SimClock::new(START + 3.0, 0.0)
+                    .unwrap()
+                    .with_offset_s(offset_s)
+                    .with_drift_ppm(drift_ppm),
+            );
+            let mut source = SimSource::new(&config, Arc::clone(&clock), SimSettings::default()).unwrap();
+            // The receiver opens its window pre_roll before its own reading of the transmission.
+            let window = CaptureWindow {
+                start_local_s: START + 10.0 - config.capture.pre_roll_s,
+                frames: config.window_samples(),
+                sample_rate: config.sample_rate_hz,
+            };
+            let mut frames = Vec::new();
+            let report = source.capture(&window, &mut frames).unwrap();
+            assert_eq!(report.channels, 2);
+            let truth = source.truths().last().unwrap();
+            assert_eq!(truth.period_index, (START / 10.0) as i64 + 1);
+            assert!(truth.sequence_inside);
+            let expected_error = offset_s + (truth.window_true_s - (START + 3.0)) * drift_ppm * 1e-6;
+            assert!((truth.clock_error_s - expected_error).abs() < 1e-6, "{truth:?}");
+            // The clock has moved to the window's end.
+            let end_local = window.start_local_s + config.capture.window_s;
+            assert!(
+                (clock.now_s() - end_local).abs() < 1e-6,
+                "{}",
+                clock.now_s() - end_local
+            );
+
+            let mut mono = Vec::new();
+            to_mono(&frames, report.channels, config.capture.channel, &mut mono).unwrap();
+            let hints = LocateHints {
+                sample_clock_ppm: drift_ppm,
+                ..LocateHints::from_setup(&config.setup())
+            };
+            let outcome = Locator::new(&config.setup()).locate(&mono, &hints);
+            assert_eq!(outcome.status, Status::Fix, "{outcome:?}");
+            let s = outcome.solution.unwrap();
+            let error = crate::config::distance(s.position_m, truth.position_m);
+            // Accuracy is the pipeline's business (see `fishloc eval`); this checks the robot is
+            // where the truth says.
+            assert!(error < 0.15, "error {error} m");
+            // A receiver ahead by T sees the transmission T late in its window.
+            let bias_s = s.clock_bias_m / config.sound_speed_m_s;
+            let ahead_s = truth.clock_error_s;
+            assert!(
+                (bias_s - (config.capture.pre_roll_s + ahead_s)).abs() < 2e-5,
+                "bias {bias_s}, clock ahead {ahead_s}"
+            );
+        }
+    }
+
+    #[test]
+    fn command_plans_pick_periods() {
+        let every = CommandPlan::EveryKth { k: 3 };
+        let picked: Vec<_> = (0..9).map(|p| every.command_for(p)).collect();
+        assert_eq!(picked[0], Some(FinCommand::Forward));
+        assert_eq!(picked[3], Some(FinCommand::Left));
+        assert_eq!(picked[6], Some(FinCommand::Right));
+        assert_eq!(picked.iter().flatten().count(), 3);
+        let list = CommandPlan::At(vec![(5, FinCommand::Right)]);
+        assert_eq!(list.command_for(5), Some(FinCommand::Right));
+        assert_eq!(list.command_for(6), None);
+        assert_eq!(CommandPlan::Never.command_for(0), None);
+    }
+
+    #[test]
+    fn the_robot_circles() {
+        let path = RobotCircle {
+            centre_m: [0.0, 0.0, 1.2],
+            radius_m: 1.5,
+            period_s: 600.0,
+        };
+        let a = path.position_at(0.0);
+        let b = path.position_at(150.0);
+        assert!((a[0] - 1.5).abs() < 1e-9 && a[1].abs() < 1e-9);
+        assert!(b[0].abs() < 1e-9 && (b[1] - 1.5).abs() < 1e-9);
+        assert_eq!(path.position_at(600.0 * 1e6 + 150.0)[2], 1.2);
+    }
+}

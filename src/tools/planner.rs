@@ -1,0 +1,539 @@
+//! Geometry planner: where in the tank the configured speakers give a usable fix.
+//!
+//! Input: speaker positions, the tank, the solver settings, a grid resolution and the solver's
+//! start guess (the paper used (0, 0, 1)).
+//! Output: an [`Analysis`]: for each grid cell inside the tank (cell centres on a cubic lattice of
+//! `resolution_m`, each standing for the same volume) its GDOP ([`solution::dop_at`]) and whether
+//! Gauss-Newton from the start guess, on noiseless pseudoranges with zero clock bias, converges to
+//! it within [`CONVERGED_WITHIN_M`]; and a [`Summary`] of the volume shares by GDOP class. Also the
+//! CSV and the PNG (horizontal slices coloured by GDOP, speakers marked, like the paper's Fig. 5),
+//! and [`suggest`]: the single speaker move that most enlarges the usable volume.
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use plotters::prelude::*;
+
+use crate::config::{distance, Tank};
+use crate::core::solution::{self, Measurement, SolverSettings};
+
+/// A solve counts as converged to the grid point when it ends this close to it (m).
+pub const CONVERGED_WITHIN_M: f64 = 0.01;
+/// Upper edges of the GDOP classes reported; the last class is GDOP >= 20.
+pub const GDOP_CLASS_EDGES: [f64; 3] = [5.0, 10.0, 20.0];
+/// Horizontal slices drawn in the PNG.
+const PNG_SLICES: usize = 4;
+/// Pixels per slice panel side.
+const PANEL_PX: u32 = 520;
+
+#[derive(Debug, thiserror::Error)]
+pub enum PlannerError {
+    #[error("resolution {0} m must be a positive finite number")]
+    Resolution(f64),
+    #[error("resolution {resolution_m} m gives {cells} grid cells; the limit is {limit}")]
+    TooManyCells {
+        resolution_m: f64,
+        cells: usize,
+        limit: usize,
+    },
+    #[error("start guess {0:?} must be three finite numbers")]
+    Start([f64; 3]),
+    #[error("the tank holds no grid cell at resolution {0} m")]
+    EmptyGrid(f64),
+    #[error("{path}: cannot write: {reason}")]
+    Write { path: PathBuf, reason: String },
+}
+
+/// Grid cells above this are refused (memory and time).
+const MAX_CELLS: usize = 20_000_000;
+
+/// One grid cell.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Cell {
+    pub position_m: [f64; 3],
+    /// `None` where the geometry is singular.
+    pub gdop: Option<f64>,
+    /// Whether the solver from the start guess converged to this cell.
+    pub converged: bool,
+}
+
+impl Cell {
+    /// Converged, with a finite GDOP.
+    pub fn solvable_gdop(&self) -> Option<f64> {
+        self.gdop.filter(|_| self.converged)
+    }
+}
+
+/// Volume shares (fractions of the grid cells inside the tank).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Summary {
+    pub cells: usize,
+    /// Solvable cells with GDOP in [0, 5), [5, 10), [10, 20) and [20, inf).
+    pub gdop_classes: [f64; 4],
+    /// Cells the solver did not converge to (or with singular geometry).
+    pub unsolvable: f64,
+    /// Solvable with GDOP < 20: a fix the default solver limit accepts.
+    pub usable: f64,
+    /// Mean GDOP over the solvable cells with GDOP < 20.
+    pub mean_gdop_usable: f64,
+    /// Mean GDOP over all solvable cells.
+    pub mean_gdop_solvable: f64,
+}
+
+#[derive(Debug, Clone)]
+pub struct Analysis {
+    pub resolution_m: f64,
+    pub start_m: [f64; 3],
+    pub speakers: Vec<[f64; 3]>,
+    pub cells: Vec<Cell>,
+    pub summary: Summary,
+}
+
+/// Cell centres inside `tank` on a lattice of `resolution_m` (x, y centred on the origin, z from
+/// the floor), ordered by z, then y, then x.
+pub fn grid(tank: &Tank, resolution_m: f64) -> Result<Vec<[f64; 3]>, PlannerError> {
+    if !(resolution_m.is_finite() && resolution_m > 0.0) {
+        return Err(PlannerError::Resolution(resolution_m));
+    }
+    let (half_x, half_y) = match tank {
+        Tank::Cylinder { radius_m, .. } => (*radius_m, *radius_m),
+        Tank::Box { size_m, .. } => (size_m[0] / 2.0, size_m[1] / 2.0),
+    };
+    let steps = |extent: f64| (extent / resolution_m).round().max(1.0) as usize;
+    let (nx, ny, nz) = (steps(2.0 * half_x), steps(2.0 * half_y), steps(tank.depth_m()));
+    let cells = nx.saturating_mul(ny).saturating_mul(nz);
+    if cells > MAX_CELLS {
+        return Err(PlannerError::TooManyCells {
+            resolution_m,
+            cells,
+            limit: MAX_CELLS,
+        });
+    }
+    let centre = |i: usize, n: usize, lo: f64, extent: f64| lo + (i as f64 + 0.5) * extent / n as f64;
+    let mut points = Vec::new();
+    for k in 0..nz {
+        let z = centre(k, nz, 0.0, tank.depth_m());
+        for j in 0..ny {
+            let y = centre(j, ny, -half_y, 2.0 * half_y);
+            for i in 0..nx {
+                let p = [centre(i, nx, -half_x, 2.0 * half_x), y, z];
+                if tank.contains_with_margin(p, 0.0) {
+                    points.push(p);
+                }
+            }
+        }
+    }
+    if points.is_empty() {
+        return Err(PlannerError::EmptyGrid(resolution_m));
+    }
+    Ok(points)
+}
+
+/// Analyses every cell of `grid` (made by [`grid`] at `resolution_m`) for the speakers of
+/// `settings`, each with its 1-sigma from `sigmas_m`.
+/// `progress` is called with the number of cells done, now and then.
+pub fn analyse(
+    settings: &SolverSettings,
+    sigmas_m: &[f64],
+    grid: &[[f64; 3]],
+    resolution_m: f64,
+    start_m: [f64; 3],
+    progress: &mut dyn FnMut(usize),
+) -> Result<Analysis, PlannerError> {
+    if !start_m.iter().all(|v| v.is_finite()) {
+        return Err(PlannerError::Start(start_m));
+    }
+    let mut measurements: Vec<Measurement> = sigmas_m
+        .iter()
+        .enumerate()
+        .map(|(speaker, &sigma_m)| Measurement {
+            speaker,
+            pseudorange_m: 0.0,
+            sigma_m,
+        })
+        .collect();
+    let start = [start_m[0], start_m[1], start_m[2], 0.0];
+    let mut cells = Vec::with_capacity(grid.len());
+    for (n, &p) in grid.iter().enumerate() {
+        cells.push(analyse_cell(settings, &mut measurements, p, start));
+        if n % 4096 == 4095 {
+            progress(n + 1);
+        }
+    }
+    progress(grid.len());
+    let summary = summarise(&cells);
+    Ok(Analysis {
+        resolution_m,
+        start_m,
+        speakers: settings.speakers.clone(),
+        cells,
+        summary,
+    })
+}
+
+fn analyse_cell(settings: &SolverSettings, measurements: &mut [Measurement], p: [f64; 3], start: [f64; 4]) -> Cell {
+    let gdop = solution::dop_at(&settings.speakers, p).map(|d| d.gdop);
+    for m in measurements.iter_mut() {
+        m.pseudorange_m = distance(settings.speakers[m.speaker], p);
+    }
+    let converged = gdop.is_some()
+        && solution::gauss_newton(settings, measurements, start)
+            .is_ok_and(|fit| distance([fit.state[0], fit.state[1], fit.state[2]], p) <= CONVERGED_WITHIN_M);
+    Cell {
+        position_m: p,
+        gdop,
+        converged,
+    }
+}
+
+/// Volume shares of `cells`.
+pub fn summarise(cells: &[Cell]) -> Summary {
+    let n = cells.len().max(1) as f64;
+    let mut classes = [0usize; 4];
+    let (mut unsolvable, mut usable) = (0usize, 0usize);
+    let (mut sum_usable, mut sum_solvable) = (0.0, 0.0);
+    for c in cells {
+        match c.solvable_gdop() {
+            None => unsolvable += 1,
+            Some(g) => {
+                let class = GDOP_CLASS_EDGES.iter().position(|&edge| g < edge).unwrap_or(3);
+                classes[class] += 1;
+                sum_solvable += g;
+                if class < 3 {
+                    usable += 1;
+                    sum_usable += g;
+                }
+            }
+        }
+    }
+    let solvable = cells.len() - unsolvable;
+    let mean = |sum: f64, count: usize| if count == 0 { f64::NAN } else { sum / count as f64 };
+    Summary {
+        cells: cells.len(),
+        gdop_classes: classes.map(|c| c as f64 / n),
+        unsolvable: unsolvable as f64 / n,
+        usable: usable as f64 / n,
+        mean_gdop_usable: mean(sum_usable, usable),
+        mean_gdop_solvable: mean(sum_solvable, solvable),
+    }
+}
+
+/// The summary as the `fishloc gdop` report prints it.
+pub fn format_summary(analysis: &Analysis) -> String {
+    let s = &analysis.summary;
+    let pct = |v: f64| format!("{:5.1} %", 100.0 * v);
+    format!(
+        "{} cells of {:.3} m, start ({}, {}, {})\n\
+         GDOP  0-5   {}\n\
+         GDOP  5-10  {}\n\
+         GDOP 10-20  {}\n\
+         GDOP >= 20  {}\n\
+         unsolvable  {}\n\
+         solvable with GDOP < 20: {}, mean GDOP there {:.2} (all solvable: {:.2})\n",
+        s.cells,
+        analysis.resolution_m,
+        analysis.start_m[0],
+        analysis.start_m[1],
+        analysis.start_m[2],
+        pct(s.gdop_classes[0]),
+        pct(s.gdop_classes[1]),
+        pct(s.gdop_classes[2]),
+        pct(s.gdop_classes[3]),
+        pct(s.unsolvable),
+        pct(s.usable),
+        s.mean_gdop_usable,
+        s.mean_gdop_solvable
+    )
+}
+
+/// Writes one line per cell: x, y, z, GDOP (empty when singular), converged (0/1).
+pub fn write_csv(analysis: &Analysis, path: &Path) -> Result<(), PlannerError> {
+    let write_err = |e: std::io::Error| PlannerError::Write {
+        path: path.into(),
+        reason: e.to_string(),
+    };
+    let mut out = std::io::BufWriter::new(std::fs::File::create(path).map_err(write_err)?);
+    writeln!(out, "x_m,y_m,z_m,gdop,converged").map_err(write_err)?;
+    for c in &analysis.cells {
+        let [x, y, z] = c.position_m;
+        let gdop = c.gdop.map_or(String::new(), |g| format!("{g:.4}"));
+        writeln!(out, "{x:.4},{y:.4},{z:.4},{gdop},{}", u8::from(c.converged)).map_err(write_err)?;
+    }
+    out.flush().map_err(write_err)
+}
+
+/// The single speaker move found by [`suggest`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Suggestion {
+    pub speaker: usize,
+    pub from_m: [f64; 3],
+    pub to_m: [f64; 3],
+    /// Usable share (solvable, GDOP < 20) on the evaluation grid before and after the move.
+    pub usable_before: f64,
+    pub usable_after: f64,
+}
+
+/// Tries moving each speaker to each candidate position (a lattice of `candidate_spacing_m`
+/// inside the tank walls, at least the tank margin from them) and returns the single move that
+/// most increases the usable share on `evaluation_grid`, or `None` when no move improves it.
+/// `progress` is called with the number of candidate moves tried.
+pub fn suggest(
+    settings: &SolverSettings,
+    sigmas_m: &[f64],
+    evaluation_grid: &[[f64; 3]],
+    evaluation_resolution_m: f64,
+    start_m: [f64; 3],
+    candidate_spacing_m: f64,
+    progress: &mut dyn FnMut(usize),
+) -> Result<Option<Suggestion>, PlannerError> {
+    let inset = settings.tank.margin_m();
+    let candidates: Vec<[f64; 3]> = grid(&settings.tank, candidate_spacing_m)?
+        .into_iter()
+        .filter(|&p| settings.tank.contains_with_margin(p, -inset))
+        .collect();
+    let usable = |s: &SolverSettings| -> Result<f64, PlannerError> {
+        Ok(analyse(
+            s,
+            sigmas_m,
+            evaluation_grid,
+            evaluation_resolution_m,
+            start_m,
+            &mut |_| {},
+        )?
+        .summary
+        .usable)
+    };
+    let before = usable(settings)?;
+    let mut best: Option<Suggestion> = None;
+    let mut tried = 0;
+    for speaker in 0..settings.speakers.len() {
+        for &to in &candidates {
+            tried += 1;
+            let clashes =
+                settings.speakers.iter().enumerate().any(|(j, &s)| {
+                    j != speaker && distance(s, to) < 2.0 * CONVERGED_WITHIN_M + candidate_spacing_m / 4.0
+                });
+            if clashes {
+                continue;
+            }
+            let mut moved = settings.clone();
+            moved.speakers[speaker] = to;
+            let after = usable(&moved)?;
+            if after > best.map_or(before, |b| b.usable_after) {
+                best = Some(Suggestion {
+                    speaker,
+                    from_m: settings.speakers[speaker],
+                    to_m: to,
+                    usable_before: before,
+                    usable_after: after,
+                });
+            }
+            progress(tried);
+        }
+    }
+    Ok(best)
+}
+
+/// Number of candidate moves [`suggest`] tries (for a progress bar).
+pub fn suggest_moves(tank: &Tank, speakers: usize, candidate_spacing_m: f64) -> Result<usize, PlannerError> {
+    let inset = tank.margin_m();
+    Ok(grid(tank, candidate_spacing_m)?
+        .into_iter()
+        .filter(|&p| tank.contains_with_margin(p, -inset))
+        .count()
+        * speakers)
+}
+
+/// Colour of a GDOP value on the 0-20 scale (dark blue, good, through green and yellow to red);
+/// GDOP >= 20 is dark red, an unsolvable cell light grey.
+pub fn gdop_colour(gdop: Option<f64>) -> RGBColor {
+    const STOPS: [(f64, [u8; 3]); 5] = [
+        (0.0, [48, 18, 140]),
+        (5.0, [30, 120, 200]),
+        (10.0, [60, 190, 90]),
+        (15.0, [240, 220, 40]),
+        (20.0, [230, 60, 30]),
+    ];
+    let Some(g) = gdop else {
+        return RGBColor(215, 215, 215);
+    };
+    if g >= 20.0 {
+        return RGBColor(120, 10, 10);
+    }
+    let g = g.max(0.0);
+    let i = STOPS
+        .iter()
+        .rposition(|(edge, _)| g >= *edge)
+        .unwrap_or(0)
+        .min(STOPS.len() - 2);
+    let (lo, a) = STOPS[i];
+    let (hi, b) = STOPS[i + 1];
+    let t = (g - lo) / (hi - lo);
+    let mix = |k: usize| (f64::from(a[k]) + t * (f64::from(b[k]) - f64::from(a[k]))).round() as u8;
+    RGBColor(mix(0), mix(1), mix(2))
+}
+
+/// Pixel size of the PNG [`write_png`] draws.
+pub fn png_size() -> (u32, u32) {
+    (2 * PANEL_PX, 2 * PANEL_PX + 90)
+}
+
+/// Draws up to four horizontal slices (grid levels spread over the depth) coloured by GDOP of
+/// the solvable cells (grey: unsolvable), the speakers marked with their heights, and a legend.
+pub fn write_png(analysis: &Analysis, tank: &Tank, path: &Path) -> Result<(), PlannerError> {
+    let draw_err = |e: String| PlannerError::Write {
+        path: path.into(),
+        reason: e,
+    };
+    crate::tools::plot::register_font().map_err(draw_err)?;
+    let mut levels: Vec<f64> = analysis.cells.iter().map(|c| c.position_m[2]).collect();
+    levels.dedup_by(|a, b| (*a - *b).abs() < 1e-9);
+    let slices: Vec<f64> = (0..PNG_SLICES.min(levels.len()))
+        .map(|k| levels[((k as f64 + 0.5) * levels.len() as f64 / PNG_SLICES.min(levels.len()) as f64) as usize])
+        .collect();
+    let (half_x, half_y) = match tank {
+        Tank::Cylinder { radius_m, .. } => (*radius_m, *radius_m),
+        Tank::Box { size_m, .. } => (size_m[0] / 2.0, size_m[1] / 2.0),
+    };
+    let r = analysis.resolution_m / 2.0;
+    let root = BitMapBackend::new(path, png_size()).into_drawing_area();
+    let e = |e: DrawingAreaErrorKind<_>| draw_err(e.to_string());
+    root.fill(&WHITE).map_err(e)?;
+    let (panels, legend) = root.split_vertically(2 * PANEL_PX);
+    for (area, &z) in panels.split_evenly((2, 2)).iter().zip(&slices) {
+        let mut chart = ChartBuilder::on(area)
+            .caption(format!("z = {z:.2} m"), ("sans-serif", 20))
+            .margin(8)
+            .x_label_area_size(30)
+            .y_label_area_size(40)
+            .build_cartesian_2d(-half_x..half_x, -half_y..half_y)
+            .map_err(e)?;
+        chart
+            .configure_mesh()
+            .disable_mesh()
+            .x_desc("x (m)")
+            .y_desc("y (m)")
+            .draw()
+            .map_err(e)?;
+        chart
+            .draw_series(
+                analysis
+                    .cells
+                    .iter()
+                    .filter(|c| (c.position_m[2] - z).abs() < 1e-9)
+                    .map(|c| {
+                        let [x, y, _] = c.position_m;
+                        Rectangle::new(
+                            [(x - r, y - r), (x + r, y + r)],
+                            gdop_colour(c.solvable_gdop()).filled(),
+                        )
+                    }),
+            )
+            .map_err(e)?;
+        for (i, s) in analysis.speakers.iter().enumerate() {
+            let above = s[2] >= z;
+            let marker = if above { BLACK.filled() } else { BLACK.stroke_width(2) };
+            chart.draw_series([Circle::new((s[0], s[1]), 7, marker)]).map_err(e)?;
+            chart
+                .draw_series([Text::new(
+                    format!("S{} z={:.2}", i + 1, s[2]),
+                    ((s[0] - 0.6).min(half_x - 1.4), s[1] + 0.35),
+                    ("sans-serif", 15),
+                )])
+                .map_err(e)?;
+        }
+    }
+    let s = &analysis.summary;
+    legend
+        .draw(&Text::new(
+            format!(
+                "GDOP of the solvable cells (solver from ({}, {}, {})); grey: unsolvable; speakers: filled above the \
+                 slice, ring below. Usable (GDOP < 20) {:.1} %, mean GDOP {:.2}",
+                analysis.start_m[0],
+                analysis.start_m[1],
+                analysis.start_m[2],
+                100.0 * s.usable,
+                s.mean_gdop_usable
+            ),
+            (10, 8),
+            ("sans-serif", 15),
+        ))
+        .map_err(e)?;
+    let bar_left = 60;
+    let bar_width = 2 * PANEL_PX as i32 - 2 * bar_left;
+    for px in 0..bar_width {
+        let g = 25.0 * f64::from(px) / f64::from(bar_width);
+        let colour = gdop_colour(Some(g));
+        legend
+            .draw(&Rectangle::new(
+                [(bar_left + px, 34), (bar_left + px + 1, 56)],
+                colour.filled(),
+            ))
+            .map_err(e)?;
+    }
+    for tick in [0, 5, 10, 15, 20, 25] {
+        let x = bar_left + bar_width * tick / 25;
+        let label = if tick == 25 {
+            ">=20".to_string()
+        } else {
+            tick.to_string()
+        };
+        legend
+            .draw(&Text::new(label, (x - 8, 62), ("sans-serif", 14)))
+            .map_err(e)?;
+    }
+    root.present().map_err(e)?;
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::Config;
+
+    #[test]
+    fn grid_cells_fill_the_cylinder() {
+        let tank = Config::default().tank;
+        let g = grid(&tank, 0.5).unwrap();
+        // Cylinder volume / cell volume, to within the staircase at the wall.
+        let expected = std::f64::consts::PI * 3.65f64.powi(2) * 2.7 / 0.125;
+        assert!(
+            (g.len() as f64 - expected).abs() / expected < 0.05,
+            "{} vs {expected}",
+            g.len()
+        );
+        assert!(g.iter().all(|&p| tank.contains_with_margin(p, 0.0)));
+        assert!(matches!(grid(&tank, 0.0), Err(PlannerError::Resolution(_))));
+        assert!(matches!(grid(&tank, 1e-4), Err(PlannerError::TooManyCells { .. })));
+    }
+
+    #[test]
+    fn colours_run_from_blue_to_red_and_grey_marks_unsolvable() {
+        assert_eq!(gdop_colour(Some(0.0)), RGBColor(48, 18, 140));
+        assert_eq!(gdop_colour(Some(19.999)).0, 230);
+        assert_eq!(gdop_colour(Some(25.0)), RGBColor(120, 10, 10));
+        assert_eq!(gdop_colour(None), RGBColor(215, 215, 215));
+    }
+
+    #[test]
+    fn summary_shares_add_up() {
+        let cell = |gdop: Option<f64>, converged| Cell {
+            position_m: [0.0; 3],
+            gdop,
+            converged,
+        };
+        let cells = [
+            cell(Some(2.0), true),
+            cell(Some(7.0), true),
+            cell(Some(12.0), true),
+            cell(Some(30.0), true),
+            cell(Some(3.0), false),
+        ];
+        let s = summarise(&cells);
+        assert_eq!(s.gdop_classes, [0.2, 0.2, 0.2, 0.2]);
+        assert_eq!(s.unsolvable, 0.2);
+        assert!((s.usable - 0.6).abs() < 1e-12);
+        assert!((s.mean_gdop_usable - 7.0).abs() < 1e-12);
+        assert!((s.mean_gdop_solvable - 51.0 / 4.0).abs() < 1e-12);
+    }
+}

@@ -1,0 +1,357 @@
+//! Plots of a recording: what the receiver heard and where it put each first arrival.
+//!
+//! Input: the recording (mono samples, DC removed), the configuration and the pipeline's
+//! [`Outcome`] for it.
+//! Output: a PNG like the paper's Fig. 4: on top, the matched-filter envelope over the whole
+//! window normalised to its peak, the detection threshold, and each speaker's detected direct
+//! arrival; below, one inset per speaker with the full-rate envelope around its chirp (direct
+//! path and reflections), the threshold and the arrival; at the bottom, the command bank: each
+//! command filter's envelope over its search segment in dB above that filter's noise floor, the
+//! command threshold, when the command was due, and the decision. Text uses DejaVu Sans embedded
+//! in the binary (no system fonts).
+
+use std::path::{Path, PathBuf};
+use std::sync::OnceLock;
+
+use plotters::prelude::*;
+use plotters::style::FontStyle;
+
+use crate::config::Config;
+use crate::core::arrivals::LocateHints;
+use crate::core::command::{CommandBank, CommandDecision, CommandTrace};
+use crate::core::pipeline::{Outcome, Status};
+use crate::core::signal::chirp::Chirp;
+use crate::core::signal::matched_filter::MatchedFilter;
+
+/// Rms / median of a Rayleigh-distributed envelope: the noise estimate the arrivals stage uses.
+const RAYLEIGH_RMS_PER_MEDIAN: f32 = 1.201_122_4;
+/// Full-rate samples shown before and after each arrival in the insets.
+const INSET_BEFORE: i64 = 60;
+const INSET_AFTER: i64 = 100;
+const WIDTH_PX: u32 = 1200;
+const TOP_PX: u32 = 360;
+const INSET_PX: u32 = 280;
+const COMMAND_PX: u32 = 260;
+/// Lowest level (dB over the noise floor) the command panel shows.
+const COMMAND_FLOOR_DB: f64 = -20.0;
+
+#[derive(Debug, thiserror::Error)]
+pub enum PlotError {
+    #[error("the embedded font cannot be loaded: {0}")]
+    Font(String),
+    #[error("recording is empty")]
+    Empty,
+    #[error("{path}: cannot draw: {reason}")]
+    Draw { path: PathBuf, reason: String },
+}
+
+/// Registers the embedded DejaVu Sans as plotters' "sans-serif" (once per process).
+pub fn register_font() -> Result<(), String> {
+    static REGISTERED: OnceLock<Result<(), String>> = OnceLock::new();
+    REGISTERED
+        .get_or_init(|| {
+            plotters::style::register_font("sans-serif", FontStyle::Normal, dejavu::sans::regular())
+                .map_err(|_| "DejaVu Sans is not a valid font".to_string())
+        })
+        .clone()
+}
+
+/// Pixel size of the PNG [`plot_recording`] draws.
+pub fn recording_png_size() -> (u32, u32) {
+    (WIDTH_PX, TOP_PX + INSET_PX + COMMAND_PX)
+}
+
+/// One colour per speaker.
+fn speaker_colour(i: usize) -> RGBColor {
+    const COLOURS: [RGBColor; 6] = [
+        RGBColor(214, 39, 40),
+        RGBColor(31, 119, 180),
+        RGBColor(44, 160, 44),
+        RGBColor(148, 103, 189),
+        RGBColor(255, 127, 14),
+        RGBColor(23, 190, 207),
+    ];
+    COLOURS[i % COLOURS.len()]
+}
+
+/// Draws the recording's matched-filter output and detected arrivals to `path` (PNG).
+pub fn plot_recording(config: &Config, samples: &[f32], outcome: &Outcome, path: &Path) -> Result<(), PlotError> {
+    if samples.is_empty() {
+        return Err(PlotError::Empty);
+    }
+    register_font().map_err(PlotError::Font)?;
+    let draw_err = |reason: String| PlotError::Draw {
+        path: path.into(),
+        reason,
+    };
+    let e = |err: DrawingAreaErrorKind<_>| draw_err(err.to_string());
+    let fs = config.fs();
+    let chirp = Chirp::localization(&config.setup());
+    let mut filter = MatchedFilter::new(&chirp, samples.len());
+    filter.coarse(samples);
+    let envelope = filter.envelope();
+    let decimation = filter.decimation() as f64;
+    let peak = envelope.iter().fold(0.0f32, |m, &v| m.max(v)).max(f32::MIN_POSITIVE);
+    let mut sorted = envelope.to_vec();
+    let mid = sorted.len() / 2;
+    let coarse_noise = *sorted.select_nth_unstable_by(mid, f32::total_cmp).1 * RAYLEIGH_RMS_PER_MEDIAN;
+    let threshold_ratio = 10f64.powf(config.detection.threshold_db / 20.0);
+    let coarse_threshold = f64::from(coarse_noise) * threshold_ratio / f64::from(peak);
+
+    let root = BitMapBackend::new(path, recording_png_size()).into_drawing_area();
+    root.fill(&WHITE).map_err(e)?;
+    let (top, rest) = root.split_vertically(TOP_PX);
+    let (bottom, command_area) = rest.split_vertically(INSET_PX);
+    let duration_s = samples.len() as f64 / fs;
+    let title = match (&outcome.solution, outcome.reason.as_deref()) {
+        (Some(s), None) => format!(
+            "fix ({:.3}, {:.3}, {:.3}) m, GDOP {:.2}",
+            s.position_m[0], s.position_m[1], s.position_m[2], s.dop.gdop
+        ),
+        (_, reason) => format!("{:?}: {}", outcome.status, reason.unwrap_or("")),
+    };
+    let mut chart = ChartBuilder::on(&top)
+        .caption(format!("Matched-filter output -- {title}"), ("sans-serif", 18))
+        .margin(10)
+        .x_label_area_size(32)
+        .y_label_area_size(48)
+        .build_cartesian_2d(0.0..duration_s, 0.0..1.05)
+        .map_err(e)?;
+    chart
+        .configure_mesh()
+        .x_desc("time in recording (s)")
+        .y_desc("normalised output")
+        .light_line_style(WHITE)
+        .draw()
+        .map_err(e)?;
+    // Arrival markers first, so the envelope's peaks stay visible on top of them.
+    for (i, speaker) in outcome.speakers.iter().enumerate() {
+        let Some(arrival) = speaker.arrival_sample else {
+            continue;
+        };
+        let t = arrival / fs;
+        let colour = speaker_colour(i);
+        chart
+            .draw_series(LineSeries::new([(t, 0.0), (t, 1.05)], colour.mix(0.55).stroke_width(3)))
+            .map_err(e)?
+            .label(format!("{} first arrival {:.4} s", speaker.name, t))
+            .legend(move |(x, y)| PathElement::new([(x, y), (x + 20, y)], colour.stroke_width(2)));
+    }
+    chart
+        .draw_series(LineSeries::new(
+            envelope
+                .iter()
+                .enumerate()
+                .map(|(m, &v)| (m as f64 * decimation / fs, f64::from(v / peak))),
+            BLACK.stroke_width(1),
+        ))
+        .map_err(e)?;
+    chart
+        .draw_series(LineSeries::new(
+            [(0.0, coarse_threshold), (duration_s, coarse_threshold)],
+            RGBColor(120, 120, 120).stroke_width(1),
+        ))
+        .map_err(e)?
+        .label(format!(
+            "detection threshold ({} dB above noise)",
+            config.detection.threshold_db
+        ))
+        .legend(|(x, y)| PathElement::new([(x, y), (x + 20, y)], RGBColor(120, 120, 120)));
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .label_font(("sans-serif", 13))
+        .position(SeriesLabelPosition::UpperRight)
+        .draw()
+        .map_err(e)?;
+
+    // Insets: the full-rate envelope around each heard speaker's direct arrival.
+    let fine_threshold = f64::from(filter.fine_noise_from_coarse(coarse_noise)) * threshold_ratio;
+    let insets = bottom.split_evenly((1, outcome.speakers.len().max(1)));
+    let mut block = filter.arrival_block((INSET_BEFORE + INSET_AFTER + 1) as usize);
+    for (i, (area, speaker)) in insets.iter().zip(&outcome.speakers).enumerate() {
+        let colour = speaker_colour(i);
+        let Some(arrival) = speaker.arrival_sample else {
+            area.draw(&Text::new(
+                format!("{}: not heard (best {:.1} dB)", speaker.name, speaker.snr_db),
+                (20, 40),
+                ("sans-serif", 15),
+            ))
+            .map_err(e)?;
+            continue;
+        };
+        let first_lag = arrival.floor() as i64 - INSET_BEFORE;
+        block.compute(samples, first_lag);
+        let fine = block.values();
+        let fine_peak = fine.iter().fold(0.0f64, |m, v| m.max(v.norm())).max(f64::MIN_POSITIVE);
+        let mut inset = ChartBuilder::on(area)
+            .caption(
+                format!(
+                    "{} ({:.1} dB, {} paths)",
+                    speaker.name,
+                    speaker.snr_db,
+                    speaker.paths.unwrap_or(0)
+                ),
+                ("sans-serif", 14),
+            )
+            .margin(8)
+            .x_label_area_size(28)
+            .y_label_area_size(36)
+            .build_cartesian_2d(-INSET_BEFORE as f64..INSET_AFTER as f64, 0.0..1.05)
+            .map_err(e)?;
+        inset
+            .configure_mesh()
+            .x_desc("samples from arrival")
+            .light_line_style(WHITE)
+            .x_labels(5)
+            .y_labels(5)
+            .x_label_formatter(&|v| format!("{v:.0}"))
+            .label_style(("sans-serif", 11))
+            .draw()
+            .map_err(e)?;
+        inset
+            .draw_series(LineSeries::new(
+                fine.iter()
+                    .enumerate()
+                    .map(|(k, v)| ((first_lag + k as i64) as f64 - arrival, v.norm() / fine_peak)),
+                BLACK.stroke_width(1),
+            ))
+            .map_err(e)?;
+        let level = fine_threshold / fine_peak;
+        inset
+            .draw_series(LineSeries::new(
+                [(-INSET_BEFORE as f64, level), (INSET_AFTER as f64, level)],
+                RGBColor(120, 120, 120),
+            ))
+            .map_err(e)?;
+        inset
+            .draw_series(LineSeries::new([(0.0, 0.0), (0.0, 1.05)], colour.stroke_width(2)))
+            .map_err(e)?;
+    }
+    draw_command_panel(config, samples, outcome, &command_area).map_err(e)?;
+    root.present().map_err(e)?;
+    Ok(())
+}
+
+/// Colour of each command's trace, in [`crate::core::command::COMMANDS`] order.
+const COMMAND_COLOURS: [RGBColor; 3] = [RGBColor(31, 119, 180), RGBColor(214, 39, 40), RGBColor(44, 160, 44)];
+
+/// The command bank's view of the recording: each filter's envelope over its search segment, in
+/// dB over that filter's noise floor, with the threshold, the due time and the decision.
+fn draw_command_panel<DB: DrawingBackend>(
+    config: &Config,
+    samples: &[f32],
+    outcome: &Outcome,
+    area: &DrawingArea<DB, plotters::coord::Shift>,
+) -> Result<(), DrawingAreaErrorKind<DB::ErrorType>> {
+    let hints = LocateHints::from_setup(&config.setup());
+    // The transmission start the daemon classifies from: the fix's clock bias, else the located
+    // sequence, else the expected start.
+    let start_s = outcome
+        .solution
+        .as_ref()
+        .filter(|_| outcome.status == Status::Fix)
+        .map(|s| s.clock_bias_m / config.sound_speed_m_s)
+        .or(outcome.sequence_start_s)
+        .unwrap_or(hints.expected_start_s);
+    let mut bank = CommandBank::new(&config.setup());
+    let decision = bank.classify(samples, start_s, hints.sample_clock_ppm);
+    let Some(traces) = bank.traces(samples, start_s, hints.sample_clock_ppm) else {
+        area.draw(&Text::new(
+            format!("command bank: the search segment (transmission start {start_s:.4} s) lies outside the recording"),
+            (20, 40),
+            ("sans-serif", 15),
+        ))?;
+        return Ok(());
+    };
+    let fs = config.fs();
+    let level_db = |trace: &CommandTrace, v: f32| match trace.noise {
+        Some(noise) => (20.0 * (f64::from(v) / noise).log10()).max(COMMAND_FLOOR_DB),
+        None => COMMAND_FLOOR_DB,
+    };
+    let time_s = |trace: &CommandTrace, m: usize| (trace.first_sample + m * trace.step_samples) as f64 / fs;
+    let t0 = time_s(&traces[0], 0);
+    let t1 = traces
+        .iter()
+        .map(|t| time_s(t, t.envelope.len().saturating_sub(1)))
+        .fold(t0 + 1.0 / fs, f64::max);
+    let top_db = decision
+        .snr_db
+        .iter()
+        .copied()
+        .filter(|v| v.is_finite())
+        .fold(config.commands.threshold_db, f64::max)
+        + 6.0;
+    let mut chart = ChartBuilder::on(area)
+        .caption(
+            format!("Command bank -- {}", describe_decision(config, &decision)),
+            ("sans-serif", 16),
+        )
+        .margin(10)
+        .x_label_area_size(32)
+        .y_label_area_size(48)
+        .build_cartesian_2d(t0..t1, COMMAND_FLOOR_DB..top_db)?;
+    chart
+        .configure_mesh()
+        .x_desc("time in recording (s)")
+        .y_desc("dB over noise floor")
+        .light_line_style(WHITE)
+        .draw()?;
+    let due_s = start_s + config.commands.at_s;
+    chart
+        .draw_series(LineSeries::new(
+            [(due_s, COMMAND_FLOOR_DB), (due_s, top_db)],
+            RGBColor(200, 160, 0).stroke_width(2),
+        ))?
+        .label(format!("command due ({due_s:.4} s)"))
+        .legend(|(x, y)| PathElement::new([(x, y), (x + 20, y)], RGBColor(200, 160, 0).stroke_width(2)));
+    for ((trace, colour), snr_db) in traces.iter().zip(COMMAND_COLOURS).zip(decision.snr_db) {
+        chart
+            .draw_series(LineSeries::new(
+                trace
+                    .envelope
+                    .iter()
+                    .enumerate()
+                    .map(|(m, &v)| (time_s(trace, m), level_db(trace, v))),
+                colour.stroke_width(1),
+            ))?
+            .label(format!("{} ({snr_db:.1} dB)", command_name(trace.command)))
+            .legend(move |(x, y)| PathElement::new([(x, y), (x + 20, y)], colour.stroke_width(2)));
+    }
+    let threshold_db = config.commands.threshold_db;
+    chart
+        .draw_series(LineSeries::new(
+            [(t0, threshold_db), (t1, threshold_db)],
+            RGBColor(120, 120, 120).stroke_width(1),
+        ))?
+        .label(format!("command threshold ({threshold_db} dB)"))
+        .legend(|(x, y)| PathElement::new([(x, y), (x + 20, y)], RGBColor(120, 120, 120)));
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .label_font(("sans-serif", 13))
+        .position(SeriesLabelPosition::UpperRight)
+        .draw()
+}
+
+fn command_name(command: crate::core::protocol::FinCommand) -> String {
+    format!("{command:?}").to_lowercase()
+}
+
+/// The decision in words, with the numbers it was taken on.
+fn describe_decision(config: &Config, decision: &CommandDecision) -> String {
+    match decision.detected {
+        Some(d) => format!(
+            "detected {} ({:.1} dB, {:.1} dB above the runner-up)",
+            command_name(d.command),
+            d.snr_db,
+            d.margin_db
+        ),
+        None => format!(
+            "no command (needs {} dB and {} dB above the runner-up)",
+            config.commands.threshold_db, config.commands.margin_db
+        ),
+    }
+}
