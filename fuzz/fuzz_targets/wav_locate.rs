@@ -21,6 +21,7 @@ struct State {
     locator: Locator,
     hints: LocateHints,
     samples: Vec<f32>,
+    reader: wav::RecordingReader,
 }
 
 thread_local! {
@@ -31,6 +32,7 @@ thread_local! {
             locator: Locator::new(&config.setup()),
             hints: LocateHints::from_setup(&config.setup()),
             samples: Vec::new(),
+            reader: wav::RecordingReader::default(),
             config,
         }
     });
@@ -39,7 +41,7 @@ thread_local! {
 fuzz_target!(|data: &[u8]| {
     STATE.with_borrow_mut(|s| {
         let label = Path::new("fuzz.wav");
-        match wav::read_recording_from(Cursor::new(data), label, &s.config, &mut s.samples) {
+        match s.reader.read_from(Cursor::new(data), label, &s.config, &mut s.samples) {
             Ok(info) => {
                 // At most one window, as the daemon captures: a longer input would re-plan the
                 // matched filter for its length, and every later input would pay for that plan.

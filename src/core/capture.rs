@@ -63,18 +63,21 @@ pub fn to_mono(
     if interleaved.len() < channels {
         return Err(CaptureError::Empty);
     }
-    if let Some(index) = interleaved.iter().position(|v| !v.is_finite()) {
+    if !all_finite(interleaved) {
+        let index = interleaved.iter().position(|v| !v.is_finite()).unwrap_or_default();
         return Err(CaptureError::NonFinite { index });
     }
     let channel = match choice {
         ChannelChoice::Index(c) if c >= channels => return Err(CaptureError::NoSuchChannel { wanted: c, channels }),
         ChannelChoice::Index(c) => c,
+        ChannelChoice::Auto(_) if channels == 1 => 0,
         ChannelChoice::Auto(_) => loudest_channel(interleaved, channels),
     };
     out.clear();
     out.extend(interleaved.chunks_exact(channels).map(|frame| frame[channel]));
     let clipped_samples = out.iter().filter(|v| v.abs() >= CLIP_LEVEL).count();
-    let mean = (out.iter().map(|&v| f64::from(v)).sum::<f64>() / out.len() as f64) as f32;
+    let (sum, _) = strided_sums(out, 1, 0);
+    let mean = (sum / out.len() as f64) as f32;
     out.iter_mut().for_each(|v| *v -= mean);
     Ok(CaptureInfo {
         channel,
@@ -84,17 +87,43 @@ pub fn to_mono(
     })
 }
 
+/// Whether every sample is finite, in blocks the compiler vectorises (no early exit per sample).
+fn all_finite(samples: &[f32]) -> bool {
+    samples
+        .chunks(256)
+        .all(|block| block.iter().fold(true, |ok, v| ok & v.is_finite()))
+}
+
+/// Independent partial sums: a running f64 sum per lane keeps the additions from waiting on each
+/// other (a single chain of dependent f64 additions was most of this stage's time).
+const SUM_LANES: usize = 4;
+
+/// The sum and the sum of squares, in f64, of every `stride`-th sample from `offset` on
+/// (`offset < stride`).
+fn strided_sums(samples: &[f32], stride: usize, offset: usize) -> (f64, f64) {
+    let (mut sum, mut sum_sq) = ([0.0f64; SUM_LANES], [0.0f64; SUM_LANES]);
+    let mut blocks = samples.chunks_exact(stride * SUM_LANES);
+    for block in &mut blocks {
+        for lane in 0..SUM_LANES {
+            let v = f64::from(block[lane * stride + offset]);
+            sum[lane] += v;
+            sum_sq[lane] += v * v;
+        }
+    }
+    for frame in blocks.remainder().chunks_exact(stride) {
+        let v = f64::from(frame[offset]);
+        sum[0] += v;
+        sum_sq[0] += v * v;
+    }
+    (sum.iter().sum(), sum_sq.iter().sum())
+}
+
 /// The channel with the largest variance (DC does not count as signal).
 fn loudest_channel(interleaved: &[f32], channels: usize) -> usize {
     let frames = (interleaved.len() / channels) as f64;
     (0..channels)
         .map(|c| {
-            let (mut sum, mut sum_sq) = (0.0f64, 0.0f64);
-            for frame in interleaved.chunks_exact(channels) {
-                let v = f64::from(frame[c]);
-                sum += v;
-                sum_sq += v * v;
-            }
+            let (sum, sum_sq) = strided_sums(interleaved, channels, c);
             (c, sum_sq / frames - (sum / frames).powi(2))
         })
         .fold((0, f64::MIN), |best, cur| if cur.1 > best.1 { cur } else { best })

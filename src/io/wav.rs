@@ -15,6 +15,8 @@ use crate::core::capture::{self, CaptureInfo};
 pub enum WavError {
     #[error("{path}: cannot open: {source}")]
     Open { path: PathBuf, source: std::io::Error },
+    #[error("{path}: cannot read: {source}")]
+    Read { path: PathBuf, source: std::io::Error },
     #[error("{path}: not a readable WAV file: {reason}")]
     Corrupt { path: PathBuf, reason: String },
     #[error("{path}: unsupported sample format: {format} (use 16, 24 or 32-bit integer or 32-bit float PCM)")]
@@ -89,7 +91,23 @@ pub fn read(path: &Path) -> Result<WavAudio, WavError> {
 /// Decodes a WAV stream; `label` names it in errors (the file's path, or any name for an
 /// in-memory stream).
 pub fn read_from<R: Read>(reader: R, label: &Path) -> Result<WavAudio, WavError> {
-    let path = label;
+    let mut interleaved = Vec::new();
+    let (channels, sample_rate) = decode(reader, label, &mut Vec::new(), &mut interleaved)?;
+    Ok(WavAudio {
+        channels,
+        sample_rate,
+        interleaved,
+    })
+}
+
+/// Decodes a WAV stream into `interleaved` (cleared first), using `bytes` for the raw data;
+/// both keep their capacity for the next file. Returns the channel count and sample rate.
+fn decode<R: Read>(
+    reader: R,
+    path: &Path,
+    bytes: &mut Vec<u8>,
+    interleaved: &mut Vec<f32>,
+) -> Result<(usize, u32), WavError> {
     let reader = hound::WavReader::new(reader).map_err(|e| classify(path, e))?;
     let spec = reader.spec();
     let format = match (spec.sample_format, spec.bits_per_sample) {
@@ -108,36 +126,89 @@ pub fn read_from<R: Read>(reader: R, label: &Path) -> Result<WavAudio, WavError>
         });
     }
     let promised = u64::from(reader.len());
-    let mut interleaved = Vec::with_capacity(promised.min(MAX_PREALLOCATED_SAMPLES) as usize);
-    let mut found = 0u64;
-    let truncated = |found| WavError::Truncated {
-        path: path.into(),
-        promised,
-        found,
-    };
-    match format {
-        hound::SampleFormat::Float => {
-            for s in reader.into_samples::<f32>() {
-                interleaved.push(s.map_err(|_| truncated(found))?);
-                found += 1;
-            }
-        }
-        hound::SampleFormat::Int => {
-            let scale = 1.0 / f64::from(1u32 << (spec.bits_per_sample - 1));
-            for s in reader.into_samples::<i32>() {
-                interleaved.push((f64::from(s.map_err(|_| truncated(found))?) * scale) as f32);
-                found += 1;
-            }
-        }
+    interleaved.clear();
+    interleaved.reserve(promised.min(MAX_PREALLOCATED_SAMPLES) as usize);
+    match (format, spec.bits_per_sample) {
+        // 24-bit samples may be stored in 3 or 4 bytes, which hound does not expose: decoded by
+        // its per-sample iterator (no recorder here writes them).
+        (hound::SampleFormat::Int, 24) => read_by_sample(reader, path, promised, interleaved)?,
+        _ => read_in_bulk(
+            reader.into_inner(),
+            format,
+            spec.bits_per_sample,
+            path,
+            promised,
+            bytes,
+            interleaved,
+        )?,
     }
+    Ok((usize::from(spec.channels), spec.sample_rate))
+}
+
+/// Decodes the data chunk of a 16- or 32-bit file (the reader stands at its first byte) in one
+/// read and one pass: hound's per-sample iterator cost more than locating the recording.
+fn read_in_bulk<R: Read>(
+    reader: R,
+    format: hound::SampleFormat,
+    bits: u16,
+    path: &Path,
+    promised: u64,
+    bytes: &mut Vec<u8>,
+    interleaved: &mut Vec<f32>,
+) -> Result<(), WavError> {
+    let width = usize::from(bits / 8);
+    bytes.clear();
+    bytes.reserve((promised.min(MAX_PREALLOCATED_SAMPLES) as usize) * width);
+    reader
+        .take(promised * width as u64)
+        .read_to_end(bytes)
+        .map_err(|source| WavError::Read {
+            path: path.into(),
+            source,
+        })?;
+    let found = (bytes.len() / width) as u64;
     if found < promised {
-        return Err(truncated(found));
+        return Err(WavError::Truncated {
+            path: path.into(),
+            promised,
+            found,
+        });
     }
-    Ok(WavAudio {
-        channels: usize::from(spec.channels),
-        sample_rate: spec.sample_rate,
-        interleaved,
-    })
+    // Integers scaled by a power of two in f32: rounding i to f32 and then scaling is the same
+    // rounding of the same value as scaling exactly in f64 and then rounding.
+    let int_scale = 1.0 / (1u64 << (bits - 1)) as f32;
+    let samples = bytes.chunks_exact(width);
+    match (format, width) {
+        (hound::SampleFormat::Float, _) => {
+            interleaved.extend(samples.map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])))
+        }
+        (hound::SampleFormat::Int, 2) => {
+            interleaved.extend(samples.map(|b| f32::from(i16::from_le_bytes([b[0], b[1]])) * int_scale))
+        }
+        (hound::SampleFormat::Int, _) => {
+            interleaved.extend(samples.map(|b| i32::from_le_bytes([b[0], b[1], b[2], b[3]]) as f32 * int_scale))
+        }
+    }
+    Ok(())
+}
+
+/// Decodes sample by sample through hound (24-bit files).
+fn read_by_sample<R: Read>(
+    reader: hound::WavReader<R>,
+    path: &Path,
+    promised: u64,
+    interleaved: &mut Vec<f32>,
+) -> Result<(), WavError> {
+    let scale = 1.0 / f64::from(1u32 << (reader.spec().bits_per_sample - 1));
+    for s in reader.into_samples::<i32>() {
+        let s = s.map_err(|_| WavError::Truncated {
+            path: path.into(),
+            promised,
+            found: interleaved.len() as u64,
+        })?;
+        interleaved.push((f64::from(s) * scale) as f32);
+    }
+    Ok(())
 }
 
 const HOUND_SHORT_READ: &str = "Failed to read enough bytes.";
@@ -170,36 +241,45 @@ fn classify(path: &Path, e: hound::Error) -> WavError {
     }
 }
 
-/// Reads a recording for the locator: checks the sample rate, picks the microphone channel and
-/// removes DC, into `out`.
-pub fn read_recording(path: &Path, config: &Config, out: &mut Vec<f32>) -> Result<CaptureInfo, WavError> {
-    recording(read(path)?, path, config, out)
+/// Reads recordings for the locator: checks the sample rate, picks the microphone channel and
+/// removes DC. It keeps its decode buffers, so reading many files allocates once.
+#[derive(Debug, Default)]
+pub struct RecordingReader {
+    bytes: Vec<u8>,
+    interleaved: Vec<f32>,
 }
 
-/// [`read_recording`] from a WAV stream; `label` names it in errors.
-pub fn read_recording_from<R: Read>(
-    reader: R,
-    label: &Path,
-    config: &Config,
-    out: &mut Vec<f32>,
-) -> Result<CaptureInfo, WavError> {
-    recording(read_from(reader, label)?, label, config, out)
-}
-
-fn recording(audio: WavAudio, path: &Path, config: &Config, out: &mut Vec<f32>) -> Result<CaptureInfo, WavError> {
-    if audio.sample_rate != config.sample_rate_hz {
-        return Err(WavError::SampleRate {
-            path: path.into(),
-            found: audio.sample_rate,
-            expected: config.sample_rate_hz,
-        });
-    }
-    capture::to_mono(&audio.interleaved, audio.channels, config.capture.channel, out).map_err(|source| {
-        WavError::Capture {
+impl RecordingReader {
+    /// Reads the recording at `path` into `out`.
+    pub fn read(&mut self, path: &Path, config: &Config, out: &mut Vec<f32>) -> Result<CaptureInfo, WavError> {
+        let file = std::fs::File::open(path).map_err(|source| WavError::Open {
             path: path.into(),
             source,
+        })?;
+        self.read_from(std::io::BufReader::new(file), path, config, out)
+    }
+
+    /// [`RecordingReader::read`] from a WAV stream; `label` names it in errors.
+    pub fn read_from<R: Read>(
+        &mut self,
+        reader: R,
+        label: &Path,
+        config: &Config,
+        out: &mut Vec<f32>,
+    ) -> Result<CaptureInfo, WavError> {
+        let (channels, sample_rate) = decode(reader, label, &mut self.bytes, &mut self.interleaved)?;
+        if sample_rate != config.sample_rate_hz {
+            return Err(WavError::SampleRate {
+                path: label.into(),
+                found: sample_rate,
+                expected: config.sample_rate_hz,
+            });
         }
-    })
+        capture::to_mono(&self.interleaved, channels, config.capture.channel, out).map_err(|source| WavError::Capture {
+            path: label.into(),
+            source,
+        })
+    }
 }
 
 /// Reads a mono chirp template at the expected rate.
@@ -287,6 +367,66 @@ mod tests {
         }
     }
 
+    /// The bulk decoder against hound's sample-by-sample one on seeded random samples of every
+    /// layout it decodes (full-scale extremes included).
+    #[test]
+    fn bulk_decoding_matches_hound_sample_by_sample() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+        for (bits, sample_format, channels) in [
+            (16, hound::SampleFormat::Int, 1),
+            (32, hound::SampleFormat::Int, 2),
+            (24, hound::SampleFormat::Int, 1),
+            (32, hound::SampleFormat::Float, 1),
+        ] {
+            let spec = hound::WavSpec {
+                channels,
+                sample_rate: 48000,
+                bits_per_sample: bits,
+                sample_format,
+            };
+            let mut file = std::io::Cursor::new(Vec::new());
+            let mut w = hound::WavWriter::new(&mut file, spec).unwrap();
+            let (min, max) = (-(1i64 << (bits - 1)), (1i64 << (bits - 1)) - 1);
+            for i in 0..2000 {
+                match sample_format {
+                    hound::SampleFormat::Float => w.write_sample(rng.gen_range(-1.0f32..1.0)).unwrap(),
+                    hound::SampleFormat::Int => {
+                        let v = if i < 3 {
+                            [min, max, 0][i]
+                        } else {
+                            rng.gen_range(min..=max)
+                        };
+                        w.write_sample(v as i32).unwrap()
+                    }
+                }
+            }
+            w.finalize().unwrap();
+            let bytes = file.into_inner();
+            let decoded = read_from(bytes.as_slice(), Path::new("mem.wav")).unwrap();
+            let oracle = hound::WavReader::new(bytes.as_slice()).unwrap();
+            let expected: Vec<f32> = match sample_format {
+                hound::SampleFormat::Float => oracle.into_samples::<f32>().map(Result::unwrap).collect(),
+                hound::SampleFormat::Int => {
+                    let scale = 1.0 / f64::from(1u32 << (bits - 1));
+                    oracle
+                        .into_samples::<i32>()
+                        .map(|s| (f64::from(s.unwrap()) * scale) as f32)
+                        .collect()
+                }
+            };
+            assert_eq!(decoded.channels, usize::from(channels));
+            assert_eq!(
+                decoded.interleaved.len(),
+                expected.len(),
+                "{bits}-bit {sample_format:?}"
+            );
+            for (a, b) in decoded.interleaved.iter().zip(&expected) {
+                assert_eq!(a.to_bits(), b.to_bits(), "{bits}-bit {sample_format:?}: {a} vs {b}");
+            }
+        }
+    }
+
     #[test]
     fn bad_files_name_the_file() {
         let dir = tempfile::tempdir().unwrap();
@@ -328,7 +468,9 @@ mod tests {
         let p = dir.path().join("44k.wav");
         write_mono(&p, &[0.1; 100], 44100, OutputFormat::S16).unwrap();
         let mut out = Vec::new();
-        let e = read_recording(&p, &Config::default(), &mut out).unwrap_err();
+        let e = RecordingReader::default()
+            .read(&p, &Config::default(), &mut out)
+            .unwrap_err();
         assert!(
             matches!(
                 e,

@@ -349,9 +349,10 @@ fn locate(
         hints.expected_start_s = s;
     }
     let mut samples = Vec::with_capacity(config.window_samples());
+    let mut reader = wav::RecordingReader::default();
     let mut failures = Vec::new();
     for path in recordings {
-        match wav::read_recording(path, &config, &mut samples) {
+        match reader.read(path, &config, &mut samples) {
             Ok(info) => {
                 let outcome = locator.locate_capture(&samples, &info, &hints);
                 let record = FixRecord::new(

@@ -152,7 +152,9 @@ pub fn gdop(
 
 pub fn plot(config: &Config, recording: &Path, output: &Path) -> Result<(), String> {
     let mut samples = Vec::new();
-    fishloc::io::wav::read_recording(recording, config, &mut samples).map_err(|e| e.to_string())?;
+    fishloc::io::wav::RecordingReader::default()
+        .read(recording, config, &mut samples)
+        .map_err(|e| e.to_string())?;
     let mut locator = fishloc::core::pipeline::Locator::new(&config.setup());
     let outcome = locator.locate(
         &samples,
