@@ -280,8 +280,15 @@ fn main() -> ExitCode {
             };
             run::run(config, &options)
         }),
+        #[cfg(feature = "gpio")]
         Command::FinsOff { config } => load_config(config.as_deref())
             .and_then(|config| fishloc::robot::fins::fins_off(&config).map_err(|e| e.to_string())),
+        #[cfg(not(feature = "gpio"))]
+        Command::FinsOff { .. } => Err(
+            "this fishloc was built without the `gpio` feature: `fins-off` drives the fin pins on the GPIO; \
+             build with `--features gpio` (the robot's `--features robot` has it)"
+                .into(),
+        ),
         Command::Eval {
             config,
             seeds,

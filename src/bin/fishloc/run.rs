@@ -10,7 +10,7 @@ use fishloc::robot::audio::wav_source::WavReplaySource;
 use fishloc::robot::audio::AudioSource;
 use fishloc::robot::clock::{Clock, SimClock, SystemClock};
 use fishloc::robot::daemon::{CycleReport, Daemon, DaemonParts, StopReason};
-use fishloc::robot::fins::{install_panic_failsafe, GpioFins, SharedFins, SignalFailsafe, SimFins};
+use fishloc::robot::fins::{install_panic_failsafe, SharedFins, SignalFailsafe, SimFins};
 use fishloc::robot::sink::JsonlFile;
 use fishloc::sim::source::{SimSettings, SimSource, TruthLog};
 
@@ -75,20 +75,14 @@ pub fn run(config: Config, options: &RunOptions) -> Result<(), String> {
         }
         AudioBackend::Wav => {
             let source = WavReplaySource::from_config(&config.audio).map_err(|e| e.to_string())?;
-            let fins = GpioFins::open(&config.fins).map_err(|e| e.to_string())?;
-            (
-                Arc::new(SystemClock),
-                Box::new(source),
-                SharedFins::new(fins),
-                true,
-                None,
-            )
+            let fins = gpio_fins(&config)?;
+            (Arc::new(SystemClock), Box::new(source), fins, true, None)
         }
         AudioBackend::Alsa => {
             let clock: Arc<dyn Clock> = Arc::new(SystemClock);
             let source = alsa_source(&config, Arc::clone(&clock))?;
-            let fins = GpioFins::open(&config.fins).map_err(|e| e.to_string())?;
-            (clock, source, SharedFins::new(fins), true, None)
+            let fins = gpio_fins(&config)?;
+            (clock, source, fins, true, None)
         }
     };
     install_panic_failsafe(Arc::clone(&fins));
@@ -145,6 +139,22 @@ fn alsa_source(_config: &Config, _clock: Arc<dyn Clock>) -> Result<Box<dyn Audio
     Err(
         "audio.backend = \"alsa\" needs live capture, which this build lacks: build with \
          `cargo build --release --features alsa` (needs libasound2-dev), or use `run --sim`"
+            .into(),
+    )
+}
+
+/// The robot's fins on the GPIO, driven off from the start.
+#[cfg(feature = "gpio")]
+fn gpio_fins(config: &Config) -> Result<Arc<SharedFins>, String> {
+    let fins = fishloc::robot::fins::GpioFins::open(&config.fins).map_err(|e| e.to_string())?;
+    Ok(SharedFins::new(fins))
+}
+
+#[cfg(not(feature = "gpio"))]
+fn gpio_fins(_config: &Config) -> Result<Arc<SharedFins>, String> {
+    Err(
+        "this fishloc was built without the `gpio` feature: a run with real fins drives them on the GPIO; \
+         build with `--features gpio` (the robot's `--features robot` has it), or use `run --sim`"
             .into(),
     )
 }

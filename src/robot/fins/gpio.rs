@@ -1,4 +1,4 @@
-//! The robot's fins on the Raspberry Pi's GPIO through rppal.
+//! The robot's fins on the Raspberry Pi's GPIO through rppal (cargo feature `gpio`).
 //!
 //! Input: `[fins]`'s BCM pin numbers and polarity, and fin levels to write.
 //! Output: the MOSFET gate pins driven on or off; [`fins_off`] drives them all off for

@@ -2,15 +2,15 @@
 //!
 //! Input: fin commands (forward, left, right) with the time they arrived, and clock ticks.
 //! Output: the level of each fin's MOSFET pin, written through a [`FinOutput`]: GPIO on the
-//! robot ([`GpioFins`], rppal, BCM pins from config) or a recorder of timed transitions
-//! ([`SimFins`]). Forward drives the tail; left / right drive the tail and that pectoral fin;
-//! each active fin oscillates at its configured frequency and duty.
+//! robot ([`GpioFins`], rppal, BCM pins from config; cargo feature `gpio`) or a recorder of
+//! timed transitions ([`SimFins`]). Forward drives the tail; left / right drive the tail and
+//! that pectoral fin; each active fin oscillates at its configured frequency and duty.
 //!
 //! This file holds what every part shares: [`FinLevels`], [`FinError`], the [`FinOutput`]
 //! trait, [`SharedFins`] (the one output the driver and every fail-safe write to) and
 //! [`FinDriver`] (state machine + output). One idea per file besides:
 //! - `machine`: [`FinStateMachine`], which fins are on when (pure: no threads, no devices);
-//! - `gpio`: [`GpioFins`] and [`fins_off`] through rppal;
+//! - `gpio`: [`GpioFins`] and [`fins_off`] through rppal (only with the `gpio` feature);
 //! - `sim`: [`SimFins`], which records [`PinTransition`]s;
 //! - `failsafe`: [`Watchdog`], [`FailsafeGuard`], [`install_panic_failsafe`], [`SignalFailsafe`].
 //!
@@ -22,6 +22,7 @@
 //! `ExecStopPost`) after a kill, when no destructor runs. Shutdown paths latch [`SharedFins`] off.
 
 mod failsafe;
+#[cfg(feature = "gpio")]
 mod gpio;
 mod machine;
 mod sim;
@@ -36,6 +37,7 @@ use crate::config::FinsConfig;
 use crate::core::protocol::{Fin, FinCommand};
 
 pub use failsafe::{install_panic_failsafe, FailsafeGuard, SignalFailsafe, Watchdog};
+#[cfg(feature = "gpio")]
 pub use gpio::{fins_off, GpioFins};
 pub use machine::FinStateMachine;
 pub use sim::{PinTransition, SimFins, SIM_TRANSITIONS_KEPT};
