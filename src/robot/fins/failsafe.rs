@@ -264,8 +264,11 @@ mod tests {
         };
         let started = SystemClock.now_s();
         assert!(worker.join().is_err());
+        // Nothing else runs these fins, so off at all means the guard did it; the bound is the
+        // command's own duration, not tighter: the default panic hook (a backtrace, with
+        // RUST_BACKTRACE=1 on a loaded machine) runs before unwinding drops the guard.
         let safe_after = safe_since(&pins) - started;
-        assert!((0.0..0.5).contains(&safe_after), "{safe_after}");
+        assert!((0.0..config().command_duration_s).contains(&safe_after), "{safe_after}");
         assert!(shared.is_shut_down());
         // Latched: nothing turns them on again.
         assert_eq!(
