@@ -18,6 +18,8 @@ use std::path::{Path, PathBuf};
 use serde::Deserialize;
 use serde_json::Value;
 
+use fishloc::io::wav;
+
 /// Allowed difference for a number at `key`: 0.01-sample arrivals, and the positions and
 /// clock bias those allow. The refinement's optimum is flat along a shift of a whole cluster of
 /// paths, so rounding-level differences (x86_64 against the ARM1176's FFT and libm) move an
@@ -328,6 +330,22 @@ fn every_golden_recording_has_a_provenance_that_agrees_with_its_command() {
     assert!(problems.is_empty(), "golden provenance:\n{}", problems.join("\n"));
 }
 
+/// The recordings were made on x86_64. Another platform's libm (musl's under qemu-arm in CI) may
+/// round a sine's last bit the other way, which moves a sample by at most one 16-bit step; there,
+/// and only there, that much is accepted.
+fn within_a_step_elsewhere(made: &Path, stored: &Path, same_header: bool) -> bool {
+    if cfg!(target_arch = "x86_64") || !same_header {
+        return false;
+    }
+    let (made, stored) = (wav::read(made).unwrap(), wav::read(stored).unwrap());
+    made.interleaved.len() == stored.interleaved.len()
+        && made
+            .interleaved
+            .iter()
+            .zip(&stored.interleaved)
+            .all(|(a, b)| (a - b).abs() <= 1.0 / 32768.0)
+}
+
 #[test]
 fn provenance_commands_reproduce_the_recordings() {
     let dir = Path::new(env!("CARGO_MANIFEST_DIR"));
@@ -358,7 +376,7 @@ fn provenance_commands_reproduce_the_recordings() {
         let (got, want) = (std::fs::read(&output).unwrap(), std::fs::read(&wav).unwrap());
         let same_header = header(&output) == header(&wav);
         match p.reproduces {
-            Reproduces::Exactly if got != want => {
+            Reproduces::Exactly if got != want && !within_a_step_elsewhere(&output, &wav, same_header) => {
                 let differing = got.iter().zip(&want).filter(|(a, b)| a != b).count();
                 let first = got
                     .iter()
