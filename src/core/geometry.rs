@@ -3,6 +3,7 @@
 //! Input: positions in the tank frame (metres; origin at the centre of the floor, z up).
 //! Output: containment tests, distances, and how far a set of points is from being coplanar.
 
+use nalgebra::{Matrix3, Vector3};
 use serde::{Deserialize, Serialize};
 
 /// The water volume; fixes outside it (less the margin) are rejected.
@@ -57,45 +58,20 @@ pub fn distance(a: [f64; 3], b: [f64; 3]) -> f64 {
 }
 
 /// Rms distance of the points from their least-squares plane: the square root of the smallest
-/// eigenvalue of their scatter matrix, per point. Zero for coplanar (or collinear) points.
+/// eigenvalue of their scatter matrix, per point. Zero for coplanar (or collinear) points; NaN when
+/// the scatter overflows (coordinates of order 1e154 m or more).
 pub fn rms_distance_from_best_plane(points: impl Iterator<Item = [f64; 3]> + Clone) -> f64 {
     let n = points.clone().count() as f64;
-    let mut mean = [0.0; 3];
-    for p in points.clone() {
-        for k in 0..3 {
-            mean[k] += p[k] / n;
-        }
+    let mean = points
+        .clone()
+        .fold(Vector3::zeros(), |sum, p| sum + Vector3::from(p) / n);
+    let scatter = points.fold(Matrix3::zeros(), |sum, p| {
+        let d = Vector3::from(p) - mean;
+        sum + d * d.transpose()
+    });
+    // `symmetric_eigenvalues` iterates without a cap until it converges: NaN or infinity must not reach it.
+    if !scatter.iter().all(|v| v.is_finite()) {
+        return f64::NAN;
     }
-    let mut m = [[0.0; 3]; 3];
-    for p in points {
-        let d = [p[0] - mean[0], p[1] - mean[1], p[2] - mean[2]];
-        for r in 0..3 {
-            for c in 0..3 {
-                m[r][c] += d[r] * d[c];
-            }
-        }
-    }
-    (smallest_symmetric_eigenvalue(m).max(0.0) / n).sqrt()
-}
-
-/// Smallest eigenvalue of a symmetric 3x3 matrix (closed form, trigonometric).
-fn smallest_symmetric_eigenvalue(m: [[f64; 3]; 3]) -> f64 {
-    let p1 = m[0][1].powi(2) + m[0][2].powi(2) + m[1][2].powi(2);
-    let q = (m[0][0] + m[1][1] + m[2][2]) / 3.0;
-    if p1 == 0.0 {
-        return m[0][0].min(m[1][1]).min(m[2][2]);
-    }
-    let p2 = (m[0][0] - q).powi(2) + (m[1][1] - q).powi(2) + (m[2][2] - q).powi(2) + 2.0 * p1;
-    let p = (p2 / 6.0).sqrt();
-    let mut b = m;
-    for (i, row) in b.iter_mut().enumerate() {
-        for v in row.iter_mut() {
-            *v /= p;
-        }
-        row[i] -= q / p;
-    }
-    let det = b[0][0] * (b[1][1] * b[2][2] - b[1][2] * b[2][1]) - b[0][1] * (b[1][0] * b[2][2] - b[1][2] * b[2][0])
-        + b[0][2] * (b[1][0] * b[2][1] - b[1][1] * b[2][0]);
-    let phi = (det / 2.0).clamp(-1.0, 1.0).acos() / 3.0;
-    q + 2.0 * p * (phi + 2.0 * std::f64::consts::PI / 3.0).cos()
+    (scatter.symmetric_eigenvalues().min().max(0.0) / n).sqrt()
 }
