@@ -1,0 +1,98 @@
+//! Gauss-Newton: a start state → the weighted least-squares fix.
+//!
+//! Input: validated measurements, which of them are used, and a start (x, y, z, b) (m), e.g. a
+//! Bancroft candidate.
+//! Output: a [`LeastSquaresFix`]: the converged state, its covariance (A^T W A)^-1 and the weighted
+//! residual sum of squares; or why not (a singular normal matrix, no convergence).
+
+use nalgebra::{Matrix4, Vector4};
+
+use super::{normal_equations, used_rows, validate, Measurement, Rejection, SolverSettings};
+
+/// A converged Gauss-Newton fit.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LeastSquaresFix {
+    /// x, y, z, b (m).
+    pub state: [f64; 4],
+    /// (A^T W A)^-1 at `state` (m^2), exactly symmetric.
+    pub covariance_m2: [[f64; 4]; 4],
+    /// sum((r_i / sigma_i)^2) over the used measurements at `state`.
+    pub chi_square: f64,
+    pub iterations: usize,
+}
+
+/// Gauss-Newton from `start` = (x, y, z, b) over all `measurements`, until a step is shorter than
+/// `settings.convergence_m` or `settings.max_iterations` steps were taken.
+pub fn gauss_newton(
+    settings: &SolverSettings,
+    measurements: &[Measurement],
+    start: [f64; 4],
+) -> Result<LeastSquaresFix, Rejection> {
+    validate(settings, measurements)?;
+    if !start.iter().all(|v| v.is_finite()) {
+        return Err(Rejection::NonFinite);
+    }
+    iterate(settings, measurements, &vec![true; measurements.len()], start.into())
+}
+
+/// Gauss-Newton over the `used` measurements (assumed validated).
+pub(super) fn iterate(
+    settings: &SolverSettings,
+    measurements: &[Measurement],
+    used: &[bool],
+    start: Vector4<f64>,
+) -> Result<LeastSquaresFix, Rejection> {
+    let mut state = start;
+    for iteration in 1..=settings.max_iterations {
+        let (normal, gradient, _) = linearize(settings, measurements, used, &state);
+        let step = normal_equations::factor(&normal)
+            .ok_or(Rejection::Degenerate)?
+            .solve(&gradient);
+        state += step;
+        if !state.iter().all(|v| v.is_finite()) {
+            return Err(Rejection::Diverged { iterations: iteration });
+        }
+        if step.norm() < settings.convergence_m {
+            let (normal, _, chi_square) = linearize(settings, measurements, used, &state);
+            let cholesky = normal_equations::factor(&normal).ok_or(Rejection::Degenerate)?;
+            return Ok(LeastSquaresFix {
+                state: state.into(),
+                // Symmetric, so nalgebra's column-major arrays are also the rows.
+                covariance_m2: normal_equations::symmetric_inverse(&cholesky).into(),
+                chi_square,
+                iterations: iteration,
+            });
+        }
+    }
+    Err(Rejection::Diverged {
+        iterations: settings.max_iterations,
+    })
+}
+
+/// Normal matrix A^T W A, right-hand side A^T W r and sum(w r^2) at `state`; Jacobian rows are
+/// [(X - S_i) / R_i, 1].
+fn linearize(
+    settings: &SolverSettings,
+    measurements: &[Measurement],
+    used: &[bool],
+    state: &Vector4<f64>,
+) -> (Matrix4<f64>, Vector4<f64>, f64) {
+    let mut normal = Matrix4::zeros();
+    let mut gradient = Vector4::zeros();
+    let mut chi_square = 0.0;
+    for row in used_rows(settings, measurements, used) {
+        let d = state.xyz() - row.position;
+        let range = d.norm();
+        let residual = row.pseudorange - (range + state.w);
+        // At a speaker the direction is undefined; the bias-only row keeps the step finite.
+        let jacobian = if range > 0.0 {
+            (d / range).push(1.0)
+        } else {
+            Vector4::w()
+        };
+        normal += row.weight * jacobian * jacobian.transpose();
+        gradient += row.weight * residual * jacobian;
+        chi_square += row.weight * residual * residual;
+    }
+    (normal, gradient, chi_square)
+}

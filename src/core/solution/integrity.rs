@@ -1,0 +1,158 @@
+//! Integrity: the chi-square residual test and fault exclusion.
+//!
+//! Input: a fit's weighted residual sum of squares, how many measurements it used and the
+//! false-alarm probability; for exclusion, measurements whose full fit failed the test.
+//! Output: a [`ResidualTest`] (statistic, threshold, degrees of freedom, verdict); the best fit
+//! without one measurement, when that fit passes its own test.
+
+use serde::Serialize;
+
+use super::{assemble, fit, Measurement, Solution, SolverSettings, MIN_MEASUREMENTS};
+
+/// Chi-square test of sum((r_i / sigma_i)^2) with dof = used measurements - 4.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct ResidualTest {
+    pub statistic: f64,
+    pub threshold: f64,
+    pub dof: usize,
+    pub passed: bool,
+}
+
+/// The test of a fit with weighted residual sum of squares `chi_square` over `used` measurements;
+/// `None` when four (or fewer) leave no redundancy to test.
+pub(super) fn residual_test(chi_square: f64, used: usize, false_alarm_probability: f64) -> Option<ResidualTest> {
+    (used > MIN_MEASUREMENTS).then(|| {
+        let dof = used - MIN_MEASUREMENTS;
+        let threshold = chi_square_quantile_upper(false_alarm_probability, dof);
+        ResidualTest {
+            statistic: chi_square,
+            threshold,
+            dof,
+            passed: chi_square <= threshold,
+        }
+    })
+}
+
+/// Refits without each measurement in turn; the subset with the smallest statistic wins if it
+/// passes its own test.
+pub(super) fn exclude_one(settings: &SolverSettings, measurements: &[Measurement]) -> Option<Solution> {
+    let mut best: Option<Solution> = None;
+    for excluded in 0..measurements.len() {
+        let mut used = vec![true; measurements.len()];
+        used[excluded] = false;
+        let Ok(fix) = fit(settings, measurements, &used) else {
+            continue;
+        };
+        let Ok(candidate) = assemble(settings, measurements, used, Some(excluded), &fix) else {
+            continue;
+        };
+        let statistic = |s: &Solution| s.residual_test.map_or(f64::INFINITY, |t| t.statistic);
+        if best.as_ref().is_none_or(|b| statistic(&candidate) < statistic(b)) {
+            best = Some(candidate);
+        }
+    }
+    best.filter(|s| s.residual_test.is_some_and(|t| t.passed))
+}
+
+/// The chi-square value exceeded with probability `upper_tail` at `dof` degrees of freedom (the
+/// 1 - upper_tail quantile). Infinite for `upper_tail <= 0`, zero for `upper_tail >= 1`.
+pub fn chi_square_quantile_upper(upper_tail: f64, dof: usize) -> f64 {
+    if upper_tail.is_nan() || dof == 0 {
+        return f64::NAN;
+    }
+    if upper_tail <= 0.0 {
+        return f64::INFINITY;
+    }
+    if upper_tail >= 1.0 {
+        return 0.0;
+    }
+    let a = dof as f64 / 2.0;
+    let survival = |x: f64| upper_regularized_gamma(a, x / 2.0);
+    let mut low = 0.0;
+    let mut high = dof as f64 + 10.0;
+    while survival(high) > upper_tail {
+        low = high;
+        high *= 2.0;
+    }
+    for _ in 0..200 {
+        let mid = 0.5 * (low + high);
+        if survival(mid) > upper_tail {
+            low = mid;
+        } else {
+            high = mid;
+        }
+        if high - low <= 1e-13 * high {
+            break;
+        }
+    }
+    0.5 * (low + high)
+}
+
+/// Regularized upper incomplete gamma Q(a, x) = Gamma(a, x) / Gamma(a), for a >= 0.5.
+fn upper_regularized_gamma(a: f64, x: f64) -> f64 {
+    if x <= 0.0 {
+        return 1.0;
+    }
+    let prefactor = (a * x.ln() - x - ln_gamma(a)).exp();
+    if x < a + 1.0 {
+        // Series for P(a, x): sum x^n / (a (a+1) ... (a+n)).
+        let mut term = 1.0 / a;
+        let mut sum = term;
+        let mut denominator = a;
+        for _ in 0..10_000 {
+            denominator += 1.0;
+            term *= x / denominator;
+            sum += term;
+            if term.abs() <= sum.abs() * 1e-17 {
+                break;
+            }
+        }
+        1.0 - prefactor * sum
+    } else {
+        // Continued fraction for Q(a, x), modified Lentz.
+        const TINY: f64 = 1e-300;
+        let mut b = x + 1.0 - a;
+        let mut c = 1.0 / TINY;
+        let mut d = 1.0 / b;
+        let mut h = d;
+        for i in 1..10_000 {
+            let i = i as f64;
+            let an = -i * (i - a);
+            b += 2.0;
+            d = an * d + b;
+            if d.abs() < TINY {
+                d = TINY;
+            }
+            c = b + an / c;
+            if c.abs() < TINY {
+                c = TINY;
+            }
+            d = 1.0 / d;
+            let delta = d * c;
+            h *= delta;
+            if (delta - 1.0).abs() <= 1e-16 {
+                break;
+            }
+        }
+        prefactor * h
+    }
+}
+
+/// ln Gamma(x) for x >= 0.5 (Lanczos, g = 7, 9 terms; relative error ~1e-15).
+fn ln_gamma(x: f64) -> f64 {
+    const COEFFICIENTS: [f64; 9] = [
+        0.999_999_999_999_809_9,
+        676.520_368_121_885_1,
+        -1_259.139_216_722_402_8,
+        771.323_428_777_653_1,
+        -176.615_029_162_140_6,
+        12.507_343_278_686_905,
+        -0.138_571_095_265_720_12,
+        9.984_369_578_019_572e-6,
+        1.505_632_735_149_311_6e-7,
+    ];
+    let x = x - 1.0;
+    let t = x + 7.5;
+    let series = COEFFICIENTS[0] + (1..9).map(|i| COEFFICIENTS[i] / (x + i as f64)).sum::<f64>();
+    0.5 * (2.0 * std::f64::consts::PI).ln() + (x + 0.5) * t.ln() - t + series.ln()
+}
