@@ -56,6 +56,11 @@ pub(super) fn exclude_one(settings: &SolverSettings, measurements: &[Measurement
 
 /// The chi-square value exceeded with probability `upper_tail` at `dof` degrees of freedom (the
 /// 1 - upper_tail quantile). Infinite for `upper_tail <= 0`, zero for `upper_tail >= 1`.
+// Not statrs' `ChiSquared::inverse_cdf`: it inverts the CDF at 1 - upper_tail, which drops the
+// tail's digits (relative error 1e-9 at a tail of 1e-9, 1.5 % at 1e-16, infinite below 1.1e-16,
+// all valid false-alarm probabilities), and statrs 0.19 needs Rust 1.89, this crate 1.85. Newton
+// on the survival function stays within 1e-13 and is about as fast (4 us here, statrs 3-6 us);
+// either adds a few KB to the binary. The measurements: docs/PERFORMANCE.md (2026-12-17).
 pub fn chi_square_quantile_upper(upper_tail: f64, dof: usize) -> f64 {
     if upper_tail.is_nan() || dof == 0 {
         return f64::NAN;
@@ -67,25 +72,38 @@ pub fn chi_square_quantile_upper(upper_tail: f64, dof: usize) -> f64 {
         return 0.0;
     }
     let a = dof as f64 / 2.0;
+    let ln_gamma_a = ln_gamma(a);
     let survival = |x: f64| upper_regularized_gamma(a, x / 2.0);
+    // The chi-square density, minus the survival function's slope.
+    let density = |x: f64| ((a - 1.0) * (x / 2.0).ln() - x / 2.0 - ln_gamma_a).exp() / 2.0;
     let mut low = 0.0;
     let mut high = dof as f64 + 10.0;
     while survival(high) > upper_tail {
         low = high;
         high *= 2.0;
     }
+    // Newton's method, kept inside the bisection bracket [low, high].
+    let mut x = 0.5 * (low + high);
     for _ in 0..200 {
-        let mid = 0.5 * (low + high);
-        if survival(mid) > upper_tail {
-            low = mid;
+        let s = survival(x);
+        if s > upper_tail {
+            low = x;
         } else {
-            high = mid;
+            high = x;
         }
-        if high - low <= 1e-13 * high {
+        let newton = x + (s - upper_tail) / density(x);
+        let next = if newton > low && newton < high {
+            newton
+        } else {
+            0.5 * (low + high)
+        };
+        let settled = (next - x).abs() <= 1e-13 * next || high - low <= 1e-13 * high;
+        x = next;
+        if settled {
             break;
         }
     }
-    0.5 * (low + high)
+    x
 }
 
 /// Regularized upper incomplete gamma Q(a, x) = Gamma(a, x) / Gamma(a), for a >= 0.5.

@@ -309,6 +309,23 @@ fn chi_square_quantiles_match_tables() {
 }
 
 #[test]
+fn chi_square_quantiles_keep_their_digits_far_into_the_tail() {
+    // dof 2 is exact in closed form at any tail; the others against 40-digit references (mpmath).
+    for p in [1e-3, 1e-9, 1e-15, 1e-17] {
+        let q = chi_square_quantile_upper(p, 2);
+        assert!((q / (-2.0 * p.ln()) - 1.0).abs() < 1e-12, "tail {p}: {q}");
+    }
+    for (p, dof, reference) in [
+        (1e-9, 1, 37.324_893_051_362_33),
+        (1e-9, 5, 50.692_193_701_543_03),
+        (1e-16, 3, 77.608_102_050_373_71),
+    ] {
+        let q = chi_square_quantile_upper(p, dof);
+        assert!((q / reference - 1.0).abs() < 1e-12, "tail {p} dof {dof}: {q}");
+    }
+}
+
+#[test]
 fn a_faulty_speaker_is_excluded_and_named_with_six() {
     let settings = six();
     let truth = [0.4, 1.9, 1.2];
