@@ -1,0 +1,360 @@
+//! Position solver: pseudoranges to known speakers → receiver position, clock bias and integrity.
+//!
+//! Input: [`SolverSettings`] (speaker positions in metres, the tank, limits) and one [`Measurement`]
+//! per heard speaker: the pseudorange P_i = |X - S_i| + b (metres, b = receiver clock bias expressed
+//! in metres) and its 1-sigma error.
+//! Output: a [`Solution`] (position, bias, weighted covariance, DOPs, 95 % error radii, residuals,
+//! the chi-square residual test and which speaker it excluded) or a [`Rejected`] whose typed
+//! [`Rejection`] says why no fix is given, with the best attempt attached for diagnostics.
+//!
+//! Method: Bancroft's weighted closed form gives up to two start points; Gauss-Newton (iterative
+//! weighted least squares on 4x4 normal equations, Cholesky, all on the stack) refines each, and the
+//! candidate inside the tank with the smaller weighted residual wins. With five or more speakers a
+//! chi-square test on the normalised residuals guards integrity; with six or more a failed test
+//! tries excluding each speaker in turn (RAIM-style fault exclusion).
+//!
+//! This file holds the public types and the solve-and-reject flow; each stage has its own file:
+//! `bancroft.rs` (start points), `gauss_newton.rs` (the fit and its covariance),
+//! `normal_equations.rs` (the Cholesky factor all of them share and when it counts as singular),
+//! `dop.rs` (DOPs and error radii), `integrity.rs` (residual test, fault exclusion).
+
+mod bancroft;
+mod dop;
+mod gauss_newton;
+mod integrity;
+mod normal_equations;
+#[cfg(test)]
+mod tests;
+
+use nalgebra::Vector3;
+use serde::Serialize;
+
+use crate::core::geometry::{self, Tank};
+use crate::core::setup::Setup;
+
+pub use bancroft::bancroft;
+pub use dop::{dop_at, horizontal_radius_m, Dop, ErrorEstimate};
+pub use gauss_newton::{gauss_newton, LeastSquaresFix};
+pub use integrity::{chi_square_quantile_upper, ResidualTest};
+
+/// Unknowns x, y, z and b: a fix needs at least this many pseudoranges.
+const MIN_MEASUREMENTS: usize = 4;
+/// Speakers closer than this (rms, m) to their best-fit plane leave the fix mirror-ambiguous;
+/// the same bound `config` applies to the configured speakers.
+const MIN_OUT_OF_PLANE_M: f64 = 0.05;
+
+/// One heard speaker's pseudorange.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Measurement {
+    /// Index into [`SolverSettings::speakers`].
+    pub speaker: usize,
+    /// |X - S| + b, metres.
+    pub pseudorange_m: f64,
+    /// 1-sigma pseudorange error, metres; weights the measurement by 1/sigma^2.
+    pub sigma_m: f64,
+}
+
+#[derive(Debug, Clone)]
+pub struct SolverSettings {
+    /// Speaker positions (m), indexed by [`Measurement::speaker`].
+    pub speakers: Vec<[f64; 3]>,
+    pub tank: Tank,
+    /// A fix with a larger GDOP is rejected.
+    pub gdop_limit: f64,
+    /// Gauss-Newton iterations at most.
+    pub max_iterations: usize,
+    /// Converged when a Gauss-Newton step (x, y, z, b) is shorter than this (m).
+    pub convergence_m: f64,
+    /// False-alarm probability of the chi-square residual test.
+    pub false_alarm_probability: f64,
+}
+
+impl SolverSettings {
+    pub fn new(c: &Setup) -> Self {
+        SolverSettings {
+            speakers: c.speaker_positions(),
+            tank: c.tank.clone(),
+            gdop_limit: c.solver.gdop_limit,
+            max_iterations: c.solver.max_iterations,
+            convergence_m: c.solver.convergence_m,
+            false_alarm_probability: c.solver.false_alarm_probability,
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Solution {
+    pub position_m: [f64; 3],
+    pub clock_bias_m: f64,
+    /// (A^T W A)^-1 over (x, y, z, b), W = diag(1/sigma^2), m^2; exactly symmetric.
+    pub covariance_m2: [[f64; 4]; 4],
+    pub dop: Dop,
+    pub error: ErrorEstimate,
+    /// Per input measurement, in input order: measured - predicted (m), also for an excluded one.
+    pub residuals_m: Vec<f64>,
+    /// Per input measurement: whether it entered the solution.
+    pub used: Vec<bool>,
+    /// Input index of the measurement excluded by the residual test.
+    pub excluded: Option<usize>,
+    /// Present when five or more measurements were used.
+    pub residual_test: Option<ResidualTest>,
+    /// Gauss-Newton iterations of the returned fit.
+    pub iterations: usize,
+}
+
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum Rejection {
+    #[error("only {heard} speaker(s) heard: a 3D fix with clock bias needs at least {needed}")]
+    TooFewSpeakers { heard: usize, needed: usize },
+    #[error(
+        "degenerate geometry: the speakers are coplanar, collinear or coincident (or the normal matrix is \
+         singular at the fix), so the position is not determined"
+    )]
+    Degenerate,
+    #[error("a speaker position, pseudorange, sigma or setting is NaN or infinite")]
+    NonFinite,
+    #[error("the least-squares iteration did not converge within {iterations} iteration(s)")]
+    Diverged { iterations: usize },
+    #[error("GDOP {gdop:.2} exceeds the limit {limit}")]
+    GdopExceeded { gdop: f64, limit: f64 },
+    #[error(
+        "fix ({:.3}, {:.3}, {:.3}) m lies outside the tank",
+        position_m[0],
+        position_m[1],
+        position_m[2]
+    )]
+    OutsideTank { position_m: [f64; 3] },
+    #[error(
+        "residual test failed: chi-square statistic {statistic:.2} exceeds the threshold {threshold:.2} \
+         ({dof} degree(s) of freedom)"
+    )]
+    ResidualTestFailed { statistic: f64, threshold: f64, dof: usize },
+    #[error("measurement {index} names speaker {speaker}, but only {speakers} speaker(s) are configured")]
+    UnknownSpeaker {
+        index: usize,
+        speaker: usize,
+        speakers: usize,
+    },
+    #[error("measurement {index} has sigma {sigma_m} m: it must be positive")]
+    NonPositiveSigma { index: usize, sigma_m: f64 },
+}
+
+impl Rejection {
+    /// Stable machine-readable name of the reason.
+    pub fn code(&self) -> &'static str {
+        match self {
+            Rejection::TooFewSpeakers { .. } => "too_few_speakers",
+            Rejection::Degenerate => "degenerate",
+            Rejection::NonFinite => "non_finite",
+            Rejection::Diverged { .. } => "diverged",
+            Rejection::GdopExceeded { .. } => "gdop",
+            Rejection::OutsideTank { .. } => "outside_tank",
+            Rejection::ResidualTestFailed { .. } => "residual_test",
+            Rejection::UnknownSpeaker { .. } => "unknown_speaker",
+            Rejection::NonPositiveSigma { .. } => "non_positive_sigma",
+        }
+    }
+}
+
+/// A refused fix: why, and the best attempt when one got far enough to be worth showing.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("fix rejected: {reason}")]
+pub struct Rejected {
+    pub reason: Rejection,
+    pub attempt: Option<Solution>,
+}
+
+impl From<Rejection> for Rejected {
+    fn from(reason: Rejection) -> Self {
+        Rejected { reason, attempt: None }
+    }
+}
+
+/// Solves for position and clock bias, then applies the integrity checks (residual test with fault
+/// exclusion, GDOP limit, tank walls).
+// The Err path carries the attempted Solution by value, as the pipeline reports it; a fix is made
+// once per cycle, so the size of the Result does not matter.
+#[allow(clippy::result_large_err)]
+pub fn solve(settings: &SolverSettings, measurements: &[Measurement]) -> Result<Solution, Rejected> {
+    validate(settings, measurements)?;
+    let all = vec![true; measurements.len()];
+    let full_fit = fit(settings, measurements, &all)?;
+    let full = assemble(settings, measurements, all, None, &full_fit)?;
+
+    let chosen = match full.residual_test {
+        Some(test) if !test.passed => {
+            let fallback = if measurements.len() > MIN_MEASUREMENTS + 1 {
+                integrity::exclude_one(settings, measurements)
+            } else {
+                None
+            };
+            match fallback {
+                Some(solution) => solution,
+                None => {
+                    return Err(Rejected {
+                        reason: Rejection::ResidualTestFailed {
+                            statistic: test.statistic,
+                            threshold: test.threshold,
+                            dof: test.dof,
+                        },
+                        attempt: Some(full),
+                    })
+                }
+            }
+        }
+        _ => full,
+    };
+
+    if chosen.dop.gdop > settings.gdop_limit {
+        return Err(Rejected {
+            reason: Rejection::GdopExceeded {
+                gdop: chosen.dop.gdop,
+                limit: settings.gdop_limit,
+            },
+            attempt: Some(chosen),
+        });
+    }
+    if !settings.tank.admits_fix(chosen.position_m) {
+        return Err(Rejected {
+            reason: Rejection::OutsideTank {
+                position_m: chosen.position_m,
+            },
+            attempt: Some(chosen),
+        });
+    }
+    Ok(chosen)
+}
+
+/// One used measurement with its speaker looked up.
+#[derive(Debug, Clone, Copy)]
+struct Row {
+    position: Vector3<f64>,
+    pseudorange: f64,
+    weight: f64,
+}
+
+fn validate(settings: &SolverSettings, measurements: &[Measurement]) -> Result<(), Rejection> {
+    if measurements.len() < MIN_MEASUREMENTS {
+        return Err(Rejection::TooFewSpeakers {
+            heard: measurements.len(),
+            needed: MIN_MEASUREMENTS,
+        });
+    }
+    // An infinite GDOP limit means no limit; NaN would silently disable it.
+    if !(settings.convergence_m.is_finite() && settings.false_alarm_probability.is_finite())
+        || settings.gdop_limit.is_nan()
+    {
+        return Err(Rejection::NonFinite);
+    }
+    for (index, m) in measurements.iter().enumerate() {
+        let Some(speaker) = settings.speakers.get(m.speaker) else {
+            return Err(Rejection::UnknownSpeaker {
+                index,
+                speaker: m.speaker,
+                speakers: settings.speakers.len(),
+            });
+        };
+        if !(speaker.iter().all(|v| v.is_finite()) && m.pseudorange_m.is_finite() && m.sigma_m.is_finite()) {
+            return Err(Rejection::NonFinite);
+        }
+        if m.sigma_m <= 0.0 {
+            return Err(Rejection::NonPositiveSigma {
+                index,
+                sigma_m: m.sigma_m,
+            });
+        }
+    }
+    Ok(())
+}
+
+/// Best converged fit over the `used` measurements: Gauss-Newton from each Bancroft candidate, the
+/// one inside the tank preferred, then the smaller weighted residual.
+fn fit(settings: &SolverSettings, measurements: &[Measurement], used: &[bool]) -> Result<LeastSquaresFix, Rejection> {
+    let rows: Vec<Row> = used_rows(settings, measurements, used).collect();
+    if rows.len() < MIN_MEASUREMENTS {
+        return Err(Rejection::TooFewSpeakers {
+            heard: rows.len(),
+            needed: MIN_MEASUREMENTS,
+        });
+    }
+    // NaN (an overflowing scatter) counts as degenerate too.
+    let out_of_plane = geometry::rms_distance_from_best_plane(rows.iter().map(|r| r.position.into()));
+    if out_of_plane.is_nan() || out_of_plane < MIN_OUT_OF_PLANE_M {
+        return Err(Rejection::Degenerate);
+    }
+    let mut best: Option<(bool, LeastSquaresFix)> = None;
+    let mut first_failure = None;
+    for start in bancroft::candidates(&rows)? {
+        match gauss_newton::iterate(settings, measurements, used, start) {
+            Ok(fix) => {
+                let inside = settings.tank.admits_fix([fix.state[0], fix.state[1], fix.state[2]]);
+                let better = match &best {
+                    None => true,
+                    Some((best_inside, best_fix)) => {
+                        (inside && !best_inside) || (inside == *best_inside && fix.chi_square < best_fix.chi_square)
+                    }
+                };
+                if better {
+                    best = Some((inside, fix));
+                }
+            }
+            Err(e) => {
+                first_failure.get_or_insert(e);
+            }
+        }
+    }
+    match (best, first_failure) {
+        (Some((_, fix)), _) => Ok(fix),
+        (None, Some(e)) => Err(e),
+        (None, None) => Err(Rejection::Degenerate),
+    }
+}
+
+fn used_rows<'a>(
+    settings: &'a SolverSettings,
+    measurements: &'a [Measurement],
+    used: &'a [bool],
+) -> impl Iterator<Item = Row> + 'a {
+    measurements.iter().zip(used).filter(|(_, &u)| u).filter_map(|(m, _)| {
+        settings.speakers.get(m.speaker).map(|&position| Row {
+            position: Vector3::from(position),
+            pseudorange: m.pseudorange_m,
+            weight: 1.0 / (m.sigma_m * m.sigma_m),
+        })
+    })
+}
+
+/// Turns a converged fit into a [`Solution`] with DOPs, error radii, residuals and the residual test.
+fn assemble(
+    settings: &SolverSettings,
+    measurements: &[Measurement],
+    used: Vec<bool>,
+    excluded: Option<usize>,
+    fix: &LeastSquaresFix,
+) -> Result<Solution, Rejection> {
+    let position_m = [fix.state[0], fix.state[1], fix.state[2]];
+    let used_speakers: Vec<[f64; 3]> = used_rows(settings, measurements, &used)
+        .map(|r| r.position.into())
+        .collect();
+    let dop = dop_at(&used_speakers, position_m).ok_or(Rejection::Degenerate)?;
+    let residuals_m = measurements
+        .iter()
+        .map(|m| match settings.speakers.get(m.speaker) {
+            Some(&s) => m.pseudorange_m - (geometry::distance(position_m, s) + fix.state[3]),
+            None => f64::NAN,
+        })
+        .collect();
+    let residual_test = integrity::residual_test(fix.chi_square, used_speakers.len(), settings.false_alarm_probability);
+    Ok(Solution {
+        position_m,
+        clock_bias_m: fix.state[3],
+        covariance_m2: fix.covariance_m2,
+        dop,
+        error: ErrorEstimate::from_covariance(&fix.covariance_m2),
+        residuals_m,
+        used,
+        excluded,
+        residual_test,
+        iterations: fix.iterations,
+    })
+}
