@@ -10,7 +10,7 @@ use std::sync::Arc;
 use fishloc::config::{Config, DEFAULT_TOML};
 use fishloc::core::arrivals::LocateHints;
 use fishloc::core::command::{self, CommandBank};
-use fishloc::core::pipeline::{Locator, Status};
+use fishloc::core::pipeline::{Locator, RejectReason, Verdict};
 use fishloc::core::solution::{self, Measurement, Rejection, SolverSettings};
 use fishloc::io::wav;
 use fishloc::sim::tank::{Emission, Scenario, TankSimulator};
@@ -99,8 +99,17 @@ fn absurd_hints_are_refused_not_overflowed() {
             sample_clock_ppm,
         };
         let outcome = locator.locate(&recording, &hints);
-        assert_eq!(outcome.status, Status::Rejected, "{hints:?}");
-        assert_eq!(outcome.reason_code, Some("invalid_hints"), "{hints:?}");
+        assert!(
+            matches!(
+                outcome.verdict,
+                Verdict::Rejected {
+                    reason: RejectReason::InvalidHints(_),
+                    attempt: None
+                }
+            ),
+            "{hints:?}: {:?}",
+            outcome.verdict
+        );
     }
 }
 

@@ -4,7 +4,7 @@ mod common;
 
 use fishloc::config::{distance, Config};
 use fishloc::core::arrivals::LocateHints;
-use fishloc::core::pipeline::{Locator, Status};
+use fishloc::core::pipeline::{Locator, Verdict};
 use fishloc::core::signal::chirp::Chirp;
 use fishloc::io::wav;
 
@@ -20,13 +20,9 @@ fn reference_sequences_decode_to_the_true_position() {
             let start_s = 0.4871;
             let x = common::hear_transmission(&config, &seq, receiver, start_s, 12345);
             let outcome = locator.locate(&x, &LocateHints::from_setup(&config.setup()));
-            assert_eq!(
-                outcome.status,
-                Status::Fix,
-                "{file} at {receiver:?}: {:?}",
-                outcome.reason
-            );
-            let s = outcome.solution.unwrap();
+            let Verdict::Fix(s) = &outcome.verdict else {
+                panic!("{file} at {receiver:?}: {:?}", outcome.verdict)
+            };
             let err = distance(s.position_m, receiver);
             assert!(
                 err < 0.01,
@@ -74,9 +70,6 @@ fn a_config_naming_the_reference_template_locates_too() {
     let receiver = [-0.3, -1.58, 1.87];
     let x = common::hear_transmission(&config, &seq, receiver, 0.5, 12345);
     let outcome = Locator::new(&config.setup()).locate(&x, &LocateHints::from_setup(&config.setup()));
-    let s = outcome
-        .solution
-        .filter(|_| outcome.status == Status::Fix)
-        .expect("a fix");
+    let s = outcome.verdict.fix().expect("a fix");
     assert!(distance(s.position_m, receiver) < 0.01, "{:?}", s.position_m);
 }

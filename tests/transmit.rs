@@ -5,7 +5,7 @@ mod common;
 
 use fishloc::config::{distance, Config};
 use fishloc::core::command::CommandBank;
-use fishloc::core::pipeline::{Locator, Status};
+use fishloc::core::pipeline::{Locator, Verdict};
 use fishloc::core::protocol::FinCommand;
 use fishloc::core::signal::chirp::Chirp;
 use fishloc::io::wav::{self, OutputFormat};
@@ -145,8 +145,10 @@ fn command_chirp_in_the_transmitter_file_is_classified_after_the_tank() {
         let decision = bank.classify(&recording, start_s, 0.0);
         assert_eq!(decision.detected.map(|d| d.command), expected, "{args:?}: {decision:?}");
         let outcome = locator.locate(&recording, &hints);
-        assert_eq!(outcome.status, Status::Fix, "{args:?}: {:?}", outcome.reason);
-        let fix = outcome.solution.unwrap().position_m;
+        let Verdict::Fix(s) = &outcome.verdict else {
+            panic!("{args:?}: {:?}", outcome.verdict)
+        };
+        let fix = s.position_m;
         let err = distance(fix, receiver);
         assert!(err < 0.01, "{args:?}: fix {fix:?} is {err} m from {receiver:?}");
     }

@@ -2,7 +2,7 @@
 //! whatever went in.
 
 use fishloc::config::{Config, DEFAULT_TOML};
-use fishloc::core::pipeline::{Outcome, Status};
+use fishloc::core::pipeline::Outcome;
 use fishloc::core::report::FixRecord;
 
 /// The default config with fuzz/seed.sh's short window (0.84 s from the transmission's start,
@@ -18,25 +18,23 @@ pub fn short_config() -> Config {
     config
 }
 
-/// A fix is finite, inside the tank and within the GDOP limit; anything else carries a reason;
-/// the record serialises.
+/// A fix is finite, inside the tank and within the GDOP limit; the record of a fix has a
+/// position and no reason, anything else's a reason and no position; the record serialises.
 pub fn check_outcome(outcome: &Outcome, config: &Config) {
-    match outcome.status {
-        Status::Fix => {
-            let solution = outcome.solution.as_ref().expect("a fix has a solution");
-            assert!(
-                config.tank.admits_fix(solution.position_m),
-                "fix outside the tank: {:?}",
-                solution.position_m
-            );
-            assert!(solution.clock_bias_m.is_finite(), "non-finite clock bias");
-            assert!(solution.dop.gdop <= config.solver.gdop_limit, "gdop {}", solution.dop.gdop);
-            assert!(outcome.reason.is_none());
-        }
-        Status::NoSignal | Status::Rejected => {
-            assert!(outcome.reason.is_some() && outcome.reason_code.is_some(), "{outcome:?}");
-        }
+    let fix = outcome.verdict.fix();
+    if let Some(solution) = fix {
+        assert!(
+            config.tank.admits_fix(solution.position_m),
+            "fix outside the tank: {:?}",
+            solution.position_m
+        );
+        assert!(solution.clock_bias_m.is_finite(), "non-finite clock bias");
+        assert!(solution.dop.gdop <= config.solver.gdop_limit, "gdop {}", solution.dop.gdop);
     }
-    let line = FixRecord::new(outcome, Some("fuzz.wav".into()), config.sound_speed_m_s, 0).to_json_line();
+    let record = FixRecord::new(outcome, Some("fuzz.wav".into()), config.sound_speed_m_s, 0);
+    assert_eq!(record.position_m.is_some(), fix.is_some(), "{outcome:?}");
+    assert_eq!(record.reason.is_some(), fix.is_none(), "{outcome:?}");
+    assert_eq!(record.reason_code.is_some(), fix.is_none(), "{outcome:?}");
+    let line = record.to_json_line();
     assert!(line.starts_with("{\"class\":\"FIX\""), "{line}");
 }

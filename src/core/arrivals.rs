@@ -106,6 +106,17 @@ pub enum NoSignal {
     NoChirp { threshold_db: f64, best_snr_db: f64 },
 }
 
+impl NoSignal {
+    /// Stable machine-readable name of the reason (the record's `reason_code`).
+    pub fn code(&self) -> &'static str {
+        match self {
+            NoSignal::Silent => "silent",
+            NoSignal::TooShort { .. } => "too_short",
+            NoSignal::NoChirp { .. } => "no_chirp",
+        }
+    }
+}
+
 #[derive(Debug, Clone, Copy)]
 struct Path {
     delay: f64,

@@ -5,11 +5,14 @@
 //! buffers and FFT plans made once in [`Locator::new`].
 //!
 //! Input: mono samples (DC removed, see [`crate::core::capture`]) and [`LocateHints`].
-//! Output: `Fix`, `NoSignal` (nothing heard: a valid answer) or `Rejected` (heard, but the
-//! solution failed an integrity check), each with the per-speaker observations and, when not
-//! a fix, the reason. [`Locator::locate_capture`] also rejects a fix whose chirps were clipped.
+//! Output: a [`Verdict`], `Fix`, `NoSignal` (nothing heard: a valid answer) or `Rejected`
+//! (heard, but the solution failed an integrity check), each but a fix with its typed reason,
+//! and the per-speaker observations. [`Locator::locate_capture`] also rejects a fix whose
+//! chirps were clipped.
 
-use crate::core::arrivals::{ArrivalDetector, Arrivals, LocateHints, SpeakerArrival};
+use std::fmt::Display;
+
+use crate::core::arrivals::{self, ArrivalDetector, Arrivals, LocateHints, SpeakerArrival};
 use crate::core::capture::{CaptureInfo, CLIP_LEVEL};
 use crate::core::geometry::Tank;
 use crate::core::propagation::{self, Path};
@@ -18,14 +21,145 @@ use crate::core::refine::{self, PathRefiner, RefineSettings};
 use crate::core::setup::Setup;
 use crate::core::signal::chirp::Chirp;
 use crate::core::signal::matched_filter::MatchedFilter;
-use crate::core::solution::{self, Measurement, Solution, SolverSettings};
+use crate::core::solution::{self, Measurement, Rejection, Solution, SolverSettings};
 
+/// The kind of a [`Verdict`], as the FIX record's `status` names it.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Status {
     Fix,
     NoSignal,
     Rejected,
+}
+
+/// Why nothing was heard.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum NoSignalReason {
+    #[error(transparent)]
+    Arrivals(#[from] arrivals::NoSignal),
+    /// The capture failed before there was a recording (the robot's audio edge says why).
+    #[error("capture failed: {0}")]
+    Capture(String),
+}
+
+impl NoSignalReason {
+    /// Stable machine-readable name of the reason (the record's `reason_code`).
+    pub fn code(&self) -> &'static str {
+        match self {
+            NoSignalReason::Arrivals(why) => why.code(),
+            NoSignalReason::Capture(_) => "capture",
+        }
+    }
+}
+
+/// Why chirps were heard but no position may be trusted.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum RejectReason {
+    /// The solver refused the fix (an integrity check, or too little to solve from).
+    #[error(transparent)]
+    Solver(#[from] Rejection),
+    /// A heard chirp, or the samples around it, reached full scale (it outranks any other reason).
+    #[error(
+        "the chirp(s) of {} reached full scale ({clipped_samples} clipped sample(s) in the recording): their \
+         timing cannot be trusted; lower the input gain",
+        speakers.join(", ")
+    )]
+    Clipped {
+        speakers: Vec<String>,
+        /// Clipped samples in the whole recording.
+        clipped_samples: usize,
+    },
+    #[error(transparent)]
+    InvalidHints(#[from] InvalidHints),
+}
+
+impl RejectReason {
+    /// Stable machine-readable name of the reason (the record's `reason_code`).
+    pub fn code(&self) -> &'static str {
+        match self {
+            RejectReason::Solver(rejection) => rejection.code(),
+            RejectReason::Clipped { .. } => "clipped",
+            RejectReason::InvalidHints(_) => "invalid_hints",
+        }
+    }
+}
+
+/// A [`LocateHints`] value out of range: it would overflow the detector's sample arithmetic,
+/// so nothing is looked for.
+#[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
+pub enum InvalidHints {
+    #[error("sample-clock error {0} ppm is outside +-{MAX_SAMPLE_CLOCK_PPM} ppm")]
+    SampleClockPpm(f64),
+    #[error("expected transmission start {0} s is outside +-{MAX_EXPECTED_START_S} s")]
+    ExpectedStartS(f64),
+}
+
+/// The pipeline's answer for one recording.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Verdict {
+    /// A position that passed every integrity check.
+    Fix(Solution),
+    /// Nothing heard: a valid answer (the transmitter may be off), not a fault.
+    NoSignal(NoSignalReason),
+    /// Heard, but refused; `attempt` is the refused solution when one got that far, for
+    /// diagnostics only.
+    Rejected {
+        reason: RejectReason,
+        attempt: Option<Solution>,
+    },
+}
+
+impl Verdict {
+    pub fn status(&self) -> Status {
+        match self {
+            Verdict::Fix(_) => Status::Fix,
+            Verdict::NoSignal(_) => Status::NoSignal,
+            Verdict::Rejected { .. } => Status::Rejected,
+        }
+    }
+
+    /// The accepted position's solution.
+    pub fn fix(&self) -> Option<&Solution> {
+        match self {
+            Verdict::Fix(solution) => Some(solution),
+            _ => None,
+        }
+    }
+
+    /// The solution computed, accepted or not: a fix's, or a rejection's attempt.
+    pub fn solution(&self) -> Option<&Solution> {
+        match self {
+            Verdict::Fix(solution) => Some(solution),
+            Verdict::Rejected { attempt, .. } => attempt.as_ref(),
+            Verdict::NoSignal(_) => None,
+        }
+    }
+
+    fn into_solution(self) -> Option<Solution> {
+        match self {
+            Verdict::Fix(solution) => Some(solution),
+            Verdict::Rejected { attempt, .. } => attempt,
+            Verdict::NoSignal(_) => None,
+        }
+    }
+
+    /// Why it is not a fix, for a person (with the numbers).
+    pub fn reason(&self) -> Option<&dyn Display> {
+        match self {
+            Verdict::Fix(_) => None,
+            Verdict::NoSignal(why) => Some(why),
+            Verdict::Rejected { reason, .. } => Some(reason),
+        }
+    }
+
+    /// Why it is not a fix, as a stable code, e.g. "gdop", "no_chirp".
+    pub fn reason_code(&self) -> Option<&'static str> {
+        match self {
+            Verdict::Fix(_) => None,
+            Verdict::NoSignal(why) => Some(why.code()),
+            Verdict::Rejected { reason, .. } => Some(reason.code()),
+        }
+    }
 }
 
 /// What the pipeline learnt about one speaker.
@@ -61,28 +195,25 @@ pub const MAX_SAMPLE_CLOCK_PPM: f64 = 1.0e5;
 /// Largest expected transmission start a hint may claim (s), either side of the first sample.
 pub const MAX_EXPECTED_START_S: f64 = 3600.0;
 
+/// One recording's verdict, with what was learnt about each speaker whatever the verdict.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Outcome {
-    pub status: Status,
-    /// Why it is not a fix (human-readable, with the numbers).
-    pub reason: Option<String>,
-    /// Stable machine-readable reason, e.g. "gdop", "no_chirp".
-    pub reason_code: Option<&'static str>,
-    /// The solution of a fix; for a rejection, the attempt (for diagnostics only).
-    pub solution: Option<Solution>,
+    pub verdict: Verdict,
     pub speakers: Vec<SpeakerObservation>,
     /// Coarse transmission start, seconds after the first sample, when a sequence was found.
     pub sequence_start_s: Option<f64>,
 }
 
 impl Outcome {
+    /// An outcome in which no speaker was heard, for `why`.
+    pub fn no_signal(setup: &Setup, why: NoSignalReason) -> Outcome {
+        Outcome::unheard(setup, Verdict::NoSignal(why))
+    }
+
     /// An outcome in which no speaker was heard (or none could be looked for).
-    pub fn unheard(setup: &Setup, status: Status, reason: String, code: &'static str) -> Outcome {
+    fn unheard(setup: &Setup, verdict: Verdict) -> Outcome {
         Outcome {
-            status,
-            reason: Some(reason),
-            reason_code: Some(code),
-            solution: None,
+            verdict,
             speakers: setup
                 .speakers
                 .iter()
@@ -157,11 +288,11 @@ impl Locator {
     /// still counts it.
     pub fn locate_capture(&mut self, samples: &[f32], capture: &CaptureInfo, hints: &LocateHints) -> Outcome {
         let mut outcome = self.locate(samples, hints);
-        if outcome.status == Status::NoSignal || capture.clipped_samples == 0 {
+        if matches!(outcome.verdict, Verdict::NoSignal(_)) || capture.clipped_samples == 0 {
             return outcome;
         }
         let chirp_len = self.chirp.len();
-        let clipped: Vec<&str> = outcome
+        let clipped: Vec<String> = outcome
             .speakers
             .iter()
             .filter(|o| {
@@ -174,20 +305,19 @@ impl Locator {
                         .any(|v| (v + capture.dc_offset).abs() >= CLIP_LEVEL)
                 })
             })
-            .map(|o| o.name.as_str())
+            .map(|o| o.name.clone())
             .collect();
         if clipped.is_empty() {
             return outcome;
         }
-        let reason = format!(
-            "the chirp(s) of {} reached full scale ({} clipped sample(s) in the recording): their timing cannot \
-             be trusted; lower the input gain",
-            clipped.join(", "),
-            capture.clipped_samples
-        );
-        outcome.status = Status::Rejected;
-        outcome.reason = Some(reason);
-        outcome.reason_code = Some("clipped");
+        let reason = RejectReason::Clipped {
+            speakers: clipped,
+            clipped_samples: capture.clipped_samples,
+        };
+        outcome.verdict = Verdict::Rejected {
+            reason,
+            attempt: outcome.verdict.into_solution(),
+        };
         outcome.speakers.iter_mut().for_each(|o| o.used = false);
         outcome
     }
@@ -200,32 +330,20 @@ impl Locator {
             self.detector = ArrivalDetector::new(&self.setup, &self.filter);
         }
         let setup = &self.setup;
-        let unheard = |status, reason, code| Outcome::unheard(setup, status, reason, code);
+        let invalid = |why: InvalidHints| {
+            let reason = why.into();
+            Outcome::unheard(setup, Verdict::Rejected { reason, attempt: None })
+        };
         // Out-of-range hints overflow the detector's sample arithmetic; refuse them here.
         if !(hints.sample_clock_ppm.is_finite() && hints.sample_clock_ppm.abs() <= MAX_SAMPLE_CLOCK_PPM) {
-            let reason = format!(
-                "sample-clock error {} ppm is outside +-{MAX_SAMPLE_CLOCK_PPM} ppm",
-                hints.sample_clock_ppm
-            );
-            return unheard(Status::Rejected, reason, "invalid_hints");
+            return invalid(InvalidHints::SampleClockPpm(hints.sample_clock_ppm));
         }
         if !(hints.expected_start_s.is_finite() && hints.expected_start_s.abs() <= MAX_EXPECTED_START_S) {
-            let reason = format!(
-                "expected transmission start {} s is outside +-{MAX_EXPECTED_START_S} s",
-                hints.expected_start_s
-            );
-            return unheard(Status::Rejected, reason, "invalid_hints");
+            return invalid(InvalidHints::ExpectedStartS(hints.expected_start_s));
         }
         let arrivals = match self.detector.detect(&mut self.filter, samples, hints) {
             Ok(a) => a,
-            Err(e) => {
-                let code = match e {
-                    crate::core::arrivals::NoSignal::Silent => "silent",
-                    crate::core::arrivals::NoSignal::TooShort { .. } => "too_short",
-                    crate::core::arrivals::NoSignal::NoChirp { .. } => "no_chirp",
-                };
-                return unheard(Status::NoSignal, e.to_string(), code);
-            }
+            Err(why) => return Outcome::no_signal(setup, why.into()),
         };
         self.arrivals.clone_from(arrivals);
         self.fitted_patterns.iter_mut().for_each(Vec::clear);
@@ -267,26 +385,22 @@ impl Locator {
             })
             .collect();
         let sequence_start_s = Some(arrivals.sequence_start_s);
-        let (status, reason, reason_code, solution) = match solved {
-            Ok(s) => (Status::Fix, None, None, Some(s)),
-            Err(rejected) => (
-                Status::Rejected,
-                Some(rejected.reason.to_string()),
-                Some(rejected.reason.code()),
-                rejected.attempt,
-            ),
+        let verdict = match solved {
+            Ok(s) => Verdict::Fix(s),
+            Err(rejected) => Verdict::Rejected {
+                reason: rejected.reason.into(),
+                attempt: rejected.attempt,
+            },
         };
-        if let Some(s) = &solution {
+        if let Some(s) = verdict.solution() {
+            let fix = verdict.fix().is_some();
             for (k, m) in self.measurements.iter().enumerate() {
                 speakers[m.speaker].residual_m = s.residuals_m.get(k).copied();
-                speakers[m.speaker].used = status == Status::Fix && s.used.get(k).copied().unwrap_or(false);
+                speakers[m.speaker].used = fix && s.used.get(k).copied().unwrap_or(false);
             }
         }
         Outcome {
-            status,
-            reason,
-            reason_code,
-            solution,
+            verdict,
             speakers,
             sequence_start_s,
         }
@@ -380,4 +494,67 @@ fn inside(tank: &Tank, p: [f64; 3]) -> Option<[f64; 3]> {
         ),
     };
     Some([x, y, z])
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn reasons_keep_their_messages_and_their_codes_follow_the_variant() {
+        let clipped = RejectReason::Clipped {
+            speakers: vec!["S1".into(), "S3".into()],
+            clipped_samples: 42,
+        };
+        assert_eq!(clipped.code(), "clipped");
+        assert_eq!(
+            clipped.to_string(),
+            "the chirp(s) of S1, S3 reached full scale (42 clipped sample(s) in the recording): their timing \
+             cannot be trusted; lower the input gain"
+        );
+        let clock = RejectReason::from(InvalidHints::SampleClockPpm(2e5));
+        assert_eq!(clock.code(), "invalid_hints");
+        assert_eq!(
+            clock.to_string(),
+            "sample-clock error 200000 ppm is outside +-100000 ppm"
+        );
+        let start = RejectReason::from(InvalidHints::ExpectedStartS(f64::INFINITY));
+        assert_eq!(
+            start.to_string(),
+            "expected transmission start inf s is outside +-3600 s"
+        );
+        let solver = RejectReason::from(Rejection::Degenerate);
+        assert_eq!(solver.code(), "degenerate");
+        assert_eq!(solver.to_string(), Rejection::Degenerate.to_string());
+        let capture = NoSignalReason::Capture("no more frames".into());
+        assert_eq!(
+            (capture.code(), capture.to_string()),
+            ("capture", "capture failed: no more frames".into())
+        );
+        let silent = NoSignalReason::from(arrivals::NoSignal::Silent);
+        assert_eq!(
+            (silent.code(), silent.to_string()),
+            ("silent", "recording is silent".into())
+        );
+    }
+
+    #[test]
+    fn a_verdict_gives_a_reason_exactly_when_it_is_not_a_fix() {
+        let no_signal = Verdict::NoSignal(arrivals::NoSignal::Silent.into());
+        assert_eq!(no_signal.status(), Status::NoSignal);
+        assert_eq!(no_signal.reason_code(), Some("silent"));
+        assert_eq!(
+            no_signal.reason().map(|r| r.to_string()).as_deref(),
+            Some("recording is silent")
+        );
+        assert!(no_signal.fix().is_none() && no_signal.solution().is_none());
+        let rejected = Verdict::Rejected {
+            reason: Rejection::NonFinite.into(),
+            attempt: None,
+        };
+        assert_eq!(
+            (rejected.status(), rejected.reason_code()),
+            (Status::Rejected, Some("non_finite"))
+        );
+    }
 }

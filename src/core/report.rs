@@ -93,15 +93,15 @@ fn finite(v: f64) -> Option<f64> {
 impl FixRecord {
     /// The record of `outcome`; `sound_speed` turns the bias from metres into seconds.
     pub fn new(outcome: &Outcome, file: Option<String>, sound_speed_m_s: f64, clipped_samples: usize) -> FixRecord {
-        let fix = outcome.status == Status::Fix;
-        let solution = outcome.solution.as_ref().filter(|_| fix);
+        let verdict = &outcome.verdict;
+        let solution = verdict.fix();
         let mm = |v: f64| round(v, 4);
         FixRecord {
             class: "FIX".into(),
             file,
-            status: outcome.status,
-            reason: outcome.reason.clone(),
-            reason_code: outcome.reason_code.map(str::to_string),
+            status: verdict.status(),
+            reason: verdict.reason().map(|r| r.to_string()),
+            reason_code: verdict.reason_code().map(str::to_string),
             position_m: solution.map(|s| s.position_m.map(mm)),
             clock_bias_s: solution.map(|s| round(s.clock_bias_m / sound_speed_m_s, 8)),
             gdop: solution.map(|s| round(s.dop.gdop, 3)),
@@ -113,9 +113,9 @@ impl FixRecord {
                 horizontal_95: mm(s.error.horizontal_95_m),
                 vertical_95: mm(s.error.vertical_95_m),
             }),
-            residual_test: outcome
-                .solution
-                .as_ref()
+            // A rejection's attempt shows its residual test too: it is often why.
+            residual_test: verdict
+                .solution()
                 .and_then(|s| s.residual_test.as_ref())
                 .map(|t| ResidualTestRecord {
                     statistic: round(t.statistic, 3),

@@ -49,7 +49,7 @@ use crate::config::Config;
 use crate::core::arrivals::LocateHints;
 use crate::core::capture::{to_mono, CaptureInfo};
 use crate::core::command::{CommandBank, DetectedCommand};
-use crate::core::pipeline::{Locator, Outcome, Status};
+use crate::core::pipeline::{Locator, NoSignalReason, Outcome, Verdict};
 use crate::core::report::FixRecord;
 use crate::robot::audio::{AudioError, AudioSource, CaptureWindow};
 use crate::robot::clock::Clock;
@@ -296,13 +296,12 @@ impl Daemon {
         };
         let fix = FixRecord::new(&outcome, None, self.config.sound_speed_m_s, clipped);
         let bias_s = outcome
-            .solution
-            .as_ref()
-            .filter(|_| outcome.status == Status::Fix)
+            .verdict
+            .fix()
             .map(|s| s.clock_bias_m / self.config.sound_speed_m_s);
         let clock = self.track_clock(&outcome, bias_s, &hints, &window, correction_s, stepped_s);
-        let command = match outcome.reason_code {
-            Some("capture") => None,
+        let command = match outcome.verdict {
+            Verdict::NoSignal(NoSignalReason::Capture(_)) => None,
             _ => {
                 let start_s = bias_s.or(outcome.sequence_start_s).unwrap_or(hints.expected_start_s);
                 self.commands
@@ -407,7 +406,7 @@ impl Daemon {
     ) -> ClockRecord {
         let measured_offset_s = bias_s.map(|bias| bias - hints.expected_start_s + correction_s);
         let mut rejected = None;
-        if let (Some(offset_s), Some(solution)) = (measured_offset_s, &outcome.solution) {
+        if let (Some(offset_s), Some(solution)) = (measured_offset_s, outcome.verdict.fix()) {
             let sigma_s = solution.covariance_m2[3][3].max(0.0).sqrt() / self.config.sound_speed_m_s;
             let state = self.drift.update(ClockSample {
                 at_local_s: window.transmission_local_s - stepped_s,
@@ -475,12 +474,7 @@ fn milliseconds(d: Duration) -> f64 {
 
 /// The outcome of a cycle whose capture failed.
 fn capture_failed(config: &Config, reason: String) -> Outcome {
-    Outcome::unheard(
-        &config.setup(),
-        Status::NoSignal,
-        format!("capture failed: {reason}"),
-        "capture",
-    )
+    Outcome::no_signal(&config.setup(), NoSignalReason::Capture(reason))
 }
 
 /// The loop's clock for waiting: sleeps from fin edge to fin edge, ticking the fins at each.

@@ -7,7 +7,7 @@
 
 use crate::config::{Config, Tank};
 use crate::core::arrivals::LocateHints;
-use crate::core::pipeline::{Locator, Status};
+use crate::core::pipeline::Locator;
 use crate::sim::tank::{Scenario, TankSimulator};
 
 /// The paper's ground-truth positions (Hinduja et al., Table I), then the depth variants at
@@ -142,7 +142,7 @@ pub fn evaluate(
                 sim.render(&scenario, &mut samples)?;
                 r.recordings += 1;
                 let out = locator.locate(&samples, &hints);
-                if let (Status::Fix, Some(s)) = (out.status, &out.solution) {
+                if let Some(s) = out.verdict.fix() {
                     r.fixes += 1;
                     let d = [s.position_m[0] - p[0], s.position_m[1] - p[1], s.position_m[2] - p[2]];
                     e3.push((d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt());
@@ -154,14 +154,14 @@ pub fn evaluate(
                     silent.silent_speakers = (0..n_speakers).collect();
                     sim.render(&silent, &mut samples)?;
                     r.noise_only += 1;
-                    r.noise_only_fixes += usize::from(locator.locate(&samples, &hints).status == Status::Fix);
+                    r.noise_only_fixes += usize::from(locator.locate(&samples, &hints).verdict.fix().is_some());
                 }
                 if n_speakers == 4 {
                     let mut missing = scenario.clone();
                     missing.silent_speakers = vec![i % n_speakers];
                     sim.render(&missing, &mut samples)?;
                     r.one_missing += 1;
-                    r.one_missing_fixes += usize::from(locator.locate(&samples, &hints).status == Status::Fix);
+                    r.one_missing_fixes += usize::from(locator.locate(&samples, &hints).verdict.fix().is_some());
                 }
             }
         }

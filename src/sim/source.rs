@@ -326,7 +326,7 @@ mod tests {
     use super::*;
     use crate::core::arrivals::LocateHints;
     use crate::core::capture::to_mono;
-    use crate::core::pipeline::{Locator, Status};
+    use crate::core::pipeline::{Locator, Verdict};
 
     const START: f64 = 1_797_000_000.0;
 
@@ -370,8 +370,9 @@ mod tests {
                 ..LocateHints::from_setup(&config.setup())
             };
             let outcome = Locator::new(&config.setup()).locate(&mono, &hints);
-            assert_eq!(outcome.status, Status::Fix, "{outcome:?}");
-            let s = outcome.solution.unwrap();
+            let Verdict::Fix(s) = &outcome.verdict else {
+                panic!("{outcome:?}")
+            };
             let error = crate::config::distance(s.position_m, truth.position_m);
             // Accuracy is the pipeline's business (see `fishloc eval`); this checks the robot is
             // where the truth says.

@@ -19,7 +19,7 @@ use plotters::style::FontStyle;
 use crate::config::Config;
 use crate::core::arrivals::LocateHints;
 use crate::core::command::{CommandBank, CommandDecision, CommandTrace};
-use crate::core::pipeline::{Outcome, Status};
+use crate::core::pipeline::Outcome;
 use crate::core::signal::chirp::Chirp;
 use crate::core::signal::matched_filter::MatchedFilter;
 
@@ -103,12 +103,16 @@ pub fn plot_recording(config: &Config, samples: &[f32], outcome: &Outcome, path:
     let (top, rest) = root.split_vertically(TOP_PX);
     let (bottom, command_area) = rest.split_vertically(INSET_PX);
     let duration_s = samples.len() as f64 / fs;
-    let title = match (&outcome.solution, outcome.reason.as_deref()) {
-        (Some(s), None) => format!(
+    let title = match (outcome.verdict.fix(), outcome.verdict.reason()) {
+        (Some(s), _) => format!(
             "fix ({:.3}, {:.3}, {:.3}) m, GDOP {:.2}",
             s.position_m[0], s.position_m[1], s.position_m[2], s.dop.gdop
         ),
-        (_, reason) => format!("{:?}: {}", outcome.status, reason.unwrap_or("")),
+        (None, reason) => format!(
+            "{:?}: {}",
+            outcome.verdict.status(),
+            reason.map(|r| r.to_string()).unwrap_or_default()
+        ),
     };
     let mut chart = ChartBuilder::on(&top)
         .caption(format!("Matched-filter output -- {title}"), ("sans-serif", 18))
@@ -249,9 +253,8 @@ fn draw_command_panel<DB: DrawingBackend>(
     // The transmission start the daemon classifies from: the fix's clock bias, else the located
     // sequence, else the expected start.
     let start_s = outcome
-        .solution
-        .as_ref()
-        .filter(|_| outcome.status == Status::Fix)
+        .verdict
+        .fix()
         .map(|s| s.clock_bias_m / config.sound_speed_m_s)
         .or(outcome.sequence_start_s)
         .unwrap_or(hints.expected_start_s);

@@ -9,7 +9,7 @@ mod tools;
 
 use fishloc::config::Config;
 use fishloc::core::arrivals::LocateHints;
-use fishloc::core::pipeline::{Locator, Status};
+use fishloc::core::pipeline::{Locator, Verdict};
 use fishloc::core::report::FixRecord;
 use fishloc::io::wav::{self, OutputFormat};
 use fishloc::sim::tank::{Scenario, TankSimulator};
@@ -421,8 +421,8 @@ fn demo(config: &Config, position: [f64; 3], snr_db: f64, seed: u64) -> Result<(
         position[1],
         position[2]
     );
-    match (&outcome.status, &outcome.solution) {
-        (Status::Fix, Some(s)) => {
+    match &outcome.verdict {
+        Verdict::Fix(s) => {
             let e = [
                 s.position_m[0] - position[0],
                 s.position_m[1] - position[1],
@@ -440,7 +440,8 @@ fn demo(config: &Config, position: [f64; 3], snr_db: f64, seed: u64) -> Result<(
                 truth.transmission_start_s
             );
         }
-        _ => println!("no fix: {}", outcome.reason.as_deref().unwrap_or("unknown")),
+        Verdict::NoSignal(why) => println!("no fix: {why}"),
+        Verdict::Rejected { reason, .. } => println!("no fix: {reason}"),
     }
     println!(
         "{}",
