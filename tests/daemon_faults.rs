@@ -17,6 +17,7 @@ use fishloc::robot::audio::{AudioError, AudioSource, CaptureReport, CaptureWindo
 use fishloc::robot::clock::{Clock, SimClock};
 use fishloc::robot::daemon::{CycleReport, Daemon, DaemonParts, StopReason};
 use fishloc::robot::fins::{FinLevels, PinTransition, SharedFins, SimFins};
+use fishloc::robot::notify::NullNotifier;
 use fishloc::robot::sink::{JsonlFile, ResultSink, SinkError};
 use fishloc::sim::source::{CaptureTruth, CommandPlan, SimSettings, SimSource};
 
@@ -141,6 +142,7 @@ fn run(
         source,
         sink,
         fins: SharedFins::new(sim_fins.clone()),
+        notifier: Arc::new(NullNotifier),
         clock_runs_by_itself: false,
     })
     .unwrap();

@@ -1,11 +1,11 @@
 //! The systemd notify path of `fishloc run`: the binary, run as systemd would (`NOTIFY_SOCKET`
-//! naming a unix datagram socket), must send READY=1 once at start, WATCHDOG=1 after every
-//! completed cycle and STOPPING=1 at the end, in that order.
+//! naming a unix datagram socket), must send READY=1 once at start, WATCHDOG=1 and then a
+//! STATUS= line after every completed cycle, and STOPPING=1 at the end, in that order.
 
 mod common;
 
 #[test]
-fn the_sd_notify_messages_arrive_in_order_with_one_watchdog_ping_per_cycle() {
+fn the_notify_messages_arrive_in_order_with_one_watchdog_ping_and_status_per_cycle() {
     use std::os::unix::net::UnixDatagram;
     let dir = tempfile::tempdir().unwrap();
     let socket_path = dir.path().join("notify.sock");
@@ -33,8 +33,18 @@ fn the_sd_notify_messages_arrive_in_order_with_one_watchdog_ping_per_cycle() {
     while let Ok(n) = socket.recv(&mut buffer) {
         messages.push(String::from_utf8_lossy(&buffer[..n]).trim_end().to_string());
     }
-    let mut expected = vec!["READY=1".to_string()];
-    expected.extend(std::iter::repeat_n("WATCHDOG=1".to_string(), cycles));
-    expected.push("STOPPING=1".into());
-    assert_eq!(messages, expected);
+    let [ready, per_cycle @ .., stopping] = &messages[..] else {
+        panic!("{messages:?}")
+    };
+    assert_eq!(
+        (ready.as_str(), stopping.as_str()),
+        ("READY=1", "STOPPING=1"),
+        "{messages:?}"
+    );
+    assert_eq!(per_cycle.len(), 2 * cycles, "{messages:?}");
+    for (cycle, pair) in per_cycle.chunks(2).enumerate() {
+        assert_eq!(pair[0], "WATCHDOG=1", "{messages:?}");
+        let status = format!("STATUS=cycle {cycle}: ");
+        assert!(pair[1].starts_with(&status), "{messages:?}");
+    }
 }

@@ -10,6 +10,7 @@ use fishloc::robot::clock::{Clock, SimClock};
 use fishloc::robot::daemon::{CycleReport, Daemon, DaemonError, DaemonParts, StopReason};
 use fishloc::robot::drift::DriftRejection;
 use fishloc::robot::fins::{FinLevels, FinStateMachine, SharedFins, SimFins};
+use fishloc::robot::notify::NullNotifier;
 use fishloc::robot::sink::JsonlFile;
 use fishloc::sim::source::{CaptureTruth, CommandPlan, SimSettings, SimSource, TruthLog};
 
@@ -48,6 +49,7 @@ fn run_daemon(
         source,
         sink: Box::new(JsonlFile::open(&log).unwrap()),
         fins: SharedFins::new(sim_fins.clone()),
+        notifier: Arc::new(NullNotifier),
         clock_runs_by_itself: false,
     })
     .unwrap();

@@ -1,11 +1,11 @@
 //! The daemon loop (`fishloc run`): it only orchestrates the edges, once per transmission.
 //!
-//! Input: [`DaemonParts`]: the config, a [`Clock`], an [`AudioSource`], a [`ResultSink`] and
-//! the [`SharedFins`]. Output, per cycle: one [`CycleRecord`] written to the sink (the FIX
-//! record flattened, plus `cycle`, `time_utc`, `command`, `clock`, `xruns`, `fins`, `timing`
-//! and, after a short capture, `frames_captured`) and handed
-//! to the caller as a [`CycleReport`]; fin levels on the output; sd_notify `READY=1` at start,
-//! `WATCHDOG=1` after every completed cycle, `STOPPING=1` at the end.
+//! Input: [`DaemonParts`]: the config, a [`Clock`], an [`AudioSource`], a [`ResultSink`], the
+//! [`SharedFins`] and a [`ServiceNotifier`]. Output, per cycle: one [`CycleRecord`] written to
+//! the sink (the FIX record flattened, plus `cycle`, `time_utc`, `command`, `clock`, `xruns`,
+//! `fins`, `timing` and, after a short capture, `frames_captured`) and handed to the caller as a
+//! [`CycleReport`]; fin levels on the output; to the service manager: ready at start, a watchdog
+//! ping and a one-line status after every completed cycle, stopping at the end.
 //!
 //! One cycle: wait for the window ([`Schedule::wait_for_window`], moved by the drift
 //! tracker's predicted offset) → capture → [`to_mono`] → [`Locator::locate`] → an accepted
@@ -42,7 +42,6 @@ use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 
 use chrono::SecondsFormat;
-use sd_notify::NotifyState;
 use serde::Serialize;
 
 use crate::config::Config;
@@ -55,6 +54,7 @@ use crate::robot::audio::{AudioError, AudioSource, CaptureWindow};
 use crate::robot::clock::Clock;
 use crate::robot::drift::{ClockSample, DriftError, DriftRejection, DriftTracker};
 use crate::robot::fins::{FinDriver, FinError, FinLevels, SharedFins, Watchdog};
+use crate::robot::notify::ServiceNotifier;
 use crate::robot::schedule::{Schedule, ScheduleError, Window};
 use crate::robot::sink::ResultSink;
 
@@ -81,6 +81,7 @@ pub struct DaemonParts {
     pub source: Box<dyn AudioSource>,
     pub sink: Box<dyn ResultSink>,
     pub fins: Arc<SharedFins>,
+    pub notifier: Arc<dyn ServiceNotifier>,
     /// Whether time passes on its own while a capture blocks (the system clock, a paced
     /// simulated clock): then a helper thread keeps the fins oscillating during captures.
     pub clock_runs_by_itself: bool,
@@ -171,6 +172,7 @@ pub struct Daemon {
     sink: Box<dyn ResultSink>,
     shared_fins: Arc<SharedFins>,
     fins: Mutex<FinDriver>,
+    notifier: Arc<dyn ServiceNotifier>,
     clock_runs_by_itself: bool,
     schedule: Schedule,
     drift: DriftTracker,
@@ -199,6 +201,7 @@ impl Daemon {
             clock: parts.clock,
             source: parts.source,
             sink: parts.sink,
+            notifier: parts.notifier,
             clock_runs_by_itself: parts.clock_runs_by_itself,
             frames: Vec::with_capacity(config.window_samples() * usize::from(config.audio.channels)),
             mono: Vec::with_capacity(config.window_samples()),
@@ -222,7 +225,7 @@ impl Daemon {
             Arc::clone(&self.shared_fins),
             Duration::from_secs_f64(self.config.fins.watchdog_s),
         )?;
-        notify(NotifyState::Ready);
+        self.notifier.ready();
         log::info!(
             "running: capturing from {}, results to {}",
             self.source.describe(),
@@ -235,7 +238,8 @@ impl Daemon {
             match catch_unwind(AssertUnwindSafe(|| self.run_cycle(stop))) {
                 Ok(CycleEnd::Completed(report)) => {
                     watchdog.feed();
-                    notify(NotifyState::Watchdog);
+                    self.notifier.watchdog();
+                    self.notifier.status(&status_line(&report.record));
                     on_cycle(&report);
                 }
                 Ok(CycleEnd::Stopped) => break Ok(StopReason::Requested),
@@ -259,7 +263,7 @@ impl Daemon {
         if let Err(e) = lock(&self.fins).neutral() {
             log::error!("could not turn the fins off: {e}");
         }
-        notify(NotifyState::Stopping);
+        self.notifier.stopping();
         result
     }
 
@@ -549,9 +553,17 @@ fn lock<T>(mutex: &Mutex<T>) -> MutexGuard<'_, T> {
     mutex.lock().unwrap_or_else(|poisoned| poisoned.into_inner())
 }
 
-fn notify(state: NotifyState) {
-    if let Err(e) = sd_notify::notify(&[state]) {
-        log::warn!("sd_notify: {e}");
+/// What a cycle gave, in one line for the service manager (`systemctl status`).
+fn status_line(record: &CycleRecord) -> String {
+    let fix = &record.fix;
+    match fix.position_m {
+        Some([x, y, z]) => format!("cycle {}: fix at ({x:.3}, {y:.3}, {z:.3}) m", record.cycle),
+        None => format!(
+            "cycle {}: no fix ({}): {}",
+            record.cycle,
+            fix.reason_code.as_deref().unwrap_or_default(),
+            fix.reason.as_deref().unwrap_or_default()
+        ),
     }
 }
 

@@ -11,5 +11,6 @@ pub mod clock;
 pub mod daemon;
 pub mod drift;
 pub mod fins;
+pub mod notify;
 pub mod schedule;
 pub mod sink;

@@ -11,6 +11,7 @@ use fishloc::robot::audio::AudioSource;
 use fishloc::robot::clock::{Clock, SimClock, SystemClock};
 use fishloc::robot::daemon::{CycleReport, Daemon, DaemonParts, StopReason};
 use fishloc::robot::fins::{install_panic_failsafe, GpioFins, SharedFins, SignalFailsafe, SimFins};
+use fishloc::robot::notify::ServiceNotifier;
 use fishloc::robot::sink::JsonlFile;
 use fishloc::sim::source::{SimSettings, SimSource, TruthLog};
 
@@ -93,7 +94,8 @@ pub fn run(config: Config, options: &RunOptions) -> Result<(), String> {
     };
     install_panic_failsafe(Arc::clone(&fins));
     let signals = SignalFailsafe::install(Arc::clone(&fins)).map_err(|e| e.to_string())?;
-    exit_after_stop_grace(Arc::clone(&fins))?;
+    let notifier = service_notifier();
+    exit_after_stop_grace(Arc::clone(&fins), Arc::clone(&notifier))?;
 
     let cycles = options
         .cycles
@@ -104,6 +106,7 @@ pub fn run(config: Config, options: &RunOptions) -> Result<(), String> {
         source,
         sink: Box::new(sink),
         fins,
+        notifier,
         clock_runs_by_itself,
     })
     .map_err(|e| e.to_string())?;
@@ -149,9 +152,20 @@ fn alsa_source(_config: &Config, _clock: Arc<dyn Clock>) -> Result<Box<dyn Audio
     )
 }
 
+/// systemd's notify socket, in a build with the `systemd` feature.
+#[cfg(feature = "systemd")]
+fn service_notifier() -> Arc<dyn ServiceNotifier> {
+    Arc::new(fishloc::robot::notify::SystemdNotifier)
+}
+
+#[cfg(not(feature = "systemd"))]
+fn service_notifier() -> Arc<dyn ServiceNotifier> {
+    Arc::new(fishloc::robot::notify::NullNotifier)
+}
+
 /// On SIGTERM / SIGINT, turns the fins off and exits once [`STOP_GRACE`] has passed, in case
 /// the loop is still asleep waiting for a window (it exits by itself between phases).
-fn exit_after_stop_grace(fins: Arc<SharedFins>) -> Result<(), String> {
+fn exit_after_stop_grace(fins: Arc<SharedFins>, notifier: Arc<dyn ServiceNotifier>) -> Result<(), String> {
     use signal_hook::consts::{SIGINT, SIGTERM};
     let mut signals = signal_hook::iterator::Signals::new([SIGTERM, SIGINT]).map_err(|e| e.to_string())?;
     std::thread::Builder::new()
@@ -163,7 +177,7 @@ fn exit_after_stop_grace(fins: Arc<SharedFins>) -> Result<(), String> {
                 }
                 std::thread::sleep(STOP_GRACE);
                 log::info!("stopped on request while waiting");
-                let _ = sd_notify::notify(&[sd_notify::NotifyState::Stopping]);
+                notifier.stopping();
                 std::process::exit(0);
             }
         })
