@@ -3,6 +3,7 @@
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
+use anyhow::{bail, Context};
 use clap::{Parser, Subcommand, ValueEnum};
 
 mod tools;
@@ -208,9 +209,10 @@ fn parse_point(s: &str) -> Result<[f64; 3], String> {
     }
 }
 
-fn load_config(path: Option<&Path>) -> Result<Config, String> {
+/// The config at `path` (its errors name the file), or the built-in one.
+fn load_config(path: Option<&Path>) -> anyhow::Result<Config> {
     match path {
-        Some(p) => fishloc::io::config_file::load(p).map_err(|e| e.to_string()),
+        Some(p) => Ok(fishloc::io::config_file::load(p)?),
         None => Ok(Config::default()),
     }
 }
@@ -281,7 +283,7 @@ fn main() -> ExitCode {
             run::run(config, &options)
         }),
         Command::FinsOff { config } => load_config(config.as_deref())
-            .and_then(|config| fishloc::robot::fins::fins_off(&config).map_err(|e| e.to_string())),
+            .and_then(|config| fishloc::robot::fins::fins_off(&config).context("cannot drive the fins off")),
         Command::Eval {
             config,
             seeds,
@@ -294,7 +296,7 @@ fn main() -> ExitCode {
                 deeper_m: tank_deeper_m,
             };
             let results =
-                fishloc::sim::eval::evaluate(&config, &snr_db, seeds, tank_error).map_err(|e| e.to_string())?;
+                fishloc::sim::eval::evaluate(&config, &snr_db, seeds, tank_error).context("cannot evaluate")?;
             print!("{}", fishloc::sim::eval::format_results(&results));
             Ok(())
         }),
@@ -324,11 +326,29 @@ fn main() -> ExitCode {
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
-        Err(message) => {
-            eprintln!("fishloc: {message}");
+        Err(error) => {
+            eprintln!("fishloc: {}", one_line(&error));
             ExitCode::FAILURE
         }
     }
+}
+
+/// The error with its contexts and causes on one line, as `{:#}` prints it, less any cause the
+/// message before it already ends with: many of the library's errors quote their source (an I/O
+/// error, say) in their own message as well as returning it from `source()`.
+fn one_line(error: &anyhow::Error) -> String {
+    let mut line = String::new();
+    for cause in error.chain() {
+        let text = cause.to_string();
+        if line.ends_with(&text) {
+            continue;
+        }
+        if !line.is_empty() {
+            line.push_str(": ");
+        }
+        line.push_str(&text);
+    }
+    line
 }
 
 fn locate(
@@ -337,10 +357,10 @@ fn locate(
     drift_ppm: f64,
     plot_dir: Option<&Path>,
     recordings: &[PathBuf],
-) -> Result<(), String> {
+) -> anyhow::Result<()> {
     let config = load_config(config)?;
     if let Some(dir) = plot_dir {
-        std::fs::create_dir_all(dir).map_err(|e| format!("cannot create {}: {e}", dir.display()))?;
+        std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
     }
     let mut locator = Locator::new(&config.setup());
     let mut hints = LocateHints::from_setup(&config.setup());
@@ -375,15 +395,14 @@ fn locate(
             }
         }
     }
-    if failures.is_empty() {
-        Ok(())
-    } else {
-        Err(format!(
+    if !failures.is_empty() {
+        bail!(
             "{} of {} recording(s) could not be read or plotted",
             failures.len(),
             recordings.len()
-        ))
+        );
     }
+    Ok(())
 }
 
 /// `--format`: the names [`OutputFormat::NAMES`] gives, listed in `--help`.
@@ -393,15 +412,15 @@ fn format_parser() -> impl clap::builder::TypedValueParser<Value = OutputFormat>
         .map(|name| name.parse::<OutputFormat>().expect("a listed name parses"))
 }
 
-fn simulate(config: &Config, scenario: &Scenario, format: OutputFormat, output: &Path) -> Result<(), String> {
+fn simulate(config: &Config, scenario: &Scenario, format: OutputFormat, output: &Path) -> anyhow::Result<()> {
     let mut samples = Vec::new();
     TankSimulator::new(&config.setup())
         .render(scenario, &mut samples)
-        .map_err(|e| e.to_string())?;
-    wav::write_mono(output, &samples, config.sample_rate_hz, format).map_err(|e| e.to_string())
+        .context("cannot simulate the recording")?;
+    Ok(wav::write_mono(output, &samples, config.sample_rate_hz, format)?)
 }
 
-fn demo(config: &Config, position: [f64; 3], snr_db: f64, seed: u64) -> Result<(), String> {
+fn demo(config: &Config, position: [f64; 3], snr_db: f64, seed: u64) -> anyhow::Result<()> {
     let scenario = Scenario {
         snr_db,
         seed,
@@ -411,7 +430,7 @@ fn demo(config: &Config, position: [f64; 3], snr_db: f64, seed: u64) -> Result<(
     let mut samples = Vec::new();
     let truth = TankSimulator::new(&config.setup())
         .render(&scenario, &mut samples)
-        .map_err(|e| e.to_string())?;
+        .context("cannot simulate the recording")?;
     let mut locator = Locator::new(&config.setup());
     let outcome = locator.locate(&samples, &LocateHints::from_setup(&config.setup()));
     println!(
@@ -448,4 +467,20 @@ fn demo(config: &Config, position: [f64; 3], snr_db: f64, seed: u64) -> Result<(
         FixRecord::new(&outcome, None, config.sound_speed_m_s, 0).to_json_line()
     );
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_error_line_holds_every_context_and_cause_once() {
+        let io = std::io::Error::new(std::io::ErrorKind::NotFound, "no such file");
+        let config = fishloc::config::ConfigError::Io {
+            path: "fish.toml".into(),
+            source: io,
+        };
+        let error = anyhow::Error::new(config).context("run");
+        assert_eq!(one_line(&error), "run: cannot read config fish.toml: no such file");
+    }
 }

@@ -5,6 +5,7 @@ use std::path::PathBuf;
 use std::sync::Arc;
 use std::time::Duration;
 
+use anyhow::Context;
 use fishloc::config::{distance, AudioBackend, Config};
 use fishloc::robot::audio::wav_source::WavReplaySource;
 use fishloc::robot::audio::AudioSource;
@@ -40,7 +41,7 @@ pub struct RunOptions {
     pub sim_clock_offset_s: f64,
 }
 
-pub fn run(config: Config, options: &RunOptions) -> Result<(), String> {
+pub fn run(config: Config, options: &RunOptions) -> anyhow::Result<()> {
     let backend = if options.sim {
         AudioBackend::Sim
     } else {
@@ -52,18 +53,17 @@ pub fn run(config: Config, options: &RunOptions) -> Result<(), String> {
         AudioBackend::Sim => std::env::temp_dir().join("fishloc-sim-results.jsonl"),
         _ => PathBuf::from(&config.output.results_log),
     });
-    let sink = JsonlFile::open(&results).map_err(|e| e.to_string())?;
+    let sink = JsonlFile::open(&results)?;
 
     let (clock, source, fins, clock_runs_by_itself, truths): Edges = match backend {
         AudioBackend::Sim => {
             let clock = Arc::new(
-                SimClock::new(SystemClock.now_s(), options.speed)
-                    .map_err(|e| e.to_string())?
+                SimClock::new(SystemClock.now_s(), options.speed)?
                     .with_drift_ppm(options.sim_drift_ppm)
                     .with_offset_s(options.sim_clock_offset_s),
             );
-            let source =
-                SimSource::new(&config, Arc::clone(&clock), SimSettings::default()).map_err(|e| e.to_string())?;
+            let source = SimSource::new(&config, Arc::clone(&clock), SimSettings::default())
+                .context("cannot set up the simulated tank")?;
             let truths = source.truths();
             let fins = SimFins::new(clock.clone());
             (
@@ -75,8 +75,8 @@ pub fn run(config: Config, options: &RunOptions) -> Result<(), String> {
             )
         }
         AudioBackend::Wav => {
-            let source = WavReplaySource::from_config(&config.audio).map_err(|e| e.to_string())?;
-            let fins = GpioFins::open(&config.fins).map_err(|e| e.to_string())?;
+            let source = WavReplaySource::from_config(&config.audio)?;
+            let fins = GpioFins::open(&config.fins)?;
             (
                 Arc::new(SystemClock),
                 Box::new(source),
@@ -88,12 +88,12 @@ pub fn run(config: Config, options: &RunOptions) -> Result<(), String> {
         AudioBackend::Alsa => {
             let clock: Arc<dyn Clock> = Arc::new(SystemClock);
             let source = alsa_source(&config, Arc::clone(&clock))?;
-            let fins = GpioFins::open(&config.fins).map_err(|e| e.to_string())?;
+            let fins = GpioFins::open(&config.fins)?;
             (clock, source, SharedFins::new(fins), true, None)
         }
     };
     install_panic_failsafe(Arc::clone(&fins));
-    let signals = SignalFailsafe::install(Arc::clone(&fins)).map_err(|e| e.to_string())?;
+    let signals = SignalFailsafe::install(Arc::clone(&fins))?;
     let notifier = service_notifier();
     exit_after_stop_grace(Arc::clone(&fins), Arc::clone(&notifier))?;
 
@@ -109,7 +109,7 @@ pub fn run(config: Config, options: &RunOptions) -> Result<(), String> {
         notifier,
         clock_runs_by_itself,
     })
-    .map_err(|e| e.to_string())?;
+    .context("cannot start the daemon")?;
     if truths.is_some() {
         println!(
             "simulated tank: receiver clock {:+.1} ms, {:+.1} ppm; results to {}",
@@ -119,20 +119,16 @@ pub fn run(config: Config, options: &RunOptions) -> Result<(), String> {
         );
     }
     let mut print = |report: &CycleReport| println!("{}", describe(report, truths.as_ref()));
-    match daemon.run(&|| signals.stop_requested(), cycles, &mut print) {
-        Ok(StopReason::Requested) => {
-            log::info!("stopped on request");
-            Ok(())
-        }
-        Ok(StopReason::CyclesDone | StopReason::SourceExhausted) => Ok(()),
-        Err(e) => Err(e.to_string()),
+    if daemon.run(&|| signals.stop_requested(), cycles, &mut print)? == StopReason::Requested {
+        log::info!("stopped on request");
     }
+    Ok(())
 }
 
 /// The microphone: opened now if it is there, else retried with back-off while the daemon runs
 /// (the stream's later losses are repaired inside [`AlsaSource`]).
 #[cfg(feature = "alsa")]
-fn alsa_source(config: &Config, clock: Arc<dyn Clock>) -> Result<Box<dyn AudioSource>, String> {
+fn alsa_source(config: &Config, clock: Arc<dyn Clock>) -> anyhow::Result<Box<dyn AudioSource>> {
     use fishloc::robot::audio::alsa::{AlsaSettings, AlsaSource};
     use fishloc::robot::audio::deferred::DeferredSource;
     let settings = AlsaSettings::from_config(config);
@@ -144,11 +140,10 @@ fn alsa_source(config: &Config, clock: Arc<dyn Clock>) -> Result<Box<dyn AudioSo
 }
 
 #[cfg(not(feature = "alsa"))]
-fn alsa_source(_config: &Config, _clock: Arc<dyn Clock>) -> Result<Box<dyn AudioSource>, String> {
-    Err(
+fn alsa_source(_config: &Config, _clock: Arc<dyn Clock>) -> anyhow::Result<Box<dyn AudioSource>> {
+    anyhow::bail!(
         "audio.backend = \"alsa\" needs live capture, which this build lacks: build with \
          `cargo build --release --features alsa` (needs libasound2-dev), or use `run --sim`"
-            .into(),
     )
 }
 
@@ -165,9 +160,10 @@ fn service_notifier() -> Arc<dyn ServiceNotifier> {
 
 /// On SIGTERM / SIGINT, turns the fins off and exits once [`STOP_GRACE`] has passed, in case
 /// the loop is still asleep waiting for a window (it exits by itself between phases).
-fn exit_after_stop_grace(fins: Arc<SharedFins>, notifier: Arc<dyn ServiceNotifier>) -> Result<(), String> {
+fn exit_after_stop_grace(fins: Arc<SharedFins>, notifier: Arc<dyn ServiceNotifier>) -> anyhow::Result<()> {
     use signal_hook::consts::{SIGINT, SIGTERM};
-    let mut signals = signal_hook::iterator::Signals::new([SIGTERM, SIGINT]).map_err(|e| e.to_string())?;
+    let mut signals =
+        signal_hook::iterator::Signals::new([SIGTERM, SIGINT]).context("cannot listen for SIGTERM / SIGINT")?;
     std::thread::Builder::new()
         .name("fishloc-stop".into())
         .spawn(move || {
@@ -182,7 +178,7 @@ fn exit_after_stop_grace(fins: Arc<SharedFins>, notifier: Arc<dyn ServiceNotifie
             }
         })
         .map(drop)
-        .map_err(|e| e.to_string())
+        .context("cannot start the stop-grace thread")
 }
 
 /// One line per cycle: what a user watching the fish wants to see.

@@ -4,6 +4,8 @@
 use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
 
+use anyhow::Context;
+
 use fishloc::config::Config;
 use fishloc::core::command;
 use fishloc::core::protocol::FinCommand;
@@ -37,16 +39,16 @@ pub fn transmit(
     command: Option<Command>,
     commands: Option<&Path>,
     cycles: Option<u64>,
-) -> Result<(), String> {
+) -> anyhow::Result<()> {
     let source = match (command, commands) {
         (Some(c), _) => CommandSource::Every(c),
-        (None, Some(path)) => CommandSource::Schedule(CommandSchedule::load(path, config).map_err(|e| e.to_string())?),
+        (None, Some(path)) => CommandSource::Schedule(CommandSchedule::load(path, config)?),
         (None, None) => CommandSource::Nothing,
     };
     if let Some(path) = write {
         let extra = command.map(|c| command_chirp(config, c));
-        let file = transmit::build(config, extra.as_ref()).map_err(|e| e.to_string())?;
-        file.write_wav(path).map_err(|e| e.to_string())?;
+        let file = transmit::build(config, extra.as_ref()).context("cannot build the transmitter file")?;
+        file.write_wav(path)?;
         eprintln!(
             "wrote {}: {} channels, {} frames at {} Hz",
             path.display(),
@@ -62,14 +64,16 @@ pub fn transmit(
 }
 
 #[cfg(feature = "alsa")]
-fn play_transmitter(config: &Config, source: &CommandSource, cycles: Option<u64>) -> Result<(), String> {
+fn play_transmitter(config: &Config, source: &CommandSource, cycles: Option<u64>) -> anyhow::Result<()> {
     let chirp_for = |c: Command| Some(command_chirp(config, c));
-    fishloc::tools::transmit::playback::run_transmitter(config, source, &chirp_for, cycles).map_err(|e| e.to_string())
+    Ok(fishloc::tools::transmit::playback::run_transmitter(
+        config, source, &chirp_for, cycles,
+    )?)
 }
 
 #[cfg(not(feature = "alsa"))]
-fn play_transmitter(_config: &Config, _source: &CommandSource, _cycles: Option<u64>) -> Result<(), String> {
-    Err("`transmit --play` needs audio output: build with `cargo build --release --features alsa`".into())
+fn play_transmitter(_config: &Config, _source: &CommandSource, _cycles: Option<u64>) -> anyhow::Result<()> {
+    anyhow::bail!("`transmit --play` needs audio output: build with `cargo build --release --features alsa`")
 }
 
 fn progress_bar(len: usize, what: &str) -> indicatif::ProgressBar {
@@ -91,28 +95,26 @@ pub fn gdop(
     csv: Option<&Path>,
     png: Option<&Path>,
     suggest: bool,
-) -> Result<(), String> {
+) -> anyhow::Result<()> {
     let settings = SolverSettings::new(&config.setup());
     let sigmas: Vec<f64> = config.speakers.iter().map(|s| s.sigma_m).collect();
-    let grid = planner::grid(&config.tank, resolution_m).map_err(|e| e.to_string())?;
+    let grid = planner::grid(&config.tank, resolution_m)?;
     let bar = progress_bar(grid.len(), "cells");
     let analysis = planner::analyse(&settings, &sigmas, &grid, resolution_m, start_m, &mut |n| {
         bar.set_position(n as u64)
-    })
-    .map_err(|e| e.to_string())?;
+    })?;
     bar.finish_and_clear();
     print!("{}", planner::format_summary(&analysis));
     if let Some(path) = csv {
-        planner::write_csv(&analysis, path).map_err(|e| e.to_string())?;
+        planner::write_csv(&analysis, path)?;
     }
     if let Some(path) = png {
-        planner::write_png(&analysis, &config.tank, path).map_err(|e| e.to_string())?;
+        planner::write_png(&analysis, &config.tank, path)?;
     }
     if suggest {
         let coarse = resolution_m.max(SUGGEST_MIN_RESOLUTION_M);
-        let coarse_grid = planner::grid(&config.tank, coarse).map_err(|e| e.to_string())?;
-        let moves = planner::suggest_moves(&config.tank, config.speakers.len(), SUGGEST_CANDIDATE_SPACING_M)
-            .map_err(|e| e.to_string())?;
+        let coarse_grid = planner::grid(&config.tank, coarse)?;
+        let moves = planner::suggest_moves(&config.tank, config.speakers.len(), SUGGEST_CANDIDATE_SPACING_M)?;
         let bar = progress_bar(moves, "moves");
         let best = planner::suggest(
             &settings,
@@ -122,16 +124,14 @@ pub fn gdop(
             start_m,
             SUGGEST_CANDIDATE_SPACING_M,
             &mut |n| bar.set_position(n as u64),
-        )
-        .map_err(|e| e.to_string())?;
+        )?;
         bar.finish_and_clear();
         match best {
             None => println!("suggest: no single move of a speaker (candidates {SUGGEST_CANDIDATE_SPACING_M} m apart) enlarges the usable volume"),
             Some(s) => {
                 let mut moved = settings.clone();
                 moved.speakers[s.speaker] = s.to_m;
-                let full = planner::analyse(&moved, &sigmas, &grid, resolution_m, start_m, &mut |_| {})
-                    .map_err(|e| e.to_string())?;
+                let full = planner::analyse(&moved, &sigmas, &grid, resolution_m, start_m, &mut |_| {})?;
                 let [fx, fy, fz] = s.from_m;
                 let [tx, ty, tz] = s.to_m;
                 println!(
@@ -150,15 +150,16 @@ pub fn gdop(
     Ok(())
 }
 
-pub fn plot(config: &Config, recording: &Path, output: &Path) -> Result<(), String> {
+pub fn plot(config: &Config, recording: &Path, output: &Path) -> anyhow::Result<()> {
     let mut samples = Vec::new();
-    fishloc::io::wav::read_recording(recording, config, &mut samples).map_err(|e| e.to_string())?;
+    fishloc::io::wav::read_recording(recording, config, &mut samples)?;
     let mut locator = fishloc::core::pipeline::Locator::new(&config.setup());
     let outcome = locator.locate(
         &samples,
         &fishloc::core::arrivals::LocateHints::from_setup(&config.setup()),
     );
-    fishloc::tools::plot::plot_recording(config, &samples, &outcome, output).map_err(|e| e.to_string())
+    fishloc::tools::plot::plot_recording(config, &samples, &outcome, output)
+        .with_context(|| format!("cannot plot {}", recording.display()))
 }
 
 /// Where `locate --plot DIR` draws the plot of `recording`.
