@@ -1,4 +1,6 @@
-//! Report: an [`Outcome`] → one JSON record (`"class": "FIX"`), one line per recording.
+//! Report: an [`Outcome`] → one JSON record (`"class": "FIX"`), one line per recording. The
+//! schema, every field and every code, is docs/RECORDS.md (version [`SCHEMA_VERSION`]); the
+//! tests below keep the two in step.
 //!
 //! Unknown values are omitted, never `null`. A position is reported only for a fix; a
 //! rejection carries its reason instead (the attempt's numbers are in the reason text).
@@ -45,9 +47,15 @@ pub struct SpeakerRecord {
     pub paths: Option<usize>,
 }
 
+/// The version of docs/RECORDS.md the records follow; each addition bumps it and is noted in
+/// its changelog.
+pub const SCHEMA_VERSION: u32 = 1;
+
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct FixRecord {
     pub class: String,
+    /// [`SCHEMA_VERSION`]: a results log outlives upgrades, so each line says what it follows.
+    pub schema: u32,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub file: Option<String>,
     pub status: Status,
@@ -98,6 +106,7 @@ impl FixRecord {
         let mm = |v: f64| round(v, 4);
         FixRecord {
             class: "FIX".into(),
+            schema: SCHEMA_VERSION,
             file,
             status: verdict.status(),
             reason: verdict.reason().map(|r| r.to_string()),
@@ -148,5 +157,213 @@ impl FixRecord {
     /// One JSON line (no trailing newline).
     pub fn to_json_line(&self) -> String {
         serde_json::to_string(self).unwrap_or_else(|e| format!("{{\"class\":\"ERROR\",\"reason\":\"{e}\"}}"))
+    }
+}
+
+#[cfg(test)]
+pub(crate) mod tests {
+    use std::collections::BTreeSet;
+
+    use super::*;
+    use crate::core::arrivals::NoSignal;
+    use crate::core::pipeline::{InvalidHints, NoSignalReason, RejectReason};
+    use crate::core::solution::Rejection;
+
+    const RECORDS_MD: &str = include_str!("../../docs/RECORDS.md");
+
+    /// The cells of column `column` (backticks removed) in the first table after the heading
+    /// line `heading` of docs/RECORDS.md.
+    pub(crate) fn doc_column(heading: &str, column: usize) -> Vec<String> {
+        let mut lines = RECORDS_MD.lines().skip_while(|l| *l != heading);
+        assert!(lines.next().is_some(), "docs/RECORDS.md has no `{heading}`");
+        let rows = lines
+            .skip_while(|l| !l.starts_with('|'))
+            .take_while(|l| l.starts_with('|'))
+            .skip(2); // the header and the separator
+        rows.map(|row| {
+            let cell = row.split('|').nth(column + 1).unwrap_or_default();
+            cell.trim().trim_matches('`').to_string()
+        })
+        .collect()
+    }
+
+    /// Every field of `value`'s objects as the doc names them: `a`, `a.b`, `a[].b`.
+    pub(crate) fn field_names(value: &serde_json::Value) -> BTreeSet<String> {
+        fn walk(prefix: &str, value: &serde_json::Value, names: &mut BTreeSet<String>) {
+            match value {
+                serde_json::Value::Object(fields) => {
+                    for (key, field) in fields {
+                        let name = format!("{prefix}{key}");
+                        walk(&format!("{name}."), field, names);
+                        names.insert(name);
+                    }
+                }
+                serde_json::Value::Array(items) => {
+                    let prefix = format!("{}[].", prefix.trim_end_matches('.'));
+                    items.iter().for_each(|item| walk(&prefix, item, names));
+                }
+                _ => {}
+            }
+        }
+        let mut names = BTreeSet::new();
+        walk("", value, &mut names);
+        names
+    }
+
+    /// A record with every optional field present.
+    pub(crate) fn full_record() -> FixRecord {
+        let speaker = SpeakerRecord {
+            name: "S1".into(),
+            heard: true,
+            arrival_sample: Some(1.0),
+            pseudorange_m: Some(1.0),
+            snr_db: Some(1.0),
+            residual_m: Some(0.0),
+            used: true,
+            paths: Some(1),
+        };
+        FixRecord {
+            class: "FIX".into(),
+            schema: SCHEMA_VERSION,
+            file: Some("a.wav".into()),
+            status: Status::Rejected,
+            reason: Some("why".into()),
+            reason_code: Some("gdop".into()),
+            position_m: Some([0.0; 3]),
+            clock_bias_s: Some(0.0),
+            gdop: Some(1.0),
+            pdop: Some(1.0),
+            hdop: Some(1.0),
+            vdop: Some(1.0),
+            error_m: Some(ErrorRecord {
+                sigma: [0.0; 3],
+                horizontal_95: 0.0,
+                vertical_95: 0.0,
+            }),
+            residual_test: Some(ResidualTestRecord {
+                statistic: 0.0,
+                threshold: 1.0,
+                dof: 1,
+                passed: true,
+            }),
+            excluded: Some("S1".into()),
+            clipped_samples: Some(1),
+            speakers: vec![speaker],
+        }
+    }
+
+    /// One of every reason, with its status. The matches stop compiling when a variant is added,
+    /// until it is listed here (and so checked against the doc).
+    fn every_reason_code() -> BTreeSet<(String, String)> {
+        let no_signal = [
+            NoSignalReason::Arrivals(NoSignal::Silent),
+            NoSignalReason::Arrivals(NoSignal::TooShort { samples: 0, needed: 1 }),
+            NoSignalReason::Arrivals(NoSignal::NoChirp {
+                threshold_db: 14.0,
+                best_snr_db: 0.0,
+            }),
+            NoSignalReason::Capture(String::new()),
+        ];
+        for reason in &no_signal {
+            match reason {
+                NoSignalReason::Arrivals(NoSignal::Silent | NoSignal::TooShort { .. } | NoSignal::NoChirp { .. })
+                | NoSignalReason::Capture(_) => {}
+            }
+        }
+        let solver = [
+            Rejection::TooFewSpeakers { heard: 3, needed: 4 },
+            Rejection::Degenerate,
+            Rejection::NonFinite,
+            Rejection::Diverged { iterations: 1 },
+            Rejection::GdopExceeded {
+                gdop: 30.0,
+                limit: 20.0,
+            },
+            Rejection::OutsideTank { position_m: [0.0; 3] },
+            Rejection::ResidualTestFailed {
+                statistic: 1.0,
+                threshold: 0.0,
+                dof: 1,
+            },
+            Rejection::UnknownSpeaker {
+                index: 0,
+                speaker: 9,
+                speakers: 4,
+            },
+            Rejection::NonPositiveSigma { index: 0, sigma_m: 0.0 },
+        ];
+        let mut rejected: Vec<RejectReason> = solver.into_iter().map(RejectReason::from).collect();
+        rejected.extend([
+            RejectReason::Clipped {
+                speakers: vec![],
+                clipped_samples: 1,
+            },
+            RejectReason::InvalidHints(InvalidHints::SampleClockPpm(f64::NAN)),
+            RejectReason::InvalidHints(InvalidHints::ExpectedStartS(f64::NAN)),
+        ]);
+        for reason in &rejected {
+            match reason {
+                RejectReason::Solver(
+                    Rejection::TooFewSpeakers { .. }
+                    | Rejection::Degenerate
+                    | Rejection::NonFinite
+                    | Rejection::Diverged { .. }
+                    | Rejection::GdopExceeded { .. }
+                    | Rejection::OutsideTank { .. }
+                    | Rejection::ResidualTestFailed { .. }
+                    | Rejection::UnknownSpeaker { .. }
+                    | Rejection::NonPositiveSigma { .. },
+                )
+                | RejectReason::Clipped { .. }
+                | RejectReason::InvalidHints(InvalidHints::SampleClockPpm(_) | InvalidHints::ExpectedStartS(_)) => {}
+            }
+        }
+        let no_signal = no_signal.iter().map(|r| (r.code(), "no_signal"));
+        let rejected = rejected.iter().map(|r| (r.code(), "rejected"));
+        no_signal
+            .chain(rejected)
+            .map(|(code, status)| (code.to_string(), status.to_string()))
+            .collect()
+    }
+
+    #[test]
+    fn the_doc_lists_exactly_the_reason_codes_and_statuses() {
+        let codes = doc_column("### Reason codes", 0).into_iter();
+        let documented: BTreeSet<_> = codes.zip(doc_column("### Reason codes", 1)).collect();
+        assert_eq!(documented, every_reason_code());
+        // The match stops compiling when a status is added, until it is listed here.
+        let statuses: BTreeSet<String> = [Status::Fix, Status::NoSignal, Status::Rejected]
+            .iter()
+            .map(|s| match s {
+                Status::Fix | Status::NoSignal | Status::Rejected => {
+                    serde_json::to_value(s).unwrap().as_str().unwrap().to_string()
+                }
+            })
+            .collect();
+        assert_eq!(
+            doc_column("### Statuses", 0).into_iter().collect::<BTreeSet<_>>(),
+            statuses
+        );
+    }
+
+    #[test]
+    fn the_doc_lists_exactly_the_fix_record_fields_and_its_version() {
+        let record = serde_json::to_value(full_record()).unwrap();
+        let documented: BTreeSet<String> = doc_column("## The FIX record", 0).into_iter().collect();
+        assert_eq!(documented, field_names(&record));
+        assert!(RECORDS_MD.contains(&format!("Current version: **{SCHEMA_VERSION}**")));
+        assert!(
+            RECORDS_MD.contains(&format!("\n### {SCHEMA_VERSION}\n")),
+            "no changelog entry"
+        );
+    }
+
+    #[test]
+    fn the_schema_version_follows_the_class() {
+        let line = full_record().to_json_line();
+        assert!(
+            line.starts_with(&format!("{{\"class\":\"FIX\",\"schema\":{SCHEMA_VERSION},")),
+            "{line}"
+        );
     }
 }

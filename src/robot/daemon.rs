@@ -574,3 +574,87 @@ fn panic_message(panic: &(dyn std::any::Any + Send)) -> String {
         .or_else(|| panic.downcast_ref::<String>().cloned())
         .unwrap_or_else(|| "(no message)".into())
 }
+
+#[cfg(test)]
+mod tests {
+    use std::collections::BTreeSet;
+
+    use super::*;
+    use crate::core::protocol::FinCommand;
+    use crate::core::report::tests::{doc_column, field_names, full_record};
+
+    /// A cycle record with every optional field present, the clock's rejection `rejected`.
+    fn full_cycle_record(rejected: DriftRejection) -> CycleRecord {
+        CycleRecord {
+            fix: FixRecord {
+                file: None,
+                ..full_record()
+            },
+            cycle: 3,
+            time_utc: String::new(),
+            command: Some(DetectedCommand {
+                command: FinCommand::Left,
+                snr_db: 0.0,
+                margin_db: 0.0,
+            }),
+            clock: ClockRecord {
+                offset_s: 0.0,
+                drift_ppm: 0.0,
+                correction_s: 0.0,
+                window_moved: false,
+                measured_offset_s: Some(0.0),
+                stepped_s: 0.0,
+                rejected: Some(rejected),
+            },
+            xruns: 0,
+            fins: FinLevels::OFF,
+            timing: CycleTiming {
+                capture_ms: 0.0,
+                processing_ms: 0.0,
+            },
+            frames_captured: Some(1),
+        }
+    }
+
+    #[test]
+    fn the_doc_lists_exactly_the_results_line_fields_and_clock_rejections() {
+        // The match stops compiling when a rejection is added, until it is listed here.
+        let lines = [
+            DriftRejection::InvalidSample,
+            DriftRejection::Jump {
+                residual_s: 1.0,
+                limit_s: 0.1,
+            },
+            DriftRejection::DriftTooHigh {
+                drift_ppm: 2000.0,
+                limit_ppm: 1000.0,
+            },
+        ]
+        .map(|r| match r {
+            DriftRejection::InvalidSample | DriftRejection::Jump { .. } | DriftRejection::DriftTooHigh { .. } => {
+                serde_json::to_value(full_cycle_record(r)).unwrap()
+            }
+        });
+        let fix_fields = field_names(&serde_json::to_value(full_record()).unwrap());
+        let line_fields: BTreeSet<String> = lines.iter().flat_map(field_names).collect();
+        assert!(!line_fields.contains("file"), "the results line has no `file`");
+        let added: BTreeSet<String> = line_fields.difference(&fix_fields).cloned().collect();
+        let documented: BTreeSet<String> = doc_column("## The results line", 0).into_iter().collect();
+        assert_eq!(documented, added);
+        let reasons: BTreeSet<String> = lines
+            .iter()
+            .map(|line| line["clock"]["rejected"]["reason"].as_str().unwrap().to_string())
+            .collect();
+        let documented: BTreeSet<String> = doc_column("### Clock rejections", 0).into_iter().collect();
+        assert_eq!(documented, reasons);
+    }
+
+    #[test]
+    fn the_status_line_says_where_the_fish_is_or_why_not() {
+        let mut record = full_cycle_record(DriftRejection::InvalidSample);
+        record.fix.position_m = Some([0.77, -0.77, 1.87]);
+        assert_eq!(status_line(&record), "cycle 3: fix at (0.770, -0.770, 1.870) m");
+        record.fix.position_m = None;
+        assert_eq!(status_line(&record), "cycle 3: no fix (gdop): why");
+    }
+}
