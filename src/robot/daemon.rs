@@ -1,11 +1,11 @@
 //! The daemon loop (`fishloc run`): it only orchestrates the edges, once per transmission.
 //!
-//! Input: [`DaemonParts`]: the config, a [`Clock`], an [`AudioSource`], a [`ResultSink`] and
-//! the [`SharedFins`]. Output, per cycle: one [`CycleRecord`] written to the sink (the FIX
-//! record flattened, plus `cycle`, `time_utc`, `command`, `clock`, `xruns`, `fins`, `timing`
-//! and, after a short capture, `frames_captured`) and handed
-//! to the caller as a [`CycleReport`]; fin levels on the output; sd_notify `READY=1` at start,
-//! `WATCHDOG=1` after every completed cycle, `STOPPING=1` at the end.
+//! Input: [`DaemonParts`]: the config, a [`Clock`], an [`AudioSource`], a [`ResultSink`], the
+//! [`SharedFins`] and a [`ServiceNotifier`]. Output, per cycle: one [`CycleRecord`] written to
+//! the sink (the FIX record flattened, plus `cycle`, `time_utc`, `command`, `clock`, `xruns`,
+//! `fins`, `timing` and, after a short capture, `frames_captured`) and handed to the caller as a
+//! [`CycleReport`]; fin levels on the output; to the service manager: ready at start, a watchdog
+//! ping and a one-line status after every completed cycle, stopping at the end.
 //!
 //! One cycle: wait for the window ([`Schedule::wait_for_window`], moved by the drift
 //! tracker's predicted offset) → capture → [`to_mono`] → [`Locator::locate`] → an accepted
@@ -42,19 +42,19 @@ use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 
 use chrono::SecondsFormat;
-use sd_notify::NotifyState;
 use serde::Serialize;
 
 use crate::config::Config;
 use crate::core::arrivals::LocateHints;
 use crate::core::capture::{to_mono, CaptureInfo};
 use crate::core::command::{CommandBank, DetectedCommand};
-use crate::core::pipeline::{Locator, Outcome, Status};
+use crate::core::pipeline::{Locator, NoSignalReason, Outcome, Verdict};
 use crate::core::report::FixRecord;
 use crate::robot::audio::{AudioError, AudioSource, CaptureWindow};
 use crate::robot::clock::Clock;
 use crate::robot::drift::{ClockSample, DriftError, DriftRejection, DriftTracker};
 use crate::robot::fins::{FinDriver, FinError, FinLevels, SharedFins, Watchdog};
+use crate::robot::notify::ServiceNotifier;
 use crate::robot::schedule::{Schedule, ScheduleError, Window};
 use crate::robot::sink::ResultSink;
 
@@ -81,6 +81,7 @@ pub struct DaemonParts {
     pub source: Box<dyn AudioSource>,
     pub sink: Box<dyn ResultSink>,
     pub fins: Arc<SharedFins>,
+    pub notifier: Arc<dyn ServiceNotifier>,
     /// Whether time passes on its own while a capture blocks (the system clock, a paced
     /// simulated clock): then a helper thread keeps the fins oscillating during captures.
     pub clock_runs_by_itself: bool,
@@ -171,6 +172,7 @@ pub struct Daemon {
     sink: Box<dyn ResultSink>,
     shared_fins: Arc<SharedFins>,
     fins: Mutex<FinDriver>,
+    notifier: Arc<dyn ServiceNotifier>,
     clock_runs_by_itself: bool,
     schedule: Schedule,
     drift: DriftTracker,
@@ -199,6 +201,7 @@ impl Daemon {
             clock: parts.clock,
             source: parts.source,
             sink: parts.sink,
+            notifier: parts.notifier,
             clock_runs_by_itself: parts.clock_runs_by_itself,
             frames: Vec::with_capacity(config.window_samples() * usize::from(config.audio.channels)),
             mono: Vec::with_capacity(config.window_samples()),
@@ -222,7 +225,7 @@ impl Daemon {
             Arc::clone(&self.shared_fins),
             Duration::from_secs_f64(self.config.fins.watchdog_s),
         )?;
-        notify(NotifyState::Ready);
+        self.notifier.ready();
         log::info!(
             "running: capturing from {}, results to {}",
             self.source.describe(),
@@ -235,7 +238,8 @@ impl Daemon {
             match catch_unwind(AssertUnwindSafe(|| self.run_cycle(stop))) {
                 Ok(CycleEnd::Completed(report)) => {
                     watchdog.feed();
-                    notify(NotifyState::Watchdog);
+                    self.notifier.watchdog();
+                    self.notifier.status(&status_line(&report.record));
                     on_cycle(&report);
                 }
                 Ok(CycleEnd::Stopped) => break Ok(StopReason::Requested),
@@ -259,7 +263,7 @@ impl Daemon {
         if let Err(e) = lock(&self.fins).neutral() {
             log::error!("could not turn the fins off: {e}");
         }
-        notify(NotifyState::Stopping);
+        self.notifier.stopping();
         result
     }
 
@@ -296,13 +300,12 @@ impl Daemon {
         };
         let fix = FixRecord::new(&outcome, None, self.config.sound_speed_m_s, clipped);
         let bias_s = outcome
-            .solution
-            .as_ref()
-            .filter(|_| outcome.status == Status::Fix)
+            .verdict
+            .fix()
             .map(|s| s.clock_bias_m / self.config.sound_speed_m_s);
         let clock = self.track_clock(&outcome, bias_s, &hints, &window, correction_s, stepped_s);
-        let command = match outcome.reason_code {
-            Some("capture") => None,
+        let command = match outcome.verdict {
+            Verdict::NoSignal(NoSignalReason::Capture(_)) => None,
             _ => {
                 let start_s = bias_s.or(outcome.sequence_start_s).unwrap_or(hints.expected_start_s);
                 self.commands
@@ -407,7 +410,7 @@ impl Daemon {
     ) -> ClockRecord {
         let measured_offset_s = bias_s.map(|bias| bias - hints.expected_start_s + correction_s);
         let mut rejected = None;
-        if let (Some(offset_s), Some(solution)) = (measured_offset_s, &outcome.solution) {
+        if let (Some(offset_s), Some(solution)) = (measured_offset_s, outcome.verdict.fix()) {
             let sigma_s = solution.covariance_m2[3][3].max(0.0).sqrt() / self.config.sound_speed_m_s;
             let state = self.drift.update(ClockSample {
                 at_local_s: window.transmission_local_s - stepped_s,
@@ -475,12 +478,7 @@ fn milliseconds(d: Duration) -> f64 {
 
 /// The outcome of a cycle whose capture failed.
 fn capture_failed(config: &Config, reason: String) -> Outcome {
-    Outcome::unheard(
-        &config.setup(),
-        Status::NoSignal,
-        format!("capture failed: {reason}"),
-        "capture",
-    )
+    Outcome::no_signal(&config.setup(), NoSignalReason::Capture(reason))
 }
 
 /// The loop's clock for waiting: sleeps from fin edge to fin edge, ticking the fins at each.
@@ -555,9 +553,17 @@ fn lock<T>(mutex: &Mutex<T>) -> MutexGuard<'_, T> {
     mutex.lock().unwrap_or_else(|poisoned| poisoned.into_inner())
 }
 
-fn notify(state: NotifyState) {
-    if let Err(e) = sd_notify::notify(&[state]) {
-        log::warn!("sd_notify: {e}");
+/// What a cycle gave, in one line for the service manager (`systemctl status`).
+fn status_line(record: &CycleRecord) -> String {
+    let fix = &record.fix;
+    match fix.position_m {
+        Some([x, y, z]) => format!("cycle {}: fix at ({x:.3}, {y:.3}, {z:.3}) m", record.cycle),
+        None => format!(
+            "cycle {}: no fix ({}): {}",
+            record.cycle,
+            fix.reason_code.as_deref().unwrap_or_default(),
+            fix.reason.as_deref().unwrap_or_default()
+        ),
     }
 }
 
@@ -567,4 +573,88 @@ fn panic_message(panic: &(dyn std::any::Any + Send)) -> String {
         .map(|s| s.to_string())
         .or_else(|| panic.downcast_ref::<String>().cloned())
         .unwrap_or_else(|| "(no message)".into())
+}
+
+#[cfg(test)]
+mod tests {
+    use std::collections::BTreeSet;
+
+    use super::*;
+    use crate::core::protocol::FinCommand;
+    use crate::core::report::tests::{doc_column, field_names, full_record};
+
+    /// A cycle record with every optional field present, the clock's rejection `rejected`.
+    fn full_cycle_record(rejected: DriftRejection) -> CycleRecord {
+        CycleRecord {
+            fix: FixRecord {
+                file: None,
+                ..full_record()
+            },
+            cycle: 3,
+            time_utc: String::new(),
+            command: Some(DetectedCommand {
+                command: FinCommand::Left,
+                snr_db: 0.0,
+                margin_db: 0.0,
+            }),
+            clock: ClockRecord {
+                offset_s: 0.0,
+                drift_ppm: 0.0,
+                correction_s: 0.0,
+                window_moved: false,
+                measured_offset_s: Some(0.0),
+                stepped_s: 0.0,
+                rejected: Some(rejected),
+            },
+            xruns: 0,
+            fins: FinLevels::OFF,
+            timing: CycleTiming {
+                capture_ms: 0.0,
+                processing_ms: 0.0,
+            },
+            frames_captured: Some(1),
+        }
+    }
+
+    #[test]
+    fn the_doc_lists_exactly_the_results_line_fields_and_clock_rejections() {
+        // The match stops compiling when a rejection is added, until it is listed here.
+        let lines = [
+            DriftRejection::InvalidSample,
+            DriftRejection::Jump {
+                residual_s: 1.0,
+                limit_s: 0.1,
+            },
+            DriftRejection::DriftTooHigh {
+                drift_ppm: 2000.0,
+                limit_ppm: 1000.0,
+            },
+        ]
+        .map(|r| match r {
+            DriftRejection::InvalidSample | DriftRejection::Jump { .. } | DriftRejection::DriftTooHigh { .. } => {
+                serde_json::to_value(full_cycle_record(r)).unwrap()
+            }
+        });
+        let fix_fields = field_names(&serde_json::to_value(full_record()).unwrap());
+        let line_fields: BTreeSet<String> = lines.iter().flat_map(field_names).collect();
+        assert!(!line_fields.contains("file"), "the results line has no `file`");
+        let added: BTreeSet<String> = line_fields.difference(&fix_fields).cloned().collect();
+        let documented: BTreeSet<String> = doc_column("## The results line", 0).into_iter().collect();
+        assert_eq!(documented, added);
+        let reasons: BTreeSet<String> = lines
+            .iter()
+            .map(|line| line["clock"]["rejected"]["reason"].as_str().unwrap().to_string())
+            .collect();
+        let documented: BTreeSet<String> = doc_column("### Clock rejections", 0).into_iter().collect();
+        assert_eq!(documented, reasons);
+    }
+
+    #[test]
+    fn the_status_line_says_where_the_fish_is_or_why_not() {
+        let mut record = full_cycle_record(DriftRejection::InvalidSample);
+        record.fix.position_m = Some([0.77, -0.77, 1.87]);
+        assert_eq!(status_line(&record), "cycle 3: fix at (0.770, -0.770, 1.870) m");
+        record.fix.position_m = None;
+        assert_eq!(status_line(&record), "cycle 3: no fix (gdop): why");
+    }
 }
