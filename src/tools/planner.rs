@@ -6,12 +6,13 @@
 //! `resolution_m`, each standing for the same volume) its GDOP ([`solution::dop_at`]) and whether
 //! Gauss-Newton from the start guess, on noiseless pseudoranges with zero clock bias, converges to
 //! it within [`CONVERGED_WITHIN_M`]; and a [`Summary`] of the volume shares by GDOP class. Also the
-//! CSV and the PNG (horizontal slices coloured by GDOP, speakers marked, like the paper's Fig. 5),
-//! and [`suggest`]: the single speaker move that most enlarges the usable volume.
+//! CSV and, with the `tools` feature, the PNG (horizontal slices coloured by GDOP, speakers marked,
+//! like the paper's Fig. 5), and [`suggest`]: the single speaker move that most enlarges the usable volume.
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
+#[cfg(feature = "tools")]
 use plotters::prelude::*;
 
 use crate::config::{distance, Tank};
@@ -22,8 +23,10 @@ pub const CONVERGED_WITHIN_M: f64 = 0.01;
 /// Upper edges of the GDOP classes reported; the last class is GDOP >= 20.
 pub const GDOP_CLASS_EDGES: [f64; 3] = [5.0, 10.0, 20.0];
 /// Horizontal slices drawn in the PNG.
+#[cfg(feature = "tools")]
 const PNG_SLICES: usize = 4;
 /// Pixels per slice panel side.
+#[cfg(feature = "tools")]
 const PANEL_PX: u32 = 520;
 
 #[derive(Debug, thiserror::Error)]
@@ -346,6 +349,7 @@ pub fn suggest_moves(tank: &Tank, speakers: usize, candidate_spacing_m: f64) -> 
 
 /// Colour of a GDOP value on the 0-20 scale (dark blue, good, through green and yellow to red);
 /// GDOP >= 20 is dark red, an unsolvable cell light grey.
+#[cfg(feature = "tools")]
 pub fn gdop_colour(gdop: Option<f64>) -> RGBColor {
     const STOPS: [(f64, [u8; 3]); 5] = [
         (0.0, [48, 18, 140]),
@@ -374,12 +378,14 @@ pub fn gdop_colour(gdop: Option<f64>) -> RGBColor {
 }
 
 /// Pixel size of the PNG [`write_png`] draws.
+#[cfg(feature = "tools")]
 pub fn png_size() -> (u32, u32) {
     (2 * PANEL_PX, 2 * PANEL_PX + 90)
 }
 
 /// Draws up to four horizontal slices (grid levels spread over the depth) coloured by GDOP of
 /// the solvable cells (grey: unsolvable), the speakers marked with their heights, and a legend.
+#[cfg(feature = "tools")]
 pub fn write_png(analysis: &Analysis, tank: &Tank, path: &Path) -> Result<(), PlannerError> {
     let draw_err = |e: String| PlannerError::Write {
         path: path.into(),
@@ -507,6 +513,7 @@ mod tests {
         assert!(matches!(grid(&tank, 1e-4), Err(PlannerError::TooManyCells { .. })));
     }
 
+    #[cfg(feature = "tools")]
     #[test]
     fn colours_run_from_blue_to_red_and_grey_marks_unsolvable() {
         assert_eq!(gdop_colour(Some(0.0)), RGBColor(48, 18, 140));

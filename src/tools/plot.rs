@@ -9,6 +9,11 @@
 //! command filter's envelope over its search segment in dB above that filter's noise floor, the
 //! command threshold, when the command was due, and the decision. Text uses DejaVu Sans embedded
 //! in the binary (no system fonts).
+//!
+//! Only with the `tools` feature: the robot never plots, so its build carries neither plotters
+//! nor the font.
+
+#![cfg(feature = "tools")]
 
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;

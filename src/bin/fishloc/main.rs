@@ -43,6 +43,7 @@ enum Command {
         drift_ppm: f64,
         /// Also draw each recording's matched-filter output to DIR/<name>.png.
         #[arg(long, value_name = "DIR")]
+        #[cfg_attr(not(feature = "tools"), arg(hide = true))]
         plot: Option<PathBuf>,
         /// Recordings (WAV: 16/24/32-bit integer or 32-bit float, any channel count).
         #[arg(required = true)]
@@ -176,12 +177,14 @@ enum Command {
         csv: Option<PathBuf>,
         /// Draw horizontal slices coloured by GDOP here.
         #[arg(long)]
+        #[cfg_attr(not(feature = "tools"), arg(hide = true))]
         png: Option<PathBuf>,
         /// Also find the single speaker move that most enlarges the usable volume.
         #[arg(long)]
         suggest: bool,
     },
     /// Draw a recording's matched-filter output, threshold and detected first arrivals (PNG).
+    #[cfg(feature = "tools")]
     Plot {
         #[arg(long)]
         config: Option<PathBuf>,
@@ -316,6 +319,7 @@ fn main() -> ExitCode {
             suggest,
         } => load_config(config.as_deref())
             .and_then(|config| tools::gdop(&config, resolution, start, csv.as_deref(), png.as_deref(), suggest)),
+        #[cfg(feature = "tools")]
         Command::Plot {
             config,
             recording,
@@ -338,6 +342,7 @@ fn locate(
     plot_dir: Option<&Path>,
     recordings: &[PathBuf],
 ) -> Result<(), String> {
+    tools::refuse_png_without_tools("locate --plot", plot_dir.is_some())?;
     let config = load_config(config)?;
     if let Some(dir) = plot_dir {
         std::fs::create_dir_all(dir).map_err(|e| format!("cannot create {}: {e}", dir.display()))?;
@@ -361,6 +366,7 @@ fn locate(
                     info.clipped_samples,
                 );
                 println!("{}", record.to_json_line());
+                #[cfg(feature = "tools")]
                 if let Some(dir) = plot_dir {
                     let png = tools::plot_path(dir, path);
                     if let Err(e) = fishloc::tools::plot::plot_recording(&config, &samples, &outcome, &png) {

@@ -1,8 +1,7 @@
 //! The `transmit`, `gdop` and `plot` subcommands of the `fishloc` binary (thin wrappers over
 //! [`fishloc::tools::transmit`], [`fishloc::tools::planner`] and [`fishloc::tools::plot`]).
 
-use std::io::IsTerminal;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use fishloc::config::Config;
 use fishloc::core::command;
@@ -72,7 +71,33 @@ fn play_transmitter(_config: &Config, _source: &CommandSource, _cycles: Option<u
     Err("`transmit --play` needs audio output: build with `cargo build --release --features alsa`".into())
 }
 
-fn progress_bar(len: usize, what: &str) -> indicatif::ProgressBar {
+/// Without the `tools` feature (the robot's build) nothing plots: the PNG options, hidden from
+/// `--help` there, refuse by name before any work instead of being unknown arguments.
+pub fn refuse_png_without_tools(option: &str, given: bool) -> Result<(), String> {
+    if given && !cfg!(feature = "tools") {
+        return Err(format!(
+            "`{option}` draws a PNG, which needs the `tools` feature; this fishloc was built without it"
+        ));
+    }
+    Ok(())
+}
+
+#[cfg(feature = "tools")]
+use indicatif::ProgressBar;
+
+/// The robot's build has no progress bars (no indicatif): this one shows nothing.
+#[cfg(not(feature = "tools"))]
+struct ProgressBar;
+
+#[cfg(not(feature = "tools"))]
+impl ProgressBar {
+    fn set_position(&self, _done: u64) {}
+    fn finish_and_clear(&self) {}
+}
+
+#[cfg(feature = "tools")]
+fn progress_bar(len: usize, what: &str) -> ProgressBar {
+    use std::io::IsTerminal;
     if !std::io::stderr().is_terminal() {
         return indicatif::ProgressBar::hidden();
     }
@@ -84,6 +109,11 @@ fn progress_bar(len: usize, what: &str) -> indicatif::ProgressBar {
     bar
 }
 
+#[cfg(not(feature = "tools"))]
+fn progress_bar(_len: usize, _what: &str) -> ProgressBar {
+    ProgressBar
+}
+
 pub fn gdop(
     config: &Config,
     resolution_m: f64,
@@ -92,6 +122,7 @@ pub fn gdop(
     png: Option<&Path>,
     suggest: bool,
 ) -> Result<(), String> {
+    refuse_png_without_tools("gdop --png", png.is_some())?;
     let settings = SolverSettings::new(&config.setup());
     let sigmas: Vec<f64> = config.speakers.iter().map(|s| s.sigma_m).collect();
     let grid = planner::grid(&config.tank, resolution_m).map_err(|e| e.to_string())?;
@@ -105,6 +136,7 @@ pub fn gdop(
     if let Some(path) = csv {
         planner::write_csv(&analysis, path).map_err(|e| e.to_string())?;
     }
+    #[cfg(feature = "tools")]
     if let Some(path) = png {
         planner::write_png(&analysis, &config.tank, path).map_err(|e| e.to_string())?;
     }
@@ -150,6 +182,7 @@ pub fn gdop(
     Ok(())
 }
 
+#[cfg(feature = "tools")]
 pub fn plot(config: &Config, recording: &Path, output: &Path) -> Result<(), String> {
     let mut samples = Vec::new();
     fishloc::io::wav::read_recording(recording, config, &mut samples).map_err(|e| e.to_string())?;
@@ -162,7 +195,8 @@ pub fn plot(config: &Config, recording: &Path, output: &Path) -> Result<(), Stri
 }
 
 /// Where `locate --plot DIR` draws the plot of `recording`.
-pub fn plot_path(dir: &Path, recording: &Path) -> PathBuf {
+#[cfg(feature = "tools")]
+pub fn plot_path(dir: &Path, recording: &Path) -> std::path::PathBuf {
     let stem = recording
         .file_stem()
         .map_or_else(|| "recording".into(), |s| s.to_string_lossy());
