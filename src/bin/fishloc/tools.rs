@@ -1,8 +1,7 @@
 //! The `transmit`, `gdop` and `plot` subcommands of the `fishloc` binary (thin wrappers over
 //! [`fishloc::tools::transmit`], [`fishloc::tools::planner`] and [`fishloc::tools::plot`]).
 
-use std::io::IsTerminal;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use anyhow::Context;
 
@@ -76,7 +75,31 @@ fn play_transmitter(_config: &Config, _source: &CommandSource, _cycles: Option<u
     anyhow::bail!("`transmit --play` needs audio output: build with `cargo build --release --features alsa`")
 }
 
-fn progress_bar(len: usize, what: &str) -> indicatif::ProgressBar {
+/// Without the `tools` feature (the robot's build) nothing plots: the PNG options, hidden from
+/// `--help` there, refuse by name before any work instead of being unknown arguments.
+pub fn refuse_png_without_tools(option: &str, given: bool) -> anyhow::Result<()> {
+    if given && !cfg!(feature = "tools") {
+        anyhow::bail!("`{option}` draws a PNG, which needs the `tools` feature; this fishloc was built without it");
+    }
+    Ok(())
+}
+
+#[cfg(feature = "tools")]
+use indicatif::ProgressBar;
+
+/// The robot's build has no progress bars (no indicatif): this one shows nothing.
+#[cfg(not(feature = "tools"))]
+struct ProgressBar;
+
+#[cfg(not(feature = "tools"))]
+impl ProgressBar {
+    fn set_position(&self, _done: u64) {}
+    fn finish_and_clear(&self) {}
+}
+
+#[cfg(feature = "tools")]
+fn progress_bar(len: usize, what: &str) -> ProgressBar {
+    use std::io::IsTerminal;
     if !std::io::stderr().is_terminal() {
         return indicatif::ProgressBar::hidden();
     }
@@ -88,6 +111,11 @@ fn progress_bar(len: usize, what: &str) -> indicatif::ProgressBar {
     bar
 }
 
+#[cfg(not(feature = "tools"))]
+fn progress_bar(_len: usize, _what: &str) -> ProgressBar {
+    ProgressBar
+}
+
 pub fn gdop(
     config: &Config,
     resolution_m: f64,
@@ -96,6 +124,7 @@ pub fn gdop(
     png: Option<&Path>,
     suggest: bool,
 ) -> anyhow::Result<()> {
+    refuse_png_without_tools("gdop --png", png.is_some())?;
     let settings = SolverSettings::new(&config.setup());
     let sigmas: Vec<f64> = config.speakers.iter().map(|s| s.sigma_m).collect();
     let grid = planner::grid(&config.tank, resolution_m)?;
@@ -108,6 +137,7 @@ pub fn gdop(
     if let Some(path) = csv {
         planner::write_csv(&analysis, path)?;
     }
+    #[cfg(feature = "tools")]
     if let Some(path) = png {
         planner::write_png(&analysis, &config.tank, path)?;
     }
@@ -150,6 +180,7 @@ pub fn gdop(
     Ok(())
 }
 
+#[cfg(feature = "tools")]
 pub fn plot(config: &Config, recording: &Path, output: &Path) -> anyhow::Result<()> {
     let mut samples = Vec::new();
     fishloc::io::wav::RecordingReader::default().read(recording, config, &mut samples)?;
@@ -163,7 +194,8 @@ pub fn plot(config: &Config, recording: &Path, output: &Path) -> anyhow::Result<
 }
 
 /// Where `locate --plot DIR` draws the plot of `recording`.
-pub fn plot_path(dir: &Path, recording: &Path) -> PathBuf {
+#[cfg(feature = "tools")]
+pub fn plot_path(dir: &Path, recording: &Path) -> std::path::PathBuf {
     let stem = recording
         .file_stem()
         .map_or_else(|| "recording".into(), |s| s.to_string_lossy());
