@@ -75,3 +75,24 @@ pub fn rms_distance_from_best_plane(points: impl Iterator<Item = [f64; 3]> + Clo
     }
     (scatter.symmetric_eigenvalues().min().max(0.0) / n).sqrt()
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn rms_distance_from_best_plane_of_points_off_a_tilted_plane() {
+        // The corners of a square in the plane through `c` with unit normal n = (1, 2, 2) / 3 (u, v
+        // span it), alternately `h` above and below: that plane fits best, every point is h from it.
+        let (c, n, u, v) = ([0.3, -1.2, 1.1], [1.0, 2.0, 2.0], [2.0, 1.0, -2.0], [-2.0, 2.0, -1.0]);
+        let corners = |h: f64| {
+            [(1.0, 1.0, 1.0), (1.0, -1.0, -1.0), (-1.0, 1.0, -1.0), (-1.0, -1.0, 1.0)].map(|(su, sv, sh)| {
+                std::array::from_fn(|k| c[k] + (1.5 * su * u[k] + 1.5 * sv * v[k] + sh * h * n[k]) / 3.0)
+            })
+        };
+        assert!((rms_distance_from_best_plane(corners(0.07).into_iter()) - 0.07).abs() < 1e-12);
+        assert!(rms_distance_from_best_plane(corners(0.0).into_iter()) < 1e-7);
+        let huge = [[1e200, 0.0, 0.0], [0.0, 1e200, 0.0], [0.0, 0.0, 1e200], [0.0; 3]];
+        assert!(rms_distance_from_best_plane(huge.into_iter()).is_nan());
+    }
+}

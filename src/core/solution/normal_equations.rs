@@ -28,3 +28,32 @@ pub(super) fn symmetric_inverse(cholesky: &Cholesky<f64, U4>) -> Matrix4<f64> {
     let inverse = cholesky.inverse();
     (inverse + inverse.transpose()) * 0.5
 }
+
+#[cfg(test)]
+mod tests {
+    use nalgebra::Vector4;
+
+    use super::*;
+
+    /// A^T A for columns e1, e2, e3 and (1, 1, 0, gap): positive definite, the last column `gap`
+    /// from the span of the others, so the last pivot is gap^2 against a diagonal entry of 2 + gap^2.
+    fn nearly_singular(gap: f64) -> Matrix4<f64> {
+        let a = Matrix4::from_columns(&[
+            Vector4::x(),
+            Vector4::y(),
+            Vector4::z(),
+            Vector4::new(1.0, 1.0, 0.0, gap),
+        ]);
+        a.transpose() * a
+    }
+
+    #[test]
+    fn a_positive_pivot_below_the_floor_is_singular() {
+        // Last pivot over its diagonal entry: 5e-13, which nalgebra alone accepts; then 5e-11.
+        assert!(Cholesky::new(nearly_singular(1e-6)).is_some());
+        assert!(factor(&nearly_singular(1e-6)).is_none());
+        assert!(factor(&nearly_singular(1e-5)).is_some());
+        assert!(factor(&Matrix4::from_element(f64::NAN)).is_none());
+        assert!(factor(&(Matrix4::identity() * f64::INFINITY)).is_none());
+    }
+}
