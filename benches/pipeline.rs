@@ -5,13 +5,14 @@ use criterion::{black_box, criterion_group, criterion_main, Criterion};
 
 use fishloc::config::Config;
 use fishloc::core::arrivals::{ArrivalDetector, LocateHints, SpeakerArrival};
+use fishloc::core::geometry::distance;
 use fishloc::core::pipeline::Locator;
 use fishloc::core::propagation;
 use fishloc::core::pseudorange;
 use fishloc::core::refine::{PathRefiner, RefineSettings};
 use fishloc::core::signal::chirp::Chirp;
 use fishloc::core::signal::matched_filter::MatchedFilter;
-use fishloc::core::solution::{self, SolverSettings};
+use fishloc::core::solution::{self, Measurement, SolverSettings};
 use fishloc::sim::tank::{Scenario, TankSimulator};
 
 const RECEIVER_M: [f64; 3] = [0.77, -0.77, 1.87];
@@ -96,6 +97,26 @@ fn stages(c: &mut Criterion) {
     let settings = SolverSettings::new(&config.setup());
     c.bench_function("solution (Bancroft + weighted least squares)", |b| {
         b.iter(|| black_box(solution::solve(&settings, black_box(&measurements)).is_ok()))
+    });
+
+    // Six speakers, one pseudorange 1 m off: the residual test fails and each speaker is excluded
+    // in turn, so this times seven fits and their chi-square quantiles.
+    let mut six = settings.clone();
+    six.speakers.extend([[0.0, -3.3, 0.6], [-0.5, 0.4, 2.65]]);
+    let faulty: Vec<Measurement> = six
+        .speakers
+        .iter()
+        .enumerate()
+        .map(|(speaker, &s)| Measurement {
+            speaker,
+            pseudorange_m: distance(RECEIVER_M, s) + if speaker == 2 { 1.0 } else { 0.0 },
+            sigma_m: 0.03,
+        })
+        .collect();
+    let fix = solution::solve(&six, &faulty).expect("the faulty speaker is excluded");
+    assert_eq!(fix.excluded, Some(2));
+    c.bench_function("solution: six speakers, one faulty (residual test + exclusion)", |b| {
+        b.iter(|| black_box(solution::solve(&six, black_box(&faulty)).is_ok()))
     });
 
     let sim = TankSimulator::new(&config.setup());
