@@ -10,7 +10,8 @@
 #   setup     apt: Debian's rustc-web/cargo-web/rust-web-src (one version; rustup cannot fetch ARM targets here),
 #             qemu-user, binutils-arm-linux-gnueabihf, libasound2-dev:armhf; pip venv: ziglang, cargo-zigbuild
 #   gnu-build arm-unknown-linux-gnueabihf.2.36 (glibc of Raspberry Pi OS bookworm), zig-linked, std rebuilt for
-#             ARMv6 with -Zbuild-std, --features alsa, release profile            -> target/arm-gnu
+#             ARMv6 with -Zbuild-std, the robot's features (--no-default-features --features robot: no plots,
+#             no font), release profile: the binary the .deb ships                 -> target/arm-gnu
 #   gnu-test  the library's tests, the ALSA tests and the reference files under plain qemu-arm (the whole suite
 #             runs in the musl stage), built with the arm-test profile (release without LTO,
 #             16 codegen units: see Cargo.toml) in the same target dir, so build scripts are reused
@@ -135,7 +136,7 @@ export PKG_CONFIG_LIBDIR=/usr/lib/arm-linux-gnueabihf/pkgconfig:/usr/share/pkgco
 export CARGO_TARGET_ARM_UNKNOWN_LINUX_GNUEABIHF_RUNNER=qemu-arm
 # Tests that run the fishloc binary itself start it through the same emulator (tests/common).
 export FISHLOC_TEST_RUNNER=qemu-arm
-gnu_args=(--locked --features alsa --target "$gnu_zig_target" "${build_std[@]}")
+gnu_args=(--locked --no-default-features --features robot --target "$gnu_zig_target" "${build_std[@]}")
 
 stage gnu-build
 CARGO_TARGET_DIR=target/arm-gnu nice -n 10 cargo-zigbuild build --release "${gnu_args[@]}"
