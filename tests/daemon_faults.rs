@@ -465,7 +465,7 @@ impl ResultSink for FailingSink {
         if self.failing.contains(&index) {
             return Err(SinkError::Write {
                 path: self.inner.path().to_path_buf(),
-                source: std::io::Error::from_raw_os_error(28), // ENOSPC
+                cause: std::io::Error::from_raw_os_error(28), // ENOSPC
             });
         }
         self.inner.write_line(line)

@@ -5,8 +5,9 @@
 //! binary (`src/bin/fishloc/`) is on top and is not part of the library. The rules:
 //!
 //! 1. `core` is pure: nothing in it reaches `std::fs`, `std::thread`, `std::net`, `std::process`,
-//!    `std::env`, `std::time::SystemTime`, `std::time::Instant`, the crates cpal, rppal and
-//!    sd_notify, or any item of `config`, `io`, `robot`, `sim` or `tools`.
+//!    `std::env`, `std::os`, `std::time::SystemTime`, `std::time::Instant`, chrono's `Utc::now` and
+//!    `Local::now`, rand's unseeded `thread_rng` and `rng`, the crates cpal, rppal, sd_notify and
+//!    signal_hook, or any item of `config`, `io`, `robot`, `sim` or `tools`.
 //! 2. No module imports from a room after its own (nor `sim` from `tools` or back).
 //! 3. clap only in the binary; sd_notify only in `robot`; cpal only in `robot::audio` and
 //!    `tools::transmit`; rppal only in `robot::fins`.
@@ -61,7 +62,7 @@ const ROOMS: [(&str, u8); 6] = [
 ];
 
 /// What the core may not reach (rule 1), besides the other rooms, and why.
-const CORE_FORBIDDEN: [(&str, &str); 10] = [
+const CORE_FORBIDDEN: [(&str, &str); 16] = [
     ("std::fs", "files"),
     ("std::thread", "threads"),
     ("std::net", "the network"),
@@ -69,6 +70,12 @@ const CORE_FORBIDDEN: [(&str, &str); 10] = [
     ("std::env", "the environment"),
     ("std::time::SystemTime", "clocks"),
     ("std::time::Instant", "clocks"),
+    ("chrono::Utc::now", "clocks"),
+    ("chrono::Local::now", "clocks"),
+    ("std::os", "the operating system"),
+    ("rand::thread_rng", "unseeded randomness"),
+    ("rand::rng", "unseeded randomness"),
+    ("signal_hook", "signals"),
     ("cpal", "devices"),
     ("rppal", "devices"),
     ("sd_notify", "service notification"),
@@ -952,6 +959,10 @@ mod checker {
         (CORE, "fn f() {\n    let v = vec![std::thread::current()];\n}", 2, "→ std::thread::current"),
         (CORE, "fn f() {\n    log::info!(\"{:?}\", std::time::SystemTime::now());\n}", 2, "SystemTime::now"),
         (CORE, "#[derive(sd_notify::Foo)]\nstruct S;", 1, "→ sd_notify::Foo: rule 1"),
+        (CORE, "use chrono::Utc;\nfn f() { Utc::now(); }", 2, "→ chrono::Utc::now: rule 1: core is pure, no clocks"),
+        (CORE, "fn f() { let _ = rand::thread_rng(); }", 1, "→ rand::thread_rng: rule 1"),
+        (CORE, "use std::os::unix::fs::MetadataExt;", 1, "→ std::os::unix::fs::MetadataExt: rule 1"),
+        (CORE, "fn f() { signal_hook::flag::register(0, 0); }", 1, "→ signal_hook::flag::register: rule 1"),
         (CORE, "use crate::config::Config;", 1, "→ crate::config::Config: rule 1: core imports nothing"),
         (CORE, "fn f() { super::super::robot::daemon::run(); }", 1, "→ crate::robot::daemon::run: rule 1"),
         (CORE, "use crate::robot::*;", 1, "→ crate::robot::*: rule 1"),
@@ -977,6 +988,7 @@ mod checker {
         (CORE, "use std::time::Duration;\nfn f(_: core::time::Duration) -> f64 { core::f64::consts::PI }"),
         (CORE, "pub use core::fmt::Debug;\nfn f() -> core::cell::Cell<u8> { todo!() }"),
         (CORE, "fn f(fs: f64) -> f64 { let thread = fs * 2.0; thread }"),
+        (CORE, "use rand::SeedableRng;\nuse chrono::Utc;\nfn f(t: chrono::DateTime<Utc>) {}"),
         (CORE, "use super::geometry::Tank;\nuse crate::core::signal::chirp::Chirp;"),
         (CORE, "#[cfg(test)]\nmod tests {\n    use crate::config::Config;\n    use std::time::Instant;\n}"),
         (CORE, "#[test]\nfn t() { crate::sim::tank::render(); }"),

@@ -58,8 +58,8 @@ pub const MAX_WINDOW_SAMPLES: usize = 1 << 22;
 
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {
-    #[error("cannot read config {path}: {source}")]
-    Io { path: PathBuf, source: std::io::Error },
+    #[error("cannot read config {path}: {cause}")]
+    Io { path: PathBuf, cause: std::io::Error },
     #[error("config {path}: {message}")]
     Parse { path: String, message: String },
     #[error("config {path}: key `{key}`: {problem}")]

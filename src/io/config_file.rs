@@ -12,7 +12,7 @@ use crate::config::{Config, ConfigError};
 pub fn load(path: &Path) -> Result<Config, ConfigError> {
     let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
         path: path.to_path_buf(),
-        source,
+        cause: source,
     })?;
     let label = path.display().to_string();
     let mut config = Config::from_toml_str(&text, &label)?;

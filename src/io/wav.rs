@@ -13,10 +13,10 @@ use crate::core::capture::{self, CaptureInfo};
 
 #[derive(Debug, thiserror::Error)]
 pub enum WavError {
-    #[error("{path}: cannot open: {source}")]
-    Open { path: PathBuf, source: std::io::Error },
-    #[error("{path}: cannot read: {source}")]
-    Read { path: PathBuf, source: std::io::Error },
+    #[error("{path}: cannot open: {cause}")]
+    Open { path: PathBuf, cause: std::io::Error },
+    #[error("{path}: cannot read: {cause}")]
+    Read { path: PathBuf, cause: std::io::Error },
     #[error("{path}: not a readable WAV file: {reason}")]
     Corrupt { path: PathBuf, reason: String },
     #[error("{path}: unsupported sample format: {format} (use 16, 24 or 32-bit integer or 32-bit float PCM)")]
@@ -25,10 +25,10 @@ pub enum WavError {
     Truncated { path: PathBuf, promised: u64, found: u64 },
     #[error("{path}: sample rate is {found} Hz but the configuration expects {expected} Hz")]
     SampleRate { path: PathBuf, found: u32, expected: u32 },
-    #[error("{path}: {source}")]
+    #[error("{path}: {cause}")]
     Capture {
         path: PathBuf,
-        source: capture::CaptureError,
+        cause: capture::CaptureError,
     },
     #[error("{path}: cannot write: {reason}")]
     Write { path: PathBuf, reason: String },
@@ -83,7 +83,7 @@ const MAX_PREALLOCATED_SAMPLES: u64 = 1 << 21;
 pub fn read(path: &Path) -> Result<WavAudio, WavError> {
     let file = std::fs::File::open(path).map_err(|source| WavError::Open {
         path: path.into(),
-        source,
+        cause: source,
     })?;
     read_from(std::io::BufReader::new(file), path)
 }
@@ -164,7 +164,7 @@ fn read_in_bulk<R: Read>(
         .read_to_end(bytes)
         .map_err(|source| WavError::Read {
             path: path.into(),
-            source,
+            cause: source,
         })?;
     let found = (bytes.len() / width) as u64;
     if found < promised {
@@ -254,7 +254,7 @@ impl RecordingReader {
     pub fn read(&mut self, path: &Path, config: &Config, out: &mut Vec<f32>) -> Result<CaptureInfo, WavError> {
         let file = std::fs::File::open(path).map_err(|source| WavError::Open {
             path: path.into(),
-            source,
+            cause: source,
         })?;
         self.read_from(std::io::BufReader::new(file), path, config, out)
     }
@@ -277,7 +277,7 @@ impl RecordingReader {
         }
         capture::to_mono(&self.interleaved, channels, config.capture.channel, out).map_err(|source| WavError::Capture {
             path: label.into(),
-            source,
+            cause: source,
         })
     }
 }
@@ -301,7 +301,7 @@ pub fn read_template(path: &Path, sample_rate: u32) -> Result<Vec<f32>, WavError
     if audio.interleaved.iter().all(|&v| v == 0.0) {
         return Err(WavError::Capture {
             path: path.into(),
-            source: capture::CaptureError::Empty,
+            cause: capture::CaptureError::Empty,
         });
     }
     Ok(audio.interleaved)
@@ -447,7 +447,11 @@ mod tests {
         );
 
         let missing = dir.path().join("missing.wav");
-        assert!(matches!(read(&missing), Err(WavError::Open { .. })));
+        let error = read(&missing).unwrap_err();
+        assert!(matches!(error, WavError::Open { .. }));
+        // The I/O error is in the message, so it is not also a `source()` (printed twice by `{:#}`).
+        assert!(error.to_string().contains("os error 2"), "{error}");
+        assert!(std::error::Error::source(&error).is_none());
 
         let eight = dir.path().join("eight.wav");
         let spec = hound::WavSpec {

@@ -15,10 +15,10 @@ use std::path::{Path, PathBuf};
 
 #[derive(Debug, thiserror::Error)]
 pub enum SinkError {
-    #[error("results log {path}: cannot open: {source}")]
-    Open { path: PathBuf, source: std::io::Error },
-    #[error("results log {path}: cannot write a line: {source}")]
-    Write { path: PathBuf, source: std::io::Error },
+    #[error("results log {path}: cannot open: {cause}")]
+    Open { path: PathBuf, cause: std::io::Error },
+    #[error("results log {path}: cannot write a line: {cause}")]
+    Write { path: PathBuf, cause: std::io::Error },
     #[error("results log {path}: a record must be one line without a newline")]
     NotOneLine { path: PathBuf },
 }
@@ -57,7 +57,7 @@ impl JsonlFile {
     fn reopen(&self) -> Result<File, SinkError> {
         let open_error = |source| SinkError::Open {
             path: self.path.clone(),
-            source,
+            cause: source,
         };
         if let Some(parent) = self.path.parent().filter(|p| !p.as_os_str().is_empty()) {
             std::fs::create_dir_all(parent).map_err(open_error)?;
@@ -114,7 +114,7 @@ impl ResultSink for JsonlFile {
         self.buffer.push(b'\n');
         let write_error = |source| SinkError::Write {
             path: self.path.clone(),
-            source,
+            cause: source,
         };
         let len_before = file.metadata().map_err(write_error)?.len();
         let written = (&file).write_all(&self.buffer).and_then(|()| file.sync_data());

@@ -337,28 +337,12 @@ fn main() -> ExitCode {
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(error) => {
-            eprintln!("fishloc: {}", one_line(&error));
+            // `{:#}`: every context and cause on one line. The library's errors quote an underlying
+            // error in their message and do not return it from `source()`, so none is printed twice.
+            eprintln!("fishloc: {error:#}");
             ExitCode::FAILURE
         }
     }
-}
-
-/// The error with its contexts and causes on one line, as `{:#}` prints it, less any cause the
-/// message before it already ends with: many of the library's errors quote their source (an I/O
-/// error, say) in their own message as well as returning it from `source()`.
-fn one_line(error: &anyhow::Error) -> String {
-    let mut line = String::new();
-    for cause in error.chain() {
-        let text = cause.to_string();
-        if line.ends_with(&text) {
-            continue;
-        }
-        if !line.is_empty() {
-            line.push_str(": ");
-        }
-        line.push_str(&text);
-    }
-    line
 }
 
 fn locate(
@@ -484,16 +468,14 @@ fn demo(config: &Config, position: [f64; 3], snr_db: f64, seed: u64) -> anyhow::
 
 #[cfg(test)]
 mod tests {
-    use super::*;
-
     #[test]
     fn the_error_line_holds_every_context_and_cause_once() {
         let io = std::io::Error::new(std::io::ErrorKind::NotFound, "no such file");
         let config = fishloc::config::ConfigError::Io {
             path: "fish.toml".into(),
-            source: io,
+            cause: io,
         };
         let error = anyhow::Error::new(config).context("run");
-        assert_eq!(one_line(&error), "run: cannot read config fish.toml: no such file");
+        assert_eq!(format!("{error:#}"), "run: cannot read config fish.toml: no such file");
     }
 }

@@ -46,7 +46,7 @@ impl Watchdog {
             .spawn(move || watch(&watched, &fins, timeout))
             .map_err(|source| FinError::Thread {
                 what: "watchdog",
-                source,
+                cause: source,
             })?;
         Ok(Watchdog {
             shared,
@@ -154,8 +154,8 @@ pub struct SignalFailsafe {
 impl SignalFailsafe {
     pub fn install(fins: Arc<SharedFins>) -> Result<SignalFailsafe, FinError> {
         use signal_hook::consts::{SIGINT, SIGTERM};
-        let mut signals =
-            signal_hook::iterator::Signals::new([SIGTERM, SIGINT]).map_err(|source| FinError::Signal { source })?;
+        let mut signals = signal_hook::iterator::Signals::new([SIGTERM, SIGINT])
+            .map_err(|source| FinError::Signal { cause: source })?;
         let handle = signals.handle();
         let stop = Arc::new(AtomicBool::new(false));
         let raised = Arc::clone(&stop);
@@ -171,7 +171,10 @@ impl SignalFailsafe {
                     }
                 }
             })
-            .map_err(|source| FinError::Thread { what: "signal", source })?;
+            .map_err(|source| FinError::Thread {
+                what: "signal",
+                cause: source,
+            })?;
         Ok(SignalFailsafe {
             stop,
             handle,

@@ -91,10 +91,10 @@ pub enum FinError {
     Pin { fin: Fin, pin: u8, reason: String },
     #[error("the fin output stayed locked by another thread for {waited_ms} ms")]
     Busy { waited_ms: u64 },
-    #[error("cannot start the {what} thread: {source}")]
-    Thread { what: &'static str, source: std::io::Error },
-    #[error("cannot install the SIGTERM / SIGINT handler: {source}")]
-    Signal { source: std::io::Error },
+    #[error("cannot start the {what} thread: {cause}")]
+    Thread { what: &'static str, cause: std::io::Error },
+    #[error("cannot install the SIGTERM / SIGINT handler: {cause}")]
+    Signal { cause: std::io::Error },
 }
 
 /// Where fin levels go.

@@ -36,8 +36,8 @@ pub enum TransmitError {
     ExtraRate { rate: f64, expected: f64 },
     #[error("{path}: cannot write the transmitter file: {reason}")]
     Write { path: PathBuf, reason: String },
-    #[error("command schedule {path}: cannot read: {source}")]
-    ScheduleIo { path: PathBuf, source: std::io::Error },
+    #[error("command schedule {path}: cannot read: {cause}")]
+    ScheduleIo { path: PathBuf, cause: std::io::Error },
     #[error("command schedule {path}, line {line}: {problem}")]
     ScheduleLine { path: String, line: usize, problem: String },
 }
@@ -210,7 +210,7 @@ impl CommandSchedule {
     pub fn load(path: &Path, config: &Config) -> Result<CommandSchedule, TransmitError> {
         let text = std::fs::read_to_string(path).map_err(|source| TransmitError::ScheduleIo {
             path: path.into(),
-            source,
+            cause: source,
         })?;
         CommandSchedule::parse(&text, &path.display().to_string(), config)
     }
