@@ -7,7 +7,8 @@ here=$(cd "$(dirname "$0")" && pwd)
 root=$(dirname "$here")
 reference=${FISHLOC_REFERENCE_DIR:-$root/../shared/reference}
 corpus=$here/corpus
-mkdir -p "$corpus/wav_locate" "$corpus/config" "$corpus/samples_locate" "$corpus/solver" "$corpus/command"
+mkdir -p "$corpus/wav_locate" "$corpus/config" "$corpus/samples_locate" "$corpus/solver" "$corpus/command" \
+    "$corpus/dataset"
 
 if [ -f "$reference/10ms_chirp_seq.wav" ]; then
     cp -f "$reference"/*.wav "$corpus/wav_locate/"
@@ -37,6 +38,16 @@ cp "$root/config/fishloc.toml" "$corpus/config/default.toml"
 cp "$tmp/short.toml" "$corpus/config/short-window.toml"
 sed -e 's/^shape = "cylinder"/shape = "box"/' -e 's/^radius_m = 3.65/size_m = [8.0, 8.0, 3.0]/' \
     -e '/^depth_m = 2.7/d' "$root/config/fishloc.toml" >"$corpus/config/box.toml"
+
+# dataset: eval-dev's truth, index and geometry files when they are there (FISHLOC_EVAL_DEV_DIR).
+eval_dev=${FISHLOC_EVAL_DEV_DIR:-$root/../shared/eval-dev}
+if [ -f "$eval_dev/truth.jsonl" ]; then
+    head -n 20 "$eval_dev/truth.jsonl" >"$corpus/dataset/truth.jsonl"
+    head -n 20 "$eval_dev/index.jsonl" >"$corpus/dataset/index.jsonl"
+    cp -f "$eval_dev"/geometry_*.json "$corpus/dataset/"
+else
+    echo "seed.sh: no eval-dev files in $eval_dev; the dataset corpus starts empty" >&2
+fi
 
 # samples_locate, solver and command take structured input (the arbitrary crate): a few random seeds.
 for i in 1 2 3 4; do

@@ -438,3 +438,100 @@ fn every_bad_input_gets_its_expected_answer() {
     }
     assert!(failures.is_empty(), "{}", failures.join("\n"));
 }
+
+/// Geometry A of ../shared/eval-dev: the authors' speakers, in the dataset format.
+const GEOMETRY: &str = r#"{"fs": 48000, "sound_speed": 1480.0, "tank": {"radius": 3.65, "depth": 2.7},
+ "recording_s": 2.5, "speakers": [
+  {"id": 1, "pos": [-2.42, -2.42, 2.1376], "chirp_offset_samples": 9600},
+  {"id": 2, "pos": [-2.42, 2.42, 2.0], "chirp_offset_samples": 19200},
+  {"id": 3, "pos": [2.42, 2.42, 0.20144], "chirp_offset_samples": 28800},
+  {"id": 4, "pos": [3.42, 0.0, 1.5494], "chirp_offset_samples": 38400}]}"#;
+
+/// A broken dataset: what it is, its truth.jsonl, its g.json, and the error's (file and line or
+/// key, text), or `None` for the control.
+type DatasetRow = (&'static str, String, String, Option<(&'static str, &'static str)>);
+
+/// `fishloc eval --dataset`: each broken dataset (truth line, recording, geometry) is refused with
+/// an error naming the file and line (or key); the control row scores. Printed as a table, as
+/// the one above.
+#[test]
+fn every_bad_dataset_is_refused_by_name() {
+    let tmp = tempfile::tempdir().unwrap();
+    let clean = simulate(
+        tmp.path(),
+        "clean.wav",
+        None,
+        &["--position", "0.77,-0.77,1.87", "--format", "f32"],
+    );
+    let line =
+        r#"{"file": "rec.wav", "config": "g.json", "expected": "fix", "pos": [0.77, -0.77, 1.87], "snr_db": 30}"#;
+    let rows: [DatasetRow; 6] = [
+        ("control: one good recording", line.into(), GEOMETRY.into(), None),
+        (
+            "a truth line that is not JSON",
+            format!("{line}\nrec.wav fix"),
+            GEOMETRY.into(),
+            Some(("truth.jsonl:2", "expected value")),
+        ),
+        (
+            "a truth line without `expected`",
+            line.replace(r#""expected": "fix", "#, ""),
+            GEOMETRY.into(),
+            Some(("truth.jsonl:1", "missing field `expected`")),
+        ),
+        (
+            "a truth line naming a recording that does not exist",
+            line.replace("rec.wav", "absent.wav"),
+            GEOMETRY.into(),
+            Some(("truth.jsonl:1", "recording `absent.wav` does not exist")),
+        ),
+        (
+            "a truth line naming a config that does not exist",
+            line.replace("g.json", "absent.json"),
+            GEOMETRY.into(),
+            Some(("truth.jsonl:1", "config `absent.json`: cannot read")),
+        ),
+        (
+            "a geometry whose chirps are not at equal steps",
+            line.into(),
+            GEOMETRY.replace("28800", "30000"),
+            Some(("g.json", "key `speakers[2].chirp_offset_samples`: 30000 is not 28800")),
+        ),
+    ];
+    let mut failures = Vec::new();
+    println!("| dataset | what the user sees |\n|---|---|");
+    for (i, (input, truth, geometry, expect)) in rows.iter().enumerate() {
+        let dir = tmp.path().join(format!("set{i}"));
+        std::fs::create_dir(&dir).unwrap();
+        std::fs::copy(&clean, dir.join("rec.wav")).unwrap();
+        std::fs::write(dir.join("truth.jsonl"), truth).unwrap();
+        std::fs::write(dir.join("g.json"), geometry).unwrap();
+        let r = run(&["eval".as_ref(), "--dataset".as_ref(), dir.as_os_str()]);
+        let first = r.stderr.lines().next().unwrap_or("").to_string();
+        println!(
+            "| {input} | exit {}: `{}` |",
+            r.code.unwrap_or(-1),
+            first.replace(&format!("{}/", dir.display()), "")
+        );
+        let failed = match expect {
+            _ if r.stderr.contains("panicked") || r.code.is_none() => Some(format!("crashed (exit {:?})", r.code)),
+            None if r.code != Some(0)
+                || !r
+                    .stdout
+                    .lines()
+                    .any(|l| l.split_whitespace().take(2).eq(["all", "1/1"])) =>
+            {
+                Some(format!("the control did not score 1/1: {}{}", r.stdout, r.stderr))
+            }
+            None => None,
+            Some((names, says)) if r.code == Some(0) || !(first.contains(names) && first.contains(says)) => Some(
+                format!("expected an error naming `{names}` with `{says}`: {}", r.stderr),
+            ),
+            Some(_) => None,
+        };
+        if let Some(f) = failed {
+            failures.push(format!("{input}: {f}"));
+        }
+    }
+    assert!(failures.is_empty(), "{}", failures.join("\n"));
+}

@@ -103,14 +103,19 @@ impl Config {
             path: label.to_string(),
             message: e.to_string().trim_end().to_string(),
         })?;
-        config
-            .validate()
+        config.validated(label)
+    }
+
+    /// Runs every check on a configuration built or edited in code (say from a dataset's geometry
+    /// file); `label` names its source in errors.
+    pub fn validated(self, label: &str) -> Result<Config, ConfigError> {
+        self.validate()
             .map_err(|Invalid { key, problem }| ConfigError::Invalid {
                 path: label.to_string(),
                 key,
                 problem,
             })?;
-        Ok(config)
+        Ok(self)
     }
 
     /// The part of the configuration the core takes.

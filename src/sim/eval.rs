@@ -43,7 +43,8 @@ pub struct ErrorStats {
 }
 
 impl ErrorStats {
-    fn of(values: &mut [f64]) -> Option<ErrorStats> {
+    /// Sorts `values`; `None` when there are none.
+    pub fn of(values: &mut [f64]) -> Option<ErrorStats> {
         if values.is_empty() {
             return None;
         }

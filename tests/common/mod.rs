@@ -1,4 +1,4 @@
-//! Shared test helpers: where the authors' reference files are.
+//! Shared test helpers: where the authors' reference files and the eval-dev recordings are.
 #![allow(dead_code)]
 
 use std::path::PathBuf;
@@ -7,22 +7,32 @@ use std::path::PathBuf;
 /// the checkout. Absent: `None` with a note (the caller skips), except under CI, where their
 /// absence fails the test.
 pub fn reference_dir() -> Option<PathBuf> {
-    let dir = std::env::var_os("FISHLOC_REFERENCE_DIR")
+    shared_dir(
+        "FISHLOC_REFERENCE_DIR",
+        "reference",
+        "10ms_chirp_seq.wav",
+        "reference files",
+    )
+}
+
+/// The eval-dev recordings with their truth: `$FISHLOC_EVAL_DEV_DIR`, else `../shared/eval-dev`;
+/// absent, as [`reference_dir`].
+pub fn eval_dev_dir() -> Option<PathBuf> {
+    shared_dir("FISHLOC_EVAL_DEV_DIR", "eval-dev", "truth.jsonl", "eval-dev recordings")
+}
+
+/// `$var`, else `../shared/<folder>`, when it holds `probe`.
+fn shared_dir(var: &str, folder: &str, probe: &str, what: &str) -> Option<PathBuf> {
+    let dir = std::env::var_os(var)
         .map(PathBuf::from)
-        .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/reference"));
-    if dir.join("10ms_chirp_seq.wav").is_file() {
+        .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared").join(folder));
+    if dir.join(probe).is_file() {
         return Some(dir);
     }
     if std::env::var("CI").is_ok_and(|v| v == "true") {
-        panic!(
-            "reference files not found in {} (set FISHLOC_REFERENCE_DIR); required under CI",
-            dir.display()
-        );
+        panic!("{what} not found in {} (set {var}); required under CI", dir.display());
     }
-    eprintln!(
-        "SKIPPED: reference files not found in {} (set FISHLOC_REFERENCE_DIR)",
-        dir.display()
-    );
+    eprintln!("SKIPPED: {what} not found in {} (set {var})", dir.display());
     None
 }
 

@@ -125,10 +125,18 @@ enum Command {
         #[arg(long)]
         config: Option<PathBuf>,
     },
-    /// Accuracy evaluation on the paper's positions at several SNRs, multipath on (prints figures).
+    /// Accuracy evaluation on the paper's positions at several SNRs, multipath on, or with
+    /// --dataset on recordings with ground truth (prints figures).
     Eval {
         #[arg(long)]
         config: Option<PathBuf>,
+        /// Score `locate` on the recordings in DIR instead (truth.jsonl, geometry JSON files:
+        /// docs/DATASETS.md); each geometry goes on top of --config or the built-in configuration.
+        #[arg(long, value_name = "DIR")]
+        dataset: Option<PathBuf>,
+        /// With --dataset, also print one line per recording.
+        #[arg(long, requires = "dataset")]
+        list: bool,
         /// Seeds per position and SNR.
         #[arg(long, default_value_t = 5)]
         seeds: u64,
@@ -295,10 +303,18 @@ fn main() -> ExitCode {
         )),
         Command::Eval {
             config,
+            dataset: Some(dir),
+            list,
+            ..
+        } => load_config(config.as_deref()).and_then(|config| eval_dataset(&config, &dir, list)),
+        Command::Eval {
+            config,
+            dataset: None,
             seeds,
             snr_db,
             tank_wider_m,
             tank_deeper_m,
+            ..
         } => load_config(config.as_deref()).and_then(|config| {
             let tank_error = fishloc::sim::eval::TankError {
                 wider_m: tank_wider_m,
@@ -415,6 +431,24 @@ fn locate(
             recordings.len()
         );
     }
+    Ok(())
+}
+
+fn eval_dataset(config: &Config, dir: &Path, list: bool) -> anyhow::Result<()> {
+    use fishloc::sim::dataset_eval;
+    let dataset = fishloc::io::dataset::load(dir, config)?;
+    let located = dataset_eval::locate_all(&dataset)?;
+    let truths: Vec<_> = dataset.recordings.iter().map(|r| r.truth.clone()).collect();
+    println!(
+        "dataset {}: {} recordings, {} configuration(s)",
+        dir.display(),
+        truths.len(),
+        dataset.configs.len()
+    );
+    print!(
+        "{}",
+        dataset_eval::format_scores(&dataset_eval::score(&truths, &located), list)
+    );
     Ok(())
 }
 
