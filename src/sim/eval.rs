@@ -4,10 +4,20 @@
 //! Input: a config, SNRs, seeds. Output: per SNR, the fix rate and mean/median/p95 of the 3D,
 //! horizontal and vertical errors, and the false fixes on recordings that must not give one
 //! (noise only; one speaker silent when only four are configured).
+//!
+//! With a [`RigCase`] the simulated rig adds what hardware adds ([`crate::sim::rig`]); each
+//! seed then draws its own rig. A [`SeedSet`] keeps what constants are tuned on apart from what
+//! is reported: `Paper` is the paper's positions exactly with noise seeds 0.. (the figures in
+//! docs/ACCURACY.md's first tables), `Tuning` and `Report` jitter every position (±15 cm on each
+//! axis) and use disjoint noise seeds, rig seeds and jitters.
 
-use crate::config::{Config, Tank};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+use crate::config::Config;
 use crate::core::arrivals::LocateHints;
 use crate::core::pipeline::Locator;
+use crate::sim::rig::{Effect, Preset, RigEffects};
 use crate::sim::tank::{Scenario, TankSimulator};
 
 /// The paper's ground-truth positions (Hinduja et al., Table I), then the depth variants at
@@ -72,50 +82,180 @@ pub struct SnrResult {
     pub one_missing_fixes: usize,
 }
 
-/// How the simulated tank differs from the configured one (m): a misjudged geometry.
-#[derive(Debug, Clone, Copy, Default, PartialEq)]
-pub struct TankError {
-    /// Added to a cylinder's radius, or to each half-width of a box.
-    pub wider_m: f64,
-    /// Added to the water depth.
-    pub deeper_m: f64,
+pub use crate::sim::rig::TankError;
+
+/// Which seeds and positions an evaluation draws.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SeedSet {
+    /// The paper's positions, noise seeds from 0, rig seeds from 0.
+    Paper,
+    /// Jittered positions, noise seeds from 1 000 000, rig seeds from 1000: tune on these.
+    Tuning,
+    /// Jittered positions, noise seeds from 2 000 000, rig seeds from 2000: report these.
+    Report,
 }
 
-impl TankError {
-    /// `tank` as it really is when the configuration misjudges it by this much.
-    pub fn apply(&self, tank: &Tank) -> Tank {
-        let mut real = tank.clone();
-        match &mut real {
-            Tank::Cylinder { radius_m, depth_m, .. } => {
-                *radius_m += self.wider_m;
-                *depth_m += self.deeper_m;
-            }
-            Tank::Box { size_m, .. } => {
-                size_m[0] += 2.0 * self.wider_m;
-                size_m[1] += 2.0 * self.wider_m;
-                size_m[2] += self.deeper_m;
+/// Largest jitter (m, each axis) of a position in the tuning and report sets.
+const POSITION_JITTER_M: f64 = 0.15;
+
+impl SeedSet {
+    pub fn parse(name: &str) -> Option<SeedSet> {
+        match name {
+            "paper" => Some(SeedSet::Paper),
+            "tuning" => Some(SeedSet::Tuning),
+            "report" => Some(SeedSet::Report),
+            _ => None,
+        }
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            SeedSet::Paper => "paper",
+            SeedSet::Tuning => "tuning",
+            SeedSet::Report => "report",
+        }
+    }
+
+    fn index(self) -> u64 {
+        match self {
+            SeedSet::Paper => 0,
+            SeedSet::Tuning => 1,
+            SeedSet::Report => 2,
+        }
+    }
+
+    /// Added to `seed * 1000 + position` to make a recording's noise seed.
+    pub fn noise_base(self) -> u64 {
+        self.index() * 1_000_000
+    }
+
+    /// The rig of seed `seed` is drawn from this.
+    pub fn rig_seed(self, seed: u64) -> u64 {
+        self.index() * 1000 + seed
+    }
+
+    /// The positions evaluated with seed `seed`.
+    pub fn positions(self, seed: u64) -> Vec<[f64; 3]> {
+        let base = paper_positions();
+        if self == SeedSet::Paper {
+            return base;
+        }
+        let mut rng = ChaCha8Rng::seed_from_u64(0x4A17_7E55 ^ (self.noise_base() + seed));
+        base.iter()
+            .map(|p| p.map(|c| c + rng.gen_range(-POSITION_JITTER_M..POSITION_JITTER_M)))
+            .collect()
+    }
+}
+
+/// What the simulated rig adds in one evaluated case.
+#[derive(Debug, Clone, PartialEq)]
+pub enum RigCase {
+    /// Nothing: the model the locator fits.
+    Ideal,
+    /// These effects together, drawn afresh for every seed.
+    Effects(Vec<Effect>),
+    Preset(Preset),
+}
+
+impl RigCase {
+    /// Cases from a comma-separated list: effect names combine into one case (`mic,clock`);
+    /// `all` is every effect together; `each` is every effect alone, then `all`; `review` is
+    /// the review's four presets; preset names stand alone; `none` is the ideal rig.
+    pub fn parse_list(list: &str) -> Result<Vec<RigCase>, String> {
+        let mut cases = Vec::new();
+        let mut combined = Vec::new();
+        for name in list.split(',').map(str::trim).filter(|n| !n.is_empty()) {
+            match name {
+                "none" => cases.push(RigCase::Ideal),
+                "all" => cases.push(RigCase::Effects(Effect::ALL.to_vec())),
+                "each" => {
+                    cases.extend(Effect::ALL.iter().map(|&e| RigCase::Effects(vec![e])));
+                    cases.push(RigCase::Effects(Effect::ALL.to_vec()));
+                }
+                "review" => cases.extend(Preset::ALL.map(RigCase::Preset)),
+                _ => {
+                    if let Some(e) = Effect::parse(name) {
+                        if !combined.contains(&e) {
+                            combined.push(e);
+                        }
+                    } else if let Some(p) = Preset::parse(name) {
+                        cases.push(RigCase::Preset(p));
+                    } else {
+                        let effects: Vec<&str> = Effect::ALL.iter().map(|e| e.name()).collect();
+                        let presets: Vec<&str> = Preset::ALL.iter().map(|p| p.name()).collect();
+                        return Err(format!(
+                            "unknown effect `{name}`: expected none, all, each, review, {}, or {}",
+                            effects.join(", "),
+                            presets.join(", ")
+                        ));
+                    }
+                }
             }
         }
-        real
+        if !combined.is_empty() {
+            cases.push(RigCase::Effects(combined));
+        }
+        if cases.is_empty() {
+            return Err("no effect named".into());
+        }
+        Ok(cases)
+    }
+
+    pub fn name(&self) -> String {
+        match self {
+            RigCase::Ideal => "none".into(),
+            RigCase::Effects(e) if e.len() == Effect::ALL.len() => "all".into(),
+            RigCase::Effects(e) => e.iter().map(|e| e.name()).collect::<Vec<_>>().join(","),
+            RigCase::Preset(p) => p.name().into(),
+        }
+    }
+
+    /// The rig of seed `rig_seed` for `config`.
+    pub fn rig(&self, rig_seed: u64, config: &Config) -> RigEffects {
+        match self {
+            RigCase::Ideal => RigEffects::default(),
+            RigCase::Effects(e) => RigEffects::draw(e, rig_seed, config.speakers.len(), &config.tank),
+            RigCase::Preset(p) => p.rig(),
+        }
     }
 }
 
 /// Runs the evaluation at each SNR over `seeds` seeds, multipath on, with a random clock
 /// offset of up to ±50 ms per recording, in a simulated tank that differs from the configured
-/// one by `tank_error`.
+/// one by `tank_error`: the ideal rig on the paper's positions.
 pub fn evaluate(
     config: &Config,
     snrs_db: &[f64],
     seeds: u64,
     tank_error: TankError,
 ) -> Result<Vec<SnrResult>, crate::sim::tank::SimError> {
+    evaluate_case(config, snrs_db, seeds, tank_error, &RigCase::Ideal, SeedSet::Paper)
+}
+
+/// The rigs [`evaluate_case`] simulates, one per seed.
+pub fn case_rigs(config: &Config, seeds: u64, case: &RigCase, seed_set: SeedSet) -> Vec<RigEffects> {
+    (0..seeds).map(|s| case.rig(seed_set.rig_seed(s), config)).collect()
+}
+
+/// As [`evaluate`], with seed `s` on `seed_set`'s positions and noise seeds, in the rig `case`
+/// draws for it. The locator is told nothing of the rig.
+pub fn evaluate_case(
+    config: &Config,
+    snrs_db: &[f64],
+    seeds: u64,
+    tank_error: TankError,
+    case: &RigCase,
+    seed_set: SeedSet,
+) -> Result<Vec<SnrResult>, crate::sim::tank::SimError> {
     let mut real = config.clone();
     real.tank = tank_error.apply(&config.tank);
-    let sim = TankSimulator::new(&real.setup());
+    let sims: Vec<TankSimulator> = case_rigs(config, seeds, case, seed_set)
+        .into_iter()
+        .map(|rig| TankSimulator::with_rig(&real.setup(), rig))
+        .collect();
     let mut locator = Locator::new(&config.setup());
     let hints = LocateHints::from_setup(&config.setup());
     let mut samples = Vec::with_capacity(config.window_samples());
-    let positions = paper_positions();
     let n_speakers = config.speakers.len();
     let mut results = Vec::new();
     for &snr_db in snrs_db {
@@ -132,9 +272,9 @@ pub fn evaluate(
             one_missing: 0,
             one_missing_fixes: 0,
         };
-        for seed in 0..seeds {
-            for (i, &p) in positions.iter().enumerate() {
-                let tag = seed * 1000 + i as u64;
+        for (seed, sim) in (0..seeds).zip(&sims) {
+            for (i, &p) in seed_set.positions(seed).iter().enumerate() {
+                let tag = seed_set.noise_base() + seed * 1000 + i as u64;
                 let mut scenario = Scenario::at(p);
                 scenario.snr_db = snr_db;
                 scenario.seed = tag;
@@ -195,4 +335,20 @@ pub fn format_results(results: &[SnrResult]) -> String {
         );
     }
     out
+}
+
+/// One case's table under a heading naming the case, the seed set and each seed's rig.
+pub fn format_case(config: &Config, seeds: u64, case: &RigCase, seed_set: SeedSet, results: &[SnrResult]) -> String {
+    let mut out = format!(
+        "effects: {} (seed set {}: noise seeds {}+, rig seeds {}..{})\n",
+        case.name(),
+        seed_set.name(),
+        seed_set.noise_base(),
+        seed_set.rig_seed(0),
+        seed_set.rig_seed(seeds.max(1) - 1)
+    );
+    for (s, rig) in case_rigs(config, seeds, case, seed_set).iter().enumerate() {
+        out += &format!("  rig {}: {}\n", seed_set.rig_seed(s as u64), rig.describe());
+    }
+    out + &format_results(results) + "\n"
 }

@@ -1,10 +1,13 @@
 //! The simulated tank, a bench tool: [`tank`] renders recordings of the rig (image-source
-//! reflections, noise, clock offset and drift), [`source`] serves them to the daemon through the
+//! reflections, noise, clock offset and drift), [`rig`] describes what real hardware adds to it
+//! (transducer and microphone responses, reverberation, unmodelled echoes, clock error, pink
+//! noise, a misjudged tank), [`source`] serves them to the daemon through the
 //! robot's [`crate::robot::audio::AudioSource`] trait, and [`eval`] scores the locator on them.
 //!
 //! May import: [`crate::core`], [`crate::config`], [`crate::io`], [`crate::robot`]. Never: the
 //! other bench tools.
 
 pub mod eval;
+pub mod rig;
 pub mod source;
 pub mod tank;

@@ -45,9 +45,10 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
 
 use crate::core::geometry::{distance, Tank};
-use crate::core::propagation::{self, Path};
+use crate::core::propagation::{self, Path, PathKind};
 use crate::core::setup::Setup;
 use crate::core::signal::chirp::Chirp;
+use crate::sim::rig::{Echo, FilterChain, Reverb, RigEffects};
 
 /// The largest |sample| of a rendered window, as a fraction of full scale.
 pub const PEAK_LEVEL: f64 = 0.5;
@@ -59,6 +60,14 @@ const MIN_RANGE_M: f64 = 0.01;
 const MAX_DRIFT_PPM: f64 = 10_000.0;
 /// Farthest kernel offset (samples) probed when measuring the interpolation kernel's support.
 const MAX_KERNEL_HALF_WIDTH: usize = 256;
+/// Zeros appended to a chirp before it goes through a speaker's response, for its ringing.
+const SPEAKER_RING_SAMPLES: usize = 1024;
+/// A reverberation tail is drawn until its envelope is this far down (amplitude, 80 dB).
+const TAIL_FLOOR: f64 = 1e-4;
+/// Mixed into the scenario seed for the pink noise and the reverberation tails, so the white
+/// noise stays what it was without them.
+const PINK_STREAM: u64 = 0x5049_4E4B_0000_0001;
+const TAIL_STREAM: u64 = 0x5441_494C_0000_0001;
 
 /// One window's conditions.
 #[derive(Debug, Clone)]
@@ -218,22 +227,75 @@ pub struct TankSimulator {
     first_chirp_s: f64,
     stagger_s: f64,
     kernel: &'static KernelTable,
+    rig: RigEffects,
+    speaker_chains: Vec<Option<FilterChain>>,
+    mic_chain: Option<FilterChain>,
+    /// Per speaker: the localization chirp as its transducer emits it, and the factor that
+    /// restores the level `Chirp::from_samples` normalised away.
+    emitted: Vec<(Arc<Chirp>, f64)>,
+    /// Per speaker: the received direct chirp's power after speaker and microphone, relative
+    /// to the bare chirp's (exactly 1 without either).
+    power_weights: Vec<f64>,
 }
 
 impl TankSimulator {
+    /// The ideal rig: exactly the model the locator fits.
     pub fn new(setup: &Setup) -> Self {
+        TankSimulator::with_rig(setup, RigEffects::default())
+    }
+
+    /// The configured tank as `rig` really is (see [`crate::sim::rig`]).
+    pub fn with_rig(setup: &Setup, rig: RigEffects) -> Self {
+        let fs = setup.fs();
+        let chirp = Arc::new(Chirp::localization(setup));
+        let speakers = setup.speaker_positions();
+        let speaker_chains: Vec<Option<FilterChain>> = (0..speakers.len())
+            .map(|i| rig.speaker(i).map(|r| r.chain(fs)))
+            .collect();
+        let mic_chain = rig.mic.map(|m| m.chain(fs));
+        let bare_energy: f64 = chirp.samples().iter().map(|&v| f64::from(v).powi(2)).sum();
+        let mut emitted = Vec::with_capacity(speakers.len());
+        let mut power_weights = Vec::with_capacity(speakers.len());
+        for chain in &speaker_chains {
+            let (emission, gain) = match chain {
+                Some(c) => through(c, &chirp),
+                None => (Arc::clone(&chirp), 1.0),
+            };
+            let weight = if chain.is_none() && mic_chain.is_none() {
+                1.0
+            } else {
+                let mut received: Vec<f64> = emission.samples().iter().map(|&v| f64::from(v) * gain).collect();
+                if let Some(m) = &mic_chain {
+                    received.resize(received.len() + SPEAKER_RING_SAMPLES, 0.0);
+                    m.apply(&mut received);
+                }
+                received.iter().map(|v| v * v).sum::<f64>() / bare_energy
+            };
+            emitted.push((emission, gain));
+            power_weights.push(weight);
+        }
         TankSimulator {
-            chirp: Arc::new(Chirp::localization(setup)),
-            speakers: setup.speaker_positions(),
-            tank: setup.tank.clone(),
+            chirp,
+            speakers,
+            tank: rig.tank.apply(&setup.tank),
             sound_speed_m_s: setup.sound_speed_m_s,
-            fs: setup.fs(),
+            fs,
             window_samples: setup.window_samples(),
             pre_roll_s: setup.capture.pre_roll_s,
             first_chirp_s: setup.sequence.first_chirp_s,
             stagger_s: setup.sequence.stagger_s,
             kernel: kernel_table(),
+            rig,
+            speaker_chains,
+            mic_chain,
+            emitted,
+            power_weights,
         }
+    }
+
+    /// What this simulator's rig adds to the ideal tank.
+    pub fn rig(&self) -> &RigEffects {
+        &self.rig
     }
 
     /// The localization chirp every speaker plays.
@@ -262,12 +324,16 @@ impl TankSimulator {
     /// Renders one window into `out` (cleared first, its capacity reused).
     pub fn render(&self, scenario: &Scenario, out: &mut Vec<f32>) -> Result<Truth, SimError> {
         self.validate(scenario)?;
-        let rate = self.fs * (1.0 + scenario.drift_ppm * 1e-6);
+        let rate = self.fs * (1.0 + (scenario.drift_ppm + self.rig.clock_ppm) * 1e-6);
         let transmission_s = self.pre_roll_s + scenario.clock_offset_s;
         let paths: Vec<Vec<Path>> = self
             .speakers
             .iter()
-            .map(|&s| self.paths(s, scenario.receiver_m, scenario.multipath))
+            .map(|&s| {
+                let mut p = self.paths(s, scenario.receiver_m, scenario.multipath);
+                self.add_echoes(s, scenario.receiver_m, &mut p);
+                p
+            })
             .collect();
 
         out.clear();
@@ -277,23 +343,57 @@ impl TankSimulator {
             let emit_s = transmission_s + self.first_chirp_s + i as f64 * self.stagger_s;
             direct_arrival_samples.push((emit_s + speaker_paths[0].length_m / self.sound_speed_m_s) * rate);
             if !scenario.silent_speakers.contains(&i) {
-                self.add_paths(out, &self.chirp, emit_s, 1.0, speaker_paths, rate);
+                let (emission, gain) = &self.emitted[i];
+                self.add_paths(out, emission, emit_s, *gain, speaker_paths, rate);
+                self.add_tail(
+                    out,
+                    emission,
+                    emit_s,
+                    *gain,
+                    &speaker_paths[0],
+                    rate,
+                    scenario.seed,
+                    i as u64,
+                );
             }
         }
-        for e in &scenario.extra {
-            self.add_paths(
+        for (k, e) in scenario.extra.iter().enumerate() {
+            let (emission, gain) = match &self.speaker_chains[e.speaker] {
+                Some(chain) => through(chain, &e.chirp),
+                None => (Arc::clone(&e.chirp), 1.0),
+            };
+            let emit_s = transmission_s + e.at_s;
+            let amplitude = e.amplitude * gain;
+            self.add_paths(out, &emission, emit_s, amplitude, &paths[e.speaker], rate);
+            let stream = ((k as u64 + 1) << 32) | e.speaker as u64;
+            self.add_tail(
                 out,
-                &e.chirp,
-                transmission_s + e.at_s,
-                e.amplitude,
-                &paths[e.speaker],
+                &emission,
+                emit_s,
+                amplitude,
+                &paths[e.speaker][0],
                 rate,
+                scenario.seed,
+                stream,
             );
+        }
+        if let Some(mic) = &self.mic_chain {
+            let mut filtered: Vec<f64> = out.iter().map(|&v| f64::from(v)).collect();
+            mic.apply(&mut filtered);
+            for (o, v) in out.iter_mut().zip(filtered) {
+                *o = v as f32;
+            }
         }
 
         let noise_sigma = self.noise_sigma(scenario, &paths);
         if noise_sigma > 0.0 {
-            add_noise(out, noise_sigma, scenario.seed);
+            let pink = self.rig.pink_share;
+            if pink > 0.0 {
+                add_noise(out, noise_sigma * (1.0 - pink).sqrt(), scenario.seed);
+                add_pink_noise(out, noise_sigma * pink.sqrt(), scenario.seed ^ PINK_STREAM);
+            } else {
+                add_noise(out, noise_sigma, scenario.seed);
+            }
         }
         let scale = normalise(out);
         Ok(Truth {
@@ -302,6 +402,68 @@ impl TankSimulator {
             scale,
             noise_rms: noise_sigma * scale,
         })
+    }
+
+    /// Appends the rig's unmodelled echoes of a speaker to its paths (whatever `multipath`
+    /// says: they are the rig's, not the image model's). Their kind is not read by the renderer.
+    fn add_echoes(&self, source_m: [f64; 3], receiver_m: [f64; 3], paths: &mut Vec<Path>) {
+        let direct = paths[0];
+        for echo in &self.rig.echoes {
+            let (length_m, gain) = match *echo {
+                Echo::Point { position_m, level_db } => {
+                    let length_m = distance(source_m, position_m) + distance(position_m, receiver_m);
+                    (length_m, 10f64.powf(level_db / 20.0) / length_m)
+                }
+                Echo::Delayed { delay_s, level_db } => (
+                    direct.length_m + delay_s * self.sound_speed_m_s,
+                    direct.gain * 10f64.powf(level_db / 20.0),
+                ),
+            };
+            paths.push(Path {
+                length_m,
+                gain,
+                kind: PathKind::Wall,
+            });
+        }
+    }
+
+    /// Adds the reverberation tail (if the rig has one) of `emission` played at `emit_s` and
+    /// heard by the direct path `direct`, its realisation drawn from `seed` and `stream`.
+    #[allow(clippy::too_many_arguments)]
+    fn add_tail(
+        &self,
+        out: &mut [f32],
+        emission: &Chirp,
+        emit_s: f64,
+        amplitude: f64,
+        direct: &Path,
+        rate: f64,
+        seed: u64,
+        stream: u64,
+    ) {
+        let Some(reverb) = &self.rig.reverb else {
+            return;
+        };
+        let response = tail_response(
+            reverb,
+            self.fs,
+            seed ^ TAIL_STREAM ^ stream.wrapping_mul(0x9E37_79B9_7F4A_7C15),
+        );
+        let source = emission.samples();
+        let mut tail = vec![0.0f64; source.len() + response.len() - 1];
+        for (j, &x) in source.iter().enumerate() {
+            let x = f64::from(x);
+            for (t, &h) in tail[j..].iter_mut().zip(&response) {
+                *t += x * h;
+            }
+        }
+        let tail32: Vec<f32> = tail.iter().map(|&v| v as f32).collect();
+        let peak = tail.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+        let (lo, hi) = emission.band_hz();
+        if let Some(chirp) = Chirp::from_samples(&tail32, emission.sample_rate(), lo, hi) {
+            let arrival_s = emit_s + direct.length_m / self.sound_speed_m_s + reverb.onset_s;
+            self.add_arrival(out, &chirp, arrival_s, amplitude * direct.gain * peak, rate);
+        }
     }
 
     fn validate(&self, scenario: &Scenario) -> Result<(), SimError> {
@@ -362,14 +524,15 @@ impl TankSimulator {
         if scenario.snr_db == f64::INFINITY {
             return 0.0;
         }
+        let gain_sq = |(i, p): (usize, &Vec<Path>)| p[0].gain.powi(2) * self.power_weights[i];
         let heard: Vec<f64> = paths
             .iter()
             .enumerate()
             .filter(|(i, _)| !scenario.silent_speakers.contains(i))
-            .map(|(_, p)| p[0].gain.powi(2))
+            .map(gain_sq)
             .collect();
         let gains_sq = if heard.is_empty() {
-            paths.iter().map(|p| p[0].gain.powi(2)).collect()
+            paths.iter().enumerate().map(gain_sq).collect()
         } else {
             heard
         };
@@ -447,6 +610,69 @@ fn add_noise(out: &mut [f32], sigma: f64, seed: u64) {
         out[i] += (sigma * n) as f32;
         i += 1;
     }
+}
+
+/// Adds pink (1/f power) noise of standard deviation `sigma` over the window, seeded by
+/// `seed`: white Gaussian noise through Paul Kellet's refined pinking filter (within 0.05 dB of
+/// -3 dB/octave above 10 Hz), scaled to exactly `sigma` over the window.
+fn add_pink_noise(out: &mut [f32], sigma: f64, seed: u64) {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut b = [0.0f64; 7];
+    let pink: Vec<f64> = (0..out.len())
+        .map(|_| {
+            let w: f64 = rng.sample(StandardNormal);
+            b[0] = 0.99886 * b[0] + w * 0.0555179;
+            b[1] = 0.99332 * b[1] + w * 0.0750759;
+            b[2] = 0.96900 * b[2] + w * 0.1538520;
+            b[3] = 0.86650 * b[3] + w * 0.3104856;
+            b[4] = 0.55000 * b[4] + w * 0.5329522;
+            b[5] = -0.7616 * b[5] - w * 0.0168980;
+            let v = b.iter().sum::<f64>() + w * 0.5362;
+            b[6] = w * 0.115926;
+            v
+        })
+        .collect();
+    let mean = pink.iter().sum::<f64>() / pink.len().max(1) as f64;
+    let rms = (pink.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / pink.len().max(1) as f64).sqrt();
+    if rms > 0.0 {
+        for (o, v) in out.iter_mut().zip(&pink) {
+            *o += (sigma * (v - mean) / rms) as f32;
+        }
+    }
+}
+
+/// `chirp` as a speaker with response `chain` emits it (its ringing included), normalised as
+/// [`Chirp::from_samples`] does, and the factor that undoes that normalisation.
+fn through(chain: &FilterChain, chirp: &Chirp) -> (Arc<Chirp>, f64) {
+    let mut x: Vec<f64> = chirp.samples().iter().map(|&v| f64::from(v)).collect();
+    x.resize(x.len() + SPEAKER_RING_SAMPLES, 0.0);
+    chain.apply(&mut x);
+    let peak = x.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+    let last = x.iter().rposition(|v| v.abs() > 1e-7 * peak).map_or(1, |i| i + 1);
+    let samples: Vec<f32> = x[..last].iter().map(|&v| v as f32).collect();
+    let (lo, hi) = chirp.band_hz();
+    match Chirp::from_samples(&samples, chirp.sample_rate(), lo, hi) {
+        Some(c) => (Arc::new(c), peak),
+        // A response that silences the chirp altogether: emit nothing.
+        None => (Arc::new(chirp.clone()), 0.0),
+    }
+}
+
+/// One realisation of a diffuse tail's impulse response at `fs`: Gaussian noise under
+/// `exp(-decay t)`, until the envelope is [`TAIL_FLOOR`] down, its energy `10^(level_db/10)`.
+fn tail_response(reverb: &Reverb, fs: f64, seed: u64) -> Vec<f64> {
+    let decay = reverb.decay_per_s() / fs;
+    let len = (-(TAIL_FLOOR.ln()) / decay).ceil() as usize;
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut h: Vec<f64> = (0..len)
+        .map(|k| rng.sample::<f64, _>(StandardNormal) * (-decay * k as f64).exp())
+        .collect();
+    let energy: f64 = h.iter().map(|v| v * v).sum();
+    let scale = (10f64.powf(reverb.level_db / 10.0) / energy).sqrt();
+    for v in &mut h {
+        *v *= scale;
+    }
+    h
 }
 
 /// Scales `out` so its largest |sample| is [`PEAK_LEVEL`]; returns the factor (1 for silence).

@@ -75,6 +75,12 @@ enum Command {
         /// Silence these speakers (0-based play order), e.g. --silent 0 --silent 3.
         #[arg(long)]
         silent: Vec<usize>,
+        /// What the simulated rig adds, as `eval --effects` names it (one case).
+        #[arg(long, value_parser = parse_effects)]
+        effects: Option<Vec<fishloc::sim::eval::RigCase>>,
+        /// The seed the rig's effects are drawn from.
+        #[arg(long, default_value_t = 0)]
+        rig_seed: u64,
         /// Sample layout of the output file.
         #[arg(long, default_value = "s32-stereo", value_parser = format_parser())]
         format: OutputFormat,
@@ -142,6 +148,15 @@ enum Command {
         /// Simulate water this much deeper (m) than configured.
         #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
         tank_deeper_m: f64,
+        /// What the simulated rig adds, one table per case: effect names combine (`mic,clock`);
+        /// `all`, `each` (each alone, then all), `review` (the review's presets), or a preset.
+        /// Effects: speaker, mic, reverb, scatter, clock, pink, tank. See src/sim/rig.rs.
+        #[arg(long, value_parser = parse_effects)]
+        effects: Option<Vec<fishloc::sim::eval::RigCase>>,
+        /// Seeds and positions: paper (the paper's positions exactly; the default without
+        /// --effects), tuning (tune on these), report (the default with --effects).
+        #[arg(long, value_parser = parse_seed_set)]
+        seed_set: Option<fishloc::sim::eval::SeedSet>,
     },
     /// Build the transmitter file (--write) and/or play it on every scheduled period (--play, Pi 4).
     Transmit {
@@ -201,6 +216,15 @@ enum OnOff {
     Off,
 }
 
+fn parse_effects(s: &str) -> Result<Vec<fishloc::sim::eval::RigCase>, String> {
+    fishloc::sim::eval::RigCase::parse_list(s)
+}
+
+fn parse_seed_set(s: &str) -> Result<fishloc::sim::eval::SeedSet, String> {
+    fishloc::sim::eval::SeedSet::parse(s)
+        .ok_or_else(|| format!("unknown seed set `{s}`: expected paper, tuning or report"))
+}
+
 fn parse_point(s: &str) -> Result<[f64; 3], String> {
     let v: Vec<f64> = s
         .split(',')
@@ -246,9 +270,16 @@ fn main() -> ExitCode {
             multipath,
             seed,
             silent,
+            effects,
+            rig_seed,
             format,
             output,
         } => load_config(config.as_deref()).and_then(|config| {
+            let rig = match effects.as_deref() {
+                None => Default::default(),
+                Some([case]) => case.rig(rig_seed, &config),
+                Some(_) => bail!("--effects names several cases; simulate renders one (combine effects: mic,clock)"),
+            };
             let scenario = Scenario {
                 snr_db,
                 clock_offset_s,
@@ -258,7 +289,7 @@ fn main() -> ExitCode {
                 silent_speakers: silent,
                 ..Scenario::at(position)
             };
-            simulate(&config, &scenario, format, &output)
+            simulate(&config, rig, &scenario, format, &output)
         }),
         Command::Demo {
             config,
@@ -299,15 +330,14 @@ fn main() -> ExitCode {
             snr_db,
             tank_wider_m,
             tank_deeper_m,
+            effects,
+            seed_set,
         } => load_config(config.as_deref()).and_then(|config| {
             let tank_error = fishloc::sim::eval::TankError {
                 wider_m: tank_wider_m,
                 deeper_m: tank_deeper_m,
             };
-            let results =
-                fishloc::sim::eval::evaluate(&config, &snr_db, seeds, tank_error).context("cannot evaluate")?;
-            print!("{}", fishloc::sim::eval::format_results(&results));
-            Ok(())
+            eval(&config, &snr_db, seeds, tank_error, effects.as_deref(), seed_set)
         }),
         Command::Transmit {
             config,
@@ -425,12 +455,44 @@ fn format_parser() -> impl clap::builder::TypedValueParser<Value = OutputFormat>
         .map(|name| name.parse::<OutputFormat>().expect("a listed name parses"))
 }
 
-fn simulate(config: &Config, scenario: &Scenario, format: OutputFormat, output: &Path) -> anyhow::Result<()> {
+fn simulate(
+    config: &Config,
+    rig: fishloc::sim::rig::RigEffects,
+    scenario: &Scenario,
+    format: OutputFormat,
+    output: &Path,
+) -> anyhow::Result<()> {
     let mut samples = Vec::new();
-    TankSimulator::new(&config.setup())
+    TankSimulator::with_rig(&config.setup(), rig)
         .render(scenario, &mut samples)
         .context("cannot simulate the recording")?;
     Ok(wav::write_mono(output, &samples, config.sample_rate_hz, format)?)
+}
+
+/// `eval`: without `--effects` the ideal rig's table alone (unchanged output); with them one
+/// headed table per case.
+fn eval(
+    config: &Config,
+    snr_db: &[f64],
+    seeds: u64,
+    tank_error: fishloc::sim::eval::TankError,
+    cases: Option<&[fishloc::sim::eval::RigCase]>,
+    seed_set: Option<fishloc::sim::eval::SeedSet>,
+) -> anyhow::Result<()> {
+    use fishloc::sim::eval::{self, SeedSet};
+    let Some(cases) = cases else {
+        let set = seed_set.unwrap_or(SeedSet::Paper);
+        let results = eval::evaluate_case(config, snr_db, seeds, tank_error, &eval::RigCase::Ideal, set)
+            .context("cannot evaluate")?;
+        print!("{}", eval::format_results(&results));
+        return Ok(());
+    };
+    let set = seed_set.unwrap_or(SeedSet::Report);
+    for case in cases {
+        let results = eval::evaluate_case(config, snr_db, seeds, tank_error, case, set).context("cannot evaluate")?;
+        print!("{}", eval::format_case(config, seeds, case, set, &results));
+    }
+    Ok(())
 }
 
 fn demo(config: &Config, position: [f64; 3], snr_db: f64, seed: u64) -> anyhow::Result<()> {
