@@ -77,7 +77,7 @@ enum Command {
         silent: Vec<usize>,
         /// What the simulated rig adds, as `eval --effects` names it (one case).
         #[arg(long, value_parser = parse_effects)]
-        effects: Option<Vec<fishloc::sim::eval::RigCase>>,
+        effects: Option<Cases>,
         /// The seed the rig's effects are drawn from.
         #[arg(long, default_value_t = 0)]
         rig_seed: u64,
@@ -152,7 +152,7 @@ enum Command {
         /// `all`, `each` (each alone, then all), `review` (the review's presets), or a preset.
         /// Effects: speaker, mic, reverb, scatter, clock, pink, tank. See src/sim/rig.rs.
         #[arg(long, value_parser = parse_effects)]
-        effects: Option<Vec<fishloc::sim::eval::RigCase>>,
+        effects: Option<Cases>,
         /// Seeds and positions: paper (the paper's positions exactly; the default without
         /// --effects), tuning (tune on these), report (the default with --effects).
         #[arg(long, value_parser = parse_seed_set)]
@@ -216,8 +216,12 @@ enum OnOff {
     Off,
 }
 
-fn parse_effects(s: &str) -> Result<Vec<fishloc::sim::eval::RigCase>, String> {
-    fishloc::sim::eval::RigCase::parse_list(s)
+/// `--effects`: one value holding several cases (a bare Vec would make clap take several values).
+#[derive(Clone)]
+struct Cases(Vec<fishloc::sim::eval::RigCase>);
+
+fn parse_effects(s: &str) -> Result<Cases, String> {
+    fishloc::sim::eval::RigCase::parse_list(s).map(Cases)
 }
 
 fn parse_seed_set(s: &str) -> Result<fishloc::sim::eval::SeedSet, String> {
@@ -275,7 +279,7 @@ fn main() -> ExitCode {
             format,
             output,
         } => load_config(config.as_deref()).and_then(|config| {
-            let rig = match effects.as_deref() {
+            let rig = match effects.as_ref().map(|c| c.0.as_slice()) {
                 None => Default::default(),
                 Some([case]) => case.rig(rig_seed, &config),
                 Some(_) => bail!("--effects names several cases; simulate renders one (combine effects: mic,clock)"),
@@ -337,7 +341,14 @@ fn main() -> ExitCode {
                 wider_m: tank_wider_m,
                 deeper_m: tank_deeper_m,
             };
-            eval(&config, &snr_db, seeds, tank_error, effects.as_deref(), seed_set)
+            eval(
+                &config,
+                &snr_db,
+                seeds,
+                tank_error,
+                effects.as_ref().map(|c| c.0.as_slice()),
+                seed_set,
+            )
         }),
         Command::Transmit {
             config,
