@@ -1,5 +1,7 @@
 //! The simulated tank, a bench tool: [`tank`] renders recordings of the rig (image-source
-//! reflections, noise, clock offset and drift), [`source`] serves them to the daemon through the
+//! reflections, noise, clock offset and drift), [`rig`] describes what real hardware adds to it
+//! (transducer and microphone responses, reverberation, unmodelled echoes, clock error, pink
+//! noise, a misjudged tank), [`source`] serves them to the daemon through the
 //! robot's [`crate::robot::audio::AudioSource`] trait, and [`eval`] scores the locator on them;
 //! [`dataset_eval`] scores it on recordings made elsewhere, with their ground truth.
 //!
@@ -8,5 +10,6 @@
 
 pub mod dataset_eval;
 pub mod eval;
+pub mod rig;
 pub mod source;
 pub mod tank;
