@@ -89,14 +89,17 @@ fn absurd_hints_are_refused_not_overflowed() {
         .unwrap();
     recording.iter_mut().for_each(|v| *v *= -2.931_973_5e19);
     let mut locator = Locator::new(&config.setup());
-    for (expected_start_s, sample_clock_ppm) in [
-        (-7.591_661_382_143_598e286, 4.319_052_852_743_774e203),
-        (0.5, f64::NAN),
-        (f64::INFINITY, 0.0),
+    for (expected_start_s, sample_clock_ppm, sample_clock_sigma_ppm) in [
+        (-7.591_661_382_143_598e286, 4.319_052_852_743_774e203, 0.0),
+        (0.5, f64::NAN, 0.0),
+        (f64::INFINITY, 0.0, 0.0),
+        (0.5, 0.0, -1.0),
+        (0.5, 0.0, f64::NAN),
     ] {
         let hints = LocateHints {
             expected_start_s,
             sample_clock_ppm,
+            sample_clock_sigma_ppm,
         };
         let outcome = locator.locate(&recording, &hints);
         assert!(

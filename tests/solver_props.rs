@@ -20,6 +20,7 @@ fn settings(speakers: Vec<[f64; 3]>) -> SolverSettings {
         max_iterations: 20,
         convergence_m: 1e-6,
         false_alarm_probability: 1e-3,
+        sample_clock: None,
     }
 }
 

@@ -32,6 +32,7 @@ struct Input {
     samples: Samples,
     expected_start_s: f64,
     sample_clock_ppm: f64,
+    sample_clock_sigma_ppm: f64,
 }
 
 struct State {
@@ -78,6 +79,7 @@ fuzz_target!(|input: Input| {
         let hints = LocateHints {
             expected_start_s: input.expected_start_s,
             sample_clock_ppm: input.sample_clock_ppm,
+            sample_clock_sigma_ppm: input.sample_clock_sigma_ppm,
         };
         let outcome = s.locator.locate(&s.samples, &hints);
         common::check_outcome(&outcome, &s.config);

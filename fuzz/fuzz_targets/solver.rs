@@ -67,6 +67,7 @@ fuzz_target!(|input: Input| {
         max_iterations: usize::from(input.max_iterations) % (MAX_ITERATIONS + 1),
         convergence_m: input.convergence_m,
         false_alarm_probability: input.false_alarm_probability,
+        sample_clock: None,
     };
     if let Ok(fix) = solution::solve(&settings, &measurements) {
         assert!(settings.tank.admits_fix(fix.position_m), "{:?}", fix.position_m);

@@ -3,6 +3,7 @@
 //! stagger, are cross-section checks in `super`.
 
 use super::check::{non_negative, positive, Invalid};
+use crate::core::pipeline::MAX_SAMPLE_CLOCK_PPM;
 use crate::core::setup::{CaptureSettings, DetectionSettings, SolverLimits};
 
 /// Most refinement passes (`detection.refine_passes`): each one costs a fit per chirp.
@@ -56,6 +57,13 @@ pub(super) fn validate_solver(solver: &SolverLimits) -> Result<(), Invalid> {
         ));
     }
     positive("solver.convergence_m", solver.convergence_m)?;
+    let sigma = solver.sample_clock_sigma_ppm;
+    if !(sigma.is_finite() && (0.0..=MAX_SAMPLE_CLOCK_PPM).contains(&sigma)) {
+        return Err(Invalid::new(
+            "solver.sample_clock_sigma_ppm",
+            format!("{sigma} must be between 0 and {MAX_SAMPLE_CLOCK_PPM}"),
+        ));
+    }
     let p = solver.false_alarm_probability;
     if !(p > 0.0 && p < 1.0) {
         return Err(Invalid::new(
@@ -77,6 +85,20 @@ mod tests {
         assert_eq!(c.capture.channel, ChannelChoice::Index(1));
         let e = refused(edited(|t| t.replace("channel = \"auto\"", "channel = \"left\"")));
         assert!(e.contains("channel"), "{e}");
+    }
+
+    #[test]
+    fn a_negative_or_missing_sample_clock_sigma() {
+        let e = refused(edited(|t| {
+            t.replace("sample_clock_sigma_ppm = 100.0", "sample_clock_sigma_ppm = -1.0")
+        }));
+        assert!(e.contains("solver.sample_clock_sigma_ppm"), "{e}");
+        // A configuration written before the key existed gets the default.
+        let c = edited(|t| t.replace("sample_clock_sigma_ppm = 100.0", "")).unwrap();
+        assert_eq!(
+            c.solver.sample_clock_sigma_ppm,
+            crate::core::setup::DEFAULT_SAMPLE_CLOCK_SIGMA_PPM
+        );
     }
 
     #[test]

@@ -53,6 +53,9 @@ pub struct LocateHints {
     pub expected_start_s: f64,
     /// Receiver sample-clock error (positive: more samples per second than nominal).
     pub sample_clock_ppm: f64,
+    /// 1-sigma of `sample_clock_ppm` (ppm): the solver fits the error within it; 0 takes
+    /// `sample_clock_ppm` as exact.
+    pub sample_clock_sigma_ppm: f64,
 }
 
 impl LocateHints {
@@ -61,6 +64,7 @@ impl LocateHints {
         LocateHints {
             expected_start_s: setup.capture.pre_roll_s,
             sample_clock_ppm: 0.0,
+            sample_clock_sigma_ppm: setup.solver.sample_clock_sigma_ppm,
         }
     }
 }

@@ -90,6 +90,8 @@ impl RejectReason {
 pub enum InvalidHints {
     #[error("sample-clock error {0} ppm is outside +-{MAX_SAMPLE_CLOCK_PPM} ppm")]
     SampleClockPpm(f64),
+    #[error("sample-clock sigma {0} ppm is outside 0..{MAX_SAMPLE_CLOCK_PPM} ppm")]
+    SampleClockSigmaPpm(f64),
     #[error("expected transmission start {0} s is outside +-{MAX_EXPECTED_START_S} s")]
     ExpectedStartS(f64),
 }
@@ -263,7 +265,10 @@ impl Locator {
             chirp,
             filter,
             detector,
-            settings: SolverSettings::new(setup),
+            settings: SolverSettings {
+                sample_clock: Some(pseudorange::sample_clock_model(setup)),
+                ..SolverSettings::new(setup)
+            },
             measurements: Vec::with_capacity(setup.speakers.len()),
             refiner,
             arrivals: Arrivals {
@@ -338,6 +343,11 @@ impl Locator {
         if !(hints.sample_clock_ppm.is_finite() && hints.sample_clock_ppm.abs() <= MAX_SAMPLE_CLOCK_PPM) {
             return invalid(InvalidHints::SampleClockPpm(hints.sample_clock_ppm));
         }
+        if !(hints.sample_clock_sigma_ppm.is_finite()
+            && (0.0..=MAX_SAMPLE_CLOCK_PPM).contains(&hints.sample_clock_sigma_ppm))
+        {
+            return invalid(InvalidHints::SampleClockSigmaPpm(hints.sample_clock_sigma_ppm));
+        }
         if !(hints.expected_start_s.is_finite() && hints.expected_start_s.abs() <= MAX_EXPECTED_START_S) {
             return invalid(InvalidHints::ExpectedStartS(hints.expected_start_s));
         }
@@ -410,6 +420,9 @@ impl Locator {
     #[allow(clippy::result_large_err)] // as `solution::solve`: once per pass, never stored
     fn solve(&mut self, hints: &LocateHints) -> Result<Solution, solution::Rejected> {
         pseudorange::measurements(&self.setup, hints, &self.arrivals, &mut self.measurements);
+        if let Some(model) = &mut self.settings.sample_clock {
+            pseudorange::apply_hints(model, hints);
+        }
         solution::solve(&self.settings, &self.measurements)
     }
 

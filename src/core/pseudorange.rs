@@ -1,20 +1,45 @@
 //! Pseudoranges: arrivals → one range measurement per heard speaker.
 //!
 //! Input: [`Arrivals`] (fractional sample of each direct-path arrival), the protocol timing
-//! and the receiver's sample-clock error. Output: [`Measurement`]s for the solver,
-//! P_i = c·(s_i/Fs' − first_chirp − i·stagger), Fs' = Fs·(1 + ppm): the range from speaker i
-//! plus the common clock bias c·(transmission start on the recording's time axis). Each one's
-//! sigma combines the speaker's configured sigma with the Cramér–Rao bound for the measured SNR.
+//! and the receiver's sample-clock error (hinted, with its 1-sigma). Output: [`Measurement`]s for
+//! the solver, P_i = c·(s_i/Fs' − first_chirp − i·stagger), Fs' = Fs·(1 + ppm): the range from
+//! speaker i plus the common clock bias c·(transmission start on the recording's time axis). Each
+//! one's sigma combines the speaker's configured sigma with the Cramér–Rao bound for the measured
+//! SNR. A hinted error that is not exact makes the remaining ratio error a fifth unknown of the
+//! solver ([`SampleClockModel`]): it stretches P_i by c·(emission time)·ppm, 9 cm per 100 ppm
+//! over the 0.6 s from the first to the fourth chirp.
 
 use crate::core::arrivals::{Arrivals, LocateHints, SpeakerArrival};
 use crate::core::setup::Setup;
-use crate::core::solution::Measurement;
+use crate::core::solution::{Measurement, SampleClockModel};
+
+/// When speaker `index` (play order) emits, seconds after the transmission start.
+pub fn emission_s(setup: &Setup, index: usize) -> f64 {
+    setup.sequence.first_chirp_s + index as f64 * setup.sequence.stagger_s
+}
 
 /// Pseudorange (m) of an arrival at `sample` from speaker `index` in play order.
 pub fn pseudorange_m(setup: &Setup, hints: &LocateHints, index: usize, sample: f64) -> f64 {
     let fs = setup.fs() * (1.0 + hints.sample_clock_ppm * 1e-6);
-    let emitted_s = setup.sequence.first_chirp_s + index as f64 * setup.sequence.stagger_s;
-    setup.sound_speed_m_s * (sample / fs - emitted_s)
+    setup.sound_speed_m_s * (sample / fs - emission_s(setup, index))
+}
+
+/// The solver's sample-clock model for `setup`'s speakers, exact at 0 ppm until
+/// [`apply_hints`] sets it.
+pub fn sample_clock_model(setup: &Setup) -> SampleClockModel {
+    SampleClockModel {
+        emission_m: (0..setup.speakers.len())
+            .map(|i| setup.sound_speed_m_s * emission_s(setup, i))
+            .collect(),
+        assumed_ppm: 0.0,
+        prior_sigma_ppm: 0.0,
+    }
+}
+
+/// Centres `model`'s prior on the hinted error the pseudoranges are computed with.
+pub fn apply_hints(model: &mut SampleClockModel, hints: &LocateHints) {
+    model.assumed_ppm = hints.sample_clock_ppm;
+    model.prior_sigma_ppm = hints.sample_clock_sigma_ppm;
 }
 
 /// 1-sigma range error (m) of an envelope delay estimate at post-correlation SNR `snr_db`:

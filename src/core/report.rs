@@ -49,7 +49,7 @@ pub struct SpeakerRecord {
 
 /// The version of docs/RECORDS.md the records follow; each addition bumps it and is noted in
 /// its changelog.
-pub const SCHEMA_VERSION: u32 = 1;
+pub const SCHEMA_VERSION: u32 = 2;
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct FixRecord {
@@ -84,6 +84,11 @@ pub struct FixRecord {
     pub excluded: Option<String>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub clipped_samples: Option<usize>,
+    /// The fitted receiver sample-clock error (ppm) and its 1-sigma, when it was an unknown.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sample_clock_ppm: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sample_clock_sigma_ppm: Option<f64>,
     pub speakers: Vec<SpeakerRecord>,
 }
 
@@ -137,6 +142,8 @@ impl FixRecord {
                 .and_then(|k| outcome.speakers.iter().filter(|o| o.arrival_sample.is_some()).nth(k))
                 .map(|o| o.name.clone()),
             clipped_samples: (clipped_samples > 0).then_some(clipped_samples),
+            sample_clock_ppm: solution.and_then(|s| s.sample_clock).map(|c| round(c.ppm, 2)),
+            sample_clock_sigma_ppm: solution.and_then(|s| s.sample_clock).map(|c| round(c.sigma_ppm, 2)),
             speakers: outcome
                 .speakers
                 .iter()
@@ -248,6 +255,8 @@ pub(crate) mod tests {
             }),
             excluded: Some("S1".into()),
             clipped_samples: Some(1),
+            sample_clock_ppm: Some(1.0),
+            sample_clock_sigma_ppm: Some(1.0),
             speakers: vec![speaker],
         }
     }
@@ -299,6 +308,7 @@ pub(crate) mod tests {
                 clipped_samples: 1,
             },
             RejectReason::InvalidHints(InvalidHints::SampleClockPpm(f64::NAN)),
+            RejectReason::InvalidHints(InvalidHints::SampleClockSigmaPpm(f64::NAN)),
             RejectReason::InvalidHints(InvalidHints::ExpectedStartS(f64::NAN)),
         ]);
         for reason in &rejected {
@@ -315,7 +325,11 @@ pub(crate) mod tests {
                     | Rejection::NonPositiveSigma { .. },
                 )
                 | RejectReason::Clipped { .. }
-                | RejectReason::InvalidHints(InvalidHints::SampleClockPpm(_) | InvalidHints::ExpectedStartS(_)) => {}
+                | RejectReason::InvalidHints(
+                    InvalidHints::SampleClockPpm(_)
+                    | InvalidHints::SampleClockSigmaPpm(_)
+                    | InvalidHints::ExpectedStartS(_),
+                ) => {}
             }
         }
         let no_signal = no_signal.iter().map(|r| (r.code(), "no_signal"));

@@ -98,6 +98,18 @@ pub struct SolverLimits {
     pub max_iterations: usize,
     pub convergence_m: f64,
     pub false_alarm_probability: f64,
+    /// Prior 1-sigma of the receiver's sample-clock error (ppm) when nothing better is known;
+    /// absent from older configurations, which get [`DEFAULT_SAMPLE_CLOCK_SIGMA_PPM`].
+    #[serde(default = "default_sample_clock_sigma_ppm")]
+    pub sample_clock_sigma_ppm: f64,
+}
+
+/// Two crystals of +-100 ppm tolerance each (transmitter DAC, ICS43434 clock), independent and
+/// taken as uniform: sqrt(2) * 100 / sqrt(3) = 82 ppm, rounded up for ageing and temperature.
+pub const DEFAULT_SAMPLE_CLOCK_SIGMA_PPM: f64 = 100.0;
+
+fn default_sample_clock_sigma_ppm() -> f64 {
+    DEFAULT_SAMPLE_CLOCK_SIGMA_PPM
 }
 
 /// The command chirps played after the localization sequence, and how they are detected.

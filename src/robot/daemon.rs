@@ -282,6 +282,9 @@ impl Daemon {
         let hints = LocateHints {
             expected_start_s: window.transmission_local_s - window.opens_local_s,
             sample_clock_ppm: self.drift.state().drift_ppm,
+            // The microphone's I2S clocks come from the same crystal as the receiver clock
+            // whose drift is tracked; the solver still fits the ratio within its prior.
+            sample_clock_sigma_ppm: self.config.solver.sample_clock_sigma_ppm,
         };
         let capture_started = Instant::now();
         let captured = self.capture(&window);

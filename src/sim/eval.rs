@@ -101,13 +101,15 @@ impl TankError {
 }
 
 /// Runs the evaluation at each SNR over `seeds` seeds, multipath on, with a random clock
-/// offset of up to ±50 ms per recording, in a simulated tank that differs from the configured
-/// one by `tank_error`.
+/// offset of up to ±50 ms per recording and a receiver sample clock `sample_clock_ppm` fast
+/// (not hinted: the locator assumes the configured prior), in a simulated tank that differs
+/// from the configured one by `tank_error`.
 pub fn evaluate(
     config: &Config,
     snrs_db: &[f64],
     seeds: u64,
     tank_error: TankError,
+    sample_clock_ppm: f64,
 ) -> Result<Vec<SnrResult>, crate::sim::tank::SimError> {
     let mut real = config.clone();
     real.tank = tank_error.apply(&config.tank);
@@ -139,6 +141,7 @@ pub fn evaluate(
                 scenario.snr_db = snr_db;
                 scenario.seed = tag;
                 scenario.clock_offset_s = ((tag * 7919) % 101) as f64 / 1000.0 - 0.05;
+                scenario.drift_ppm = sample_clock_ppm;
                 sim.render(&scenario, &mut samples)?;
                 r.recordings += 1;
                 let out = locator.locate(&samples, &hints);

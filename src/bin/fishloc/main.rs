@@ -142,6 +142,9 @@ enum Command {
         /// Simulate water this much deeper (m) than configured.
         #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
         tank_deeper_m: f64,
+        /// Simulate a receiver sample clock this much fast (ppm; negative: slow), not hinted.
+        #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
+        sample_clock_ppm: f64,
     },
     /// Build the transmitter file (--write) and/or play it on every scheduled period (--play, Pi 4).
     Transmit {
@@ -299,13 +302,14 @@ fn main() -> ExitCode {
             snr_db,
             tank_wider_m,
             tank_deeper_m,
+            sample_clock_ppm,
         } => load_config(config.as_deref()).and_then(|config| {
             let tank_error = fishloc::sim::eval::TankError {
                 wider_m: tank_wider_m,
                 deeper_m: tank_deeper_m,
             };
-            let results =
-                fishloc::sim::eval::evaluate(&config, &snr_db, seeds, tank_error).context("cannot evaluate")?;
+            let results = fishloc::sim::eval::evaluate(&config, &snr_db, seeds, tank_error, sample_clock_ppm)
+                .context("cannot evaluate")?;
             print!("{}", fishloc::sim::eval::format_results(&results));
             Ok(())
         }),

@@ -7,7 +7,9 @@
 
 use nalgebra::{Matrix4, Vector4};
 
-use super::{normal_equations, used_rows, validate, Measurement, Rejection, SolverSettings};
+use super::{
+    clock_ratio, normal_equations, used_rows, validate, Measurement, Rejection, SampleClockEstimate, SolverSettings,
+};
 
 /// A converged Gauss-Newton fit.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -19,6 +21,8 @@ pub struct LeastSquaresFix {
     /// sum((r_i / sigma_i)^2) over the used measurements at `state`.
     pub chi_square: f64,
     pub iterations: usize,
+    /// The fitted sample-clock error, when it was an unknown ([`SolverSettings::sample_clock`]).
+    pub sample_clock: Option<SampleClockEstimate>,
 }
 
 /// Gauss-Newton from `start` = (x, y, z, b) over all `measurements`, until a step is shorter than
@@ -42,6 +46,9 @@ pub(super) fn iterate(
     used: &[bool],
     start: Vector4<f64>,
 ) -> Result<LeastSquaresFix, Rejection> {
+    if let Some(model) = clock_ratio::active(settings) {
+        return clock_ratio::iterate(settings, model, measurements, used, start);
+    }
     let mut state = start;
     for iteration in 1..=settings.max_iterations {
         let (normal, gradient, _) = linearize(settings, measurements, used, &state);
@@ -61,6 +68,7 @@ pub(super) fn iterate(
                 covariance_m2: normal_equations::symmetric_inverse(&cholesky).into(),
                 chi_square,
                 iterations: iteration,
+                sample_clock: None,
             });
         }
     }

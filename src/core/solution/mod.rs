@@ -19,6 +19,7 @@
 //! `dop.rs` (DOPs and error radii), `integrity.rs` (residual test, fault exclusion).
 
 mod bancroft;
+mod clock_ratio;
 mod dop;
 mod gauss_newton;
 mod integrity;
@@ -33,6 +34,7 @@ use crate::core::geometry::{self, Tank};
 use crate::core::setup::Setup;
 
 pub use bancroft::bancroft;
+pub use clock_ratio::{SampleClockEstimate, SampleClockModel};
 pub use dop::{dop_at, horizontal_radius_m, Dop, ErrorEstimate};
 pub use gauss_newton::{gauss_newton, LeastSquaresFix};
 pub use integrity::{chi_square_quantile_upper, ResidualTest};
@@ -67,6 +69,8 @@ pub struct SolverSettings {
     pub convergence_m: f64,
     /// False-alarm probability of the chi-square residual test.
     pub false_alarm_probability: f64,
+    /// With a positive prior sigma, the sample-clock ratio is a fifth unknown (`clock_ratio.rs`).
+    pub sample_clock: Option<SampleClockModel>,
 }
 
 impl SolverSettings {
@@ -78,6 +82,7 @@ impl SolverSettings {
             max_iterations: c.solver.max_iterations,
             convergence_m: c.solver.convergence_m,
             false_alarm_probability: c.solver.false_alarm_probability,
+            sample_clock: None,
         }
     }
 }
@@ -100,6 +105,8 @@ pub struct Solution {
     pub residual_test: Option<ResidualTest>,
     /// Gauss-Newton iterations of the returned fit.
     pub iterations: usize,
+    /// The fitted sample-clock error, when it was an unknown.
+    pub sample_clock: Option<SampleClockEstimate>,
 }
 
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -264,7 +271,7 @@ fn validate(settings: &SolverSettings, measurements: &[Measurement]) -> Result<(
             });
         }
     }
-    Ok(())
+    clock_ratio::validate(settings, measurements)
 }
 
 /// Best converged fit over the `used` measurements: Gauss-Newton from each Bancroft candidate, the
@@ -340,7 +347,10 @@ fn assemble(
     let residuals_m = measurements
         .iter()
         .map(|m| match settings.speakers.get(m.speaker) {
-            Some(&s) => m.pseudorange_m - (geometry::distance(position_m, s) + fix.state[3]),
+            Some(&s) => {
+                let range = geometry::distance(position_m, s);
+                m.pseudorange_m - (range + fix.state[3] + clock_ratio::stretch_m(settings, fix, m.speaker, range))
+            }
             None => f64::NAN,
         })
         .collect();
@@ -356,5 +366,6 @@ fn assemble(
         excluded,
         residual_test,
         iterations: fix.iterations,
+        sample_clock: fix.sample_clock,
     })
 }

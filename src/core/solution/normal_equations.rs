@@ -1,10 +1,11 @@
-//! The 4x4 normal equations that the start points, the fit and the DOPs share.
+//! The normal equations that the start points, the fit and the DOPs share.
 //!
-//! Input: a normal matrix N = A^T W A over (x, y, z, b), symmetric and on the stack.
+//! Input: a normal matrix N = A^T W A over (x, y, z, b) (and, for the fit with an unknown
+//! sample clock, its ratio error), symmetric and on the stack.
 //! Output: its Cholesky factor (for solves), or `None` when N is singular to working precision;
 //! and N^-1, exactly symmetric (the covariance, or G for the DOPs).
 
-use nalgebra::{Cholesky, Matrix4, U4};
+use nalgebra::{Cholesky, Const, SMatrix};
 
 /// A Cholesky pivot below this fraction of its diagonal entry marks the normal matrix singular: the
 /// column is then within ~1e-6 rad of the span of the others (GDOP of order 1e6).
@@ -12,26 +13,26 @@ const RELATIVE_PIVOT_FLOOR: f64 = 1e-12;
 
 /// The Cholesky factor of `normal`; `None` when it is not finite, not positive definite, or a pivot
 /// falls below [`RELATIVE_PIVOT_FLOOR`] of its diagonal entry (ill-conditioned).
-pub(super) fn factor(normal: &Matrix4<f64>) -> Option<Cholesky<f64, U4>> {
+pub(super) fn factor<const D: usize>(normal: &SMatrix<f64, D, D>) -> Option<Cholesky<f64, Const<D>>> {
     let cholesky = Cholesky::new(*normal)?;
     // nalgebra refuses only a zero, negative or NaN pivot. The pivot is what is left of N_jj after
     // the earlier columns, L_jj^2, so the floor is checked on L's diagonal; NaN fails the comparison.
     let l = cholesky.l_dirty();
-    (0..4)
+    (0..D)
         .all(|j| l[(j, j)].is_finite() && l[(j, j)] * l[(j, j)] > RELATIVE_PIVOT_FLOOR * normal[(j, j)])
         .then_some(cholesky)
 }
 
 /// N^-1 from its factor, averaged with its transpose: the solves leave rounding asymmetry, and a
 /// covariance must be exactly symmetric (so its columns are its rows, too).
-pub(super) fn symmetric_inverse(cholesky: &Cholesky<f64, U4>) -> Matrix4<f64> {
+pub(super) fn symmetric_inverse<const D: usize>(cholesky: &Cholesky<f64, Const<D>>) -> SMatrix<f64, D, D> {
     let inverse = cholesky.inverse();
     (inverse + inverse.transpose()) * 0.5
 }
 
 #[cfg(test)]
 mod tests {
-    use nalgebra::Vector4;
+    use nalgebra::{Matrix4, Vector4};
 
     use super::*;
 
