@@ -222,15 +222,25 @@ impl RigCase {
 }
 
 /// Runs the evaluation at each SNR over `seeds` seeds, multipath on, with a random clock
-/// offset of up to ±50 ms per recording, in a simulated tank that differs from the configured
-/// one by `tank_error`: the ideal rig on the paper's positions.
+/// offset of up to ±50 ms per recording and a receiver sample clock `sample_clock_ppm` fast
+/// (not hinted: the locator assumes the configured prior), in a simulated tank that differs
+/// from the configured one by `tank_error`: the ideal rig on the paper's positions.
 pub fn evaluate(
     config: &Config,
     snrs_db: &[f64],
     seeds: u64,
     tank_error: TankError,
+    sample_clock_ppm: f64,
 ) -> Result<Vec<SnrResult>, crate::sim::tank::SimError> {
-    evaluate_case(config, snrs_db, seeds, tank_error, &RigCase::Ideal, SeedSet::Paper)
+    evaluate_case(
+        config,
+        snrs_db,
+        seeds,
+        tank_error,
+        sample_clock_ppm,
+        &RigCase::Ideal,
+        SeedSet::Paper,
+    )
 }
 
 /// The rigs [`evaluate_case`] simulates, one per seed.
@@ -245,6 +255,7 @@ pub fn evaluate_case(
     snrs_db: &[f64],
     seeds: u64,
     tank_error: TankError,
+    sample_clock_ppm: f64,
     case: &RigCase,
     seed_set: SeedSet,
 ) -> Result<Vec<SnrResult>, crate::sim::tank::SimError> {
@@ -280,6 +291,7 @@ pub fn evaluate_case(
                 scenario.snr_db = snr_db;
                 scenario.seed = tag;
                 scenario.clock_offset_s = ((tag * 7919) % 101) as f64 / 1000.0 - 0.05;
+                scenario.drift_ppm = sample_clock_ppm;
                 sim.render(&scenario, &mut samples)?;
                 r.recordings += 1;
                 let out = locator.locate(&samples, &hints);

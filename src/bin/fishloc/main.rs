@@ -165,6 +165,9 @@ enum Command {
         /// --effects), tuning (tune on these), report (the default with --effects).
         #[arg(long, value_parser = parse_seed_set)]
         seed_set: Option<fishloc::sim::eval::SeedSet>,
+        /// Simulate a receiver sample clock this much fast (ppm; negative: slow), not hinted.
+        #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
+        sample_clock_ppm: f64,
     },
     /// Build the transmitter file (--write) and/or play it on every scheduled period (--play, Pi 4).
     Transmit {
@@ -351,6 +354,7 @@ fn main() -> ExitCode {
             tank_deeper_m,
             effects,
             seed_set,
+            sample_clock_ppm,
             ..
         } => load_config(config.as_deref()).and_then(|config| {
             let tank_error = fishloc::sim::eval::TankError {
@@ -362,6 +366,7 @@ fn main() -> ExitCode {
                 &snr_db,
                 seeds,
                 tank_error,
+                sample_clock_ppm,
                 effects.as_ref().map(|c| c.0.as_slice()),
                 seed_set,
             )
@@ -505,20 +510,30 @@ fn eval(
     snr_db: &[f64],
     seeds: u64,
     tank_error: fishloc::sim::eval::TankError,
+    sample_clock_ppm: f64,
     cases: Option<&[fishloc::sim::eval::RigCase]>,
     seed_set: Option<fishloc::sim::eval::SeedSet>,
 ) -> anyhow::Result<()> {
     use fishloc::sim::eval::{self, SeedSet};
     let Some(cases) = cases else {
         let set = seed_set.unwrap_or(SeedSet::Paper);
-        let results = eval::evaluate_case(config, snr_db, seeds, tank_error, &eval::RigCase::Ideal, set)
-            .context("cannot evaluate")?;
+        let results = eval::evaluate_case(
+            config,
+            snr_db,
+            seeds,
+            tank_error,
+            sample_clock_ppm,
+            &eval::RigCase::Ideal,
+            set,
+        )
+        .context("cannot evaluate")?;
         print!("{}", eval::format_results(&results));
         return Ok(());
     };
     let set = seed_set.unwrap_or(SeedSet::Report);
     for case in cases {
-        let results = eval::evaluate_case(config, snr_db, seeds, tank_error, case, set).context("cannot evaluate")?;
+        let results = eval::evaluate_case(config, snr_db, seeds, tank_error, sample_clock_ppm, case, set)
+            .context("cannot evaluate")?;
         print!("{}", eval::format_case(config, seeds, case, set, &results));
     }
     Ok(())
