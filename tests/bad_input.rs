@@ -296,7 +296,7 @@ fn rows(dir: &Path) -> Vec<Row> {
                     "3",
                 ],
             ),
-            record("rejected", "too_few_speakers"),
+            record("rejected", "ambiguous_sequence"),
         ),
         Row {
             input: "speakers coincident (config: S4 at S2's position)",

@@ -6,10 +6,14 @@
 //! Output: [`Arrivals`]: for each speaker either `Heard` (fractional sample where its direct
 //! chirp starts, post-correlation SNR, paths resolved) or `Missing` — never a substitute.
 //!
-//! 1. *Sequence*: a comb with one tooth per speaker slides over the coarse envelope; each tooth
-//!    takes the envelope's maximum over the flight times a speaker can have. The alignment that
-//!    detects the most chirps (then has the most energy) wins. With an end speaker silent, the
-//!    alignments one stagger apart detect equally many; the one nearest the expected start wins.
+//! 1. *Sequence*: only envelope peaks shaped like a received chirp count (a main lobe standing
+//!    `MIN_PEAK_CREST` above the envelope around it: a click, step or onset spreads over the
+//!    template instead). A comb with one slot per speaker, each as wide as the flight times the
+//!    tank allows that speaker, is tried at every start in the window where some peak enters a
+//!    slot; the alignment that hears the most chirps (then has the most energy) wins, wherever
+//!    it starts: the hints do not decide it. When another alignment, whole slots away, takes the
+//!    very same chirps (an end speaker silent), the labels are unknown: every speaker is
+//!    `Missing` and `alignments` says how many fit.
 //! 2. *Paths*: around each detected chirp, the full-rate analytic correlation (one FFT block,
 //!    [`FineBlock`], at baseband) is decomposed into up to `max_paths` delayed copies of the
 //!    known path kernel (RELAX: add the strongest
@@ -22,6 +26,7 @@
 use multiversion::multiversion;
 use num_complex::{Complex32, Complex64};
 
+use crate::core::geometry::Tank;
 use crate::core::setup::Setup;
 use crate::core::signal::fine_block::FineBlock;
 use crate::core::signal::matched_filter::MatchedFilter;
@@ -45,11 +50,25 @@ const MIN_PATH_SEPARATION: f64 = 1.5;
 const NOISE_MEDIAN_STRIDE: usize = 4;
 /// Rayleigh noise: rms / median of the envelope.
 const RAYLEIGH_RMS_PER_MEDIAN: f32 = 1.201_122_4;
+/// A peak's power over the mean envelope power around it, at least, for it to count as a chirp
+/// (see `chirp_shaped_peaks`): around = within a template length on each side, less the main
+/// lobe (`MAIN_LOBE_HALF_WIDTH` coarse samples each side; the chirp's band is 4 kHz wide, and
+/// speaker and microphone resonances can narrow it to about half). A click, step or onset
+/// spreads its correlation over the template, for a ratio of 1-3; a burst of noise louder than
+/// the window's median gives Rayleigh peaks, P(ratio > X) = e^-X per peak. Received chirps in
+/// the simulator, through two resonances of +-8 dB, stay above 14 at 0 dB SNR (pre-correlation)
+/// and above 24 at 3 dB.
+const MIN_PEAK_CREST: f64 = 8.0;
+const MAIN_LOBE_HALF_WIDTH: usize = 3;
+/// How much farther than the tank's farthest point (m) a slot reaches: where the direct path
+/// is faint its reflections, up to this much longer, are what the slot holds.
+const REFLECTION_SLACK_M: f64 = 1.5;
 
 /// Where the transmission should be and how the receiver's sample clock runs.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct LocateHints {
-    /// Expected transmission start, seconds after the first sample.
+    /// Expected transmission start, seconds after the first sample (the daemon's clock
+    /// estimate; the arrivals stage searches the whole window whatever it says).
     pub expected_start_s: f64,
     /// Receiver sample-clock error (positive: more samples per second than nominal).
     pub sample_clock_ppm: f64,
@@ -94,6 +113,10 @@ pub struct Arrivals {
     pub sequence_start_s: f64,
     /// Noise rms of the fine correlation (the unit of every SNR here).
     pub noise_rms: f32,
+    /// Alignments of the sequence that explain the chirps heard equally well: more than one
+    /// when an end speaker is silent and the same chirps fit one or more slots earlier or later.
+    /// Then which speaker played which chirp is unknown, and every speaker is `Missing`.
+    pub alignments: usize,
 }
 
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -132,17 +155,47 @@ pub struct ArrivalDetector {
     threshold_db: f64,
     first_path_fraction: f32,
     max_paths: usize,
-    max_flight_s: f64,
+    /// Per speaker, the earliest and latest its chirp can arrive after it was played (s): the
+    /// nearest and farthest point of the tank (with its margin), the latest widened by
+    /// `REFLECTION_SLACK_M` for a reflection that must stand in for a faint direct path and
+    /// capped by `detection.max_range_m`.
+    flight_s: Vec<(f64, f64)>,
     sorted: Vec<f32>,
-    scratch: Vec<f32>,
-    /// Maximum of the envelope over each slot-wide window starting at each coarse sample.
-    slot_max: Vec<f32>,
-    /// Coarse offset of each speaker's slot from the transmission start.
-    offsets: Vec<i64>,
+    /// Running sum of the squared envelope: `energy[i]` = Σ envelope[..i]².
+    energy: Vec<f64>,
+    /// The envelope's peaks above the threshold that have a chirp's shape: (coarse index,
+    /// envelope), by index.
+    peaks: Vec<(usize, f32)>,
+    /// Per speaker, the first and last coarse sample of its slot after an alignment's start.
+    slots: Vec<(i64, i64)>,
+    /// The peak each slot takes under the alignment being scored, and under the best one.
+    chosen: Vec<Option<(usize, f32)>>,
+    best_chosen: Vec<Option<(usize, f32)>>,
+    /// Label shifts (in slots) of the other alignments that explain the best one's peaks.
+    shifts: Vec<i64>,
     /// The fine correlation around a chirp, by FFT.
     block: FineBlock,
     resolver: PathResolver,
     result: Arrivals,
+}
+
+/// How one alignment of the sequence explains the peaks: chirps heard, then their summed
+/// envelope.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct AlignmentScore {
+    start: i64,
+    heard: usize,
+    sum: f32,
+}
+
+impl AlignmentScore {
+    /// More chirps heard, then more energy, then the earlier start (so the choice is
+    /// deterministic).
+    fn beats(&self, other: &AlignmentScore) -> bool {
+        self.heard > other.heard
+            || (self.heard == other.heard
+                && (self.sum > other.sum || (self.sum == other.sum && self.start < other.start)))
+    }
 }
 
 impl ArrivalDetector {
@@ -150,25 +203,42 @@ impl ArrivalDetector {
     pub fn new(setup: &Setup, mf: &MatchedFilter) -> ArrivalDetector {
         let coarse = mf.max_samples().div_ceil(mf.decimation());
         let fine = (LOOKBACK_SAMPLES + LOOKAHEAD_SAMPLES) as usize + 1;
+        let n = setup.speakers.len();
+        let flight_s = setup
+            .speakers
+            .iter()
+            .map(|s| {
+                let (nearest, farthest) = range_to_tank(&setup.tank, s.position_m);
+                let latest = (farthest + REFLECTION_SLACK_M).min(setup.detection.max_range_m);
+                (
+                    nearest.min(latest) / setup.sound_speed_m_s,
+                    latest / setup.sound_speed_m_s,
+                )
+            })
+            .collect();
         ArrivalDetector {
             fs: setup.fs(),
             first_chirp_s: setup.sequence.first_chirp_s,
             stagger_s: setup.sequence.stagger_s,
-            speakers: setup.speakers.len(),
+            speakers: n,
             threshold_db: setup.detection.threshold_db,
             first_path_fraction: setup.detection.first_path_fraction as f32,
             max_paths: setup.detection.max_paths,
-            max_flight_s: setup.detection.max_range_m / setup.sound_speed_m_s,
+            flight_s,
             sorted: Vec::with_capacity(coarse),
-            scratch: Vec::with_capacity(coarse),
-            slot_max: Vec::with_capacity(coarse),
-            offsets: Vec::with_capacity(setup.speakers.len()),
+            energy: Vec::with_capacity(coarse + 1),
+            peaks: Vec::with_capacity(coarse / 8),
+            slots: Vec::with_capacity(n),
+            chosen: vec![None; n],
+            best_chosen: vec![None; n],
+            shifts: Vec::with_capacity(2 * n),
             block: mf.arrival_block(fine),
             resolver: PathResolver::new(setup.detection.max_paths, fine),
             result: Arrivals {
-                speakers: Vec::with_capacity(setup.speakers.len()),
+                speakers: Vec::with_capacity(n),
                 sequence_start_s: 0.0,
                 noise_rms: 0.0,
+                alignments: 0,
             },
         }
     }
@@ -196,89 +266,81 @@ impl ArrivalDetector {
             return Err(NoSignal::Silent);
         }
         let threshold = coarse_noise * db_to_amplitude(self.threshold_db);
-        let width = (self.max_flight_s * coarse_rate).ceil() as usize + 2 * SLOT_TOLERANCE + 1;
-        sliding_max(envelope, width, &mut self.scratch, &mut self.slot_max);
-        let slot_max = |i: i64| -> f32 {
-            usize::try_from(i)
-                .ok()
-                .and_then(|i| self.slot_max.get(i))
-                .copied()
-                .unwrap_or(0.0)
-        };
-        self.offsets.clear();
-        self.offsets.extend((0..self.speakers).map(|k| {
-            ((self.first_chirp_s + k as f64 * self.stagger_s) * coarse_rate).round() as i64 - SLOT_TOLERANCE as i64
-        }));
-        let offsets = &self.offsets;
-        let offset = |k: usize| -> i64 { offsets[k] };
-        let score = |t: i64| -> (usize, f32) {
-            offsets.iter().fold((0, 0.0), |(count, sum), &o| {
-                let m = slot_max(t + o);
-                (count + usize::from(m >= threshold), sum + m)
-            })
-        };
-        // Only an alignment with a tooth on a slot above the threshold detects a chirp, so the
-        // candidates are those slots less each tooth's offset; the alignment that detects the
-        // most, then collects the most, wins (the earliest of equals). Scanned a run at a time:
-        // slots above the threshold are few.
-        let mut best: Option<(i64, usize, f32)> = None;
-        const RUN: usize = 64;
-        for (r, run) in self.slot_max.chunks(RUN).enumerate() {
-            if run.iter().fold(f32::NEG_INFINITY, |m, &v| m.max(v)) < threshold {
-                continue;
-            }
-            for (i, _) in run.iter().enumerate().filter(|(_, &m)| m >= threshold) {
-                for &o in offsets {
-                    let t = (r * RUN + i) as i64 - o;
-                    // An alignment starting after the envelope's end is no sequence.
-                    if t >= envelope.len() as i64 {
-                        continue;
-                    }
-                    let (count, sum) = score(t);
-                    let better = best
-                        .is_none_or(|(bt, bc, bs)| count > bc || (count == bc && (sum > bs || (sum == bs && t < bt))));
-                    if better {
-                        best = Some((t, count, sum));
-                    }
-                }
-            }
-        }
-        let Some((mut start, count, _)) = best else {
+        let reach = mf.template_len().div_ceil(d);
+        chirp_shaped_peaks(envelope, threshold, reach, &mut self.energy, &mut self.peaks);
+        if self.peaks.is_empty() {
             let peak = envelope.iter().fold(0.0f32, |m, &v| m.max(v));
             return Err(NoSignal::NoChirp {
                 threshold_db: self.threshold_db,
                 best_snr_db: amplitude_to_db(peak / coarse_noise),
             });
+        }
+        self.slots.clear();
+        self.slots
+            .extend(self.flight_s.iter().enumerate().map(|(k, &(earliest, latest))| {
+                let played = self.first_chirp_s + k as f64 * self.stagger_s;
+                (
+                    ((played + earliest) * coarse_rate).floor() as i64 - SLOT_TOLERANCE as i64,
+                    ((played + latest) * coarse_rate).ceil() as i64 + SLOT_TOLERANCE as i64,
+                )
+            }));
+
+        // Every alignment that puts some peak on the last sample of some slot: the score only
+        // changes where a peak enters or leaves a slot, and the best set of peaks is held over
+        // a range of starts whose first one is such an entry.
+        let (peaks, slots) = (&self.peaks, &self.slots);
+        let candidates = || {
+            peaks
+                .iter()
+                .flat_map(move |&(i, _)| slots.iter().map(move |&(_, last)| i as i64 - last))
         };
-        // An end speaker silent: alignments a whole stagger apart explain the same chirps.
-        let stagger = (self.stagger_s * coarse_rate).round() as i64;
-        let expected = (hints.expected_start_s * coarse_rate).round() as i64;
-        let base = start;
-        for j in -(self.speakers as i64 - 1)..self.speakers as i64 {
-            let t = base + j * stagger;
-            if j != 0 && score(t).0 == count && (t - expected).abs() < (start - expected).abs() {
-                start = t;
+        let mut best: Option<AlignmentScore> = None;
+        for start in candidates() {
+            let (heard, sum) = score(peaks, slots, start, &mut self.chosen);
+            let s = AlignmentScore { start, heard, sum };
+            if best.is_none_or(|b| s.beats(&b)) {
+                best = Some(s);
+                self.best_chosen.copy_from_slice(&self.chosen);
             }
         }
+        let Some(best) = best else {
+            unreachable!("a peak gives at least one alignment")
+        };
+        // The same chirps under other labels (an end speaker silent, the sequence one stagger
+        // earlier or later): nothing tells which alignment is the true one.
+        self.shifts.clear();
+        for start in candidates() {
+            let (heard, sum) = score(peaks, slots, start, &mut self.chosen);
+            if heard == best.heard && sum == best.sum {
+                if let Some(shift) = relabelling(&self.chosen, &self.best_chosen) {
+                    if !self.shifts.contains(&shift) {
+                        self.shifts.push(shift);
+                    }
+                }
+            }
+        }
+        let alignments = 1 + self.shifts.len();
 
         let noise_rms = mf.fine_noise_from_coarse(coarse_noise);
         let path_threshold = noise_rms * db_to_amplitude(self.threshold_db);
         let kernel_peak = mf.kernel_peak();
+        let start = best.start;
         self.result.speakers.clear();
-        self.result.sequence_start_s = (start + SLOT_TOLERANCE as i64) as f64 / coarse_rate;
+        self.result.sequence_start_s = start as f64 / coarse_rate;
         self.result.noise_rms = noise_rms;
+        self.result.alignments = alignments;
         for k in 0..self.speakers {
-            let lo = (start + offset(k)).max(0) as usize;
-            let hi = ((start + offset(k) + width as i64) as usize).min(envelope.len());
-            let peak = (lo..hi).fold(
-                (lo, 0.0f32),
-                |b, i| if envelope[i] > b.1 { (i, envelope[i]) } else { b },
-            );
-            if lo >= hi || peak.1 < threshold {
-                let snr = amplitude_to_db(peak.1 / coarse_noise);
-                self.result.speakers.push(SpeakerArrival::Missing { peak_snr_db: snr });
+            let (first, last) = self.slots[k];
+            let lo = (start + first).clamp(0, envelope.len() as i64) as usize;
+            let hi = ((start + last + 1).max(0) as usize).min(envelope.len());
+            let slot_peak = envelope[lo..hi.max(lo)].iter().fold(0.0f32, |m, &v| m.max(v));
+            let missing = SpeakerArrival::Missing {
+                peak_snr_db: amplitude_to_db(slot_peak / coarse_noise),
+            };
+            let Some(peak) = self.best_chosen[k].filter(|_| alignments == 1) else {
+                self.result.speakers.push(missing);
                 continue;
-            }
+            };
             // The first significant peak: a reflection far behind the direct path can be the
             // strongest in the slot (a focused far-wall echo), so anchor on the earliest peak.
             let significant = threshold.max(self.first_path_fraction * peak.1);
@@ -311,15 +373,96 @@ impl ArrivalDetector {
                 });
             self.result.speakers.push(match arrival {
                 Some(a) => SpeakerArrival::Heard(a),
-                None => SpeakerArrival::Missing {
-                    peak_snr_db: amplitude_to_db(peak.1 / coarse_noise),
-                },
+                None => missing,
             });
         }
         Ok(&self.result)
     }
 }
 
+/// The peaks of `envelope` above `threshold` shaped like a chirp's correlation, into `peaks`.
+/// A received chirp, whatever the speaker and microphone did to its spectrum, compresses into
+/// a main lobe a few coarse samples wide (with its reflections, a few such lobes); a click, a
+/// step or a burst of noise does not match the sweep, and its correlation spreads over the
+/// template's length. The test is the crest factor of the envelope over the template's reach
+/// on each side: the peak's power over the mean power there (`energy` holds the running sums).
+fn chirp_shaped_peaks(
+    envelope: &[f32],
+    threshold: f32,
+    reach: usize,
+    energy: &mut Vec<f64>,
+    peaks: &mut Vec<(usize, f32)>,
+) {
+    energy.clear();
+    energy.push(0.0);
+    let mut sum = 0.0f64;
+    energy.extend(envelope.iter().map(|&v| {
+        sum += f64::from(v) * f64::from(v);
+        sum
+    }));
+    peaks.clear();
+    let n = envelope.len();
+    for (i, &v) in envelope.iter().enumerate() {
+        if v < threshold || (i > 0 && envelope[i - 1] > v) || (i + 1 < n && envelope[i + 1] >= v) {
+            continue;
+        }
+        let (lo, hi) = (i.saturating_sub(reach), (i + reach + 1).min(n));
+        let (lobe_lo, lobe_hi) = (
+            i.saturating_sub(MAIN_LOBE_HALF_WIDTH),
+            (i + MAIN_LOBE_HALF_WIDTH + 1).min(n),
+        );
+        let around = (energy[hi] - energy[lo]) - (energy[lobe_hi] - energy[lobe_lo]);
+        let mean = around / ((hi - lo) - (lobe_hi - lobe_lo)).max(1) as f64;
+        if f64::from(v) * f64::from(v) >= MIN_PEAK_CREST * mean {
+            peaks.push((i, v));
+        }
+    }
+}
+
+/// Scores the alignment starting at coarse sample `start`: each slot takes its strongest
+/// peak (into `chosen`); returns the chirps heard and their summed envelope.
+fn score(
+    peaks: &[(usize, f32)],
+    slots: &[(i64, i64)],
+    start: i64,
+    chosen: &mut [Option<(usize, f32)>],
+) -> (usize, f32) {
+    let (mut heard, mut sum) = (0, 0.0f32);
+    for (slot, &(first, last)) in chosen.iter_mut().zip(slots) {
+        let (lo, hi) = (start + first, start + last);
+        let from = peaks.partition_point(|&(i, _)| (i as i64) < lo);
+        *slot = peaks[from..].iter().take_while(|&&(i, _)| i as i64 <= hi).fold(
+            None,
+            |b: Option<(usize, f32)>, &(i, v)| {
+                if b.is_none_or(|(_, bv)| v > bv) {
+                    Some((i, v))
+                } else {
+                    b
+                }
+            },
+        );
+        if let Some((_, v)) = *slot {
+            heard += 1;
+            sum += v;
+        }
+    }
+    (heard, sum)
+}
+
+/// How many slots later alignment `a` labels the same peaks as alignment `b` does, when it
+/// takes exactly the same peaks under other labels.
+fn relabelling(a: &[Option<(usize, f32)>], b: &[Option<(usize, f32)>]) -> Option<i64> {
+    let mut x = a.iter().enumerate().filter_map(|(k, p)| p.map(|p| (k as i64, p.0)));
+    let mut y = b.iter().enumerate().filter_map(|(k, p)| p.map(|p| (k as i64, p.0)));
+    let mut shift = None;
+    loop {
+        match (x.next(), y.next()) {
+            (None, None) => return shift.filter(|&s| s != 0),
+            (Some((ka, pa)), Some((kb, pb))) if pa == pb && shift.is_none_or(|s| s == ka - kb) => shift = Some(ka - kb),
+            _ => return None,
+        }
+    }
+}
 /// RELAX decomposition of a fine-correlation window into delayed copies of the path kernel,
 /// with every buffer made once. Each path's contribution to the window is kept, and the
 /// residual (the window less every contribution), so that re-estimating one path costs one
@@ -524,28 +667,24 @@ fn median(values: &[f32], stride: usize, scratch: &mut Vec<f32>) -> f32 {
     *scratch.select_nth_unstable_by(mid, f32::total_cmp).1
 }
 
-/// Running maximum: `out[i]` = max(values[i ..= i + width - 1]) (cut at the end), by doubling:
-/// after a pass with span s every element holds the maximum of 2s values, so ⌈log₂ width⌉
-/// passes of element-wise maxima (no serial chain: they vectorise) cover the width; the last
-/// pass overlaps the two halves. `scratch` and `out` take turns as source and destination.
-fn sliding_max(values: &[f32], width: usize, scratch: &mut Vec<f32>, out: &mut Vec<f32>) {
-    let n = values.len();
-    out.clear();
-    out.extend_from_slice(values);
-    scratch.clear();
-    scratch.resize(n, 0.0);
-    let mut covered = 1;
-    while covered < width {
-        let span = covered.min(width - covered);
-        std::mem::swap(scratch, out);
-        let (src, dst) = (&scratch[..n], &mut out[..n]);
-        let cut = n.saturating_sub(span);
-        for ((d, &a), &b) in dst[..cut].iter_mut().zip(&src[..cut]).zip(&src[span..]) {
-            *d = a.max(b);
+/// The nearest and farthest distance (m) from `p` to the water volume widened by its margin.
+fn range_to_tank(tank: &Tank, p: [f64; 3]) -> (f64, f64) {
+    let margin = tank.margin_m();
+    // Along an axis, the distance from coordinate `v` to [lo, hi]: nearest and farthest.
+    let span = |v: f64, lo: f64, hi: f64| ((lo - v).max(v - hi).max(0.0), (v - lo).abs().max((hi - v).abs()));
+    let (z_near, z_far) = span(p[2], -margin, tank.depth_m() + margin);
+    let (h_near, h_far) = match tank {
+        Tank::Cylinder { radius_m, .. } => {
+            let rho = p[0].hypot(p[1]);
+            ((rho - radius_m - margin).max(0.0), rho + radius_m + margin)
         }
-        dst[cut..].copy_from_slice(&src[cut..]);
-        covered += span;
-    }
+        Tank::Box { size_m, .. } => {
+            let (x_near, x_far) = span(p[0], -size_m[0] / 2.0 - margin, size_m[0] / 2.0 + margin);
+            let (y_near, y_far) = span(p[1], -size_m[1] / 2.0 - margin, size_m[1] / 2.0 + margin);
+            (x_near.hypot(y_near), x_far.hypot(y_far))
+        }
+    };
+    (h_near.hypot(z_near), h_far.hypot(z_far))
 }
 
 fn db_to_amplitude(db: f64) -> f32 {
@@ -561,17 +700,25 @@ mod tests {
     use super::*;
 
     #[test]
-    fn sliding_max_matches_brute_force() {
-        let values: Vec<f32> = (0..97).map(|i| ((i * 37 % 23) as f32).sin()).collect();
-        let (mut scratch, mut out) = (Vec::new(), Vec::new());
-        for width in [1usize, 2, 5, 13, 40, 97, 200] {
-            sliding_max(&values, width, &mut scratch, &mut out);
-            for i in 0..values.len() {
-                let end = (i + width - 1).min(values.len() - 1);
-                let brute = values[i..=end].iter().fold(f32::MIN, |m, &v| m.max(v));
-                assert_eq!(out[i], brute, "width {width} at {i}");
-            }
-        }
+    fn range_to_tank_spans_the_water() {
+        let cylinder = Tank::Cylinder {
+            radius_m: 3.0,
+            depth_m: 2.0,
+            margin_m: 0.0,
+        };
+        let (near, far) = range_to_tank(&cylinder, [3.0, 0.0, 1.0]);
+        assert_eq!(near, 0.0);
+        assert!((far - 6.0f64.hypot(1.0)).abs() < 1e-12, "{far}");
+        let (near, far) = range_to_tank(&cylinder, [5.0, 0.0, 3.0]);
+        assert!((near - 2.0f64.hypot(1.0)).abs() < 1e-12, "{near}");
+        assert!((far - 8.0f64.hypot(3.0)).abs() < 1e-12, "{far}");
+        let tank = Tank::Box {
+            size_m: [4.0, 2.0, 1.0],
+            margin_m: 0.5,
+        };
+        let (near, far) = range_to_tank(&tank, [0.0, 0.0, 0.5]);
+        assert_eq!(near, 0.0);
+        assert!((far - (2.5f64.powi(2) + 1.5f64.powi(2) + 1.0f64.powi(2)).sqrt()).abs() < 1e-12);
     }
 }
 
@@ -634,13 +781,23 @@ mod detection_tests {
     }
 
     #[test]
-    fn missing_speaker_is_reported_missing_and_slots_hold() {
+    fn a_silent_speaker_is_named_or_no_speaker_is() {
         let setup = crate::config::Config::default().setup();
         for silent in [0usize, 2, 3] {
             let mut starts = nominal_starts([101.3, 57.75, 180.2, 33.5]);
             starts[silent] = None;
             let x = window(&setup, &starts, 12.0, -0.8, 0.01);
             let found = detect(&setup, &x).unwrap();
+            if silent == 0 || silent == 3 {
+                // An end speaker: the three chirps fit a slot earlier or later as well.
+                assert_eq!(found.alignments, 2, "silent {silent}");
+                assert!(found
+                    .speakers
+                    .iter()
+                    .all(|a| matches!(a, SpeakerArrival::Missing { .. })));
+                continue;
+            }
+            assert_eq!(found.alignments, 1);
             for (k, a) in found.speakers.iter().enumerate() {
                 match (a, starts[k]) {
                     (SpeakerArrival::Missing { .. }, None) => {}

@@ -71,6 +71,13 @@ pub enum RejectReason {
     },
     #[error(transparent)]
     InvalidHints(#[from] InvalidHints),
+    /// The chirps heard fit the sequence at several alignments a stagger apart (an end speaker
+    /// silent): which speaker played which is unknown.
+    #[error(
+        "the chirps heard fit the sequence at {alignments} alignments a stagger apart (an end speaker is \
+         silent): which speaker played which cannot be told"
+    )]
+    AmbiguousSequence { alignments: usize },
 }
 
 impl RejectReason {
@@ -80,6 +87,7 @@ impl RejectReason {
             RejectReason::Solver(rejection) => rejection.code(),
             RejectReason::Clipped { .. } => "clipped",
             RejectReason::InvalidHints(_) => "invalid_hints",
+            RejectReason::AmbiguousSequence { .. } => "ambiguous_sequence",
         }
     }
 }
@@ -270,6 +278,7 @@ impl Locator {
                 speakers: Vec::with_capacity(setup.speakers.len()),
                 sequence_start_s: 0.0,
                 noise_rms: 0.0,
+                alignments: 0,
             },
             paths: Vec::with_capacity(2 * refine::MAX_PATHS),
             relative: Vec::with_capacity(2 * refine::MAX_PATHS),
@@ -387,6 +396,12 @@ impl Locator {
         let sequence_start_s = Some(arrivals.sequence_start_s);
         let verdict = match solved {
             Ok(s) => Verdict::Fix(s),
+            Err(_) if arrivals.alignments > 1 => Verdict::Rejected {
+                reason: RejectReason::AmbiguousSequence {
+                    alignments: arrivals.alignments,
+                },
+                attempt: None,
+            },
             Err(rejected) => Verdict::Rejected {
                 reason: rejected.reason.into(),
                 attempt: rejected.attempt,

@@ -300,6 +300,7 @@ pub(crate) mod tests {
             },
             RejectReason::InvalidHints(InvalidHints::SampleClockPpm(f64::NAN)),
             RejectReason::InvalidHints(InvalidHints::ExpectedStartS(f64::NAN)),
+            RejectReason::AmbiguousSequence { alignments: 2 },
         ]);
         for reason in &rejected {
             match reason {
@@ -315,6 +316,7 @@ pub(crate) mod tests {
                     | Rejection::NonPositiveSigma { .. },
                 )
                 | RejectReason::Clipped { .. }
+                | RejectReason::AmbiguousSequence { .. }
                 | RejectReason::InvalidHints(InvalidHints::SampleClockPpm(_) | InvalidHints::ExpectedStartS(_)) => {}
             }
         }

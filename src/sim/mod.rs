@@ -1,12 +1,14 @@
 //! The simulated tank, a bench tool: [`tank`] renders recordings of the rig (image-source
 //! reflections, noise, clock offset and drift), [`source`] serves them to the daemon through the
-//! robot's [`crate::robot::audio::AudioSource`] trait, and [`eval`] scores the locator on them;
-//! [`dataset_eval`] scores it on recordings made elsewhere, with their ground truth.
+//! robot's [`crate::robot::audio::AudioSource`] trait, [`eval`] scores the locator on them,
+//! [`dataset_eval`] scores it on recordings made elsewhere, with their ground truth, and
+//! [`disturbance`] adds clicks, onsets, knocks and hum and scores the locator against them.
 //!
 //! May import: [`crate::core`], [`crate::config`], [`crate::io`], [`crate::robot`]. Never: the
 //! other bench tools.
 
 pub mod dataset_eval;
+pub mod disturbance;
 pub mod eval;
 pub mod source;
 pub mod tank;

@@ -150,6 +150,11 @@ enum Command {
         /// Simulate water this much deeper (m) than configured.
         #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
         tank_deeper_m: f64,
+        /// Instead: this many disturbed windows without a transmission (clicks, onsets, knocks,
+        /// hum; none may give a fix), then the paper's positions `--seeds` times with the same
+        /// disturbances on top, beside clean.
+        #[arg(long)]
+        negatives: Option<usize>,
     },
     /// Build the transmitter file (--write) and/or play it on every scheduled period (--play, Pi 4).
     Transmit {
@@ -314,8 +319,15 @@ fn main() -> ExitCode {
             snr_db,
             tank_wider_m,
             tank_deeper_m,
+            negatives,
             ..
         } => load_config(config.as_deref()).and_then(|config| {
+            if let Some(negatives) = negatives {
+                let result = fishloc::sim::disturbance::evaluate(&config, negatives, seeds)
+                    .context("cannot evaluate disturbances")?;
+                print!("{}", fishloc::sim::disturbance::format_result(&result));
+                return Ok(());
+            }
             let tank_error = fishloc::sim::eval::TankError {
                 wider_m: tank_wider_m,
                 deeper_m: tank_deeper_m,
