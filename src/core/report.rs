@@ -310,6 +310,7 @@ pub(crate) mod tests {
             RejectReason::InvalidHints(InvalidHints::SampleClockPpm(f64::NAN)),
             RejectReason::InvalidHints(InvalidHints::SampleClockSigmaPpm(f64::NAN)),
             RejectReason::InvalidHints(InvalidHints::ExpectedStartS(f64::NAN)),
+            RejectReason::AmbiguousSequence { alignments: 2 },
         ]);
         for reason in &rejected {
             match reason {
@@ -325,6 +326,7 @@ pub(crate) mod tests {
                     | Rejection::NonPositiveSigma { .. },
                 )
                 | RejectReason::Clipped { .. }
+                | RejectReason::AmbiguousSequence { .. }
                 | RejectReason::InvalidHints(
                     InvalidHints::SampleClockPpm(_)
                     | InvalidHints::SampleClockSigmaPpm(_)

@@ -2,13 +2,15 @@
 //! reflections, noise, clock offset and drift), [`rig`] describes what real hardware adds to it
 //! (transducer and microphone responses, reverberation, unmodelled echoes, clock error, pink
 //! noise, a misjudged tank), [`source`] serves them to the daemon through the
-//! robot's [`crate::robot::audio::AudioSource`] trait, and [`eval`] scores the locator on them;
-//! [`dataset_eval`] scores it on recordings made elsewhere, with their ground truth.
+//! robot's [`crate::robot::audio::AudioSource`] trait, [`eval`] scores the locator on them,
+//! [`dataset_eval`] scores it on recordings made elsewhere, with their ground truth, and
+//! [`disturbance`] adds clicks, onsets, knocks and hum and scores the locator against them.
 //!
 //! May import: [`crate::core`], [`crate::config`], [`crate::io`], [`crate::robot`]. Never: the
 //! other bench tools.
 
 pub mod dataset_eval;
+pub mod disturbance;
 pub mod eval;
 pub mod rig;
 pub mod source;
