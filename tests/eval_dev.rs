@@ -13,8 +13,8 @@ use fishloc::sim::dataset_eval::{self, Judgement};
 /// simulator too), run that command and write its `all` row here and in docs/ACCURACY.md.
 mod recorded {
     /// Fixes over the 93 solvable recordings.
-    pub const FIXES: usize = 84;
-    pub const MEDIAN_3D_M: f64 = 0.0672;
+    pub const FIXES: usize = 90;
+    pub const MEDIAN_3D_M: f64 = 0.0584;
     pub const P95_3D_M: f64 = 0.2218;
     pub const WRONG_AND_GOOD: usize = 1;
 }
