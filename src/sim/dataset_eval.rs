@@ -13,16 +13,12 @@ use crate::core::arrivals::LocateHints;
 use crate::core::pipeline::{Locator, Status};
 use crate::io::dataset::{Dataset, Expected, Truth};
 use crate::io::wav::{RecordingReader, WavError};
-use crate::sim::eval::ErrorStats;
+use crate::sim::eval::{is_wrong_and_good, ErrorStats, FixErrors, WRONG_ERROR_M, WRONG_ERROR_RATIO};
 
 /// A recording is solvable when a fix is expected and its true GDOP is at most this: the
 /// default `solver.gdop_limit`, fixed for scoring whatever the configuration says. Above it a
 /// fix and a GDOP rejection are both right.
 pub const SOLVABLE_GDOP: f64 = 20.0;
-/// A fix is wrong and presented as good when its 3D error exceeds this (m) ...
-pub const WRONG_ERROR_M: f64 = 0.10;
-/// ... and this many times its reported 95 % error, `hypot(horizontal_95, vertical_95)`.
-pub const WRONG_ERROR_RATIO: f64 = 3.0;
 
 /// What the locator said about one recording: all a score needs.
 #[derive(Debug, Clone, PartialEq)]
@@ -104,14 +100,6 @@ impl Judgement {
     }
 }
 
-/// True errors of one fix (m).
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct FixErrors {
-    pub error_3d: f64,
-    pub horizontal: f64,
-    pub vertical: f64,
-}
-
 /// One recording's score.
 #[derive(Debug, Clone, PartialEq)]
 pub struct RecordingScore {
@@ -158,16 +146,10 @@ pub struct Scores {
 /// Judges one answer against its truth.
 pub fn judge(truth: &Truth, located: &Located) -> RecordingScore {
     let fix = located.fix.filter(|_| located.status == Status::Fix);
-    let errors = fix.zip(truth.pos).map(|(f, p)| {
-        let d: Vec<f64> = (0..3).map(|i| f.position_m[i] - p[i]).collect();
-        let horizontal = d[0].hypot(d[1]);
-        FixErrors {
-            error_3d: horizontal.hypot(d[2]),
-            horizontal,
-            vertical: d[2].abs(),
-        }
-    });
-    let wrong_and_good = fix.zip(errors).is_some_and(|(f, e)| is_wrong_and_good(&e, &f));
+    let errors = fix.zip(truth.pos).map(|(f, p)| FixErrors::between(f.position_m, p));
+    let wrong_and_good = fix
+        .zip(errors)
+        .is_some_and(|(f, e)| is_wrong_and_good(&e, f.horizontal_95_m, f.vertical_95_m));
     let judgement = match (truth.expected, fix.is_some()) {
         (Expected::NoFix | Expected::NoSignal, true) => Judgement::FalseFix,
         (Expected::NoFix | Expected::NoSignal, false) => Judgement::Right,
@@ -190,13 +172,6 @@ pub fn judge(truth: &Truth, located: &Located) -> RecordingScore {
 /// A fix is expected and the true GDOP is known and at most [`SOLVABLE_GDOP`].
 pub fn is_solvable(truth: &Truth) -> bool {
     truth.expected == Expected::Fix && truth.gdop.is_some_and(|g| g <= SOLVABLE_GDOP)
-}
-
-/// The fix is more than [`WRONG_ERROR_M`] off and beyond [`WRONG_ERROR_RATIO`] times its
-/// reported 95 % error.
-fn is_wrong_and_good(errors: &FixErrors, reported: &ReportedFix) -> bool {
-    errors.error_3d > WRONG_ERROR_M
-        && errors.error_3d > WRONG_ERROR_RATIO * reported.horizontal_95_m.hypot(reported.vertical_95_m)
 }
 
 /// Sums up the recordings (truth and score side by side).
@@ -225,7 +200,7 @@ pub fn summarize<'a>(scored: impl IntoIterator<Item = (&'a Truth, &'a RecordingS
             s.scored_fixes += 1;
             s.inside_horizontal_95 += usize::from(e.horizontal <= r.horizontal_95_m);
             s.inside_vertical_95 += usize::from(e.vertical <= r.vertical_95_m);
-            s.wrong_and_good += usize::from(is_wrong_and_good(&e, &r));
+            s.wrong_and_good += usize::from(is_wrong_and_good(&e, r.horizontal_95_m, r.vertical_95_m));
         }
     }
     s.error_3d = ErrorStats::of(&mut e3);

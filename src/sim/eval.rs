@@ -69,6 +69,51 @@ impl ErrorStats {
     }
 }
 
+/// A fix is wrong and presented as good when its 3D error exceeds this (m) ...
+pub const WRONG_ERROR_M: f64 = 0.10;
+/// ... and this many times its reported 95 % error, `hypot(horizontal_95, vertical_95)`.
+pub const WRONG_ERROR_RATIO: f64 = 3.0;
+
+/// True errors of one fix (m).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FixErrors {
+    pub error_3d: f64,
+    pub horizontal: f64,
+    pub vertical: f64,
+}
+
+impl FixErrors {
+    pub fn between(fix: [f64; 3], truth: [f64; 3]) -> FixErrors {
+        let d = [fix[0] - truth[0], fix[1] - truth[1], fix[2] - truth[2]];
+        let horizontal = d[0].hypot(d[1]);
+        FixErrors {
+            error_3d: horizontal.hypot(d[2]),
+            horizontal,
+            vertical: d[2].abs(),
+        }
+    }
+}
+
+/// The fix is more than [`WRONG_ERROR_M`] off and beyond [`WRONG_ERROR_RATIO`] times its
+/// reported 95 % error (horizontal radius, vertical half-height).
+pub fn is_wrong_and_good(errors: &FixErrors, horizontal_95_m: f64, vertical_95_m: f64) -> bool {
+    errors.error_3d > WRONG_ERROR_M && errors.error_3d > WRONG_ERROR_RATIO * horizontal_95_m.hypot(vertical_95_m)
+}
+
+/// A simulated fix wrong and presented as good, with what it takes to simulate it again.
+#[derive(Debug, Clone, PartialEq)]
+pub struct WrongFix {
+    pub truth_m: [f64; 3],
+    pub fix_m: [f64; 3],
+    pub errors: FixErrors,
+    pub horizontal_95_m: f64,
+    pub vertical_95_m: f64,
+    /// The recording's noise seed and its seed's rig seed (`simulate --seed --rig-seed`).
+    pub noise_seed: u64,
+    pub rig_seed: u64,
+    pub clock_offset_s: f64,
+}
+
 #[derive(Debug, Clone, PartialEq)]
 pub struct SnrResult {
     pub snr_db: f64,
@@ -77,6 +122,12 @@ pub struct SnrResult {
     pub error_3d: Option<ErrorStats>,
     pub error_xy: Option<ErrorStats>,
     pub error_z: Option<ErrorStats>,
+    /// Fixes whose true horizontal (vertical) error lies inside their reported 95 % radius
+    /// (half-height).
+    pub inside_horizontal_95: usize,
+    pub inside_vertical_95: usize,
+    /// Fixes wrong and presented as good ([`is_wrong_and_good`]).
+    pub wrong_and_good: Vec<WrongFix>,
     pub noise_only: usize,
     pub noise_only_fixes: usize,
     pub one_missing: usize,
@@ -279,6 +330,9 @@ pub fn evaluate_case(
             error_3d: None,
             error_xy: None,
             error_z: None,
+            inside_horizontal_95: 0,
+            inside_vertical_95: 0,
+            wrong_and_good: Vec::new(),
             noise_only: 0,
             noise_only_fixes: 0,
             one_missing: 0,
@@ -297,10 +351,25 @@ pub fn evaluate_case(
                 let out = locator.locate(&samples, &hints);
                 if let Some(s) = out.verdict.fix() {
                     r.fixes += 1;
-                    let d = [s.position_m[0] - p[0], s.position_m[1] - p[1], s.position_m[2] - p[2]];
-                    e3.push((d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt());
-                    exy.push(d[0].hypot(d[1]));
-                    ez.push(d[2].abs());
+                    let e = FixErrors::between(s.position_m, p);
+                    let (h95, v95) = (s.error.horizontal_95_m, s.error.vertical_95_m);
+                    r.inside_horizontal_95 += usize::from(e.horizontal <= h95);
+                    r.inside_vertical_95 += usize::from(e.vertical <= v95);
+                    if is_wrong_and_good(&e, h95, v95) {
+                        r.wrong_and_good.push(WrongFix {
+                            truth_m: p,
+                            fix_m: s.position_m,
+                            errors: e,
+                            horizontal_95_m: h95,
+                            vertical_95_m: v95,
+                            noise_seed: tag,
+                            rig_seed: seed_set.rig_seed(seed),
+                            clock_offset_s: scenario.clock_offset_s,
+                        });
+                    }
+                    e3.push(e.error_3d);
+                    exy.push(e.horizontal);
+                    ez.push(e.vertical);
                 }
                 if i % 3 == 0 {
                     let mut silent = scenario.clone();
@@ -326,10 +395,38 @@ pub fn evaluate_case(
     Ok(results)
 }
 
+/// One line per fix wrong and presented as good, with the `simulate` arguments that make its
+/// recording again.
+pub fn format_wrong_fixes(results: &[SnrResult], case: &RigCase, sample_clock_ppm: f64) -> String {
+    let mut out = String::new();
+    for r in results {
+        for w in &r.wrong_and_good {
+            let [x, y, z] = w.truth_m;
+            let [fx, fy, fz] = w.fix_m;
+            out += &format!(
+                "wrong+good at {:.1} dB: true ({x:.3}, {y:.3}, {z:.3}) fix ({fx:.3}, {fy:.3}, {fz:.3}): {:.3} m off, \
+                 95 % {:.3} / {:.3} m; simulate --position={x},{y},{z} --snr-db {} --seed {} \
+                 --clock-offset-s {} --drift-ppm {sample_clock_ppm} --effects {} --rig-seed {}\n",
+                r.snr_db,
+                w.errors.error_3d,
+                w.horizontal_95_m,
+                w.vertical_95_m,
+                r.snr_db,
+                w.noise_seed,
+                w.clock_offset_s,
+                case.name(),
+                w.rig_seed
+            );
+        }
+    }
+    out
+}
+
 /// The evaluation as a text table.
 pub fn format_results(results: &[SnrResult]) -> String {
     let mut out = String::from(
-        "snr_db  fixes        3D mean/median/p95/max (m)         XY median/p95 (m)  Z median/p95 (m)  noise-only fixes  one-missing fixes\n",
+        "snr_db  fixes        3D mean/median/p95/max (m)         XY median/p95 (m)  Z median/p95 (m)  \
+         inside 95 % XY / Z  wrong+good  noise-only fixes  one-missing fixes\n",
     );
     for r in results {
         let s = |e: &Option<ErrorStats>| {
@@ -341,10 +438,28 @@ pub fn format_results(results: &[SnrResult]) -> String {
             })
         };
         let (a, b, c) = (s(&r.error_3d), s(&r.error_xy), s(&r.error_z));
+        let percent = |n: usize| 100.0 * n as f64 / r.fixes as f64;
         out += &format!(
-            "{:>6.1}  {:>4}/{:<4}  {:.4} / {:.4} / {:.4} / {:.4}   {:.4} / {:.4}    {:.4} / {:.4}   {:>4}/{:<4}        {:>4}/{:<4}\n",
-            r.snr_db, r.fixes, r.recordings, a.mean, a.median, a.p95, a.max, b.median, b.p95, c.median, c.p95,
-            r.noise_only_fixes, r.noise_only, r.one_missing_fixes, r.one_missing
+            "{:>6.1}  {:>4}/{:<4}  {:.4} / {:.4} / {:.4} / {:.4}   {:.4} / {:.4}    {:.4} / {:.4}    \
+             {:>5.1} / {:>5.1} %    {:>5}      {:>4}/{:<4}        {:>4}/{:<4}\n",
+            r.snr_db,
+            r.fixes,
+            r.recordings,
+            a.mean,
+            a.median,
+            a.p95,
+            a.max,
+            b.median,
+            b.p95,
+            c.median,
+            c.p95,
+            percent(r.inside_horizontal_95),
+            percent(r.inside_vertical_95),
+            r.wrong_and_good.len(),
+            r.noise_only_fixes,
+            r.noise_only,
+            r.one_missing_fixes,
+            r.one_missing
         );
     }
     out

@@ -140,8 +140,9 @@ enum Command {
         /// docs/DATASETS.md); each geometry goes on top of --config or the built-in configuration.
         #[arg(long, value_name = "DIR")]
         dataset: Option<PathBuf>,
-        /// With --dataset, also print one line per recording.
-        #[arg(long, requires = "dataset")]
+        /// Also print one line per recording with --dataset; on the simulator, one line per fix
+        /// wrong and presented as good, with the `simulate` arguments that make it again.
+        #[arg(long)]
         list: bool,
         /// Seeds per position and SNR.
         #[arg(long, default_value_t = 5)]
@@ -361,7 +362,7 @@ fn main() -> ExitCode {
             seed_set,
             sample_clock_ppm,
             negatives,
-            ..
+            list,
         } => load_config(config.as_deref()).and_then(|config| {
             if let Some(negatives) = negatives {
                 let result = fishloc::sim::disturbance::evaluate(&config, negatives, seeds)
@@ -375,12 +376,15 @@ fn main() -> ExitCode {
             };
             eval(
                 &config,
-                &snr_db,
-                seeds,
-                tank_error,
-                sample_clock_ppm,
-                effects.as_ref().map(|c| c.0.as_slice()),
-                seed_set,
+                &SimulatorEval {
+                    snr_db,
+                    seeds,
+                    tank_error,
+                    sample_clock_ppm,
+                    cases: effects.map(|c| c.0),
+                    seed_set,
+                    list,
+                },
             )
         }),
         Command::Transmit {
@@ -515,38 +519,47 @@ fn simulate(
     Ok(wav::write_mono(output, &samples, config.sample_rate_hz, format)?)
 }
 
-/// `eval`: without `--effects` the ideal rig's table alone (unchanged output); with them one
-/// headed table per case.
-fn eval(
-    config: &Config,
-    snr_db: &[f64],
+/// What `eval` without `--dataset` simulates.
+struct SimulatorEval {
+    snr_db: Vec<f64>,
     seeds: u64,
     tank_error: fishloc::sim::eval::TankError,
     sample_clock_ppm: f64,
-    cases: Option<&[fishloc::sim::eval::RigCase]>,
+    /// `--effects`; none: the ideal rig's table alone (unchanged output).
+    cases: Option<Vec<fishloc::sim::eval::RigCase>>,
     seed_set: Option<fishloc::sim::eval::SeedSet>,
-) -> anyhow::Result<()> {
-    use fishloc::sim::eval::{self, SeedSet};
-    let Some(cases) = cases else {
-        let set = seed_set.unwrap_or(SeedSet::Paper);
+    list: bool,
+}
+
+/// `eval`: without `--effects` the ideal rig's table alone; with them one headed table per case;
+/// with `--list` each case's wrong fixes presented as good below its table.
+fn eval(config: &Config, run: &SimulatorEval) -> anyhow::Result<()> {
+    use fishloc::sim::eval::{self, RigCase, SeedSet};
+    let ideal = [RigCase::Ideal];
+    let (cases, default_set) = match &run.cases {
+        Some(cases) => (cases.as_slice(), SeedSet::Report),
+        None => (ideal.as_slice(), SeedSet::Paper),
+    };
+    let set = run.seed_set.unwrap_or(default_set);
+    for case in cases {
         let results = eval::evaluate_case(
             config,
-            snr_db,
-            seeds,
-            tank_error,
-            sample_clock_ppm,
-            &eval::RigCase::Ideal,
+            &run.snr_db,
+            run.seeds,
+            run.tank_error,
+            run.sample_clock_ppm,
+            case,
             set,
         )
         .context("cannot evaluate")?;
-        print!("{}", eval::format_results(&results));
-        return Ok(());
-    };
-    let set = seed_set.unwrap_or(SeedSet::Report);
-    for case in cases {
-        let results = eval::evaluate_case(config, snr_db, seeds, tank_error, sample_clock_ppm, case, set)
-            .context("cannot evaluate")?;
-        print!("{}", eval::format_case(config, seeds, case, set, &results));
+        if run.cases.is_some() {
+            print!("{}", eval::format_case(config, run.seeds, case, set, &results));
+        } else {
+            print!("{}", eval::format_results(&results));
+        }
+        if run.list {
+            print!("{}", eval::format_wrong_fixes(&results, case, run.sample_clock_ppm));
+        }
     }
     Ok(())
 }
