@@ -99,6 +99,33 @@ pub struct Arrival {
     pub paths: usize,
     /// Where the strongest path starts (often a reflection).
     pub strongest_sample: f64,
+    /// How `sample` was found, which says how far it can be trusted.
+    pub timing: Timing,
+}
+
+/// How an arrival's time was found.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Timing {
+    /// Peeled off the matched filter's output path by path (this stage); no refit tried.
+    FirstEstimate,
+    /// Refit with the reflections the tank predicts at a fix ([`crate::core::refine`]).
+    Refined,
+    /// A refit with the predicted reflections found no direct path near this one, so the
+    /// first estimate (or an earlier pass's refit) stands. On the simulator with every rig
+    /// effect such arrivals are off by 0.5 m rms, mostly late: a reflection taken for the
+    /// direct path ([`crate::core::pseudorange::REFIT_FAILED_SIGMA_M`]).
+    RefitFailed,
+}
+
+impl Timing {
+    /// The name records use.
+    pub fn code(self) -> &'static str {
+        match self {
+            Timing::FirstEstimate => "first_estimate",
+            Timing::Refined => "refined",
+            Timing::RefitFailed => "refit_failed",
+        }
+    }
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -373,6 +400,7 @@ impl ArrivalDetector {
                         snr_db: amplitude_to_db(direct.amplitude.norm() * kernel_peak / noise_rms),
                         paths: paths.len(),
                         strongest_sample,
+                        timing: Timing::FirstEstimate,
                     })
                 });
             self.result.speakers.push(match arrival {

@@ -12,7 +12,7 @@
 
 use std::fmt::Display;
 
-use crate::core::arrivals::{self, ArrivalDetector, Arrivals, LocateHints, SpeakerArrival};
+use crate::core::arrivals::{self, ArrivalDetector, Arrivals, LocateHints, SpeakerArrival, Timing};
 use crate::core::capture::{CaptureInfo, CLIP_LEVEL};
 use crate::core::geometry::Tank;
 use crate::core::propagation::{self, Path};
@@ -183,6 +183,10 @@ pub struct SpeakerObservation {
     pub residual_m: Option<f64>,
     pub used: bool,
     pub paths: Option<usize>,
+    /// How the arrival was timed; `None` when the chirp was not heard.
+    pub timing: Option<Timing>,
+    /// The pseudorange's 1-sigma (m) the solver weighed it with; `None` when not heard.
+    pub sigma_m: Option<f64>,
 }
 
 /// Samples checked for clipping on each side of a chirp used in a fix: the arrival detector
@@ -235,6 +239,8 @@ impl Outcome {
                     residual_m: None,
                     used: false,
                     paths: None,
+                    timing: None,
+                    sigma_m: None,
                 })
                 .collect(),
             sequence_start_s: None,
@@ -391,6 +397,8 @@ impl Locator {
                     residual_m: None,
                     used: false,
                     paths: Some(a.paths),
+                    timing: Some(a.timing),
+                    sigma_m: None,
                 },
                 SpeakerArrival::Missing { peak_snr_db } => SpeakerObservation {
                     name,
@@ -400,9 +408,14 @@ impl Locator {
                     residual_m: None,
                     used: false,
                     paths: None,
+                    timing: None,
+                    sigma_m: None,
                 },
             })
             .collect();
+        for m in &self.measurements {
+            speakers[m.speaker].sigma_m = Some(m.sigma_m);
+        }
         let sequence_start_s = Some(arrivals.sequence_start_s);
         let verdict = match solved {
             Ok(s) => Verdict::Fix(s),
@@ -442,7 +455,7 @@ impl Locator {
     }
 
     /// Refits every heard chirp with the paths the tank predicts for a receiver at `position`
-    /// (brought inside the tank first); false when no arrival moved.
+    /// (brought inside the tank first); false when no arrival moved and no refit newly failed.
     fn refine(&mut self, samples: &[f32], hints: &LocateHints, position: [f64; 3]) -> bool {
         let Some(receiver) = inside(&self.setup.tank, position) else {
             return false;
@@ -455,15 +468,12 @@ impl Locator {
         let mut moved = false;
         let chirps = self.setup.speakers.iter().zip(self.arrivals.speakers.iter_mut());
         for ((speaker, arrival), fitted) in chirps.zip(&mut self.fitted_patterns) {
-            // A chirp heard as one path has no reflection to separate: its first estimate is the
-            // single-path fit already, and a model with reflections that are not there only adds
-            // phantom paths to trade energy with it.
+            // Also a chirp heard as one path: with a distorted pulse the first estimate can be a
+            // lone reflection, the direct path unresolved beside it (on the simulator's rig
+            // effects, 20 samples late).
             let SpeakerArrival::Heard(arrival) = arrival else {
                 continue;
             };
-            if arrival.paths < 2 {
-                continue;
-            }
             propagation::paths(&self.setup.tank, speaker.position_m, receiver, true, &mut self.paths);
             let direct = self.paths[0].length_m;
             self.relative.clear();
@@ -491,6 +501,11 @@ impl Locator {
                 moved |= refined.sample != arrival.sample;
                 arrival.sample = refined.sample;
                 arrival.paths = refined.paths;
+                arrival.timing = Timing::Refined;
+            } else {
+                // Its sigma changes: the fix must be solved again.
+                moved |= arrival.timing != Timing::RefitFailed;
+                arrival.timing = Timing::RefitFailed;
             }
         }
         moved

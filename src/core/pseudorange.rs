@@ -9,7 +9,7 @@
 //! solver ([`SampleClockModel`]): it stretches P_i by c·(emission time)·ppm, 9 cm per 100 ppm
 //! over the 0.6 s from the first to the fourth chirp.
 
-use crate::core::arrivals::{Arrivals, LocateHints, SpeakerArrival};
+use crate::core::arrivals::{Arrivals, LocateHints, SpeakerArrival, Timing};
 use crate::core::setup::Setup;
 use crate::core::solution::{Measurement, SampleClockModel};
 
@@ -50,16 +50,32 @@ pub fn crlb_sigma_m(setup: &Setup, snr_db: f64) -> f64 {
     setup.sound_speed_m_s / (2.0 * std::f64::consts::PI * beta * snr.sqrt())
 }
 
+/// 1-sigma (m) added to an arrival whose refit failed ([`Timing::RefitFailed`]): the rms error
+/// of such arrivals, 0.51 m (31 of 1166 chirps), over 300 recordings of the simulator with every
+/// rig effect at 10, 20 and 40 dB, rig seeds of the tuning set (1000..1039), random positions;
+/// refitted arrivals there were off by 0.06 m rms. Mostly late: a reflection was taken for the
+/// direct path, 8 to 25 samples behind it.
+pub const REFIT_FAILED_SIGMA_M: f64 = 0.5;
+
+/// The 1-sigma (m) of an arrival's pseudorange: the speaker's configured sigma, the Cramér–Rao
+/// bound at its SNR and, when its refit failed, [`REFIT_FAILED_SIGMA_M`].
+pub fn sigma_m(setup: &Setup, index: usize, snr_db: f64, timing: Timing) -> f64 {
+    let measured = setup.speakers[index].sigma_m.hypot(crlb_sigma_m(setup, snr_db));
+    match timing {
+        Timing::RefitFailed => measured.hypot(REFIT_FAILED_SIGMA_M),
+        Timing::FirstEstimate | Timing::Refined => measured,
+    }
+}
+
 /// Measurements for every heard speaker, in play order, into `out` (cleared first).
 pub fn measurements(setup: &Setup, hints: &LocateHints, arrivals: &Arrivals, out: &mut Vec<Measurement>) {
     out.clear();
     for (i, a) in arrivals.speakers.iter().enumerate() {
         if let SpeakerArrival::Heard(a) = a {
-            let configured = setup.speakers[i].sigma_m;
             out.push(Measurement {
                 speaker: i,
                 pseudorange_m: pseudorange_m(setup, hints, i, a.sample),
-                sigma_m: configured.hypot(crlb_sigma_m(setup, a.snr_db)),
+                sigma_m: sigma_m(setup, i, a.snr_db, a.timing),
             });
         }
     }

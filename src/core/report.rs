@@ -45,11 +45,17 @@ pub struct SpeakerRecord {
     pub used: bool,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub paths: Option<usize>,
+    /// How its arrival was timed ([`crate::core::arrivals::Timing::code`]).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub timing: Option<String>,
+    /// The pseudorange's 1-sigma the solver weighed it with.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sigma_m: Option<f64>,
 }
 
 /// The version of docs/RECORDS.md the records follow; each addition bumps it and is noted in
 /// its changelog.
-pub const SCHEMA_VERSION: u32 = 2;
+pub const SCHEMA_VERSION: u32 = 3;
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct FixRecord {
@@ -80,6 +86,10 @@ pub struct FixRecord {
     pub error_m: Option<ErrorRecord>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub residual_test: Option<ResidualTestRecord>,
+    /// A fix: whether a residual test checked it (five or more speakers) and it passed; four
+    /// speakers leave no redundancy, so nothing could verify it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub verified: Option<bool>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub excluded: Option<String>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -137,6 +147,7 @@ impl FixRecord {
                     dof: t.dof,
                     passed: t.passed,
                 }),
+            verified: solution.map(|s| s.residual_test.as_ref().is_some_and(|t| t.passed)),
             excluded: solution
                 .and_then(|s| s.excluded)
                 .and_then(|k| outcome.speakers.iter().filter(|o| o.arrival_sample.is_some()).nth(k))
@@ -156,6 +167,8 @@ impl FixRecord {
                     residual_m: o.residual_m.map(mm),
                     used: o.used,
                     paths: o.paths,
+                    timing: o.timing.map(|t| t.code().to_string()),
+                    sigma_m: o.sigma_m.map(mm),
                 })
                 .collect(),
         }
@@ -228,6 +241,8 @@ pub(crate) mod tests {
             residual_m: Some(0.0),
             used: true,
             paths: Some(1),
+            timing: Some("refined".into()),
+            sigma_m: Some(0.03),
         };
         FixRecord {
             class: "FIX".into(),
@@ -253,6 +268,7 @@ pub(crate) mod tests {
                 dof: 1,
                 passed: true,
             }),
+            verified: Some(true),
             excluded: Some("S1".into()),
             clipped_samples: Some(1),
             sample_clock_ppm: Some(1.0),
