@@ -535,3 +535,87 @@ fn every_bad_dataset_is_refused_by_name() {
     }
     assert!(failures.is_empty(), "{}", failures.join("\n"));
 }
+
+/// Whether this machine has a GPIO that `fins-off` would really drive.
+#[cfg(feature = "gpio")]
+fn has_gpio() -> bool {
+    Path::new("/dev/gpiomem").exists() || Path::new("/dev/gpiochip0").exists()
+}
+
+/// `fishloc fins-off` reads only `[fins]`: an unusable `[fins]` (or none) is refused by name,
+/// saying the pins were not driven off, and exits non-zero; the control row, with every other
+/// section broken, gets past the config to the GPIO (which this machine lacks: the error is
+/// the GPIO's, not the config's). Printed as a table, as the ones above.
+#[cfg(feature = "gpio")]
+#[test]
+fn fins_off_refuses_only_an_unusable_fins_section() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let other_sections_broken = DEFAULT_TOML
+        .replace("sound_speed_m_s = 1480.0", "sound_speed_m_s = nan")
+        .replace("gdop_limit = 20.0", "gdop_limit = = 20");
+    let rows: [(&str, PathBuf, &str, &str); 5] = [
+        (
+            "control: every other section broken (NaN, a TOML syntax error)",
+            config_file(d, "others.toml", other_sections_broken),
+            "fin pins were NOT driven off: cannot open GPIO",
+            "",
+        ),
+        (
+            "a fin pin off the header (`tail_pin = 40`)",
+            config_file(d, "pin.toml", DEFAULT_TOML.replace("tail_pin = 17", "tail_pin = 40")),
+            "pin.toml",
+            "key `fins.tail_pin`: BCM pin 40 is not on the header",
+        ),
+        (
+            "a [fins] key missing (`active_high`)",
+            config_file(d, "missing.toml", DEFAULT_TOML.replace("active_high = true\n", "")),
+            "missing.toml",
+            "[fins]: missing field `active_high`",
+        ),
+        (
+            "no [fins] table at all",
+            write(d, "none.toml", b"sound_speed_m_s = 1480.0\n"),
+            "none.toml",
+            "no [fins] table",
+        ),
+        (
+            "a config file that does not exist",
+            d.join("absent.toml"),
+            "absent.toml",
+            "cannot read config",
+        ),
+    ];
+    let mut failures = Vec::new();
+    println!("| fins-off config | what the user sees |\n|---|---|");
+    for (i, (input, config, names, says)) in rows.iter().enumerate() {
+        if i == 0 && has_gpio() {
+            println!("| {input} | SKIPPED: this machine has GPIO; fins-off would drive real pins |");
+            continue;
+        }
+        let r = run(&["fins-off".as_ref(), "--config".as_ref(), config.as_os_str()]);
+        let last = r.stderr.lines().last().unwrap_or("").to_string();
+        println!(
+            "| {input} | exit {}: `{}` |",
+            r.code.unwrap_or(-1),
+            last.replace(&format!("{}/", d.display()), "")
+        );
+        let refused_config = last.contains("NOT driven off: no usable [fins] section");
+        let failed = if r.stderr.contains("panicked") || r.code != Some(1) {
+            Some(format!("expected exit 1, got {:?}: {}", r.code, r.stderr))
+        } else if !(last.contains(names) && last.contains(says)) {
+            Some(format!(
+                "expected `{names}` and `{says}` on the last line: {}",
+                r.stderr
+            ))
+        } else if (i == 0) == refused_config {
+            Some(format!("the config was judged wrongly: {}", r.stderr))
+        } else {
+            None
+        };
+        if let Some(f) = failed {
+            failures.push(format!("{input}: {f}"));
+        }
+    }
+    assert!(failures.is_empty(), "{}", failures.join("\n"));
+}

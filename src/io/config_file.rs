@@ -1,19 +1,16 @@
 //! Reading a configuration file: its text, then the chirp template and replay files it names,
 //! relative to the file's folder.
 //!
-//! Input: a path. Output: a validated [`Config`] with `chirp.template` loaded, or a
-//! [`ConfigError`] naming the file and the key.
+//! Input: a path. Output: a validated [`Config`] with `chirp.template` loaded (or, for
+//! `fishloc fins-off`, its `[fins]` section alone), or a [`ConfigError`] naming the file and the key.
 
 use std::path::Path;
 
-use crate::config::{Config, ConfigError};
+use crate::config::{Config, ConfigError, FinsConfig};
 
 /// Reads, parses and validates a config file, loading the chirp template it names.
 pub fn load(path: &Path) -> Result<Config, ConfigError> {
-    let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
-        path: path.to_path_buf(),
-        cause: source,
-    })?;
+    let text = read(path)?;
     let label = path.display().to_string();
     let mut config = Config::from_toml_str(&text, &label)?;
     let base = path.parent().unwrap_or_else(|| Path::new("."));
@@ -31,6 +28,18 @@ pub fn load(path: &Path) -> Result<Config, ConfigError> {
         config.chirp.template = Some(template);
     }
     Ok(config)
+}
+
+/// Reads a config file's `[fins]` section alone (see [`FinsConfig::from_config_text`]).
+pub fn load_fins(path: &Path) -> Result<FinsConfig, ConfigError> {
+    FinsConfig::from_config_text(&read(path)?, &path.display().to_string())
+}
+
+fn read(path: &Path) -> Result<String, ConfigError> {
+    std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
+        path: path.to_path_buf(),
+        cause: source,
+    })
 }
 
 #[cfg(test)]

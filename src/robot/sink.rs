@@ -8,9 +8,13 @@
 //! whole lines; a torn tail left by a power cut is cut off when the log is opened. Errors are
 //! returned, not fatal: the loop logs them and keeps running (and retries the next line,
 //! reopening the file).
+//!
+//! A new log is created `0640` (less what the umask removes): its group may read it, so a login
+//! user added to the service's group (`fishloc`) can `tail` or `scp` the results.
 
 use std::fs::{File, OpenOptions};
 use std::io::{Read, Seek, SeekFrom, Write};
+use std::os::unix::fs::OpenOptionsExt;
 use std::path::{Path, PathBuf};
 
 #[derive(Debug, thiserror::Error)]
@@ -29,6 +33,9 @@ pub trait ResultSink: Send {
     fn write_line(&mut self, line: &str) -> Result<(), SinkError>;
     fn describe(&self) -> String;
 }
+
+/// Permissions of a new results log: the owner writes, the owner and its group read.
+pub const RESULTS_LOG_MODE: u32 = 0o640;
 
 /// The results log: a JSON-lines file, appended and synced line by line.
 #[derive(Debug)]
@@ -66,6 +73,7 @@ impl JsonlFile {
             .read(true)
             .append(true)
             .create(true)
+            .mode(RESULTS_LOG_MODE)
             .open(&self.path)
             .map_err(open_error)?;
         cut_torn_tail(&mut file).map_err(open_error)?;
@@ -154,6 +162,35 @@ mod tests {
         let text = std::fs::read_to_string(&path).unwrap();
         assert_eq!(text, "{\"cycle\":0}\n{\"cycle\":1}\n{\"cycle\":2}\n");
         assert!(matches!(sink.write_line("a\nb"), Err(SinkError::NotOneLine { .. })));
+    }
+
+    /// This process's umask, from /proc (Linux >= 4.7).
+    fn umask() -> Option<u32> {
+        let status = std::fs::read_to_string("/proc/self/status").ok()?;
+        let line = status.lines().find_map(|l| l.strip_prefix("Umask:"))?;
+        u32::from_str_radix(line.trim(), 8).ok()
+    }
+
+    #[test]
+    fn a_new_log_is_readable_by_its_group_and_no_one_else() {
+        use std::os::unix::fs::PermissionsExt;
+        let Some(umask) = umask() else {
+            eprintln!("SKIPPED: no Umask in /proc/self/status");
+            return;
+        };
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("results.jsonl");
+        JsonlFile::open(&path).unwrap().write_line("{}").unwrap();
+        let mode = std::fs::metadata(&path).unwrap().permissions().mode() & 0o777;
+        assert_eq!(mode, RESULTS_LOG_MODE & !umask, "umask {umask:o}");
+        // Under the unit's UMask= the log is owner rw, group r, others nothing.
+        let unit = include_str!("../../systemd/fishloc.service");
+        let unit_umask = unit
+            .lines()
+            .find_map(|l| l.strip_prefix("UMask="))
+            .and_then(|m| u32::from_str_radix(m.trim(), 8).ok())
+            .expect("the unit sets UMask=");
+        assert_eq!(RESULTS_LOG_MODE & !unit_umask, 0o640, "UMask={unit_umask:o}");
     }
 
     #[test]

@@ -127,6 +127,12 @@ enum Command {
         sim_clock_offset_s: f64,
     },
     /// Drive every fin pin off on the GPIO (for systemd's ExecStopPost).
+    ///
+    /// Reads only the config's [fins] section, so an invalid edit elsewhere does not keep the
+    /// fins running; exits non-zero, the pins left as they were, when [fins] itself is unusable.
+    /// Off from power-on, before Linux runs: /boot/firmware/config.txt `gpio=17,27,22=op,dl`
+    /// (drive low) with active_high = true, `gpio=17,27,22=op,dh` (drive high) with false,
+    /// with your [fins] pins.
     FinsOff {
         #[arg(long)]
         config: Option<PathBuf>,
@@ -264,8 +270,72 @@ fn load_config(path: Option<&Path>) -> anyhow::Result<Config> {
     }
 }
 
+/// `fins-off`: only `[fins]` is read (see `FinsConfig::from_config_text`).
+#[cfg(feature = "gpio")]
+fn fins_off(path: Option<&Path>) -> anyhow::Result<()> {
+    let fins = match path {
+        Some(p) => fishloc::io::config_file::load_fins(p)
+            .context("the fin pins were NOT driven off: no usable [fins] section")?,
+        None => Config::default().fins,
+    };
+    fishloc::robot::fins::fins_off(&fins).context("the fin pins were NOT driven off")
+}
+
+/// Whether stderr is the journal's stream: systemd then sets `JOURNAL_STREAM` to its
+/// `device:inode` (systemd.exec(5)). A child whose stderr was redirected inherits the variable
+/// with another stream's numbers, so both are compared.
+fn stderr_is_journal() -> bool {
+    use std::os::fd::AsFd;
+    use std::os::unix::fs::MetadataExt;
+    let Some(stream) = std::env::var_os("JOURNAL_STREAM") else {
+        return false;
+    };
+    let Some((device, inode)) = stream.to_str().and_then(|s| s.split_once(':')) else {
+        return false;
+    };
+    let Ok(stderr) = std::io::stderr().as_fd().try_clone_to_owned() else {
+        return false;
+    };
+    std::fs::File::from(stderr)
+        .metadata()
+        .is_ok_and(|m| device.parse() == Ok(m.dev()) && inode.parse() == Ok(m.ino()))
+}
+
+/// The sd-daemon(3) prefix journald reads a line's priority from (and strips).
+fn syslog_prefix(level: log::Level) -> &'static str {
+    match level {
+        log::Level::Error => "<3>",
+        log::Level::Warn => "<4>",
+        log::Level::Info => "<6>",
+        log::Level::Debug | log::Level::Trace => "<7>",
+    }
+}
+
+/// `text` with `prefix` before each of its lines: journald stores every line as its own entry,
+/// so a multi-line message (a TOML error's excerpt) keeps its priority on each.
+fn prefixed_lines(prefix: &str, text: &str) -> String {
+    text.lines().map(|line| format!("{prefix}{line}\n")).collect()
+}
+
+/// env_logger's plain lines on a terminal or file; to the journal, each line led by its syslog
+/// priority (so `journalctl -p warning` finds warnings) and without a timestamp (journald adds
+/// one). Returns whether stderr is the journal.
+fn init_logging() -> bool {
+    use std::io::Write;
+    let journal = stderr_is_journal();
+    let mut builder = env_logger::Builder::from_env(env_logger::Env::default().default_filter_or("info"));
+    if journal {
+        builder.format(|buf, record| {
+            let text = format!("{} {}: {}", record.level(), record.target(), record.args());
+            buf.write_all(prefixed_lines(syslog_prefix(record.level()), &text).as_bytes())
+        });
+    }
+    builder.init();
+    journal
+}
+
 fn main() -> ExitCode {
-    env_logger::Builder::from_env(env_logger::Env::default().default_filter_or("info")).init();
+    let journal = init_logging();
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Locate {
@@ -337,8 +407,7 @@ fn main() -> ExitCode {
             run::run(config, &options)
         }),
         #[cfg(feature = "gpio")]
-        Command::FinsOff { config } => load_config(config.as_deref())
-            .and_then(|config| fishloc::robot::fins::fins_off(&config).context("cannot drive the fins off")),
+        Command::FinsOff { config } => fins_off(config.as_deref()),
         #[cfg(not(feature = "gpio"))]
         Command::FinsOff { .. } => Err(anyhow::anyhow!(
             "this fishloc was built without the `gpio` feature: `fins-off` drives the fin pins on the GPIO; \
@@ -413,7 +482,8 @@ fn main() -> ExitCode {
         Err(error) => {
             // `{:#}`: every context and cause on one line. The library's errors quote an underlying
             // error in their message and do not return it from `source()`, so none is printed twice.
-            eprintln!("fishloc: {error:#}");
+            let prefix = if journal { syslog_prefix(log::Level::Error) } else { "" };
+            eprint!("{}", prefixed_lines(prefix, &format!("fishloc: {error:#}")));
             ExitCode::FAILURE
         }
     }

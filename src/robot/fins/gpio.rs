@@ -4,7 +4,7 @@
 //! Output: the MOSFET gate pins driven on or off; [`fins_off`] drives them all off for
 //! `fishloc fins-off`. Errors name the fix (the `gpio` group, a missing pin).
 
-use crate::config::{Config, FinsConfig};
+use crate::config::FinsConfig;
 use crate::core::protocol::Fin;
 
 use super::{FinError, FinOutput};
@@ -76,8 +76,8 @@ impl FinOutput for GpioFins {
 
 /// Drives every fin pin off on the GPIO: `fishloc fins-off`, run by systemd's `ExecStopPost`
 /// because no destructor runs when the daemon is killed.
-pub fn fins_off(config: &Config) -> Result<(), FinError> {
-    let mut fins = GpioFins::open(&config.fins)?;
+pub fn fins_off(config: &FinsConfig) -> Result<(), FinError> {
+    let mut fins = GpioFins::open(config)?;
     fins.all_off()
 }
 
@@ -99,7 +99,9 @@ mod tests {
             eprintln!("skipping: this machine has GPIO; fins_off would drive real pins");
             return;
         }
-        let e = fins_off(&Config::default()).unwrap_err().to_string();
+        let e = fins_off(&crate::config::Config::default().fins)
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("GPIO"), "{e}");
     }
 }
