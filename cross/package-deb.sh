@@ -49,7 +49,7 @@ if [[ ! -f systemd/fishloc.service ]]; then
 # PLACEHOLDER written by cross/package-deb.sh: the real unit comes from the daemon work.
 [Unit]
 Description=fishloc robot fish localization daemon (placeholder)
-After=time-sync.target sound.target
+After=time-set.target time-sync.target
 
 [Service]
 User=fishloc
@@ -83,6 +83,13 @@ field Depends | grep -Eq '(^|, )libasound2( |,|$)' || fail "Depends ($(field Dep
 echo "$contents" | grep -Eq ' \./usr/bin/fishloc$' || fail "no /usr/bin/fishloc in the package"
 echo "$contents" | grep -Eq ' \./etc/fishloc/fishloc\.toml$' || fail "no /etc/fishloc/fishloc.toml in the package"
 echo "$contents" | grep -Eq ' \./(usr/)?lib/systemd/system/fishloc\.service$' || fail "no fishloc.service in the package"
+# What the unit's Documentation=, After= and its bounded NTP wait rely on (systemd/verify.sh).
+for shipped in usr/share/doc/fishloc/DEPLOY.md usr/share/doc/fishloc/README.md \
+    usr/lib/udev/rules.d/60-fishloc-microphone.rules \
+    usr/lib/systemd/system/systemd-time-wait-sync.service.d/fishloc-bounded.conf \
+    usr/lib/systemd/system/chrony-wait.service.d/fishloc-bounded.conf; do
+    echo "$contents" | grep -Eq " \./$shipped\$" || fail "no /$shipped in the package"
+done
 
 control="$(mktemp -d)"
 unpacked="$(mktemp -d)"
@@ -95,6 +102,7 @@ grep -q 'adduser --quiet fishloc audio' "$control/postinst" || fail "postinst do
 grep -q 'adduser --quiet fishloc gpio' "$control/postinst" || fail "postinst does not add fishloc to gpio"
 grep -q '/var/lib/fishloc' "$control/postinst" || fail "postinst does not create /var/lib/fishloc"
 grep -q 'systemctl\|deb-systemd' "$control/postinst" || fail "postinst does not enable the unit"
+grep -q 'udevadm trigger --subsystem-match=sound' "$control/postinst" || fail "postinst does not apply the udev rule"
 # cargo-deb replaces every #DEBHELPER# token, also one inside a comment: only whole-line tokens are allowed.
 for script in cross/debian/*; do
     [[ $(grep -c DEBHELPER "$script") -eq $(grep -cx '#DEBHELPER#' "$script") ]] ||

@@ -7,6 +7,11 @@
 # (0 = locked down, 10 = unprotected) and fails above FISHLOC_MAX_EXPOSURE (default 1.0; the unit
 # scores 0.9 with systemd 252, and dropping any one protection worth more than 0.1 exceeds 1.0:
 # see docs/RELIABILITY.md "Least privilege"). Older systemd skips this part, saying so.
+# Before both, the unit's ordering (see its [Unit] comments): after time-set.target and
+# time-sync.target without pulling either in, nothing on sound.target, and after the microphone's
+# device unit that systemd/60-fishloc-microphone.rules names; the NTP-wait drop-in bounded and
+# loading cleanly on this machine's wait service; and every file the unit's Documentation=, the
+# rule and the drop-in stand for shipped by the package (Cargo.toml's deb assets).
 set -euo pipefail
 
 here=$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)
@@ -22,6 +27,63 @@ bin=$(realpath "$bin")
 
 tmp=$(mktemp -d)
 trap 'rm -rf "$tmp"' EXIT
+
+fail() {
+    echo "verify.sh: systemd/fishloc.service: $*" >&2
+    exit 1
+}
+# Every value of a [Unit] key, one per line (a key may repeat and hold several units).
+values() { sed -n "s/^$1=//p" "$unit" | tr ' ' '\n' | sed '/^$/d'; }
+for target in time-set.target time-sync.target; do
+    values After | grep -qx "$target" || fail "not ordered After=$target"
+done
+for key in Wants Requires Requisite BindsTo; do
+    for target in time-set.target time-sync.target sound.target; do
+        ! values "$key" | grep -qx "$target" ||
+            fail "$key=$target: systemd.special(7) leaves pulling $target in to its providers"
+    done
+done
+! values After | grep -qx sound.target || fail "After=sound.target does not wait for the I2S card"
+rule="$here/60-fishloc-microphone.rules"
+alias=$(sed -n 's/.*ENV{SYSTEMD_ALIAS}+="\([^"]*\)".*/\1/p' "$rule")
+[[ -n $alias ]] || fail "$rule names no SYSTEMD_ALIAS"
+grep -q 'KERNEL=="controlC\*"' "$rule" && grep -q 'TAG+="systemd"' "$rule" ||
+    fail "$rule must tag the card's control device (controlC*) for systemd"
+mic="$(systemd-escape --path "$alias").device"
+values Wants | grep -qxF "$mic" && values After | grep -qxF "$mic" ||
+    fail "not Wants= and After= $mic, the microphone's device unit that $rule names"
+dropin="$here/wait-for-ntp-bounded.conf"
+bound=$(sed -n 's/^TimeoutStartSec=//p' "$dropin")
+[[ -n $bound && $bound != infinity && $bound != 0 ]] || fail "$dropin does not bound the wait (TimeoutStartSec=$bound)"
+for wait in systemd-time-wait-sync.service chrony-wait.service; do
+    shipped=""
+    for dir in /lib/systemd/system /usr/lib/systemd/system; do
+        [[ -f $dir/$wait ]] && shipped=$dir/$wait && break
+    done
+    [[ -n $shipped ]] || { echo "verify.sh: no $wait on this machine: its drop-in not loaded"; continue; }
+    mkdir -p "$tmp/wait/$wait.d"
+    cp "$shipped" "$tmp/wait/"
+    cp "$dropin" "$tmp/wait/$wait.d/fishloc-bounded.conf"
+    complaints=$(systemd-analyze verify --man=no "$tmp/wait/$wait" 2>&1 | grep -F fishloc-bounded.conf || true)
+    [[ -z $complaints ]] || fail "the drop-in for $wait: $complaints"
+    echo "verify.sh: $wait with the drop-in: TimeoutStartSec=$bound, loads cleanly"
+done
+# What the package installs (destinations of [package.metadata.deb] assets), one path a line.
+installed=$(python3 -c '
+import sys, tomllib
+deb = tomllib.load(open(sys.argv[1], "rb"))["package"]["metadata"]["deb"]
+for source, dest, mode in deb["assets"]:
+    print(source + " -> /" + dest)' "$root/Cargo.toml")
+for doc in $(values Documentation | sed -n 's#^file://##p'); do
+    grep -q " -> $doc\$" <<<"$installed" || fail "Documentation= names $doc, which the package does not ship"
+done
+grep -q "^systemd/60-fishloc-microphone.rules -> /usr/lib/udev/rules.d/" <<<"$installed" ||
+    fail "the package does not install $rule under /usr/lib/udev/rules.d/"
+for wait in systemd-time-wait-sync.service chrony-wait.service; do
+    grep -q "^systemd/wait-for-ntp-bounded.conf -> /usr/lib/systemd/system/$wait.d/" <<<"$installed" ||
+        fail "the package does not install the bounded wait for $wait"
+done
+echo "verify.sh: ordering OK: After= time-set.target time-sync.target $mic, nothing pulled in but the device"
 sed "s#/usr/bin/fishloc#$bin#g" "$unit" >"$tmp/fishloc.service"
 grep -q "ExecStart=$bin run" "$tmp/fishloc.service" || { echo "verify.sh: ExecStart not rewritten" >&2; exit 1; }
 
