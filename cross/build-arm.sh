@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Robot builds without Docker (used by CI): builds fishloc for the Pi Zero W (ARMv6 ARM1176, hard float),
-# runs the test suite under qemu-arm and checks the binary is ARMv6-clean.
+# runs the core's and the edges' tests under qemu-arm and checks the binary is ARMv6-clean.
 #
 # Runs as root on Debian 12 (bookworm) x86_64 that has only a Rust toolchain; installs what it lacks, so it is
 # safe to run again (a second run skips the installs and rebuilds only what changed). Run it from anywhere; it
@@ -10,13 +10,19 @@
 #   setup     apt: Debian's rustc-web/cargo-web/rust-web-src (one version; rustup cannot fetch ARM targets here),
 #             qemu-user, binutils-arm-linux-gnueabihf, libasound2-dev:armhf; pip venv: ziglang, cargo-zigbuild
 #   gnu-build arm-unknown-linux-gnueabihf.2.36 (glibc of Raspberry Pi OS bookworm), zig-linked, std rebuilt for
-#             ARMv6 with -Zbuild-std, --features alsa, release profile            -> target/arm-gnu
-#   gnu-test  the library's tests, the ALSA tests and the reference files under plain qemu-arm (the whole suite
-#             runs in the musl stage), built with the arm-test profile (release without LTO,
-#             16 codegen units: see Cargo.toml) in the same target dir, so build scripts are reused
+#             ARMv6 with -Zbuild-std, the robot's features (--no-default-features --features robot: no plots,
+#             no font), release profile: the binary the .deb ships                 -> target/arm-gnu
+#   gnu-test  what only this build has, under plain qemu-arm: cpal's capture and playback through ALSA
+#             (tests/alsa_*.rs), built in the release profile so they reuse the release build's std and crates
 #   gnu-check readelf -A on the release binary: Tag_CPU_arch v6/v6KZ, no Thumb-2, no NEON; glibc <= 2.36
-#   musl      static arm-unknown-linux-musleabihf without ALSA (cpal cannot be static), tests (arm-test profile)
-#             under qemu-arm -cpu arm1176 (the real Pi Zero CPU model), same readelf check  -> target/arm-musl
+#   musl      static arm-unknown-linux-musleabihf, the robot's features less alsa (cpal cannot be static),
+#             arm-test profile (release without LTO, 16 codegen units: see Cargo.toml), under qemu-arm
+#             -cpu arm1176 (the real Pi Zero CPU model), same readelf check         -> target/arm-musl
+#             The core's and the edges' tests ($musl_tests below): the library's unit tests, the reference
+#             files, the golden captures, the fuzz regressions (32-bit sizes) and the small integration tests
+#             of the edges. The evaluation- and soak-sized tests (daemon_sim, crash_safety, solver_props) run
+#             on the host only (.ci/run): under qemu they cost minutes each, and what they add over the
+#             library's tests is more cycles of the same code, not other ARM code paths.
 #
 # Why zig: Debian's arm-linux-gnueabihf-gcc links ARMv7/Thumb-2 startup objects, which die with SIGILL on an
 # ARM1176. Why plain qemu-arm for the glibc build: its loader and libasound are Debian armhf (ARMv7) code,
@@ -47,18 +53,29 @@ gnu_target="arm-unknown-linux-gnueabihf"
 gnu_zig_target="$gnu_target.2.36" # Raspberry Pi OS bookworm ships glibc 2.36
 musl_target="arm-unknown-linux-musleabihf"
 
+# Wall and CPU time of each stage (the CPU time does not grow when other work shares the cores).
+ticks_per_s=$(getconf CLK_TCK)
+cpu_so_far() { # sets cpu_s: CPU seconds of the finished child processes; no $(...): a subshell has none
+    local stat
+    read -ra stat </proc/$$/stat
+    cpu_s=$(((stat[15] + stat[16]) / ticks_per_s)) # cutime + cstime
+}
 declare -a timings=()
 stage_start=0
+stage_cpu=0
 stage() {
     stage_name="$1"
     stage_start=$SECONDS
+    cpu_so_far
+    stage_cpu=$cpu_s
     echo
     echo "==== build-arm.sh: stage $stage_name ===="
 }
 stage_done() {
     local took=$((SECONDS - stage_start))
-    timings+=("$(printf '%-10s %4d s' "$stage_name" "$took")")
-    echo "==== stage $stage_name done in ${took} s ===="
+    cpu_so_far
+    timings+=("$(printf '%-10s %5d s, CPU %5d s' "$stage_name" "$took" $((cpu_s - stage_cpu)))")
+    echo "==== stage $stage_name done in ${took} s (CPU $((cpu_s - stage_cpu)) s) ===="
 }
 
 # ---------------------------------------------------------------- setup
@@ -110,8 +127,12 @@ if [[ -z ${FISHLOC_REFERENCE_DIR:-} && ! -d ../shared/reference ]]; then
 fi
 stage_done
 
+# With `test`, which only the test builds use: cargo adds it to a test build's std by itself, and a std of other
+# crates has other hashes, so every crate was built twice for glibc (for the release binary, then for its tests).
+# Asked for always, std stays one build and the glibc tests reuse all but the ~20 crates whose features the
+# dev-dependencies change.
 # shellcheck disable=SC2054 # one argument; the commas belong to cargo
-build_std=(-Zbuild-std=std,panic_abort)
+build_std=(-Zbuild-std=std,panic_abort,test)
 readelf=arm-linux-gnueabihf-readelf
 
 # Fails unless the ELF file at $1 runs on an ARM1176: ARMv6 instruction set, no Thumb-2, VFPv2 without NEON.
@@ -135,17 +156,17 @@ export PKG_CONFIG_LIBDIR=/usr/lib/arm-linux-gnueabihf/pkgconfig:/usr/share/pkgco
 export CARGO_TARGET_ARM_UNKNOWN_LINUX_GNUEABIHF_RUNNER=qemu-arm
 # Tests that run the fishloc binary itself start it through the same emulator (tests/common).
 export FISHLOC_TEST_RUNNER=qemu-arm
-gnu_args=(--locked --features alsa --target "$gnu_zig_target" "${build_std[@]}")
+gnu_args=(--locked --no-default-features --features robot --target "$gnu_zig_target" "${build_std[@]}")
 
 stage gnu-build
 CARGO_TARGET_DIR=target/arm-gnu nice -n 10 cargo-zigbuild build --release "${gnu_args[@]}"
 stage_done
 
 stage gnu-test
-# The whole suite runs once, in the musl stage on the ARM1176 model; here what only this build has: the
-# library with ALSA compiled in, the cpal capture and playback paths, and the reference files.
-CARGO_TARGET_DIR=target/arm-gnu nice -n 10 cargo-zigbuild test --profile arm-test "${gnu_args[@]}" --no-fail-fast \
-    --lib --test alsa_capture --test alsa_playback --test reference ||
+# The library's tests run on the ARM1176 model in the musl stage; here only what needs ALSA. The release
+# profile, not arm-test: another profile would build std and every crate a second time.
+CARGO_TARGET_DIR=target/arm-gnu nice -n 10 cargo-zigbuild test --release "${gnu_args[@]}" --no-fail-fast \
+    --test alsa_capture --test alsa_playback ||
     fail "tests failed under qemu-arm ($gnu_target)"
 stage_done
 
@@ -173,10 +194,14 @@ if [[ ${FISHLOC_SKIP_MUSL:-0} != 1 ]]; then
     export RUSTDOCFLAGS="-C link-self-contained=no"
     export CARGO_TARGET_ARM_UNKNOWN_LINUX_MUSLEABIHF_RUNNER="qemu-arm -cpu arm1176"
     export FISHLOC_TEST_RUNNER="qemu-arm -cpu arm1176"
-    musl_args=(--profile arm-test --locked --target "$musl_target" "${build_std[@]}")
+    # shellcheck disable=SC2054 # one argument; the comma belongs to cargo
+    musl_args=(--profile arm-test --locked --no-default-features --features gpio,systemd --target "$musl_target"
+        "${build_std[@]}")
+    musl_tests=(--lib --test reference --test golden --test fuzz_regressions --test daemon_notify --test daemon_faults
+        --test bad_input)
     # The test executables are this variant's only product: check each is ARMv6-clean and static, then run them.
     mapfile -t musl_executables < <(CARGO_TARGET_DIR=target/arm-musl nice -n 10 cargo-zigbuild test "${musl_args[@]}" \
-        --no-run --message-format=json-render-diagnostics |
+        "${musl_tests[@]}" --no-run --message-format=json-render-diagnostics |
         python3 -c 'import json, sys
 for line in sys.stdin:
     message = json.loads(line)
@@ -187,7 +212,7 @@ for line in sys.stdin:
         check_armv6 "$executable"
         ! "$readelf" -d "$executable" | grep -q NEEDED || fail "$executable is not static"
     done
-    CARGO_TARGET_DIR=target/arm-musl nice -n 10 cargo-zigbuild test "${musl_args[@]}" --no-fail-fast ||
+    CARGO_TARGET_DIR=target/arm-musl nice -n 10 cargo-zigbuild test "${musl_args[@]}" "${musl_tests[@]}" --no-fail-fast ||
         fail "tests failed under qemu-arm -cpu arm1176 ($musl_target)"
     stage_done
 fi

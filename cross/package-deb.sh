@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Makes the robot's Debian package, target/deb/fishloc_<version>_armhf.deb, from the ARM build of
-# cross/build-arm.sh (target/arm-gnu), and checks what is inside it: an ARMv6 binary, the config as a conffile,
-# the systemd unit, the maintainer scripts that create the fishloc user, and the dependency on libasound2.
+# cross/build-arm.sh (target/arm-gnu), and checks what is inside it: an ARMv6 binary of the robot's feature set
+# (no bench-tool plots), the config as a conffile, the systemd unit, the maintainer scripts that create the
+# fishloc user, and the dependency on libasound2.
 #
 # Installs cargo-deb from crates.io if it is missing. Run cross/build-arm.sh first (or set
 # FISHLOC_BUILD_ARM=1 to let this script run it). The systemd unit must be at systemd/fishloc.service;
@@ -110,6 +111,11 @@ attributes="$("$readelf" -A "$unpacked/usr/bin/fishloc")"
 echo "$attributes" | grep -Eq '^ *Tag_CPU_arch: v6(KZ)?$' || fail "packaged fishloc is not ARMv6"
 ! echo "$attributes" | grep -q 'Thumb-2' || fail "packaged fishloc contains Thumb-2 code"
 cmp -s "$unpacked/etc/fishloc/fishloc.toml" config/fishloc.toml || fail "packaged config differs from config/fishloc.toml"
+# It runs (plain qemu-arm: the Debian armhf loader and libasound are ARMv7 code), and it is the robot's build:
+# without the `tools` feature there is no `plot` command.
+usage="$(qemu-arm "$unpacked/usr/bin/fishloc" --help)" || fail "packaged fishloc does not run under qemu-arm"
+! echo "$usage" | grep -Eq '^ +plot ' ||
+    fail "packaged fishloc has the \`plot\` command: not built with --no-default-features --features robot"
 
 echo
 echo "package-deb.sh: ok: $deb ($(stat -c %s "$deb") bytes) in $((SECONDS - started)) s"
