@@ -4,8 +4,11 @@
 //! [`Outcome`] for it.
 //! Output: a PNG like the paper's Fig. 4: on top, the matched-filter envelope over the whole
 //! window normalised to its peak, the detection threshold, and each speaker's detected direct
-//! arrival; below, one inset per speaker with the full-rate envelope around its chirp (direct
-//! path and reflections), the threshold and the arrival; at the bottom, the command bank: each
+//! arrival, under a title (wrapped, a rejection's reason can be long) with the verdict: the fix,
+//! its 95 % error and whether anything verified it, or the reason; below, one inset per speaker
+//! with the full-rate envelope around its chirp (direct path and reflections), the threshold and
+//! the arrival, captioned with what the locator decided about it (SNR, paths, how the arrival was
+//! timed, its sigma and residual, whether the fix used it); at the bottom, the command bank: each
 //! command filter's envelope over its search segment in dB above that filter's noise floor, the
 //! command threshold, when the command was due, and the decision. Text uses DejaVu Sans embedded
 //! in the binary (no system fonts).
@@ -24,7 +27,7 @@ use plotters::style::FontStyle;
 use crate::config::Config;
 use crate::core::arrivals::LocateHints;
 use crate::core::command::{CommandBank, CommandDecision, CommandTrace};
-use crate::core::pipeline::Outcome;
+use crate::core::pipeline::{Outcome, SpeakerObservation};
 use crate::core::signal::chirp::Chirp;
 use crate::core::signal::matched_filter::MatchedFilter;
 
@@ -35,6 +38,13 @@ const INSET_BEFORE: i64 = 60;
 const INSET_AFTER: i64 = 100;
 const WIDTH_PX: u32 = 1200;
 const TOP_PX: u32 = 360;
+/// The title's lines at most, at its font size: a rejection's reason can be long.
+const TITLE_LINES: usize = 3;
+const TITLE_FONT_PX: u32 = 18;
+/// The insets' captions: two lines at this size.
+const INSET_FONT_PX: u32 = 13;
+/// Characters per title line: DejaVu Sans averages about 0.55 em per character.
+const TITLE_CHARS: usize = (WIDTH_PX as usize - 40) * 100 / (55 * TITLE_FONT_PX as usize);
 const INSET_PX: u32 = 280;
 const COMMAND_PX: u32 = 260;
 /// Lowest level (dB over the noise floor) the command panel shows.
@@ -108,19 +118,19 @@ pub fn plot_recording(config: &Config, samples: &[f32], outcome: &Outcome, path:
     let (top, rest) = root.split_vertically(TOP_PX);
     let (bottom, command_area) = rest.split_vertically(INSET_PX);
     let duration_s = samples.len() as f64 / fs;
-    let title = match (outcome.verdict.fix(), outcome.verdict.reason()) {
-        (Some(s), _) => format!(
-            "fix ({:.3}, {:.3}, {:.3}) m, GDOP {:.2}",
-            s.position_m[0], s.position_m[1], s.position_m[2], s.dop.gdop
-        ),
-        (None, reason) => format!(
-            "{:?}: {}",
-            outcome.verdict.status(),
-            reason.map(|r| r.to_string()).unwrap_or_default()
-        ),
-    };
+    let title = format!("Matched-filter output -- {}", describe_verdict(outcome));
+    let lines = wrap(&title, TITLE_CHARS, TITLE_LINES);
+    let (title_area, top) = top.split_vertically(TITLE_LINES as u32 * (TITLE_FONT_PX + 4) + 8);
+    for (k, line) in lines.iter().enumerate() {
+        title_area
+            .draw(&Text::new(
+                line.as_str(),
+                (20, 6 + k as i32 * (TITLE_FONT_PX as i32 + 4)),
+                ("sans-serif", TITLE_FONT_PX),
+            ))
+            .map_err(e)?;
+    }
     let mut chart = ChartBuilder::on(&top)
-        .caption(format!("Matched-filter output -- {title}"), ("sans-serif", 18))
         .margin(10)
         .x_label_area_size(32)
         .y_label_area_size(48)
@@ -194,16 +204,18 @@ pub fn plot_recording(config: &Config, samples: &[f32], outcome: &Outcome, path:
         block.compute(samples, first_lag);
         let fine = block.values();
         let fine_peak = fine.iter().fold(0.0f64, |m, v| m.max(v.norm())).max(f64::MIN_POSITIVE);
-        let mut inset = ChartBuilder::on(area)
-            .caption(
-                format!(
-                    "{} ({:.1} dB, {} paths)",
-                    speaker.name,
-                    speaker.snr_db,
-                    speaker.paths.unwrap_or(0)
-                ),
-                ("sans-serif", 14),
-            )
+        let (caption_area, area) = area.split_vertically(2 * (INSET_FONT_PX + 3) + 6);
+        let chars = (caption_area.dim_in_pixel().0 as usize).saturating_sub(10) * 100 / (55 * INSET_FONT_PX as usize);
+        for (k, line) in wrap(&describe_speaker(speaker), chars, 2).iter().enumerate() {
+            caption_area
+                .draw(&Text::new(
+                    line.as_str(),
+                    (8, 4 + k as i32 * (INSET_FONT_PX as i32 + 3)),
+                    ("sans-serif", INSET_FONT_PX),
+                ))
+                .map_err(e)?;
+        }
+        let mut inset = ChartBuilder::on(&area)
             .margin(8)
             .x_label_area_size(28)
             .y_label_area_size(36)
@@ -241,6 +253,73 @@ pub fn plot_recording(config: &Config, samples: &[f32], outcome: &Outcome, path:
     draw_command_panel(config, samples, outcome, &command_area).map_err(e)?;
     root.present().map_err(e)?;
     Ok(())
+}
+
+/// What the locator made of the recording: the fix with its 95 % error and whether anything
+/// verified it, or the status and the reason.
+fn describe_verdict(outcome: &Outcome) -> String {
+    match outcome.verdict.fix() {
+        Some(s) => format!(
+            "fix ({:.3}, {:.3}, {:.3}) m, 95 % {:.3} m across / {:.3} m deep, GDOP {:.2}, {}",
+            s.position_m[0],
+            s.position_m[1],
+            s.position_m[2],
+            s.error.horizontal_95_m,
+            s.error.vertical_95_m,
+            s.dop.gdop,
+            match &s.residual_test {
+                Some(t) if t.passed => "residual test passed",
+                Some(_) => "residual test failed",
+                None => "unverified (4 speakers: no redundancy)",
+            }
+        ),
+        None => format!(
+            "{:?}: {}",
+            outcome.verdict.status(),
+            outcome.verdict.reason().map(|r| r.to_string()).unwrap_or_default()
+        ),
+    }
+}
+
+/// An inset's caption: what the locator decided about this speaker's chirp.
+fn describe_speaker(speaker: &SpeakerObservation) -> String {
+    let mut parts = vec![
+        format!("{:.1} dB", speaker.snr_db),
+        format!("{} paths", speaker.paths.unwrap_or(0)),
+    ];
+    if let Some(timing) = speaker.timing {
+        parts.push(timing.code().replace('_', " "));
+    }
+    if let Some(sigma) = speaker.sigma_m {
+        parts.push(format!("sigma {sigma:.2} m"));
+    }
+    if let Some(residual) = speaker.residual_m {
+        parts.push(format!("residual {residual:+.3} m"));
+    }
+    parts.push(if speaker.used { "used" } else { "not used" }.into());
+    format!("{}: {}", speaker.name, parts.join(", "))
+}
+
+/// `text` broken at spaces into lines of at most `width` characters (a longer word stands
+/// alone), at most `max_lines` of them: the last one that does not fit ends in "...".
+fn wrap(text: &str, width: usize, max_lines: usize) -> Vec<String> {
+    let mut lines: Vec<String> = Vec::new();
+    for word in text.split_whitespace() {
+        match lines.last_mut() {
+            Some(line) if line.chars().count() + 1 + word.chars().count() <= width => {
+                line.push(' ');
+                line.push_str(word);
+            }
+            _ => lines.push(word.to_string()),
+        }
+    }
+    if lines.len() > max_lines {
+        lines.truncate(max_lines);
+        if let Some(last) = lines.last_mut() {
+            last.push_str(" ...");
+        }
+    }
+    lines
 }
 
 /// Colour of each command's trace, in [`crate::core::command::COMMANDS`] order.
@@ -361,5 +440,33 @@ fn describe_decision(config: &Config, decision: &CommandDecision) -> String {
             "no command (needs {} dB and {} dB above the runner-up)",
             config.commands.threshold_db, config.commands.margin_db
         ),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_long_reason_wraps_at_spaces_within_the_width() {
+        let reason = "Rejected: the residual test failed: statistic 31.4 exceeds the threshold 9.2 with 2 \
+                      degrees of freedom, also with each speaker excluded in turn";
+        let lines = wrap(reason, 40, 5);
+        assert!(lines.len() > 1, "{lines:?}");
+        assert!(lines.iter().all(|l| l.chars().count() <= 40), "{lines:?}");
+        assert_eq!(
+            lines.join(" ").split_whitespace().collect::<Vec<_>>(),
+            reason.split_whitespace().collect::<Vec<_>>()
+        );
+    }
+
+    #[test]
+    fn what_does_not_fit_is_cut_with_an_ellipsis_and_a_long_word_stands_alone() {
+        let lines = wrap("a b c d e f g h", 3, 2);
+        assert_eq!(lines, ["a b", "c d ..."]);
+        assert_eq!(
+            wrap("short averyveryverylongword x", 6, 3),
+            ["short", "averyveryverylongword", "x"]
+        );
     }
 }
