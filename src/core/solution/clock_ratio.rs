@@ -18,7 +18,8 @@
 use nalgebra::{Matrix4, SMatrix, SVector, Vector3, Vector4};
 use serde::Serialize;
 
-use super::{normal_equations, LeastSquaresFix, Measurement, Rejection, SolverSettings};
+use super::gauss_newton::converge;
+use super::{LeastSquaresFix, Measurement, Rejection, SolverSettings};
 
 type Matrix5 = SMatrix<f64, 5, 5>;
 type Vector5 = SVector<f64, 5>;
@@ -116,38 +117,25 @@ pub(super) fn iterate(
 ) -> Result<LeastSquaresFix, Rejection> {
     // The largest emission offset turns a ratio step (ppm) into metres for the convergence test.
     let emission_span_m = model.emission_m.iter().fold(0.0f64, |m, e| m.max(e.abs())) * PER_PPM;
-    let mut state = start.push(0.0);
-    for iteration in 1..=settings.max_iterations {
-        let (normal, gradient, _) = linearize(settings, model, measurements, used, &state);
-        let step = normal_equations::factor(&normal)
-            .ok_or(Rejection::Degenerate)?
-            .solve(&gradient);
-        state += step;
-        if !state.iter().all(|v| v.is_finite()) {
-            return Err(Rejection::Diverged { iterations: iteration });
-        }
-        let step_m = step.fixed_rows::<4>(0).norm().max((step[4] * emission_span_m).abs());
-        if step_m < settings.convergence_m {
-            let (normal, _, chi_square) = linearize(settings, model, measurements, used, &state);
-            let cholesky = normal_equations::factor(&normal).ok_or(Rejection::Degenerate)?;
-            let inverse = normal_equations::symmetric_inverse(&cholesky);
-            // The (x, y, z, b) block of the inverse is their covariance with the ratio unknown.
-            let covariance: Matrix4<f64> = inverse.fixed_view::<4, 4>(0, 0).into();
-            return Ok(LeastSquaresFix {
-                state: [state[0], state[1], state[2], state[3]],
-                covariance_m2: covariance.into(),
-                chi_square,
-                iterations: iteration,
-                sample_clock: Some(SampleClockEstimate {
-                    ppm: model.assumed_ppm + state[4],
-                    sigma_ppm: inverse[(4, 4)].max(0.0).sqrt(),
-                    prior_sigma_ppm: model.prior_sigma_ppm,
-                }),
-            });
-        }
-    }
-    Err(Rejection::Diverged {
-        iterations: settings.max_iterations,
+    let fit = converge(
+        settings,
+        start.push(0.0),
+        |state| linearize(settings, model, measurements, used, state),
+        |step| step.fixed_rows::<4>(0).norm().max((step[4] * emission_span_m).abs()),
+    )?;
+    let (state, inverse) = (fit.state, fit.inverse);
+    // The (x, y, z, b) block of the inverse is their covariance with the ratio unknown.
+    let covariance: Matrix4<f64> = inverse.fixed_view::<4, 4>(0, 0).into();
+    Ok(LeastSquaresFix {
+        state: [state[0], state[1], state[2], state[3]],
+        covariance_m2: covariance.into(),
+        chi_square: fit.chi_square,
+        iterations: fit.iterations,
+        sample_clock: Some(SampleClockEstimate {
+            ppm: model.assumed_ppm + state[4],
+            sigma_ppm: inverse[(4, 4)].max(0.0).sqrt(),
+            prior_sigma_ppm: model.prior_sigma_ppm,
+        }),
     })
 }
 

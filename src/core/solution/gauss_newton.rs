@@ -5,7 +5,7 @@
 //! Output: a [`LeastSquaresFix`]: the converged state, its covariance (A^T W A)^-1 and the weighted
 //! residual sum of squares; or why not (a singular normal matrix, no convergence).
 
-use nalgebra::{Matrix4, Vector4};
+use nalgebra::{Matrix4, SMatrix, SVector, Vector4};
 
 use super::{
     clock_ratio, normal_equations, used_rows, validate, Measurement, Rejection, SampleClockEstimate, SolverSettings,
@@ -49,9 +49,44 @@ pub(super) fn iterate(
     if let Some(model) = clock_ratio::active(settings) {
         return clock_ratio::iterate(settings, model, measurements, used, start);
     }
+    let fit = converge(
+        settings,
+        start,
+        |state| linearize(settings, measurements, used, state),
+        |step| step.norm(),
+    )?;
+    Ok(LeastSquaresFix {
+        state: fit.state.into(),
+        // Symmetric, so nalgebra's column-major arrays are also the rows.
+        covariance_m2: fit.inverse.into(),
+        chi_square: fit.chi_square,
+        iterations: fit.iterations,
+        sample_clock: None,
+    })
+}
+
+/// What [`converge`] ends with, over `D` unknowns.
+pub(super) struct Converged<const D: usize> {
+    pub state: SVector<f64, D>,
+    /// The normal matrix's inverse at `state`, exactly symmetric: the unknowns' covariance.
+    pub inverse: SMatrix<f64, D, D>,
+    pub chi_square: f64,
+    pub iterations: usize,
+}
+
+/// The Gauss-Newton loop of both fits, over `D` unknowns: from `start`, steps solved from
+/// `linearize` (normal matrix, right-hand side, weighted residual sum of squares at a state)
+/// until one is shorter than `settings.convergence_m` by `step_m` (a step's length in metres), or
+/// `settings.max_iterations` steps were taken.
+pub(super) fn converge<const D: usize>(
+    settings: &SolverSettings,
+    start: SVector<f64, D>,
+    linearize: impl Fn(&SVector<f64, D>) -> (SMatrix<f64, D, D>, SVector<f64, D>, f64),
+    step_m: impl Fn(&SVector<f64, D>) -> f64,
+) -> Result<Converged<D>, Rejection> {
     let mut state = start;
     for iteration in 1..=settings.max_iterations {
-        let (normal, gradient, _) = linearize(settings, measurements, used, &state);
+        let (normal, gradient, _) = linearize(&state);
         let step = normal_equations::factor(&normal)
             .ok_or(Rejection::Degenerate)?
             .solve(&gradient);
@@ -59,16 +94,14 @@ pub(super) fn iterate(
         if !state.iter().all(|v| v.is_finite()) {
             return Err(Rejection::Diverged { iterations: iteration });
         }
-        if step.norm() < settings.convergence_m {
-            let (normal, _, chi_square) = linearize(settings, measurements, used, &state);
+        if step_m(&step) < settings.convergence_m {
+            let (normal, _, chi_square) = linearize(&state);
             let cholesky = normal_equations::factor(&normal).ok_or(Rejection::Degenerate)?;
-            return Ok(LeastSquaresFix {
-                state: state.into(),
-                // Symmetric, so nalgebra's column-major arrays are also the rows.
-                covariance_m2: normal_equations::symmetric_inverse(&cholesky).into(),
+            return Ok(Converged {
+                state,
+                inverse: normal_equations::symmetric_inverse(&cholesky),
                 chi_square,
                 iterations: iteration,
-                sample_clock: None,
             });
         }
     }
