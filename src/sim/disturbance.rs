@@ -20,7 +20,7 @@ use rand_distr::StandardNormal;
 use crate::config::Config;
 use crate::core::arrivals::LocateHints;
 use crate::core::pipeline::{Locator, Status};
-use crate::sim::eval::paper_positions;
+use crate::sim::eval::{is_wrong_and_good, paper_positions, FixErrors};
 use crate::sim::tank::{Scenario, SimError, TankSimulator};
 
 /// Click-train rates (Hz) always among those drawn: the stagger's 5 Hz, half and double it.
@@ -254,6 +254,9 @@ pub struct DisturbanceResult {
     pub transmissions: usize,
     pub clean: (usize, f64, f64),
     pub disturbed: (usize, f64, f64),
+    /// Of those fixes, the ones wrong and presented as good ([`is_wrong_and_good`]).
+    pub clean_wrong_and_good: usize,
+    pub disturbed_wrong_and_good: usize,
 }
 
 /// Runs `negatives` disturbed windows without a transmission (noise at a random level, 0 to
@@ -275,6 +278,8 @@ pub fn evaluate(config: &Config, negatives: usize, seeds: u64) -> Result<Disturb
         transmissions: 0,
         clean: (0, f64::NAN, f64::NAN),
         disturbed: (0, f64::NAN, f64::NAN),
+        clean_wrong_and_good: 0,
+        disturbed_wrong_and_good: 0,
     };
     // Seeds of their own, apart from the accuracy evaluation's.
     let mut rng = ChaCha8Rng::seed_from_u64(0x0d15_7a4b);
@@ -302,16 +307,23 @@ pub fn evaluate(config: &Config, negatives: usize, seeds: u64) -> Result<Disturb
             scenario.clock_offset_s = start - setup.capture.pre_roll_s;
             let truth = sim.render(&scenario, &mut samples)?;
             result.transmissions += 1;
-            let error = |locator: &mut Locator, samples: &[f32]| {
-                locator
-                    .locate(samples, &hints)
-                    .verdict
-                    .fix()
-                    .map(|s| crate::core::geometry::distance(s.position_m, p))
+            // The fix's 3D error (m) and whether it is wrong and presented as good.
+            let judge = |locator: &mut Locator, samples: &[f32]| {
+                locator.locate(samples, &hints).verdict.fix().map(|s| {
+                    let errors = FixErrors::between(s.position_m, p);
+                    let wrong = is_wrong_and_good(&errors, s.error.horizontal_95_m, s.error.vertical_95_m);
+                    (errors.error_3d, wrong)
+                })
             };
-            clean.extend(error(&mut locator, &samples));
+            if let Some((error, wrong)) = judge(&mut locator, &samples) {
+                clean.push(error);
+                result.clean_wrong_and_good += usize::from(wrong);
+            }
             apply(&draw(&mut rng, window_s, truth.noise_rms), &mut samples, fs);
-            disturbed.extend(error(&mut locator, &samples));
+            if let Some((error, wrong)) = judge(&mut locator, &samples) {
+                disturbed.push(error);
+                result.disturbed_wrong_and_good += usize::from(wrong);
+            }
         }
     }
     let summary = |errors: &mut Vec<f64>| {
@@ -333,8 +345,9 @@ pub fn evaluate(config: &Config, negatives: usize, seeds: u64) -> Result<Disturb
 pub fn format_result(r: &DisturbanceResult) -> String {
     format!(
         "negatives (no transmission, disturbed): {} windows, {} fixes, {} rejected, {} no_signal\n\
-         transmissions (20 dB, start anywhere): {}\n  clean:     {} fixes, 3D median {:.4} m, p95 {:.4} m\n  \
-         disturbed: {} fixes, 3D median {:.4} m, p95 {:.4} m\n",
+         transmissions (20 dB, start anywhere): {}\n  \
+         clean:     {} fixes, 3D median {:.4} m, p95 {:.4} m, {} wrong and presented as good\n  \
+         disturbed: {} fixes, 3D median {:.4} m, p95 {:.4} m, {} wrong and presented as good\n",
         r.negatives,
         r.negative_fixes,
         r.negative_rejected,
@@ -343,9 +356,11 @@ pub fn format_result(r: &DisturbanceResult) -> String {
         r.clean.0,
         r.clean.1,
         r.clean.2,
+        r.clean_wrong_and_good,
         r.disturbed.0,
         r.disturbed.1,
-        r.disturbed.2
+        r.disturbed.2,
+        r.disturbed_wrong_and_good
     )
 }
 
