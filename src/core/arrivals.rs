@@ -112,7 +112,7 @@ pub enum Timing {
     Refined,
     /// A refit with the predicted reflections found no direct path near this one, so the
     /// first estimate (or an earlier pass's refit) stands. On the simulator with every rig
-    /// effect such arrivals are off by 0.5 m rms, mostly late: a reflection taken for the
+    /// effect such arrivals are off by 0.53-0.56 m rms, mostly late: a reflection taken for the
     /// direct path ([`crate::core::pseudorange::REFIT_FAILED_SIGMA_M`]).
     RefitFailed,
 }

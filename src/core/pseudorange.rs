@@ -51,10 +51,11 @@ pub fn crlb_sigma_m(setup: &Setup, snr_db: f64) -> f64 {
 }
 
 /// 1-sigma (m) added to an arrival whose refit failed ([`Timing::RefitFailed`]): the rms error
-/// of such arrivals, 0.51 m (31 of 1166 chirps), over 300 recordings of the simulator with every
-/// rig effect at 10, 20 and 40 dB, rig seeds of the tuning set (1000..1039), random positions;
-/// refitted arrivals there were off by 0.06 m rms. Mostly late: a reflection was taken for the
-/// direct path, 8 to 25 samples behind it.
+/// of such arrivals on the simulator with every rig effect, tuning seed set, 0.53-0.56 m at 40,
+/// 20 and 10 dB (236 of 8,640 arrivals; `fishloc eval --effects all --seed-set tuning --seeds 40
+/// --list`, its "arrival errors" lines). Mostly late (mean +0.45 m): a reflection taken for the
+/// direct path, 8 to 25 samples behind it. Refitted arrivals there are off by 0.10 m rms, most of
+/// it a common +0.10 m (the rig's group delays) that the clock bias absorbs.
 pub const REFIT_FAILED_SIGMA_M: f64 = 0.5;
 
 /// The 1-sigma (m) of an arrival's pseudorange: the speaker's configured sigma, the Cramér–Rao

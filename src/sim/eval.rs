@@ -15,7 +15,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 use crate::config::Config;
-use crate::core::arrivals::LocateHints;
+use crate::core::arrivals::{LocateHints, Timing};
 use crate::core::pipeline::Locator;
 use crate::sim::rig::{Effect, Preset, RigEffects};
 use crate::sim::tank::{Scenario, TankSimulator};
@@ -114,6 +114,33 @@ pub struct WrongFix {
     pub clock_offset_s: f64,
 }
 
+/// Arrival errors (samples, measured minus true direct-path onset) of one kind of timing.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct ArrivalErrors {
+    pub count: usize,
+    pub sum: f64,
+    pub sum_of_squares: f64,
+}
+
+impl ArrivalErrors {
+    fn add(&mut self, error: f64) {
+        self.count += 1;
+        self.sum += error;
+        self.sum_of_squares += error * error;
+    }
+
+    pub fn mean(&self) -> f64 {
+        self.sum / self.count as f64
+    }
+
+    pub fn rms(&self) -> f64 {
+        (self.sum_of_squares / self.count as f64).sqrt()
+    }
+}
+
+/// The kinds of timing [`SnrResult::arrival_errors`] is indexed by, in order.
+pub const TIMINGS: [Timing; 3] = [Timing::FirstEstimate, Timing::Refined, Timing::RefitFailed];
+
 #[derive(Debug, Clone, PartialEq)]
 pub struct SnrResult {
     pub snr_db: f64,
@@ -128,6 +155,9 @@ pub struct SnrResult {
     pub inside_vertical_95: usize,
     /// Fixes wrong and presented as good ([`is_wrong_and_good`]).
     pub wrong_and_good: Vec<WrongFix>,
+    /// Every heard arrival's error, by how it was timed ([`TIMINGS`] order), fix or not: where
+    /// `pseudorange::REFIT_FAILED_SIGMA_M` comes from.
+    pub arrival_errors: [ArrivalErrors; 3],
     pub noise_only: usize,
     pub noise_only_fixes: usize,
     pub one_missing: usize,
@@ -333,6 +363,7 @@ pub fn evaluate_case(
             inside_horizontal_95: 0,
             inside_vertical_95: 0,
             wrong_and_good: Vec::new(),
+            arrival_errors: [ArrivalErrors::default(); 3],
             noise_only: 0,
             noise_only_fixes: 0,
             one_missing: 0,
@@ -346,9 +377,15 @@ pub fn evaluate_case(
                 scenario.seed = tag;
                 scenario.clock_offset_s = ((tag * 7919) % 101) as f64 / 1000.0 - 0.05;
                 scenario.drift_ppm = sample_clock_ppm;
-                sim.render(&scenario, &mut samples)?;
+                let truth = sim.render(&scenario, &mut samples)?;
                 r.recordings += 1;
                 let out = locator.locate(&samples, &hints);
+                for (speaker, true_sample) in out.speakers.iter().zip(&truth.direct_arrival_samples) {
+                    if let (Some(sample), Some(timing)) = (speaker.arrival_sample, speaker.timing) {
+                        let kind = TIMINGS.iter().position(|&t| t == timing).unwrap_or(0);
+                        r.arrival_errors[kind].add(sample - true_sample);
+                    }
+                }
                 if let Some(s) = out.verdict.fix() {
                     r.fixes += 1;
                     let e = FixErrors::between(s.position_m, p);
@@ -395,10 +432,29 @@ pub fn evaluate_case(
     Ok(results)
 }
 
-/// One line per fix wrong and presented as good, with the `simulate` arguments that make its
-/// recording again.
-pub fn format_wrong_fixes(results: &[SnrResult], case: &RigCase, sample_clock_ppm: f64) -> String {
+/// One line per SNR with the arrival errors by how they were timed (m: samples at the
+/// configured sample rate and sound speed), then one line per fix wrong and presented as good,
+/// with the `simulate` arguments that make its recording again.
+pub fn format_wrong_fixes(config: &Config, results: &[SnrResult], case: &RigCase, sample_clock_ppm: f64) -> String {
+    let m_per_sample = config.sound_speed_m_s / config.fs();
     let mut out = String::new();
+    for r in results {
+        let kinds: Vec<String> = TIMINGS
+            .iter()
+            .zip(&r.arrival_errors)
+            .filter(|(_, e)| e.count > 0)
+            .map(|(t, e)| {
+                format!(
+                    "{} {} rms {:.3} m mean {:+.3} m",
+                    t.code(),
+                    e.count,
+                    e.rms() * m_per_sample,
+                    e.mean() * m_per_sample
+                )
+            })
+            .collect();
+        out += &format!("arrival errors at {:.1} dB: {}\n", r.snr_db, kinds.join("; "));
+    }
     for r in results {
         for w in &r.wrong_and_good {
             let [x, y, z] = w.truth_m;

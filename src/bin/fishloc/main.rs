@@ -146,8 +146,9 @@ enum Command {
         /// docs/DATASETS.md); each geometry goes on top of --config or the built-in configuration.
         #[arg(long, value_name = "DIR")]
         dataset: Option<PathBuf>,
-        /// Also print one line per recording with --dataset; on the simulator, one line per fix
-        /// wrong and presented as good, with the `simulate` arguments that make it again.
+        /// Also print one line per recording with --dataset; on the simulator, the arrival errors
+        /// by how each arrival was timed, and one line per fix wrong and presented as good, with
+        /// the `simulate` arguments that make it again.
         #[arg(long)]
         list: bool,
         /// Seeds per position and SNR.
@@ -628,7 +629,10 @@ fn eval(config: &Config, run: &SimulatorEval) -> anyhow::Result<()> {
             print!("{}", eval::format_results(&results));
         }
         if run.list {
-            print!("{}", eval::format_wrong_fixes(&results, case, run.sample_clock_ppm));
+            print!(
+                "{}",
+                eval::format_wrong_fixes(config, &results, case, run.sample_clock_ppm)
+            );
         }
     }
     Ok(())
