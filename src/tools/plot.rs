@@ -43,8 +43,6 @@ const TITLE_LINES: usize = 3;
 const TITLE_FONT_PX: u32 = 18;
 /// The insets' captions: two lines at this size.
 const INSET_FONT_PX: u32 = 13;
-/// Characters per title line: DejaVu Sans averages about 0.55 em per character.
-const TITLE_CHARS: usize = (WIDTH_PX as usize - 40) * 100 / (55 * TITLE_FONT_PX as usize);
 const INSET_PX: u32 = 280;
 const COMMAND_PX: u32 = 260;
 /// Lowest level (dB over the noise floor) the command panel shows.
@@ -119,17 +117,7 @@ pub fn plot_recording(config: &Config, samples: &[f32], outcome: &Outcome, path:
     let (bottom, command_area) = rest.split_vertically(INSET_PX);
     let duration_s = samples.len() as f64 / fs;
     let title = format!("Matched-filter output -- {}", describe_verdict(outcome));
-    let lines = wrap(&title, TITLE_CHARS, TITLE_LINES);
-    let (title_area, top) = top.split_vertically(TITLE_LINES as u32 * (TITLE_FONT_PX + 4) + 8);
-    for (k, line) in lines.iter().enumerate() {
-        title_area
-            .draw(&Text::new(
-                line.as_str(),
-                (20, 6 + k as i32 * (TITLE_FONT_PX as i32 + 4)),
-                ("sans-serif", TITLE_FONT_PX),
-            ))
-            .map_err(e)?;
-    }
+    let top = caption_above(&top, &title, TITLE_FONT_PX, TITLE_LINES, 20).map_err(e)?;
     let mut chart = ChartBuilder::on(&top)
         .margin(10)
         .x_label_area_size(32)
@@ -204,17 +192,7 @@ pub fn plot_recording(config: &Config, samples: &[f32], outcome: &Outcome, path:
         block.compute(samples, first_lag);
         let fine = block.values();
         let fine_peak = fine.iter().fold(0.0f64, |m, v| m.max(v.norm())).max(f64::MIN_POSITIVE);
-        let (caption_area, area) = area.split_vertically(2 * (INSET_FONT_PX + 3) + 6);
-        let chars = (caption_area.dim_in_pixel().0 as usize).saturating_sub(10) * 100 / (55 * INSET_FONT_PX as usize);
-        for (k, line) in wrap(&describe_speaker(speaker), chars, 2).iter().enumerate() {
-            caption_area
-                .draw(&Text::new(
-                    line.as_str(),
-                    (8, 4 + k as i32 * (INSET_FONT_PX as i32 + 3)),
-                    ("sans-serif", INSET_FONT_PX),
-                ))
-                .map_err(e)?;
-        }
+        let area = caption_above(area, &describe_speaker(speaker), INSET_FONT_PX, 2, 8).map_err(e)?;
         let mut inset = ChartBuilder::on(&area)
             .margin(8)
             .x_label_area_size(28)
@@ -298,6 +276,29 @@ fn describe_speaker(speaker: &SpeakerObservation) -> String {
     }
     parts.push(if speaker.used { "used" } else { "not used" }.into());
     format!("{}: {}", speaker.name, parts.join(", "))
+}
+
+/// Writes `text` wrapped into at most `lines` lines of `font_px` type across the top of `area`,
+/// `left_px` in from either side; returns the area below it.
+fn caption_above<DB: DrawingBackend>(
+    area: &DrawingArea<DB, plotters::coord::Shift>,
+    text: &str,
+    font_px: u32,
+    lines: usize,
+    left_px: u32,
+) -> Result<DrawingArea<DB, plotters::coord::Shift>, DrawingAreaErrorKind<DB::ErrorType>> {
+    let line_px = font_px + font_px / 4;
+    let (caption, rest) = area.split_vertically(lines as u32 * line_px + 8);
+    // DejaVu Sans averages about 0.55 em per character.
+    let chars = caption.dim_in_pixel().0.saturating_sub(2 * left_px) as usize * 100 / (55 * font_px as usize);
+    for (k, line) in wrap(text, chars, lines).iter().enumerate() {
+        caption.draw(&Text::new(
+            line.as_str(),
+            (left_px as i32, 4 + (k as u32 * line_px) as i32),
+            ("sans-serif", font_px),
+        ))?;
+    }
+    Ok(rest)
 }
 
 /// `text` broken at spaces into lines of at most `width` characters (a longer word stands
