@@ -11,9 +11,10 @@
 #             qemu-user, binutils-arm-linux-gnueabihf, libasound2-dev:armhf; pip venv: ziglang, cargo-zigbuild
 #   gnu-build arm-unknown-linux-gnueabihf.2.36 (glibc of Raspberry Pi OS bookworm), zig-linked, std rebuilt for
 #             ARMv6 with -Zbuild-std, the robot's features (--no-default-features --features robot: no plots,
-#             no font), release profile: the binary the .deb ships                 -> target/arm-gnu
+#             no font), release profile: the binary the .deb ships, built together with the ALSA tests that
+#             run it (one build: see the stage)                                     -> target/arm-gnu
 #   gnu-test  what only this build has, under plain qemu-arm: cpal's capture and playback through ALSA
-#             (tests/alsa_*.rs), built in the release profile so they reuse the release build's std and crates
+#             (tests/alsa_*.rs)
 #   gnu-check readelf -A on the release binary: Tag_CPU_arch v6/v6KZ, no Thumb-2, no NEON; glibc <= 2.36
 #   musl      static arm-unknown-linux-musleabihf, the robot's features less alsa (cpal cannot be static),
 #             arm-test profile (release without LTO, 16 codegen units: see Cargo.toml), under qemu-arm
@@ -158,16 +159,19 @@ export CARGO_TARGET_ARM_UNKNOWN_LINUX_GNUEABIHF_RUNNER=qemu-arm
 export FISHLOC_TEST_RUNNER=qemu-arm
 gnu_args=(--locked --no-default-features --features robot --target "$gnu_zig_target" "${build_std[@]}")
 
+# The library's tests run on the ARM1176 model in the musl stage; here only what needs ALSA. A test build
+# builds the binary too (the tests run it) with the dev-dependencies' features unified into ~20 crates, so a
+# separate `cargo build` of the binary first meant those crates, the library and an LTO link twice (cold:
+# 589 + 557 s of CPU for the two stages). The binary the .deb ships is this build's: the one the tests ran.
+gnu_tests=(--test alsa_capture --test alsa_playback)
+
 stage gnu-build
-CARGO_TARGET_DIR=target/arm-gnu nice -n 10 cargo-zigbuild build --release "${gnu_args[@]}"
+CARGO_TARGET_DIR=target/arm-gnu nice -n 10 cargo-zigbuild test --release "${gnu_args[@]}" "${gnu_tests[@]}" --no-run
 stage_done
 
 stage gnu-test
-# The library's tests run on the ARM1176 model in the musl stage; here only what needs ALSA. The release
-# profile, not arm-test: another profile would build std and every crate a second time.
-CARGO_TARGET_DIR=target/arm-gnu nice -n 10 cargo-zigbuild test --release "${gnu_args[@]}" --no-fail-fast \
-    --test alsa_capture --test alsa_playback ||
-    fail "tests failed under qemu-arm ($gnu_target)"
+CARGO_TARGET_DIR=target/arm-gnu nice -n 10 cargo-zigbuild test --release "${gnu_args[@]}" "${gnu_tests[@]}" \
+    --no-fail-fast || fail "tests failed under qemu-arm ($gnu_target)"
 stage_done
 
 stage gnu-check
