@@ -62,7 +62,7 @@ const ROOMS: [(&str, u8); 6] = [
 ];
 
 /// What the core may not reach (rule 1), besides the other rooms, and why.
-const CORE_FORBIDDEN: [(&str, &str); 16] = [
+const CORE_FORBIDDEN: [(&str, &str); 17] = [
     ("std::fs", "files"),
     ("std::thread", "threads"),
     ("std::net", "the network"),
@@ -79,19 +79,21 @@ const CORE_FORBIDDEN: [(&str, &str); 16] = [
     ("cpal", "devices"),
     ("rppal", "devices"),
     ("sd_notify", "service notification"),
+    ("libc", "the operating system"),
 ];
 
 /// A module's place: whether it is in the library, and its path there (`["robot", "audio"]`).
 type Allowed = fn(bool, &[String]) -> bool;
 
 /// Extern crates only some modules may use (rule 3): the crate, where, and the test of where.
-const RESTRICTED: [(&str, &str, Allowed); 4] = [
+const RESTRICTED: [(&str, &str, Allowed); 5] = [
     ("clap", "the binary (src/bin)", |lib, _| !lib),
     ("sd_notify", "robot", |lib, p| lib && under(p, &["robot"])),
     ("cpal", "robot::audio and tools::transmit", |lib, p| {
         lib && (under(p, &["robot", "audio"]) || under(p, &["tools", "transmit"]))
     }),
     ("rppal", "robot::fins", |lib, p| lib && under(p, &["robot", "fins"])),
+    ("libc", "robot", |lib, p| lib && under(p, &["robot"])),
 ];
 
 fn under(path: &[String], prefix: &[&str]) -> bool {

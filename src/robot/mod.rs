@@ -2,7 +2,8 @@
 //! each one trait with real backends: [`audio`] (capture), [`fins`] (actuation and fail-safes),
 //! [`clock`] (wall and monotonic time), [`schedule`] (when the transmitter plays), [`drift`]
 //! (the receiver clock's offset and drift), [`sink`] (the results log), [`notify`] (the
-//! service manager: readiness, status, watchdog).
+//! service manager: readiness, status, watchdog), [`time_sync`] (whether NTP had set the system
+//! clock at start).
 //!
 //! May import: [`crate::core`], [`crate::config`], [`crate::io`]. Never: the simulator or the
 //! bench tools ([`crate::sim`] implements this room's traits; the binary assembles them).
@@ -15,3 +16,4 @@ pub mod fins;
 pub mod notify;
 pub mod schedule;
 pub mod sink;
+pub mod time_sync;

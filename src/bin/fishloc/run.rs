@@ -14,6 +14,7 @@ use fishloc::robot::daemon::{CycleReport, Daemon, DaemonParts, StopReason};
 use fishloc::robot::fins::{install_panic_failsafe, SharedFins, SignalFailsafe, SimFins};
 use fishloc::robot::notify::ServiceNotifier;
 use fishloc::robot::sink::JsonlFile;
+use fishloc::robot::time_sync::ClockSync;
 use fishloc::sim::source::{SimSettings, SimSource, TruthLog};
 
 /// Cycles a simulated run does unless told otherwise.
@@ -80,6 +81,7 @@ pub fn run(config: Config, options: &RunOptions) -> anyhow::Result<()> {
             (Arc::new(SystemClock), Box::new(source), fins, true, None)
         }
         AudioBackend::Alsa => {
+            log_clock_sync_at_start();
             let clock: Arc<dyn Clock> = Arc::new(SystemClock);
             let source = alsa_source(&config, Arc::clone(&clock))?;
             let fins = gpio_fins(&config)?;
@@ -117,6 +119,17 @@ pub fn run(config: Config, options: &RunOptions) -> anyhow::Result<()> {
         log::info!("stopped on request");
     }
     Ok(())
+}
+
+/// The live capture window is placed by the system clock: say at start whether NTP had set it.
+fn log_clock_sync_at_start() {
+    match fishloc::robot::time_sync::clock_sync() {
+        sync @ ClockSync::Synchronised(_) => log::info!("system clock at start: {sync}"),
+        sync => log::warn!(
+            "system clock at start: {sync}; the capture window is placed by this clock, so if it is off by more \
+             than the window's slack, no chirp is heard"
+        ),
+    }
 }
 
 /// The microphone: opened now if it is there, else retried with back-off while the daemon runs
