@@ -37,10 +37,10 @@ enum Command {
         config: Option<PathBuf>,
         /// Where the transmission starts in each recording, seconds after its first sample
         /// (default: capture.pre_roll_s). Only settles which chirp is which when an end speaker is silent.
-        #[arg(long)]
+        #[arg(long, allow_hyphen_values = true)]
         expect_start_s: Option<f64>,
         /// Receiver sample-clock error in ppm, if known.
-        #[arg(long, default_value_t = 0.0)]
+        #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
         drift_ppm: f64,
         /// Also draw each recording's matched-filter output to DIR/<name>.png.
         #[arg(long, value_name = "DIR")]
@@ -58,7 +58,7 @@ enum Command {
         #[arg(long, value_parser = parse_point, allow_hyphen_values = true)]
         position: [f64; 3],
         /// Signal-to-noise ratio of the direct paths in the recording (dB).
-        #[arg(long, default_value_t = 30.0)]
+        #[arg(long, default_value_t = 30.0, allow_hyphen_values = true)]
         snr_db: f64,
         /// Receiver clock error (s): the transmission appears this much later in the window.
         #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
@@ -95,7 +95,7 @@ enum Command {
         /// True receiver position X,Y,Z in metres.
         #[arg(long, value_parser = parse_point, allow_hyphen_values = true, default_value = "0.77,-0.77,1.87")]
         position: [f64; 3],
-        #[arg(long, default_value_t = 20.0)]
+        #[arg(long, default_value_t = 20.0, allow_hyphen_values = true)]
         snr_db: f64,
         #[arg(long, default_value_t = 1)]
         seed: u64,
@@ -111,7 +111,7 @@ enum Command {
         sim: bool,
         /// Simulated seconds per real second with --sim (or audio.backend = "sim"); 0 runs as
         /// fast as it computes.
-        #[arg(long, default_value_t = 0.0)]
+        #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
         speed: f64,
         /// Stop after this many cycles (default: 30 on the simulated tank, no limit otherwise).
         #[arg(long)]
@@ -155,7 +155,7 @@ enum Command {
         #[arg(long, default_value_t = 5)]
         seeds: u64,
         /// SNRs to evaluate (dB).
-        #[arg(long, value_delimiter = ',', default_value = "40,20,10")]
+        #[arg(long, value_delimiter = ',', default_value = "40,20,10", allow_hyphen_values = true)]
         snr_db: Vec<f64>,
         /// Simulate a tank this much wider (m: cylinder radius, or each half-width of a box)
         /// than configured, to see what a misjudged geometry costs.
@@ -207,7 +207,7 @@ enum Command {
         #[arg(long)]
         config: Option<PathBuf>,
         /// Grid spacing (m).
-        #[arg(long, default_value_t = 0.1)]
+        #[arg(long, default_value_t = 0.1, allow_hyphen_values = true)]
         resolution: f64,
         /// Solver start guess X,Y,Z (m).
         #[arg(long, value_parser = parse_point, default_value = "0,0,1", allow_hyphen_values = true)]
@@ -689,6 +689,68 @@ fn demo(config: &Config, position: [f64; 3], snr_db: f64, seed: u64) -> anyhow::
 
 #[cfg(test)]
 mod tests {
+    use std::any::TypeId;
+
+    use clap::CommandFactory;
+
+    /// Value types a user may write with a leading minus.
+    fn is_signed(id: clap::builder::ValueParser) -> bool {
+        let id = id.type_id();
+        [
+            TypeId::of::<f64>(),
+            TypeId::of::<i64>(),
+            TypeId::of::<i32>(),
+            TypeId::of::<[f64; 3]>(),
+        ]
+        .iter()
+        .any(|t| id == *t)
+    }
+
+    /// Every `<subcommand> --option` taking a signed number, walked from clap's command tree.
+    fn signed_options() -> Vec<(String, String, bool)> {
+        let cli = super::Cli::command();
+        let mut found = Vec::new();
+        for command in cli.get_subcommands() {
+            for arg in command.get_arguments() {
+                if let Some(long) = arg.get_long().filter(|_| is_signed(arg.get_value_parser().clone())) {
+                    let allowed = arg.is_allow_hyphen_values_set() || arg.is_allow_negative_numbers_set();
+                    found.push((command.get_name().to_string(), long.to_string(), allowed));
+                }
+            }
+        }
+        found
+    }
+
+    #[test]
+    fn every_option_taking_a_signed_number_accepts_a_leading_minus() {
+        let options = signed_options();
+        // The walk sees the options the issue named (so it walks the real tree).
+        for (command, long) in [("locate", "drift-ppm"), ("simulate", "snr-db"), ("eval", "snr-db")] {
+            assert!(
+                options.iter().any(|(c, l, _)| c == command && l == long),
+                "{command} --{long} not found among {options:?}"
+            );
+        }
+        let refused: Vec<_> = options.iter().filter(|(_, _, allowed)| !allowed).collect();
+        assert!(
+            refused.is_empty(),
+            "these refuse `-20` (add allow_hyphen_values, and a row in tests/signed_numbers.rs): {refused:?}"
+        );
+    }
+
+    /// tests/signed_numbers.rs passes a negative value to each of these through the binary.
+    #[test]
+    fn the_binary_test_covers_every_signed_option() {
+        // Compared without whitespace: rustfmt may break a row over lines.
+        let covered: String = include_str!("../../../tests/signed_numbers.rs")
+            .split_whitespace()
+            .collect();
+        for (command, long, _) in signed_options() {
+            let row = format!("(\"{command}\",\"--{long}\"");
+            assert!(covered.contains(&row), "tests/signed_numbers.rs has no row {row}...)");
+        }
+    }
+
     #[test]
     fn the_error_line_holds_every_context_and_cause_once() {
         let io = std::io::Error::new(std::io::ErrorKind::NotFound, "no such file");
