@@ -204,7 +204,7 @@ fn assert_capture_failure(report: &CycleReport, contains: &str) {
     );
     let reason = fix.reason.as_deref().unwrap_or_default();
     assert!(reason.contains(contains), "cycle {}: {reason}", report.record.cycle);
-    assert!(fix.position_m.is_none() && report.record.command.is_none());
+    assert!(fix.position_m.is_none() && report.record.fix.command.is_none());
 }
 
 /// A fix where the robot is. Accuracy is measured elsewhere (`fishloc eval`, `daemon_sim`);
@@ -338,7 +338,7 @@ fn a_device_that_vanishes_mid_run_and_returns_fails_its_cycles_and_the_fins_go_s
         for (r, t) in captured.iter().zip(&run.truths) {
             assert!(is_fix_near_truth(r, t), "cycle {}: {:?}", r.record.cycle, r.record.fix);
             assert_eq!(
-                r.record.command.map(|c| c.command),
+                r.record.fix.command.map(|c| c.command),
                 t.command,
                 "cycle {}",
                 r.record.cycle
@@ -436,14 +436,14 @@ fn a_short_read_is_located_on_what_it_holds_never_on_the_rest_of_the_buffer() {
         assert!(r.fix.reason.is_some() && r.fix.reason_code.is_some(), "cycle {k}");
         assert_eq!(r.frames_captured, Some(frames));
         assert_eq!(lines[k]["frames_captured"], frames);
-        assert!(r.command.is_none());
+        assert!(r.fix.command.is_none());
     }
     // The 1.5 s prefix is real audio timed from its first sample: a good fix (the loud noise
     // after it would have spoilt one), and the command chirp it cut off is not invented.
     let r = &run.reports[7];
     assert!(is_fix_near_truth(r, &run.truths[7]), "{:?}", r.record.fix);
     assert_eq!(r.record.frames_captured, Some(fs * 3 / 2));
-    assert!(run.truths[7].command.is_some() && r.record.command.is_none());
+    assert!(run.truths[7].command.is_some() && r.record.fix.command.is_none());
     assert_capture_failure(
         &run.reports[9],
         "reported 120000 frames of 2 channel(s) but delivered 120000 samples",
@@ -507,7 +507,7 @@ fn an_unwritable_results_log_changes_nothing_but_the_log() {
         assert_eq!(faulty.transitions, good.transitions);
         for (a, b) in faulty.reports.iter().zip(&good.reports) {
             assert_eq!(a.record.fix, b.record.fix);
-            assert_eq!(a.record.command, b.record.command);
+            assert_eq!(a.record.fix.command, b.record.fix.command);
             assert_eq!(a.record.fins, b.record.fins);
             assert_eq!(a.window, b.window);
         }

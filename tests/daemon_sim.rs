@@ -133,7 +133,7 @@ fn two_hundred_cycles_with_a_drifting_clock_and_a_moving_robot() {
     // Commands: every one classified right, none invented.
     for (r, t) in run.reports.iter().zip(&run.truths) {
         assert_eq!(
-            r.record.command.map(|c| c.command),
+            r.record.fix.command.map(|c| c.command),
             t.command,
             "cycle {}",
             r.record.cycle
@@ -156,6 +156,7 @@ fn two_hundred_cycles_with_a_drifting_clock_and_a_moving_robot() {
         .iter()
         .filter_map(|r| {
             r.record
+                .fix
                 .command
                 .map(|c| (r.window.opens_local_s + config.capture.window_s, c.command))
         })
@@ -245,7 +246,7 @@ fn assert_fixes_from_cycle(run: &Run, label: &str, first: usize) {
             r.record.cycle,
             fix
         );
-        if let Some(c) = r.record.command {
+        if let Some(c) = r.record.fix.command {
             assert_eq!(Some(c.command), t.command, "{label}: cycle {}", r.record.cycle);
         }
     }
@@ -407,7 +408,7 @@ fn a_leap_second_is_neither_a_lost_nor_a_double_capture() {
             assert!((last.record.clock.stepped_s + 1.0).abs() < 1e-5);
             assert!(run.reports[spanning[0] + 1..]
                 .iter()
-                .all(|r| r.record.command.is_some()));
+                .all(|r| r.record.fix.command.is_some()));
         } else {
             // The transmissions come a second late: rejected as a jump until `reinit_after`
             // fixes agree, then the window follows them and the command chirps are back.
@@ -419,7 +420,7 @@ fn a_leap_second_is_neither_a_lost_nor_a_double_capture() {
                 (r.correction_s - run.reports[moved - 1].record.clock.correction_s - 1.0).abs() < 1e-3,
                 "{r:?}"
             );
-            assert!(run.reports[moved..].iter().all(|r| r.record.command.is_some()));
+            assert!(run.reports[moved..].iter().all(|r| r.record.fix.command.is_some()));
             assert_eq!(run.reports.last().unwrap().record.clock.stepped_s, 0.0);
         }
         eprintln!(
@@ -428,7 +429,7 @@ fn a_leap_second_is_neither_a_lost_nor_a_double_capture() {
                 .iter()
                 .map(|t| t.period_index - run.truths[0].period_index)
                 .collect::<Vec<_>>(),
-            run.reports.iter().filter(|r| r.record.command.is_some()).count(),
+            run.reports.iter().filter(|r| r.record.fix.command.is_some()).count(),
             run.reports.len()
         );
     }

@@ -116,6 +116,84 @@ fn transmitter_file_heard_in_the_tank_locates_to_the_truth() {
     }
 }
 
+/// `fishloc locate` on `recordings`: each FIX record, and stderr.
+fn locate(recordings: &[std::path::PathBuf]) -> (Vec<serde_json::Value>, String) {
+    let out = common::fishloc().arg("locate").args(recordings).output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr).to_string();
+    assert!(out.status.success(), "{stderr}");
+    let stdout = String::from_utf8(out.stdout).unwrap();
+    let records = stdout.lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    (records, stderr)
+}
+
+/// A transmitter file made with `--command`, heard in the tank: `locate` reports that command
+/// from the fix's start, and none for a file without one; with the sequence cut short (no fix) it
+/// reports none, though the chirp is there.
+#[test]
+fn locate_reports_the_command_heard_after_a_fix() {
+    let tmp = tempfile::tempdir().unwrap();
+    let config = Config::default();
+    let receiver = [-1.2, 1.5, 0.6];
+    let start_s = 0.4871;
+    let mut recordings = Vec::new();
+    let mut expected = Vec::new();
+    for (k, (args, name)) in [
+        (&["--command", "left"][..], Some("left")),
+        (&["--command", "right"][..], Some("right")),
+        (&[][..], None),
+    ]
+    .into_iter()
+    .enumerate()
+    {
+        let tx = write_transmitter_file(tmp.path(), args);
+        let path = tmp.path().join(format!("rec{k}.wav"));
+        let x = common::hear_transmission(&config, &tx, receiver, start_s, 40 + k as u64);
+        wav::write_mono(&path, &x, config.sample_rate_hz, OutputFormat::S32Stereo).unwrap();
+        recordings.push(path);
+        expected.push(name);
+    }
+    let (records, stderr) = locate(&recordings);
+    assert_eq!(records.len(), expected.len());
+    for (record, name) in records.iter().zip(&expected) {
+        assert_eq!(record["status"], "fix", "{record}");
+        assert_eq!(record["schema"], fishloc::core::report::SCHEMA_VERSION);
+        match name {
+            Some(name) => {
+                let command = &record["command"];
+                assert_eq!(command["name"], *name, "{record}");
+                let (snr, margin) = (
+                    command["snr_db"].as_f64().unwrap(),
+                    command["margin_db"].as_f64().unwrap(),
+                );
+                assert!(
+                    snr >= config.commands.threshold_db && margin >= config.commands.margin_db,
+                    "{record}"
+                );
+            }
+            None => assert!(record.get("command").is_none(), "{record}"),
+        }
+    }
+    assert!(!stderr.contains("no command reported"), "{stderr}");
+
+    // The left command again, with speakers 2 to 4 cut out: no fix, so no command, though the
+    // classifier finds it from the true start.
+    let tx = write_transmitter_file(tmp.path(), &["--command", "left"]);
+    let mut x = common::hear_transmission(&config, &tx, receiver, start_s, 50);
+    let cut = |t: f64| ((start_s + t) * config.fs()) as usize;
+    x[cut(0.35)..cut(0.9)].fill(0.0);
+    let heard = CommandBank::new(&config.setup()).classify(&x, start_s, 0.0);
+    assert_eq!(heard.detected.map(|d| d.command), Some(FinCommand::Left), "{heard:?}");
+    let path = tmp.path().join("cut.wav");
+    wav::write_mono(&path, &x, config.sample_rate_hz, OutputFormat::S32Stereo).unwrap();
+    let (records, stderr) = locate(&[path]);
+    assert_ne!(records[0]["status"], "fix", "{}", records[0]);
+    assert!(records[0].get("command").is_none(), "{}", records[0]);
+    assert!(
+        stderr.contains("cut.wav: no command reported: no fix, and a command is only trusted from a fix"),
+        "{stderr}"
+    );
+}
+
 #[test]
 fn command_chirp_in_the_transmitter_file_is_classified_after_the_tank() {
     let tmp = tempfile::tempdir().unwrap();

@@ -2,11 +2,13 @@
 //! played after the localization sequence, if any, and how sure that is.
 //!
 //! Input: the mono recording (DC removed), where the transmission starts in it (s after the
-//! first sample: the fix's clock bias, or the located sequence start, or the expected start)
-//! and the receiver's sample-clock error. Output: a [`CommandDecision`]: every command filter's
-//! post-correlation SNR and, when the best one stands `commands.threshold_db` above its noise
-//! floor and `commands.margin_db` above the runner-up, the detected command with its SNR and
-//! margin. A cycle without a command chirp yields no command.
+//! first sample) and the receiver's sample-clock error. Output: a [`CommandDecision`]: every
+//! command filter's post-correlation SNR and, when the best one stands `commands.threshold_db`
+//! above its noise floor and `commands.margin_db` above the runner-up, the detected command with
+//! its SNR and margin. A cycle without a command chirp yields no command.
+//!
+//! [`CommandBank::hear`] is what `locate` and the daemon trust: the search from a fix's
+//! transmission start (its clock bias), and none without a fix ([`CommandHearing::NoFix`]).
 //!
 //! Each command chirp has its own [`MatchedFilter`], planned once for the search segment: from
 //! [`SEARCH_BEFORE_S`] before the chirp is due to [`SEARCH_AFTER_S`] after it could end (the
@@ -16,8 +18,9 @@
 
 use std::sync::Arc;
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
+use crate::core::pipeline::Outcome;
 use crate::core::protocol::FinCommand;
 use crate::core::setup::{CommandChirpSpec, Setup};
 use crate::core::signal::chirp::Chirp;
@@ -38,7 +41,7 @@ const MAX_SEGMENT_PEAK: f32 = 18_446_744_073_709_551_616.0;
 pub const COMMANDS: [FinCommand; 3] = [FinCommand::Forward, FinCommand::Left, FinCommand::Right];
 
 /// A detected command.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct DetectedCommand {
     #[serde(rename = "name")]
     pub command: FinCommand,
@@ -57,6 +60,29 @@ pub struct CommandDecision {
     pub snr_db: [f64; 3],
     /// The command, when it passed the threshold and the margin.
     pub detected: Option<DetectedCommand>,
+}
+
+/// What became of a recording's command chirp.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum CommandHearing {
+    /// Searched for from the fix's transmission start.
+    Searched(CommandDecision),
+    /// Not searched for: only a fix says where the transmission started, and so where a command
+    /// chirp is due; from a guessed start a reflection or another sound could pass for one.
+    NoFix,
+}
+
+impl CommandHearing {
+    /// Why no command chirp was searched for, in the `NoFix` case.
+    pub const NO_FIX: &'static str = "no fix, and a command is only trusted from a fix's transmission start";
+
+    /// The command to obey, if any.
+    pub fn detected(&self) -> Option<DetectedCommand> {
+        match self {
+            CommandHearing::Searched(decision) => decision.detected,
+            CommandHearing::NoFix => None,
+        }
+    }
 }
 
 /// The waveform of one command chirp.
@@ -84,6 +110,7 @@ pub struct CommandBank {
     at_s: f64,
     segment_s: f64,
     fs: f64,
+    sound_speed_m_s: f64,
     threshold_db: f64,
     margin_db: f64,
     sorted: Vec<f32>,
@@ -107,10 +134,24 @@ impl CommandBank {
             at_s: setup.commands.at_s,
             segment_s,
             fs: setup.fs(),
+            sound_speed_m_s: setup.sound_speed_m_s,
             threshold_db: setup.commands.threshold_db,
             margin_db: setup.commands.margin_db,
             sorted: Vec::new(),
             scaled: Vec::new(),
+        }
+    }
+
+    /// The command chirp of `samples`, located as `outcome`: searched for from its fix's
+    /// transmission start (the clock bias), not at all without a fix.
+    pub fn hear(&mut self, samples: &[f32], outcome: &Outcome, sample_clock_ppm: f64) -> CommandHearing {
+        match outcome.verdict.fix() {
+            Some(fix) => CommandHearing::Searched(self.classify(
+                samples,
+                fix.clock_bias_m / self.sound_speed_m_s,
+                sample_clock_ppm,
+            )),
+            None => CommandHearing::NoFix,
         }
     }
 

@@ -9,6 +9,7 @@
 
 use serde::{Deserialize, Serialize};
 
+use crate::core::command::DetectedCommand;
 use crate::core::pipeline::{Outcome, Status};
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -55,7 +56,7 @@ pub struct SpeakerRecord {
 
 /// The version of docs/RECORDS.md the records follow; each addition bumps it and is noted in
 /// its changelog.
-pub const SCHEMA_VERSION: u32 = 3;
+pub const SCHEMA_VERSION: u32 = 4;
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct FixRecord {
@@ -99,6 +100,9 @@ pub struct FixRecord {
     pub sample_clock_ppm: Option<f64>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub sample_clock_sigma_ppm: Option<f64>,
+    /// The command chirp heard from the fix's transmission start ([`FixRecord::with_command`]).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub command: Option<DetectedCommand>,
     pub speakers: Vec<SpeakerRecord>,
 }
 
@@ -155,6 +159,7 @@ impl FixRecord {
             clipped_samples: (clipped_samples > 0).then_some(clipped_samples),
             sample_clock_ppm: solution.and_then(|s| s.sample_clock).map(|c| round(c.ppm, 2)),
             sample_clock_sigma_ppm: solution.and_then(|s| s.sample_clock).map(|c| round(c.sigma_ppm, 2)),
+            command: None,
             speakers: outcome
                 .speakers
                 .iter()
@@ -172,6 +177,17 @@ impl FixRecord {
                 })
                 .collect(),
         }
+    }
+
+    /// The record with the command heard in its recording
+    /// ([`CommandBank::hear`](crate::core::command::CommandBank::hear)), its dB to 0.01.
+    pub fn with_command(self, command: Option<DetectedCommand>) -> FixRecord {
+        let command = command.map(|c| DetectedCommand {
+            snr_db: round(c.snr_db, 2),
+            margin_db: round(c.margin_db, 2),
+            ..c
+        });
+        FixRecord { command, ..self }
     }
 
     /// One JSON line (no trailing newline).
@@ -273,6 +289,11 @@ pub(crate) mod tests {
             clipped_samples: Some(1),
             sample_clock_ppm: Some(1.0),
             sample_clock_sigma_ppm: Some(1.0),
+            command: Some(DetectedCommand {
+                command: crate::core::protocol::FinCommand::Left,
+                snr_db: 30.0,
+                margin_db: 20.0,
+            }),
             speakers: vec![speaker],
         }
     }

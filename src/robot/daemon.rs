@@ -2,14 +2,15 @@
 //!
 //! Input: [`DaemonParts`]: the config, a [`Clock`], an [`AudioSource`], a [`ResultSink`], the
 //! [`SharedFins`] and a [`ServiceNotifier`]. Output, per cycle: one [`CycleRecord`] written to
-//! the sink (the FIX record flattened, plus `cycle`, `time_utc`, `command`, `clock`, `xruns`,
+//! the sink (the FIX record flattened, its `command` the one obeyed, plus `cycle`, `time_utc`, `clock`, `xruns`,
 //! `fins`, `timing` and, after a short capture, `frames_captured`) and handed to the caller as a
 //! [`CycleReport`]; fin levels on the output; to the service manager: ready at start, a watchdog
 //! ping and a one-line status after every completed cycle, stopping at the end.
 //!
 //! One cycle: wait for the window ([`Schedule::wait_for_window`], moved by the drift
 //! tracker's predicted offset) → capture → [`to_mono`] → [`Locator::locate`] → an accepted
-//! fix's clock offset to the [`DriftTracker`] → classify the command chirp → drive the fins →
+//! fix's clock offset to the [`DriftTracker`] → classify the command chirp from the fix's
+//! transmission start ([`CommandBank::hear`]: none without a fix) → drive the fins →
 //! write the record → feed the watchdog. Fins are ticked at every on/off edge while the loop
 //! waits, and from a helper thread during a capture when the clock runs by itself (an
 //! instant simulated clock only moves when the loop sleeps, and nothing runs during its
@@ -48,7 +49,7 @@ use crate::config::Config;
 use crate::core::arrivals::LocateHints;
 use crate::core::capture::{to_mono, CaptureInfo};
 use crate::core::command::{CommandBank, DetectedCommand};
-use crate::core::pipeline::{Locator, NoSignalReason, Outcome, Verdict};
+use crate::core::pipeline::{Locator, NoSignalReason, Outcome};
 use crate::core::report::FixRecord;
 use crate::robot::audio::{AudioError, AudioSource, CaptureWindow};
 use crate::robot::clock::Clock;
@@ -116,8 +117,6 @@ pub struct CycleRecord {
     pub cycle: u64,
     /// When the transmission was expected, on the receiver clock (UTC).
     pub time_utc: String,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub command: Option<DetectedCommand>,
     pub clock: ClockRecord,
     /// Capture overruns since the source started (the last count known, when a capture failed).
     pub xruns: u64,
@@ -301,21 +300,16 @@ impl Daemon {
                 (capture_failed(&self.config, reason), 0, None)
             }
         };
-        let fix = FixRecord::new(&outcome, None, self.config.sound_speed_m_s, clipped);
+        let command = self
+            .commands
+            .hear(&self.mono, &outcome, hints.sample_clock_ppm)
+            .detected();
+        let fix = FixRecord::new(&outcome, None, self.config.sound_speed_m_s, clipped).with_command(command);
         let bias_s = outcome
             .verdict
             .fix()
             .map(|s| s.clock_bias_m / self.config.sound_speed_m_s);
         let clock = self.track_clock(&outcome, bias_s, &hints, &window, correction_s, stepped_s);
-        let command = match outcome.verdict {
-            Verdict::NoSignal(NoSignalReason::Capture(_)) => None,
-            _ => {
-                let start_s = bias_s.or(outcome.sequence_start_s).unwrap_or(hints.expected_start_s);
-                self.commands
-                    .classify(&self.mono, start_s, hints.sample_clock_ppm)
-                    .detected
-            }
-        };
         let fins = self.drive_fins(command);
         let record = CycleRecord {
             fix,
@@ -324,7 +318,6 @@ impl Daemon {
                 .transmission_utc()
                 .map(|t| t.to_rfc3339_opts(SecondsFormat::Millis, true))
                 .unwrap_or_default(),
-            command,
             clock,
             xruns: self.xruns,
             fins,
@@ -583,7 +576,6 @@ mod tests {
     use std::collections::BTreeSet;
 
     use super::*;
-    use crate::core::protocol::FinCommand;
     use crate::core::report::tests::{doc_column, field_names, full_record};
 
     /// A cycle record with every optional field present, the clock's rejection `rejected`.
@@ -595,11 +587,6 @@ mod tests {
             },
             cycle: 3,
             time_utc: String::new(),
-            command: Some(DetectedCommand {
-                command: FinCommand::Left,
-                snr_db: 0.0,
-                margin_db: 0.0,
-            }),
             clock: ClockRecord {
                 offset_s: 0.0,
                 drift_ppm: 0.0,

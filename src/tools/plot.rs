@@ -335,8 +335,8 @@ fn draw_command_panel<DB: DrawingBackend>(
     area: &DrawingArea<DB, plotters::coord::Shift>,
 ) -> Result<(), DrawingAreaErrorKind<DB::ErrorType>> {
     let hints = LocateHints::from_setup(&config.setup());
-    // The transmission start the daemon classifies from: the fix's clock bias, else the located
-    // sequence, else the expected start.
+    // The fix's transmission start, the only one a command is trusted from; without a fix, what
+    // lies after the located sequence or the expected start, to show what was not searched.
     let start_s = outcome
         .verdict
         .fix()

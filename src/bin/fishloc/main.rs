@@ -10,6 +10,7 @@ mod tools;
 
 use fishloc::config::Config;
 use fishloc::core::arrivals::LocateHints;
+use fishloc::core::command::{CommandBank, CommandHearing};
 use fishloc::core::pipeline::{Locator, Verdict};
 use fishloc::core::report::FixRecord;
 use fishloc::io::wav::{self, OutputFormat};
@@ -30,7 +31,8 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
-    /// Locate the receiver in recordings: one JSON FIX record per file on stdout.
+    /// Locate the receiver in recordings: one JSON FIX record per file on stdout, with the command
+    /// chirp heard from each fix's transmission start (none without a fix: stderr says so).
     Locate {
         /// Configuration file (default: the built-in authors' tank, config/fishloc.toml).
         #[arg(long)]
@@ -507,6 +509,7 @@ fn locate(
         std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
     }
     let mut locator = Locator::new(&config.setup());
+    let mut commands = CommandBank::new(&config.setup());
     let mut hints = LocateHints::from_setup(&config.setup());
     hints.sample_clock_ppm = drift_ppm;
     if let Some(s) = expect_start_s {
@@ -519,12 +522,21 @@ fn locate(
         match reader.read(path, &config, &mut samples) {
             Ok(info) => {
                 let outcome = locator.locate_capture(&samples, &info, &hints);
+                let command = commands.hear(&samples, &outcome, hints.sample_clock_ppm);
+                if command == CommandHearing::NoFix {
+                    eprintln!(
+                        "fishloc: {}: no command reported: {}",
+                        path.display(),
+                        CommandHearing::NO_FIX
+                    );
+                }
                 let record = FixRecord::new(
                     &outcome,
                     Some(path.display().to_string()),
                     config.sound_speed_m_s,
                     info.clipped_samples,
-                );
+                )
+                .with_command(command.detected());
                 println!("{}", record.to_json_line());
                 #[cfg(feature = "tools")]
                 if let Some(dir) = plot_dir {

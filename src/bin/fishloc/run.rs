@@ -209,7 +209,7 @@ fn describe(report: &CycleReport, truths: Option<&TruthLog>) -> String {
         }
         _ => format!("no fix: {}", r.fix.reason.as_deref().unwrap_or("unknown")),
     };
-    let command = match (&r.command, truth.and_then(|t| t.command)) {
+    let command = match (&r.fix.command, truth.and_then(|t| t.command)) {
         (Some(c), _) => format!(
             "{} ({:.0} dB, margin {:.0} dB)",
             format!("{:?}", c.command).to_lowercase(),
