@@ -339,6 +339,19 @@ fn rows(dir: &Path) -> Vec<Row> {
             recording: clean.clone(),
             expect: error("missing.toml", "missing field `gdop_limit`"),
         },
+        Row {
+            input: "config with an unknown fin output (fins.output = \"pwm\")",
+            config: Some(config_file(
+                dir,
+                "output.toml",
+                DEFAULT_TOML.replace("output = \"gpio\"", "output = \"pwm\""),
+            )),
+            recording: clean.clone(),
+            expect: error(
+                "output.toml",
+                "unknown variant `pwm`, expected one of `gpio`, `simulated`, `logged`",
+            ),
+        },
         row(
             "a file that does not exist",
             dir.join("absent.wav"),

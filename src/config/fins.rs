@@ -12,10 +12,48 @@ const MAX_BCM_PIN: u8 = 27;
 /// Highest fin oscillation frequency: the pattern is produced by software ticks.
 const MAX_FIN_FREQUENCY_HZ: f64 = 50.0;
 
+/// Where `fishloc run` sends fin levels.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum FinOutputKind {
+    /// The MOSFET pins on the GPIO (the robot).
+    #[default]
+    Gpio,
+    /// Recorded in memory only (the levels show in each results line).
+    Simulated,
+    /// Every pin change written to the log, with the daemon clock's time.
+    Logged,
+}
+
+impl FinOutputKind {
+    /// Each kind with its name in the config and on the command line.
+    pub const NAMES: [(&'static str, FinOutputKind); 3] = [
+        ("gpio", FinOutputKind::Gpio),
+        ("simulated", FinOutputKind::Simulated),
+        ("logged", FinOutputKind::Logged),
+    ];
+}
+
+impl std::str::FromStr for FinOutputKind {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<FinOutputKind, String> {
+        FinOutputKind::NAMES
+            .iter()
+            .find(|(name, _)| *name == s)
+            .map(|&(_, kind)| kind)
+            .ok_or_else(|| format!("unknown fin output `{s}`: expected gpio, simulated or logged"))
+    }
+}
+
 /// Fin actuation: BCM pins, timing and fail-safe limits.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct FinsConfig {
+    /// Optional (GPIO when absent), unlike every other key: `fishloc fins-off` must go on
+    /// reading the `[fins]` of a config written before this key existed.
+    #[serde(default)]
+    pub output: FinOutputKind,
     pub tail_pin: u8,
     pub left_pin: u8,
     pub right_pin: u8,
@@ -151,6 +189,23 @@ mod tests {
         let c = Config::default();
         assert_eq!([c.fins.tail_pin, c.fins.left_pin, c.fins.right_pin], [17, 27, 22]);
         assert_eq!(c.fins.tail.frequency_hz, 2.0);
+    }
+
+    #[test]
+    fn the_fin_output_is_gpio_unless_set() {
+        use super::FinOutputKind;
+        assert_eq!(Config::default().fins.output, FinOutputKind::Gpio);
+        let without = DEFAULT_TOML.replace("output = \"gpio\"\n", "");
+        assert_ne!(without, DEFAULT_TOML);
+        let fins = FinsConfig::from_config_text(&without, "old.toml").unwrap();
+        assert_eq!(fins.output, FinOutputKind::Gpio);
+        for (name, kind) in FinOutputKind::NAMES {
+            let text = DEFAULT_TOML.replace("output = \"gpio\"", &format!("output = \"{name}\""));
+            assert_eq!(Config::from_toml_str(&text, "t").unwrap().fins.output, kind);
+            assert_eq!(name.parse::<FinOutputKind>(), Ok(kind));
+        }
+        let e = refused(edited(|t| t.replace("output = \"gpio\"", "output = \"pwm\"")));
+        assert!(e.contains("pwm"), "{e}");
     }
 
     #[test]

@@ -36,7 +36,7 @@ mod transmit;
 
 pub use audio::{AudioBackend, AudioConfig, SampleFormatChoice};
 use check::Invalid;
-pub use fins::{FinPatternConfig, FinsConfig};
+pub use fins::{FinOutputKind, FinPatternConfig, FinsConfig};
 pub use output::OutputConfig;
 pub use processing::{MAX_REFINE_PASSES, MAX_SOLVER_ITERATIONS};
 pub use timing::{DriftConfig, ScheduleConfig};

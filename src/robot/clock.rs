@@ -1,5 +1,5 @@
 //! The receiver's wall clock, behind a trait so the daemon runs on the real clock on the robot
-//! and on a simulated, accelerated one in tests and simulation.
+//! and on a simulated, accelerated one in tests, simulation and bench replay.
 //!
 //! Input: nothing but time itself (and, for [`SimClock`], a clock model: drift, offset, steps).
 //! Output: the receiver's wall-clock reading in seconds since the Unix epoch (UTC), and sleeps
@@ -153,6 +153,10 @@ impl SimState {
 ///
 /// The receiver reads `local = true + (true - start) * drift_ppm * 1e-6 + offset`: it was set
 /// (by NTP) at the start and drifts from there. [`SimClock::step_s`] steps the local clock.
+///
+/// Without drift or offset it is also the bench replay's clock (`fishloc run` with
+/// `audio.backend = "wav"`): time jumps to each wake-up, so recordings replay one per period
+/// as fast as they are located.
 #[derive(Debug)]
 pub struct SimClock {
     pace: Pace,

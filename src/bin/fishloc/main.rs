@@ -104,6 +104,10 @@ enum Command {
     },
     /// The robot daemon: wake on the transmitter's schedule, capture, locate, track the clock,
     /// obey command chirps, drive the fins, append one JSON line per cycle to the results log.
+    ///
+    /// With audio.backend = "wav" it replays the recordings through the same daemon on a replay
+    /// clock: one recording per period, each begun at an unmoved window's opening, as fast as
+    /// they are located (or at --speed); pick the fins with --fins (e.g. logged, on a PC).
     Run {
         #[arg(long)]
         config: Option<PathBuf>,
@@ -111,8 +115,12 @@ enum Command {
         /// clock (no hardware), printing each cycle.
         #[arg(long)]
         sim: bool,
-        /// Simulated seconds per real second with --sim (or audio.backend = "sim"); 0 runs as
-        /// fast as it computes.
+        /// Where fin levels go (default: fins.output; simulated with --sim): gpio, simulated
+        /// (in memory) or logged (each pin change in the log).
+        #[arg(long, value_parser = fin_output_parser())]
+        fins: Option<fishloc::config::FinOutputKind>,
+        /// Simulated (or replayed, with audio.backend = "wav") seconds per real second with --sim
+        /// (or audio.backend = "sim"); 0 runs as fast as it computes.
         #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
         speed: f64,
         /// Stop after this many cycles (default: 30 on the simulated tank, no limit otherwise).
@@ -394,6 +402,7 @@ fn main() -> ExitCode {
         Command::Run {
             config,
             sim,
+            fins,
             speed,
             cycles,
             results,
@@ -402,6 +411,7 @@ fn main() -> ExitCode {
         } => load_config(config.as_deref()).and_then(|config| {
             let options = run::RunOptions {
                 sim,
+                fins,
                 speed,
                 cycles,
                 results,
@@ -579,6 +589,13 @@ fn eval_dataset(config: &Config, dir: &Path, list: bool) -> anyhow::Result<()> {
         dataset_eval::format_scores(&dataset_eval::score(&truths, &located), list)
     );
     Ok(())
+}
+
+/// `--fins`: the names [`FinOutputKind::NAMES`](fishloc::config::FinOutputKind::NAMES) gives.
+fn fin_output_parser() -> impl clap::builder::TypedValueParser<Value = fishloc::config::FinOutputKind> {
+    use clap::builder::TypedValueParser;
+    clap::builder::PossibleValuesParser::new(fishloc::config::FinOutputKind::NAMES.map(|(name, _)| name))
+        .map(|name| name.parse().expect("a listed name parses"))
 }
 
 /// `--format`: the names [`OutputFormat::NAMES`] gives, listed in `--help`.

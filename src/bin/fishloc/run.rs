@@ -1,13 +1,18 @@
 //! `fishloc run`: assembles the daemon's parts (clock, audio source, fins, results log, the
 //! fail-safes) from the config and the flags, runs it, and prints each cycle for a user.
+//!
+//! A replay (`audio.backend = "wav"`) runs the same daemon on a replay clock: a [`SimClock`]
+//! without drift, starting now, on which time moves only when the daemon waits (or at
+//! `--speed`), so the recordings take consecutive periods and a day of them replays in the time
+//! it takes to locate them; the fins are those `fins.output` / `--fins` name.
 
 use std::path::PathBuf;
 use std::sync::Arc;
 use std::time::Duration;
 
 use anyhow::Context;
-use fishloc::config::{distance, AudioBackend, Config};
-use fishloc::robot::audio::wav_source::WavReplaySource;
+use fishloc::config::{distance, AudioBackend, Config, FinOutputKind};
+use fishloc::robot::audio::wav_source::{ReplayTimeline, WavReplaySource};
 use fishloc::robot::audio::AudioSource;
 use fishloc::robot::clock::{Clock, SimClock, SystemClock};
 use fishloc::robot::daemon::{CycleReport, Daemon, DaemonParts, StopReason};
@@ -34,6 +39,8 @@ type Edges = (
 
 pub struct RunOptions {
     pub sim: bool,
+    /// `--fins`: overrides `fins.output` (the simulated tank's default: simulated).
+    pub fins: Option<FinOutputKind>,
     pub speed: f64,
     pub cycles: Option<u64>,
     pub results: Option<PathBuf>,
@@ -47,11 +54,16 @@ pub fn run(config: Config, options: &RunOptions) -> anyhow::Result<()> {
     } else {
         config.audio.backend
     };
-    // A simulated run is not the robot's: unless told otherwise it logs to the temp folder,
-    // never into the robot's results log.
+    // A simulated run or a replay is not the robot's: unless told otherwise it logs to the temp
+    // folder, never into the robot's results log.
     let results = options.results.clone().unwrap_or_else(|| match backend {
         AudioBackend::Sim => std::env::temp_dir().join("fishloc-sim-results.jsonl"),
-        _ => PathBuf::from(&config.output.results_log),
+        AudioBackend::Wav => std::env::temp_dir().join("fishloc-replay-results.jsonl"),
+        AudioBackend::Alsa => PathBuf::from(&config.output.results_log),
+    });
+    let fin_output = options.fins.unwrap_or(match backend {
+        AudioBackend::Sim => FinOutputKind::Simulated,
+        _ => config.fins.output,
     });
     let sink = JsonlFile::open(&results)?;
 
@@ -65,24 +77,23 @@ pub fn run(config: Config, options: &RunOptions) -> anyhow::Result<()> {
             let source = SimSource::new(&config, Arc::clone(&clock), SimSettings::default())
                 .context("cannot set up the simulated tank")?;
             let truths = source.truths();
-            let fins = SimFins::new(clock.clone());
-            (
-                clock,
-                Box::new(source),
-                SharedFins::new(fins),
-                options.speed > 0.0,
-                Some(truths),
-            )
+            let fins = fins(&config, fin_output, clock.clone())?;
+            (clock, Box::new(source), fins, options.speed > 0.0, Some(truths))
         }
         AudioBackend::Wav => {
-            let source = WavReplaySource::from_config(&config.audio)?;
-            let fins = gpio_fins(&config)?;
-            (Arc::new(SystemClock), Box::new(source), fins, true, None)
+            let clock = Arc::new(SimClock::new(SystemClock.now_s(), options.speed)?);
+            let timeline = ReplayTimeline {
+                period_s: config.schedule.period_s,
+                opens_s: config.schedule.offset_s - config.capture.pre_roll_s,
+            };
+            let source = WavReplaySource::from_config(&config.audio)?.with_timeline(timeline);
+            let fins = fins(&config, fin_output, clock.clone())?;
+            (clock, Box::new(source), fins, options.speed > 0.0, None)
         }
         AudioBackend::Alsa => {
             let clock: Arc<dyn Clock> = Arc::new(SystemClock);
             let source = alsa_source(&config, Arc::clone(&clock))?;
-            let fins = gpio_fins(&config)?;
+            let fins = fins(&config, fin_output, Arc::clone(&clock))?;
             (clock, source, fins, true, None)
         }
     };
@@ -141,6 +152,17 @@ fn alsa_source(_config: &Config, _clock: Arc<dyn Clock>) -> anyhow::Result<Box<d
     )
 }
 
+/// The fins `kind` names, on `clock`'s time.
+fn fins(config: &Config, kind: FinOutputKind, clock: Arc<dyn Clock>) -> anyhow::Result<Arc<SharedFins>> {
+    match kind {
+        FinOutputKind::Gpio => gpio_fins(config).context(
+            "the fins are on the GPIO (fins.output = \"gpio\"); off the robot, use --fins simulated or logged",
+        ),
+        FinOutputKind::Simulated => Ok(SharedFins::new(SimFins::new(clock))),
+        FinOutputKind::Logged => Ok(SharedFins::new(SimFins::logged(clock))),
+    }
+}
+
 /// The robot's fins on the GPIO, driven off from the start.
 #[cfg(feature = "gpio")]
 fn gpio_fins(config: &Config) -> anyhow::Result<Arc<SharedFins>> {
@@ -152,7 +174,8 @@ fn gpio_fins(config: &Config) -> anyhow::Result<Arc<SharedFins>> {
 fn gpio_fins(_config: &Config) -> anyhow::Result<Arc<SharedFins>> {
     Err(anyhow::anyhow!(
         "this fishloc was built without the `gpio` feature: a run with real fins drives them on the GPIO; \
-         build with `--features gpio` (the robot's `--features robot` has it), or use `run --sim`"
+         build with `--features gpio` (the robot's `--features robot` has it), or use `run --sim` \
+         or `--fins simulated`"
     ))
 }
 

@@ -4,7 +4,14 @@
 //! file-name order), in the order listed. Output: one recording per [`AudioSource::capture`]
 //! call, interleaved and scaled to [-1, 1] by [`crate::io::wav::read`], cut to the window's length;
 //! [`AudioError::Exhausted`] after the last one unless looping. No pacing: a capture returns as
-//! soon as the file is read, the daemon's own schedule sets the rhythm.
+//! soon as the file is read, the daemon's own schedule (on a replay clock) sets the rhythm.
+//!
+//! Replayed through the daemon ([`WavReplaySource::with_timeline`]), each recording is taken to
+//! have begun at the opening of an unmoved window ([`ReplayTimeline`]), and a window the drift
+//! tracker moved by `c` gets the recording from `c` on, as a live capture opened `c` later
+//! would: without it the tracker would see its own correction come back in every recording. The
+//! frames moved past are missing at the end (a short capture); a window moved earlier than the
+//! recording starts with silence for the difference, since the recording holds nothing before.
 
 use std::path::{Path, PathBuf};
 
@@ -17,6 +24,29 @@ pub struct WavReplaySource {
     recordings: Vec<PathBuf>,
     next: usize,
     looping: bool,
+    timeline: Option<ReplayTimeline>,
+}
+
+/// When the replayed recordings began on the receiver clock: each at the opening of a window
+/// the tracker had not moved, `opens_s + k * period_s` for some period k.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ReplayTimeline {
+    pub period_s: f64,
+    /// An unmoved window's opening: `schedule.offset_s - capture.pre_roll_s`.
+    pub opens_s: f64,
+}
+
+impl ReplayTimeline {
+    /// How far `window` opens after the nearest unmoved opening (frames; negative: before).
+    fn moved_frames(&self, window: &CaptureWindow) -> i64 {
+        let moved_s = (window.start_local_s - self.opens_s).rem_euclid(self.period_s);
+        let moved_s = if moved_s >= self.period_s / 2.0 {
+            moved_s - self.period_s
+        } else {
+            moved_s
+        };
+        (moved_s * f64::from(window.sample_rate)).round() as i64
+    }
 }
 
 impl WavReplaySource {
@@ -40,7 +70,16 @@ impl WavReplaySource {
             recordings,
             next: 0,
             looping,
+            timeline: None,
         })
+    }
+
+    /// The source for a replay through the daemon, its recordings timed by `timeline`.
+    pub fn with_timeline(self, timeline: ReplayTimeline) -> WavReplaySource {
+        WavReplaySource {
+            timeline: Some(timeline),
+            ..self
+        }
     }
 
     /// The play list from the `[audio]` config section.
@@ -100,8 +139,14 @@ impl AudioSource for WavReplaySource {
             }
             .into());
         }
-        let frames = (audio.interleaved.len() / audio.channels).min(window.frames);
-        out.extend_from_slice(&audio.interleaved[..frames * audio.channels]);
+        let moved = self.timeline.map_or(0, |t| t.moved_frames(window));
+        let skipped = usize::try_from(moved).unwrap_or(0);
+        let silent = usize::try_from(-moved).unwrap_or(0).min(window.frames);
+        let recorded = audio.interleaved.get(skipped * audio.channels..).unwrap_or_default();
+        let heard = (recorded.len() / audio.channels).min(window.frames - silent);
+        out.resize(silent * audio.channels, 0.0);
+        out.extend_from_slice(&recorded[..heard * audio.channels]);
+        let frames = silent + heard;
         Ok(CaptureReport {
             channels: audio.channels,
             frames,
@@ -223,6 +268,46 @@ mod tests {
         assert!(e.contains("2-broken.wav"), "{e}");
         source.capture(&window(100), &mut out).unwrap();
         assert_eq!(out, vec![0.25; 100]);
+    }
+
+    /// A window the tracker moved gets the recording from where that window opens.
+    #[test]
+    fn a_timeline_gives_a_moved_window_the_recording_from_its_opening() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("ramp.wav");
+        let ramp: Vec<f32> = (0..1000).map(|i| i as f32 / 1000.0).collect();
+        write_mono(&path, &ramp, 48000, OutputFormat::F32).unwrap();
+        let timeline = ReplayTimeline {
+            period_s: 10.0,
+            opens_s: 9.5,
+        };
+        let mut source = WavReplaySource::new(&[path], true).unwrap().with_timeline(timeline);
+        let mut out = Vec::new();
+        // 100 frames late, 50 frames early, on time, all in later periods.
+        for (start_local_s, first, frames) in [
+            (1e9 + 9.5 + 100.0 / 48000.0, ramp[100], 900),
+            (1e9 + 29.5 - 50.0 / 48000.0, 0.0, 1000),
+            (1e9 + 19.5, ramp[0], 1000),
+        ] {
+            let w = CaptureWindow {
+                start_local_s,
+                frames: 1000,
+                sample_rate: 48000,
+            };
+            let report = source.capture(&w, &mut out).unwrap();
+            assert_eq!(report.frames, frames, "{start_local_s}");
+            assert_eq!(out.len(), frames);
+            assert!((out[0] - first).abs() < 1e-6, "{start_local_s}: {}", out[0]);
+        }
+        // Early: 50 frames of silence, then the recording from its first sample.
+        let w = CaptureWindow {
+            start_local_s: 1e9 + 29.5 - 50.0 / 48000.0,
+            frames: 1000,
+            sample_rate: 48000,
+        };
+        source.capture(&w, &mut out).unwrap();
+        assert!(out[..50].iter().all(|&v| v == 0.0));
+        assert!((out[51] - ramp[1]).abs() < 1e-6);
     }
 
     #[test]

@@ -1,7 +1,9 @@
-//! Simulated fins, for the simulator and tests: a [`FinOutput`] that records pin changes.
+//! Simulated fins, for the simulator, tests and bench replay: a [`FinOutput`] that records pin
+//! changes, and when [`SimFins::logged`] logs each one.
 //!
 //! Input: fin levels written by the driver or a fail-safe, and the time from a [`Clock`].
-//! Output: the current levels and the latest pin changes ([`PinTransition`]s), oldest first.
+//! Output: the current levels and the latest pin changes ([`PinTransition`]s), oldest first;
+//! logged fins also write `fin <name> on|off at <clock s> s` to the log (info).
 
 use std::collections::VecDeque;
 use std::sync::{Arc, Mutex};
@@ -36,6 +38,7 @@ struct SimRecord {
 pub struct SimFins {
     clock: Arc<dyn Clock>,
     record: Arc<Mutex<SimRecord>>,
+    logged: bool,
 }
 
 impl SimFins {
@@ -43,6 +46,15 @@ impl SimFins {
         SimFins {
             clock,
             record: Arc::default(),
+            logged: false,
+        }
+    }
+
+    /// Simulated fins that also log every pin change with the clock's time.
+    pub fn logged(clock: Arc<dyn Clock>) -> SimFins {
+        SimFins {
+            logged: true,
+            ..SimFins::new(clock)
         }
     }
 
@@ -66,6 +78,9 @@ impl FinOutput for SimFins {
                 record.transitions.pop_front();
             }
             record.transitions.push_back(PinTransition { time_s, fin, on });
+            if self.logged {
+                log::info!("fin {fin} {} at {time_s:.3} s", if on { "on" } else { "off" });
+            }
         }
         Ok(())
     }

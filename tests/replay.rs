@@ -1,0 +1,202 @@
+//! Bench replay, as gpsd's gpsfake: `fishloc run` with `audio.backend = "wav"` replays a directory
+//! of recordings through the real daemon off the robot, with logged fins, on a replay clock: one
+//! recording per period, as fast as they are located.
+
+mod common;
+
+use std::path::Path;
+
+use fishloc::config::{Config, DEFAULT_TOML};
+use fishloc::io::wav::{self, OutputFormat};
+
+/// The receiver clock's error in every recording: it hears each transmission this late.
+const CLOCK_OFFSET_S: f64 = 0.02;
+const RECEIVER: [f64; 3] = [1.0, 0.5, 1.0];
+
+fn fishloc(args: &[&str], dir: &Path) -> std::process::Output {
+    let out = common::fishloc()
+        .args(args)
+        .current_dir(dir)
+        .env("RUST_LOG", "info")
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    out
+}
+
+/// rec0, rec2, rec3 from `fishloc simulate`; rec1 the tank's sound of `transmit --write --command
+/// left`; all with the receiver clock `CLOCK_OFFSET_S` ahead.
+fn recordings(dir: &Path, config: &Config) {
+    let recs = dir.join("rec");
+    std::fs::create_dir(&recs).unwrap();
+    let offset = CLOCK_OFFSET_S.to_string();
+    let position = RECEIVER.map(|v| v.to_string()).join(",");
+    for k in [0, 2, 3] {
+        let seed = k.to_string();
+        let out = format!("rec/rec{k}.wav");
+        let args = [
+            "simulate",
+            "--position",
+            &position,
+            "--clock-offset-s",
+            &offset,
+            "--seed",
+            &seed,
+            "-o",
+            &out,
+        ];
+        fishloc(&args, dir);
+    }
+    fishloc(&["transmit", "--write", "tx.wav", "--command", "left"], dir);
+    let tx = wav::read(&dir.join("tx.wav")).unwrap();
+    let start_s = config.capture.pre_roll_s + CLOCK_OFFSET_S;
+    let heard = common::hear_transmission(config, &tx, RECEIVER, start_s, 9);
+    wav::write_mono(
+        &recs.join("rec1.wav"),
+        &heard,
+        config.sample_rate_hz,
+        OutputFormat::S32Stereo,
+    )
+    .unwrap();
+}
+
+/// `fin <name> on|off at <s> s` lines of the log: (fin, on, clock s).
+fn fin_transitions(stderr: &str) -> Vec<(String, bool, f64)> {
+    stderr
+        .lines()
+        .filter_map(|line| {
+            let rest = &line[line.find("] fin ")? + 6..];
+            let words: Vec<&str> = rest.split_whitespace().collect();
+            match words.as_slice() {
+                [fin, state, "at", time, "s"] => Some((fin.to_string(), *state == "on", time.parse().ok()?)),
+                _ => None,
+            }
+        })
+        .collect()
+}
+
+fn utc_s(record: &serde_json::Value) -> f64 {
+    let time = record["time_utc"].as_str().unwrap();
+    chrono::DateTime::parse_from_rfc3339(time).unwrap().timestamp_millis() as f64 / 1e3
+}
+
+#[test]
+fn a_directory_of_recordings_replays_through_the_daemon_with_logged_fins() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path();
+    let config = Config::default();
+    recordings(dir, &config);
+    let text = DEFAULT_TOML
+        .replace("backend = \"alsa\"", "backend = \"wav\"")
+        .replace("replay = []", "replay = [\"rec\"]");
+    std::fs::write(dir.join("replay.toml"), text).unwrap();
+    let out = fishloc(
+        &[
+            "run",
+            "--config",
+            "replay.toml",
+            "--fins",
+            "logged",
+            "--results",
+            "results.jsonl",
+        ],
+        dir,
+    );
+    let (stdout, stderr) = (
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr),
+    );
+    let shown = format!("stdout:\n{stdout}\nstderr:\n{stderr}");
+    assert!(stderr.contains("WAV replay of 4 recording(s)"), "{shown}");
+
+    // One line per recording, on stdout and in the results log, each a fix.
+    assert_eq!(stdout.lines().filter(|l| l.starts_with('#')).count(), 4, "{shown}");
+    let results = std::fs::read_to_string(dir.join("results.jsonl")).unwrap();
+    let records: Vec<serde_json::Value> = results.lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    assert_eq!(records.len(), 4, "{results}");
+    let period_s = config.schedule.period_s;
+    for (k, r) in records.iter().enumerate() {
+        assert_eq!(r["status"], "fix", "cycle {k}: {r}");
+        // Consecutive periods on the replay clock (the window moves by the tracked offset).
+        if k > 0 {
+            let step = utc_s(r) - utc_s(&records[k - 1]);
+            assert!((step - period_s).abs() < 0.05, "cycle {k}: {step} s after the previous");
+        }
+        // The tracker moved the window by the offset it learned, and the replay gave the moved
+        // window the recording from its opening: every cycle measures the receiver's offset,
+        // not the offset plus the correction.
+        let measured = r["clock"]["measured_offset_s"].as_f64().unwrap();
+        assert!((measured - CLOCK_OFFSET_S).abs() < 2e-4, "cycle {k}: {}", r["clock"]);
+    }
+    let last_clock = &records[3]["clock"];
+    assert!(
+        (last_clock["correction_s"].as_f64().unwrap() - CLOCK_OFFSET_S).abs() < 2e-4,
+        "{last_clock}"
+    );
+
+    // The command is heard in rec1 alone, and the fins run it out on the replay clock.
+    let commands: Vec<&serde_json::Value> = records.iter().map(|r| &r["command"]).collect();
+    assert_eq!(commands[1]["name"], "left", "{}", records[1]);
+    for k in [0, 2, 3] {
+        assert!(commands[k].is_null(), "cycle {k}: {}", records[k]);
+    }
+    assert_eq!(
+        records[1]["fins"],
+        serde_json::json!({"tail": true, "left": true, "right": false})
+    );
+    let transitions = fin_transitions(&stderr);
+    eprintln!("{stdout}fin transitions (fin, on, replay clock s): {transitions:?}");
+    let commanded_at = utc_s(&records[1]) - config.capture.pre_roll_s;
+    for fin in ["tail", "left"] {
+        let ons: Vec<f64> = transitions.iter().filter(|t| t.0 == fin && t.1).map(|t| t.2).collect();
+        // Oscillating at its frequency for command_duration_s: about 2 Hz * 5 s = 10 pulses.
+        let pattern = if fin == "tail" {
+            config.fins.tail
+        } else {
+            config.fins.left
+        };
+        let pulses = pattern.frequency_hz * config.fins.command_duration_s;
+        assert!(
+            (ons.len() as f64 - pulses).abs() <= 1.0,
+            "{fin}: {} pulses: {shown}",
+            ons.len()
+        );
+        for t in &ons {
+            let after = t - commanded_at;
+            assert!(
+                after >= -0.01 && after < config.fins.command_duration_s + 1.0,
+                "{fin} on {after} s after"
+            );
+        }
+    }
+    assert!(transitions.iter().all(|t| t.0 != "right"), "{transitions:?}");
+    let last = |fin: &str| transitions.iter().rev().find(|t| t.0 == fin).unwrap().1;
+    assert!(!last("tail") && !last("left"), "the fins end off: {transitions:?}");
+    assert_eq!(
+        records[2]["fins"],
+        serde_json::json!({"tail": false, "left": false, "right": false})
+    );
+}
+
+/// Without `--fins`, `fins.output` chooses; `simulated` keeps the levels in memory (each results
+/// line shows them) and logs no pin change.
+#[test]
+fn the_config_chooses_the_fins() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path();
+    let config = Config::default();
+    recordings(dir, &config);
+    let text = DEFAULT_TOML
+        .replace("backend = \"alsa\"", "backend = \"wav\"")
+        .replace("replay = []", "replay = [\"rec\"]")
+        .replace("output = \"gpio\"", "output = \"simulated\"");
+    std::fs::write(dir.join("replay.toml"), text).unwrap();
+    let out = fishloc(&["run", "--config", "replay.toml", "--results", "results.jsonl"], dir);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(fin_transitions(&stderr).is_empty(), "{stderr}");
+    let results = std::fs::read_to_string(dir.join("results.jsonl")).unwrap();
+    let records: Vec<serde_json::Value> = results.lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    assert_eq!(records.len(), 4);
+    assert_eq!(records[1]["command"]["name"], "left");
+    assert_eq!(records[1]["fins"]["left"], true);
+}
