@@ -10,6 +10,7 @@ mod tools;
 
 use fishloc::config::Config;
 use fishloc::core::arrivals::LocateHints;
+use fishloc::core::command::{CommandBank, CommandHearing};
 use fishloc::core::pipeline::{Locator, Verdict};
 use fishloc::core::report::FixRecord;
 use fishloc::io::wav::{self, OutputFormat};
@@ -30,17 +31,18 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
-    /// Locate the receiver in recordings: one JSON FIX record per file on stdout.
+    /// Locate the receiver in recordings: one JSON FIX record per file on stdout, with the command
+    /// chirp heard from each fix's transmission start (none without a fix: stderr says so).
     Locate {
         /// Configuration file (default: the built-in authors' tank, config/fishloc.toml).
         #[arg(long)]
         config: Option<PathBuf>,
         /// Where the transmission starts in each recording, seconds after its first sample
         /// (default: capture.pre_roll_s). Only settles which chirp is which when an end speaker is silent.
-        #[arg(long)]
+        #[arg(long, allow_hyphen_values = true)]
         expect_start_s: Option<f64>,
         /// Receiver sample-clock error in ppm, if known.
-        #[arg(long, default_value_t = 0.0)]
+        #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
         drift_ppm: f64,
         /// Also draw each recording's matched-filter output to DIR/<name>.png.
         #[arg(long, value_name = "DIR")]
@@ -58,7 +60,7 @@ enum Command {
         #[arg(long, value_parser = parse_point, allow_hyphen_values = true)]
         position: [f64; 3],
         /// Signal-to-noise ratio of the direct paths in the recording (dB).
-        #[arg(long, default_value_t = 30.0)]
+        #[arg(long, default_value_t = 30.0, allow_hyphen_values = true)]
         snr_db: f64,
         /// Receiver clock error (s): the transmission appears this much later in the window.
         #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
@@ -95,13 +97,17 @@ enum Command {
         /// True receiver position X,Y,Z in metres.
         #[arg(long, value_parser = parse_point, allow_hyphen_values = true, default_value = "0.77,-0.77,1.87")]
         position: [f64; 3],
-        #[arg(long, default_value_t = 20.0)]
+        #[arg(long, default_value_t = 20.0, allow_hyphen_values = true)]
         snr_db: f64,
         #[arg(long, default_value_t = 1)]
         seed: u64,
     },
     /// The robot daemon: wake on the transmitter's schedule, capture, locate, track the clock,
     /// obey command chirps, drive the fins, append one JSON line per cycle to the results log.
+    ///
+    /// With audio.backend = "wav" it replays the recordings through the same daemon on a replay
+    /// clock: one recording per period, each begun at an unmoved window's opening, as fast as
+    /// they are located (or at --speed); pick the fins with --fins (e.g. logged, on a PC).
     Run {
         #[arg(long)]
         config: Option<PathBuf>,
@@ -109,9 +115,13 @@ enum Command {
         /// clock (no hardware), printing each cycle.
         #[arg(long)]
         sim: bool,
-        /// Simulated seconds per real second with --sim (or audio.backend = "sim"); 0 runs as
-        /// fast as it computes.
-        #[arg(long, default_value_t = 0.0)]
+        /// Where fin levels go (default: fins.output; simulated with --sim): gpio, simulated
+        /// (in memory) or logged (each pin change in the log).
+        #[arg(long, value_parser = fin_output_parser())]
+        fins: Option<fishloc::config::FinOutputKind>,
+        /// Simulated (or replayed, with audio.backend = "wav") seconds per real second with --sim
+        /// (or audio.backend = "sim"); 0 runs as fast as it computes.
+        #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
         speed: f64,
         /// Stop after this many cycles (default: 30 on the simulated tank, no limit otherwise).
         #[arg(long)]
@@ -155,7 +165,7 @@ enum Command {
         #[arg(long, default_value_t = 5)]
         seeds: u64,
         /// SNRs to evaluate (dB).
-        #[arg(long, value_delimiter = ',', default_value = "40,20,10")]
+        #[arg(long, value_delimiter = ',', default_value = "40,20,10", allow_hyphen_values = true)]
         snr_db: Vec<f64>,
         /// Simulate a tank this much wider (m: cylinder radius, or each half-width of a box)
         /// than configured, to see what a misjudged geometry costs.
@@ -207,7 +217,7 @@ enum Command {
         #[arg(long)]
         config: Option<PathBuf>,
         /// Grid spacing (m).
-        #[arg(long, default_value_t = 0.1)]
+        #[arg(long, default_value_t = 0.1, allow_hyphen_values = true)]
         resolution: f64,
         /// Solver start guess X,Y,Z (m).
         #[arg(long, value_parser = parse_point, default_value = "0,0,1", allow_hyphen_values = true)]
@@ -392,6 +402,7 @@ fn main() -> ExitCode {
         Command::Run {
             config,
             sim,
+            fins,
             speed,
             cycles,
             results,
@@ -400,6 +411,7 @@ fn main() -> ExitCode {
         } => load_config(config.as_deref()).and_then(|config| {
             let options = run::RunOptions {
                 sim,
+                fins,
                 speed,
                 cycles,
                 results,
@@ -507,6 +519,7 @@ fn locate(
         std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
     }
     let mut locator = Locator::new(&config.setup());
+    let mut commands = CommandBank::new(&config.setup());
     let mut hints = LocateHints::from_setup(&config.setup());
     hints.sample_clock_ppm = drift_ppm;
     if let Some(s) = expect_start_s {
@@ -519,12 +532,21 @@ fn locate(
         match reader.read(path, &config, &mut samples) {
             Ok(info) => {
                 let outcome = locator.locate_capture(&samples, &info, &hints);
+                let command = commands.hear(&samples, &outcome, hints.sample_clock_ppm);
+                if command == CommandHearing::NoFix {
+                    eprintln!(
+                        "fishloc: {}: no command reported: {}",
+                        path.display(),
+                        CommandHearing::NO_FIX
+                    );
+                }
                 let record = FixRecord::new(
                     &outcome,
                     Some(path.display().to_string()),
                     config.sound_speed_m_s,
                     info.clipped_samples,
-                );
+                )
+                .with_command(command.detected());
                 println!("{}", record.to_json_line());
                 #[cfg(feature = "tools")]
                 if let Some(dir) = plot_dir {
@@ -567,6 +589,13 @@ fn eval_dataset(config: &Config, dir: &Path, list: bool) -> anyhow::Result<()> {
         dataset_eval::format_scores(&dataset_eval::score(&truths, &located), list)
     );
     Ok(())
+}
+
+/// `--fins`: the names [`FinOutputKind::NAMES`](fishloc::config::FinOutputKind::NAMES) gives.
+fn fin_output_parser() -> impl clap::builder::TypedValueParser<Value = fishloc::config::FinOutputKind> {
+    use clap::builder::TypedValueParser;
+    clap::builder::PossibleValuesParser::new(fishloc::config::FinOutputKind::NAMES.map(|(name, _)| name))
+        .map(|name| name.parse().expect("a listed name parses"))
 }
 
 /// `--format`: the names [`OutputFormat::NAMES`] gives, listed in `--help`.
@@ -689,6 +718,68 @@ fn demo(config: &Config, position: [f64; 3], snr_db: f64, seed: u64) -> anyhow::
 
 #[cfg(test)]
 mod tests {
+    use std::any::TypeId;
+
+    use clap::CommandFactory;
+
+    /// Value types a user may write with a leading minus.
+    fn is_signed(id: clap::builder::ValueParser) -> bool {
+        let id = id.type_id();
+        [
+            TypeId::of::<f64>(),
+            TypeId::of::<i64>(),
+            TypeId::of::<i32>(),
+            TypeId::of::<[f64; 3]>(),
+        ]
+        .iter()
+        .any(|t| id == *t)
+    }
+
+    /// Every `<subcommand> --option` taking a signed number, walked from clap's command tree.
+    fn signed_options() -> Vec<(String, String, bool)> {
+        let cli = super::Cli::command();
+        let mut found = Vec::new();
+        for command in cli.get_subcommands() {
+            for arg in command.get_arguments() {
+                if let Some(long) = arg.get_long().filter(|_| is_signed(arg.get_value_parser().clone())) {
+                    let allowed = arg.is_allow_hyphen_values_set() || arg.is_allow_negative_numbers_set();
+                    found.push((command.get_name().to_string(), long.to_string(), allowed));
+                }
+            }
+        }
+        found
+    }
+
+    #[test]
+    fn every_option_taking_a_signed_number_accepts_a_leading_minus() {
+        let options = signed_options();
+        // The walk sees the options the issue named (so it walks the real tree).
+        for (command, long) in [("locate", "drift-ppm"), ("simulate", "snr-db"), ("eval", "snr-db")] {
+            assert!(
+                options.iter().any(|(c, l, _)| c == command && l == long),
+                "{command} --{long} not found among {options:?}"
+            );
+        }
+        let refused: Vec<_> = options.iter().filter(|(_, _, allowed)| !allowed).collect();
+        assert!(
+            refused.is_empty(),
+            "these refuse `-20` (add allow_hyphen_values, and a row in tests/signed_numbers.rs): {refused:?}"
+        );
+    }
+
+    /// tests/signed_numbers.rs passes a negative value to each of these through the binary.
+    #[test]
+    fn the_binary_test_covers_every_signed_option() {
+        // Compared without whitespace: rustfmt may break a row over lines.
+        let covered: String = include_str!("../../../tests/signed_numbers.rs")
+            .split_whitespace()
+            .collect();
+        for (command, long, _) in signed_options() {
+            let row = format!("(\"{command}\",\"--{long}\"");
+            assert!(covered.contains(&row), "tests/signed_numbers.rs has no row {row}...)");
+        }
+    }
+
     #[test]
     fn the_error_line_holds_every_context_and_cause_once() {
         let io = std::io::Error::new(std::io::ErrorKind::NotFound, "no such file");
