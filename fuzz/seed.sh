@@ -8,7 +8,7 @@ root=$(dirname "$here")
 reference=${FISHLOC_REFERENCE_DIR:-$root/../shared/reference}
 corpus=$here/corpus
 mkdir -p "$corpus/wav_locate" "$corpus/config" "$corpus/samples_locate" "$corpus/solver" "$corpus/command" \
-    "$corpus/dataset"
+    "$corpus/dataset" "$corpus/depth_decode"
 
 if [ -f "$reference/10ms_chirp_seq.wav" ]; then
     cp -f "$reference"/*.wav "$corpus/wav_locate/"
@@ -38,6 +38,8 @@ cp "$root/config/fishloc.toml" "$corpus/config/default.toml"
 cp "$tmp/short.toml" "$corpus/config/short-window.toml"
 sed -e 's/^shape = "cylinder"/shape = "box"/' -e 's/^radius_m = 3.65/size_m = [8.0, 8.0, 3.0]/' \
     -e '/^depth_m = 2.7/d' "$root/config/fishloc.toml" >"$corpus/config/box.toml"
+sed -e 's/^backend = "none"/backend = "sim"/' -e 's/^# surface_pressure_pa = /surface_pressure_pa = /' \
+    -e 's/^water = "fresh"/water = 1025.5/' "$root/config/fishloc.toml" >"$corpus/config/depth-sim.toml"
 
 # dataset: eval-dev's truth, index and geometry files when they are there (FISHLOC_EVAL_DEV_DIR).
 eval_dev=${FISHLOC_EVAL_DEV_DIR:-$root/../shared/eval-dev}
@@ -49,10 +51,11 @@ else
     echo "seed.sh: no eval-dev files in $eval_dev; the dataset corpus starts empty" >&2
 fi
 
-# samples_locate, solver and command take structured input (the arbitrary crate): a few random seeds.
+# samples_locate, solver, command and depth_decode take structured input (the arbitrary crate): a few random seeds.
 for i in 1 2 3 4; do
     head -c 256 /dev/urandom >"$corpus/samples_locate/random-$i"
     head -c 256 /dev/urandom >"$corpus/solver/random-$i"
     head -c 256 /dev/urandom >"$corpus/command/random-$i"
+    head -c 26 /dev/urandom >"$corpus/depth_decode/random-$i"
 done
 echo "seed.sh: corpora in $corpus"

@@ -7,7 +7,7 @@
 //!    samples to a fix record. No files, threads, clocks or devices.
 //! 2. [`config`]: the configuration file's schema and validation; it builds the core's settings.
 //! 3. [`io`]: files: WAV recordings and reading a config file with its chirp template.
-//! 4. [`robot`]: the receiver's runtime: the daemon loop and its edges (audio capture, fins,
+//! 4. [`robot`]: the receiver's runtime: the daemon loop and its edges (audio capture, fins, depth,
 //!    clock, schedule, drift, results sink, service notification), each edge one trait with its
 //!    real backends behind cargo features.
 //! 5. [`sim`] and [`tools`]: bench tools around the receiver: the tank simulator (which

@@ -186,6 +186,13 @@ fn rows(dir: &Path) -> Vec<Row> {
         expect,
     };
     let error = |names, says| Expect::Error { names, says };
+    // One bad `[depth]` value: the template's text `from` made `to`, in the file `name`.
+    let depth = |input, name: &'static str, (from, to): (&str, &str), says| Row {
+        input,
+        config: Some(config_file(dir, name, DEFAULT_TOML.replacen(from, to, 1))),
+        recording: clean.clone(),
+        expect: Expect::Error { names: name, says },
+    };
     let record = |status, reason_code| Expect::Record { status, reason_code };
     vec![
         row(
@@ -339,6 +346,108 @@ fn rows(dir: &Path) -> Vec<Row> {
             recording: clean.clone(),
             expect: error("missing.toml", "missing field `gdop_limit`"),
         },
+        depth(
+            "[depth] backend unknown (`\"ms5837\"`)",
+            "depth-backend.toml",
+            ("\nbackend = \"none\"\n", "\nbackend = \"ms5837\"\n"),
+            "unknown variant `ms5837`, expected one of `none`, `ms5837_30ba`, `ms5837_02ba`, `sim`",
+        ),
+        depth(
+            "[depth] I2C address beyond 7 bits (0x80)",
+            "depth-address.toml",
+            ("i2c_address = 0x76", "i2c_address = 0x80"),
+            "key `depth.i2c_address`: 0x80 is not a 7-bit I2C device address",
+        ),
+        depth(
+            "[depth] oversampling not an MS5837 ratio (4000)",
+            "depth-osr.toml",
+            ("oversampling = 4096", "oversampling = 4000"),
+            "key `depth.oversampling`: 4000 is not one of the MS5837's ratios",
+        ),
+        depth(
+            "[depth] sample rate 0 Hz",
+            "depth-rate0.toml",
+            ("sample_rate_hz = 10.0", "sample_rate_hz = 0.0"),
+            "key `depth.sample_rate_hz`: 0 must be in (0, 50]",
+        ),
+        depth(
+            "[depth] sample rate faster than a reading (50 Hz at 4096)",
+            "depth-rate50.toml",
+            ("sample_rate_hz = 10.0", "sample_rate_hz = 50.0"),
+            "key `depth.sample_rate_hz`: 50 Hz is faster than one reading at oversampling 4096 takes",
+        ),
+        depth(
+            "[depth] water neither a kind nor a density (`\"brackish\"`)",
+            "depth-water.toml",
+            ("water = \"fresh\"", "water = \"brackish\""),
+            "expected \"fresh\", \"sea\" or a density in kg/m³",
+        ),
+        depth(
+            "[depth] water density 10 kg/m³",
+            "depth-density.toml",
+            ("water = \"fresh\"", "water = 10.0"),
+            "key `depth.water`: 10 kg/m³ must be within [950, 1100]",
+        ),
+        depth(
+            "[depth] salinity 45 ppt",
+            "depth-salinity.toml",
+            ("salinity_ppt = 0.0", "salinity_ppt = 45.0"),
+            "key `depth.salinity_ppt`: 45 ppt must be within [0, 40]",
+        ),
+        depth(
+            "[depth] surface pressure in mbar, not Pa (1013.25)",
+            "depth-surface.toml",
+            ("# surface_pressure_pa = 101325.0", "surface_pressure_pa = 1013.25"),
+            "key `depth.surface_pressure_pa`: 1013.25 Pa must be within [50000, 110000]",
+        ),
+        depth(
+            "[depth] no surface readings (0)",
+            "depth-readings.toml",
+            ("surface_readings = 10", "surface_readings = 0"),
+            "key `depth.surface_readings`: 0 must be between 1 and 1000",
+        ),
+        depth(
+            "[depth] water surface below the floor (z = -1)",
+            "depth-surface-z.toml",
+            ("# water_surface_z_m = 2.7", "water_surface_z_m = -1.0"),
+            "key `depth.water_surface_z_m`: -1 must be a positive finite number",
+        ),
+        depth(
+            "[depth] sensor 2 m above the microphone",
+            "depth-mounting.toml",
+            ("sensor_above_microphone_m = 0.0", "sensor_above_microphone_m = 2.0"),
+            "key `depth.sensor_above_microphone_m`: 2 m must be within [-1, 1]",
+        ),
+        depth(
+            "[depth.sim] water at 50 °C",
+            "depth-sim-temperature.toml",
+            ("water_temperature_c = 20.0", "water_temperature_c = 50.0"),
+            "key `depth.sim.water_temperature_c`: 50 °C must be within [0, 40]",
+        ),
+        depth(
+            "[depth.sim] air pressure 0 Pa",
+            "depth-sim-air.toml",
+            ("air_pressure_pa = 101325.0", "air_pressure_pa = 0.0"),
+            "key `depth.sim.air_pressure_pa`: 0 Pa must be within [50000, 110000]",
+        ),
+        depth(
+            "[depth.sim] negative pressure noise",
+            "depth-sim-noise.toml",
+            ("pressure_noise_pa = 10.0", "pressure_noise_pa = -1.0"),
+            "key `depth.sim.pressure_noise_pa`: -1 must be a finite number >= 0",
+        ),
+        depth(
+            "[depth.sim] pressure offset of 10 bar",
+            "depth-sim-offset.toml",
+            ("pressure_offset_pa = 0.0", "pressure_offset_pa = 1.0e6"),
+            "key `depth.sim.pressure_offset_pa`: 1000000 Pa must be within [-10000, 10000]",
+        ),
+        depth(
+            "[depth.sim] temperature noise NaN",
+            "depth-sim-temperature-noise.toml",
+            ("temperature_noise_c = 0.01", "temperature_noise_c = nan"),
+            "key `depth.sim.temperature_noise_c`: NaN must be a finite number >= 0",
+        ),
         row(
             "a file that does not exist",
             dir.join("absent.wav"),

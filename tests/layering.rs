@@ -10,7 +10,7 @@
 //!    signal_hook, or any item of `config`, `io`, `robot`, `sim` or `tools`.
 //! 2. No module imports from a room after its own (nor `sim` from `tools` or back).
 //! 3. clap only in the binary; sd_notify only in `robot`; cpal only in `robot::audio` and
-//!    `tools::transmit`; rppal only in `robot::fins`.
+//!    `tools::transmit`; rppal only in `robot::fins` and `robot::depth`.
 //!
 //! Items under `#[cfg(test)]` (or `#[cfg(all(test, ..))]`) and `#[test]` functions are exempt from
 //! rules 1 and 2, not from rule 3: unit tests in core use the default configuration and the
@@ -91,7 +91,9 @@ const RESTRICTED: [(&str, &str, Allowed); 4] = [
     ("cpal", "robot::audio and tools::transmit", |lib, p| {
         lib && (under(p, &["robot", "audio"]) || under(p, &["tools", "transmit"]))
     }),
-    ("rppal", "robot::fins", |lib, p| lib && under(p, &["robot", "fins"])),
+    ("rppal", "robot::fins and robot::depth", |lib, p| {
+        lib && (under(p, &["robot", "fins"]) || under(p, &["robot", "depth"]))
+    }),
 ];
 
 fn under(path: &[String], prefix: &[&str]) -> bool {
@@ -978,6 +980,7 @@ mod checker {
         ("src/bin/fishloc/main.rs", "fn main() { sd_notify::notify(&[]); }", 1, "rule 3: sd_notify"),
         ("src/robot/fins.rs", "use cpal as audio;\nfn f(_: audio::Device) {}", 2, "→ cpal::Device: rule 3"),
         ("src/tools/plot.rs", "use rppal::gpio::Gpio;", 1, "rule 3: rppal only in robot::fins"),
+        ("src/robot/daemon.rs", "use rppal::i2c::I2c;", 1, "rule 3: rppal only in robot::fins and robot::depth"),
         // Tests are exempt from rules 1 and 2, not from rule 3.
         ("src/robot/clock.rs", "#[cfg(test)]\nmod tests {\n    use cpal::Device;\n}", 3, "rule 3: cpal"),
     ];
@@ -997,6 +1000,7 @@ mod checker {
         ("src/tools/transmit/playback.rs", "use cpal::traits::DeviceTrait;\nuse crate::robot::clock::Clock;"),
         ("src/robot/audio/alsa.rs", "use cpal::Device;\nuse crate::io::wav::read;"),
         ("src/robot/fins/gpio.rs", "use rppal::gpio::Gpio;"),
+        ("src/robot/depth/i2c.rs", "use rppal::i2c::I2c;"),
         ("src/robot/notify.rs", "fn f() { sd_notify::notify(&[]); }"),
         ("src/bin/fishloc/main.rs", "use clap::Parser;\nuse fishloc::sim::tank;\nfn main() {}"),
     ];

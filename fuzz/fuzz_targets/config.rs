@@ -1,10 +1,12 @@
 //! Fuzz target: arbitrary text → `Config::from_toml_str`, and → `FinsConfig::from_config_text`
 //! (`fishloc fins-off`'s reading of `[fins]` alone). Both must return, an accepted config must be
 //! one the pipeline can be built from without an unbounded allocation or loop, and every
-//! accepted config's `[fins]` is accepted alone too, with the same pins.
+//! accepted config's `[fins]` is accepted alone too, with the same pins. An accepted `[depth]`
+//! gives an MS5837 ratio and a water column that turns a pressure into a finite z.
 #![no_main]
 
 use fishloc::config::{Config, FinsConfig, MAX_SOLVER_ITERATIONS, MAX_WINDOW_SAMPLES};
+use fishloc::robot::depth::ms5837::Oversampling;
 use libfuzzer_sys::fuzz_target;
 
 fuzz_target!(|text: &str| {
@@ -23,6 +25,13 @@ fuzz_target!(|text: &str| {
             assert!(config.solver.max_iterations <= MAX_SOLVER_ITERATIONS);
             assert!(config.speakers.len() >= 4);
             assert!(config.speakers.iter().all(|s| s.position_m.iter().all(|v| v.is_finite())));
+            if let Some(depth) = &config.depth {
+                assert!(Oversampling::from_ratio(depth.oversampling).is_some());
+                assert!(depth.sample_rate_hz > 0.0 && depth.sample_rate_hz.is_finite());
+                let surface_pa = depth.surface_pressure_pa.unwrap_or(101_325.0);
+                let water = depth.water_column(&config.tank, surface_pa);
+                assert!(water.microphone_z_m(surface_pa + 20_000.0).is_finite());
+            }
         }
         Err(e) => assert!(e.to_string().starts_with("config fuzz.toml: "), "{e}"),
     }

@@ -2,16 +2,17 @@
 //!
 //! Input: TOML text (reading a file and its chirp template is [`crate::io::config_file`]'s).
 //! Output: a [`Config`] whose every value has been checked, or a [`ConfigError`] that names the
-//! offending key and the problem. Every section and key is required and unknown keys are refused,
-//! so a typo never silently falls back to a default. [`Config::setup`] hands the core the part it
+//! offending key and the problem. Every section and key is required (but for the optional
+//! `[depth]` section, absent on a robot without the sensor, and its few keys that say "absent:
+//! ...") and unknown keys are refused, so a typo never silently falls back to a default. [`Config::setup`] hands the core the part it
 //! needs; the core's types are this schema's sections, and the core never imports this module.
 //!
 //! One file per section, or per few small sections that belong together: `signal` (sound speed,
 //! sample rate, chirp, sequence), `speakers`, `tank`, `processing` (capture, detection, solver),
-//! `audio`, `timing` (schedule, drift), `fins`, `commands`, `output` and `transmit`. Each holds
-//! its section's checks as free functions (`validate*`) taking the section: the robot's sections
-//! and the core's are checked alike, and a core type keeps its one definition, in the core, with
-//! no impl or trait added to it from here. A check that reads more than one section is one of
+//! `audio`, `timing` (schedule, drift), `fins`, `commands`, `depth`, `output` and `transmit`.
+//! Each holds its section's checks as free functions (`validate*`) taking the section: the
+//! robot's sections and the core's are checked alike, and a core type keeps its one definition,
+//! in the core, with no impl or trait added to it from here. A check that reads more than one section is one of
 //! [`Config`]'s `check_*` methods below, and `Config::validate` lists every step in order.
 //!
 //! May import: [`crate::core`]. Never: files, devices, threads, clocks (this is a schema).
@@ -23,6 +24,7 @@ use serde::{Deserialize, Serialize};
 mod audio;
 mod check;
 mod commands;
+mod depth;
 mod fins;
 mod output;
 mod processing;
@@ -36,6 +38,7 @@ mod transmit;
 
 pub use audio::{AudioBackend, AudioConfig, SampleFormatChoice};
 use check::Invalid;
+pub use depth::{DepthBackend, DepthConfig, SimDepthConfig, Water, FRESH_WATER_KG_M3, SEA_WATER_KG_M3};
 pub use fins::{FinPatternConfig, FinsConfig};
 pub use output::OutputConfig;
 pub use processing::{MAX_REFINE_PASSES, MAX_SOLVER_ITERATIONS};
@@ -85,6 +88,9 @@ pub struct Config {
     pub drift: DriftConfig,
     pub fins: FinsConfig,
     pub commands: CommandSettings,
+    /// The depth sensor; absent: none.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub depth: Option<DepthConfig>,
     pub output: OutputConfig,
     pub transmit: TransmitConfig,
 }
@@ -174,6 +180,9 @@ impl Config {
         self.check_watchdog_against_period()?;
         commands::validate(&self.commands)?;
         self.check_commands()?;
+        if let Some(depth) = &self.depth {
+            depth::validate(depth)?;
+        }
         output::validate(&self.output)?;
         self.check_channel_map_length()?;
         transmit::validate(&self.transmit)

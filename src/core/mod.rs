@@ -7,7 +7,7 @@
 //! predicts there) and the solution again → [`report`] (→ one JSON record). [`pipeline`] chains
 //! them with buffers made once; [`command`] classifies the command chirp. [`setup`] is what the
 //! core is told of a deployment, [`geometry`] the tank and distances, [`protocol`] the values a
-//! command carries.
+//! command carries, [`depth`] a pressure reading's z and sound speed.
 //!
 //! May import: nothing else of this crate. Never: files (`std::fs`), threads, processes, the
 //! network, clocks (`SystemTime`, `Instant`), devices (cpal, rppal) or service notification
@@ -17,6 +17,7 @@
 pub mod arrivals;
 pub mod capture;
 pub mod command;
+pub mod depth;
 pub mod geometry;
 pub mod pipeline;
 pub mod propagation;

@@ -1,5 +1,6 @@
 //! The receiver's runtime on the robot: the daemon loop ([`daemon`], `fishloc run`) and its edges,
 //! each one trait with real backends: [`audio`] (capture), [`fins`] (actuation and fail-safes),
+//! [`depth`] (pressure and water temperature: the microphone's z and the sound speed),
 //! [`clock`] (wall and monotonic time), [`schedule`] (when the transmitter plays), [`drift`]
 //! (the receiver clock's offset and drift), [`sink`] (the results log), [`notify`] (the
 //! service manager: readiness, status, watchdog).
@@ -10,6 +11,7 @@
 pub mod audio;
 pub mod clock;
 pub mod daemon;
+pub mod depth;
 pub mod drift;
 pub mod fins;
 pub mod notify;

@@ -4,12 +4,15 @@
 //! noise, a misjudged tank), [`source`] serves them to the daemon through the
 //! robot's [`crate::robot::audio::AudioSource`] trait, [`eval`] scores the locator on them,
 //! [`dataset_eval`] scores it on recordings made elsewhere, with their ground truth, and
-//! [`disturbance`] adds clicks, onsets, knocks and hum and scores the locator against them.
+//! [`disturbance`] adds clicks, onsets, knocks and hum and scores the locator against them;
+//! [`depth`] is the simulated pressure / temperature sensor (the robot's
+//! [`crate::robot::depth::DepthSensor`]).
 //!
 //! May import: [`crate::core`], [`crate::config`], [`crate::io`], [`crate::robot`]. Never: the
 //! other bench tools.
 
 pub mod dataset_eval;
+pub mod depth;
 pub mod disturbance;
 pub mod eval;
 pub mod rig;
