@@ -377,6 +377,12 @@ fn rows(dir: &Path) -> Vec<Row> {
             "key `depth.sample_rate_hz`: 50 Hz is faster than one reading at oversampling 4096 takes",
         ),
         depth(
+            "[depth] pressure noise 0 Pa",
+            "depth-sigma.toml",
+            ("pressure_sigma_pa = 30.0", "pressure_sigma_pa = 0.0"),
+            "key `depth.pressure_sigma_pa`: 0 must be in (0, 10000]",
+        ),
+        depth(
             "[depth] water neither a kind nor a density (`\"brackish\"`)",
             "depth-water.toml",
             ("water = \"fresh\"", "water = \"brackish\""),

@@ -29,8 +29,9 @@ fuzz_target!(|text: &str| {
                 assert!(Oversampling::from_ratio(depth.oversampling).is_some());
                 assert!(depth.sample_rate_hz > 0.0 && depth.sample_rate_hz.is_finite());
                 let surface_pa = depth.surface_pressure_pa.unwrap_or(101_325.0);
-                let water = depth.water_column(&config.tank, surface_pa);
-                assert!(water.microphone_z_m(surface_pa + 20_000.0).is_finite());
+                let water = depth.water_column(&config.tank, surface_pa, 100.0, depth.pressure_sigma_pa);
+                let fix = water.fix(surface_pa + 20_000.0, 20.0, 1);
+                assert!(fix.microphone_z_m.is_finite() && fix.microphone_z_sigma_m.is_finite());
             }
         }
         Err(e) => assert!(e.to_string().starts_with("config fuzz.toml: "), "{e}"),

@@ -23,7 +23,7 @@ fuzz_target!(|input: Input| {
     };
     assert_eq!(crc4(&input.prom), (input.prom[0] >> 12) as u8);
     let config = Config::default();
-    let water = config.depth.expect("the template has [depth]").water_column(&config.tank, 101_325.0);
+    let water = config.depth.expect("the template has [depth]").water_column(&config.tank, 101_325.0, 100.0, 30.0);
     for variant in [Variant::Bar30, Variant::Bar02] {
         match calibration.reading(variant, adc_value(input.d1), adc_value(input.d2)) {
             Ok(reading) => {

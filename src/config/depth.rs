@@ -15,6 +15,16 @@ use crate::core::geometry::Tank;
 pub const FRESH_WATER_KG_M3: f64 = 998.0;
 /// Sea water's density at the surface (kg/m³; 35 ppt, 15 °C: 1025.9).
 pub const SEA_WATER_KG_M3: f64 = 1025.0;
+/// 1-sigma relative error of the densities above: fresh water over 10-30 °C, the sea's
+/// salinity and temperature; an explicit density is taken as measured to 0.1 %.
+const FRESH_DENSITY_RELATIVE_SIGMA: f64 = 0.0025;
+const SEA_DENSITY_RELATIVE_SIGMA: f64 = 0.003;
+const GIVEN_DENSITY_RELATIVE_SIGMA: f64 = 0.001;
+/// 1-sigma error of a configured surface pressure (Pa): a barometer's reading carried to the
+/// water, 1 hPa.
+pub const CONFIGURED_SURFACE_SIGMA_PA: f64 = 100.0;
+/// Largest per-reading noise a sensor may be given (Pa; 1 m of water is ~9800).
+const MAX_PRESSURE_SIGMA_PA: f64 = 10_000.0;
 /// Densities a water may be given explicitly (kg/m³): any lake to a saturated brine's start.
 const DENSITY_RANGE_KG_M3: (f64, f64) = (950.0, 1100.0);
 /// The sound speed formula's salinity range (ppt).
@@ -61,6 +71,15 @@ impl Water {
             Water::Fresh => FRESH_WATER_KG_M3,
             Water::Sea => SEA_WATER_KG_M3,
             Water::DensityKgM3(density) => density,
+        }
+    }
+
+    /// 1-sigma relative error of [`Water::density_kg_m3`].
+    pub fn density_relative_sigma(self) -> f64 {
+        match self {
+            Water::Fresh => FRESH_DENSITY_RELATIVE_SIGMA,
+            Water::Sea => SEA_DENSITY_RELATIVE_SIGMA,
+            Water::DensityKgM3(_) => GIVEN_DENSITY_RELATIVE_SIGMA,
         }
     }
 }
@@ -124,6 +143,9 @@ pub struct DepthConfig {
     pub oversampling: u16,
     /// Readings per second.
     pub sample_rate_hz: f64,
+    /// 1-sigma noise of one reading's pressure (Pa), at least: the larger of it and the spread
+    /// of the surface readings taken at start is the one the z's error is reckoned with.
+    pub pressure_sigma_pa: f64,
     pub water: Water,
     pub salinity_ppt: f64,
     /// The air's pressure at the water surface (Pa); absent: the mean of the first
@@ -159,13 +181,22 @@ pub struct SimDepthConfig {
 }
 
 impl DepthConfig {
-    /// The section with a surface pressure, as the core takes it; `surface_pressure_pa` is the
-    /// configured one, or the one the robot took at start.
-    pub fn water_column(&self, tank: &Tank, surface_pressure_pa: f64) -> WaterColumn {
+    /// The section as the core takes it, with a surface pressure and its 1-sigma (the
+    /// configured one, or the one the robot took at start) and one reading's noise (Pa).
+    pub fn water_column(
+        &self,
+        tank: &Tank,
+        surface_pressure_pa: f64,
+        surface_pressure_sigma_pa: f64,
+        reading_sigma_pa: f64,
+    ) -> WaterColumn {
         WaterColumn {
             density_kg_m3: self.water.density_kg_m3(),
+            density_relative_sigma: self.water.density_relative_sigma(),
             salinity_ppt: self.salinity_ppt,
             surface_pressure_pa,
+            surface_pressure_sigma_pa,
+            reading_sigma_pa,
             surface_z_m: self.water_surface_z_m.unwrap_or_else(|| tank.depth_m()),
             sensor_above_microphone_m: self.sensor_above_microphone_m,
         }
@@ -216,6 +247,13 @@ pub(super) fn validate(depth: &DepthConfig) -> Result<(), Invalid> {
                 depth.oversampling,
                 reading_s * 1e3
             ),
+        ));
+    }
+    let sigma = depth.pressure_sigma_pa;
+    if !(sigma.is_finite() && sigma > 0.0 && sigma <= MAX_PRESSURE_SIGMA_PA) {
+        return Err(Invalid::new(
+            "depth.pressure_sigma_pa",
+            format!("{sigma} must be in (0, {MAX_PRESSURE_SIGMA_PA}]"),
         ));
     }
     if let Water::DensityKgM3(density) = depth.water {
@@ -307,7 +345,7 @@ mod tests {
         assert_eq!(depth.water, Water::Fresh);
         assert_eq!(depth.surface_pressure_pa, None);
         assert!(depth.sim.is_some());
-        let column = depth.water_column(&Config::default().tank, 101_325.0);
+        let column = depth.water_column(&Config::default().tank, 101_325.0, 3.0, 30.0);
         assert_eq!((column.surface_z_m, column.density_kg_m3), (2.7, FRESH_WATER_KG_M3));
     }
 
@@ -345,6 +383,7 @@ mod tests {
             ("oversampling", "4000", "not one of the MS5837's ratios"),
             ("sample_rate_hz", "0.0", "must be in (0, 50]"),
             ("sample_rate_hz", "50.0", "faster than one reading"),
+            ("pressure_sigma_pa", "0.0", "must be in (0, 10000]"),
             ("salinity_ppt", "-1.0", "[0, 40]"),
             ("surface_pressure_pa", "1013.25", "[50000, 110000]"),
             ("surface_readings", "0", "between 1 and 1000"),

@@ -38,7 +38,9 @@ mod transmit;
 
 pub use audio::{AudioBackend, AudioConfig, SampleFormatChoice};
 use check::Invalid;
-pub use depth::{DepthBackend, DepthConfig, SimDepthConfig, Water, FRESH_WATER_KG_M3, SEA_WATER_KG_M3};
+pub use depth::{
+    DepthBackend, DepthConfig, SimDepthConfig, Water, CONFIGURED_SURFACE_SIGMA_PA, FRESH_WATER_KG_M3, SEA_WATER_KG_M3,
+};
 pub use fins::{FinPatternConfig, FinsConfig};
 pub use output::OutputConfig;
 pub use processing::{MAX_REFINE_PASSES, MAX_SOLVER_ITERATIONS};

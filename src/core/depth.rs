@@ -5,6 +5,9 @@
 //! pressure at the water surface, the surface's z and where the sensor sits relative to the
 //! microphone. Output: a [`DepthFix`]. Hydrostatics: depth = (p − p_surface) / (ρ g), taken as
 //! linear (the density of water changes by 0.001 % per metre of depth: 0.03 mm over the tank).
+//! The z's 1-sigma combines one reading's noise, the surface pressure's own error and the
+//! density's; it leaves out the air's pressure drifting after the surface was taken (1 hPa,
+//! a few hours of ordinary weather, is 1 cm of water).
 //! The sound speed is UNESCO's equation (Chen and Millero 1977) with Wong and Zhu's (1995)
 //! ITS-90 coefficients, valid for 0–40 °C, salinity 0–40 ppt and 0–1000 bar, fresh water
 //! included (Mackenzie's 1981 nine-term equation holds only for 25–40 ppt).
@@ -23,6 +26,12 @@ pub struct WaterColumn {
     pub salinity_ppt: f64,
     /// Absolute pressure at the water surface (Pa): the air's, taken at start or configured.
     pub surface_pressure_pa: f64,
+    /// 1-sigma error of `surface_pressure_pa` (Pa).
+    pub surface_pressure_sigma_pa: f64,
+    /// 1-sigma noise of one reading's pressure (Pa).
+    pub reading_sigma_pa: f64,
+    /// 1-sigma relative error of `density_kg_m3`.
+    pub density_relative_sigma: f64,
     /// z of the water surface (m; the tank's depth with the origin on its floor).
     pub surface_z_m: f64,
     /// How far the sensor's port sits above the microphone (m; negative below it).
@@ -36,6 +45,8 @@ pub struct DepthFix {
     pub sensor_depth_m: f64,
     /// z of the microphone (m, tank frame).
     pub microphone_z_m: f64,
+    /// 1-sigma error of `microphone_z_m` (m).
+    pub microphone_z_sigma_m: f64,
     pub temperature_c: f64,
     pub sound_speed_m_s: f64,
 }
@@ -58,23 +69,50 @@ impl WaterColumn {
         self.surface_pressure_pa + sensor_depth_m * self.density_kg_m3 * STANDARD_GRAVITY_M_S2
     }
 
-    /// The microphone's z and the sound speed from one reading. The water's own pressure (never
-    /// below 0: a sensor above the surface reads the air's) enters the sound speed.
-    pub fn fix(&self, pressure_pa: f64, temperature_c: f64) -> DepthFix {
+    /// The microphone's z and the sound speed from the mean of `readings` readings (1 for one
+    /// reading; the noise of the mean is the reading's over √readings). The water's own
+    /// pressure (never below 0: a sensor above the surface reads the air's) enters the sound
+    /// speed.
+    pub fn fix(&self, pressure_pa: f64, temperature_c: f64, readings: usize) -> DepthFix {
         let gauge_bar = ((pressure_pa - self.surface_pressure_pa) / PA_PER_BAR).max(0.0);
+        let sensor_depth_m = self.sensor_depth_m(pressure_pa);
+        let pressure_sigma_pa =
+            (self.reading_sigma_pa.powi(2) / readings.max(1) as f64 + self.surface_pressure_sigma_pa.powi(2)).sqrt();
+        let microphone_z_sigma_m = (pressure_sigma_pa / (self.density_kg_m3 * STANDARD_GRAVITY_M_S2))
+            .hypot(sensor_depth_m * self.density_relative_sigma);
         DepthFix {
-            sensor_depth_m: self.sensor_depth_m(pressure_pa),
+            sensor_depth_m,
             microphone_z_m: self.microphone_z_m(pressure_pa),
+            microphone_z_sigma_m,
             temperature_c,
             sound_speed_m_s: sound_speed_m_s(temperature_c, self.salinity_ppt, gauge_bar),
         }
     }
 }
 
-/// The surface pressure as the mean of the first readings (the robot at the surface before a
-/// dive). Mean, not median: the readings' noise is Gaussian and there are few of them.
-pub fn surface_pressure_pa(readings_pa: &[f64]) -> Option<f64> {
-    (!readings_pa.is_empty()).then(|| readings_pa.iter().sum::<f64>() / readings_pa.len() as f64)
+/// The surface pressure measured at start from the readings taken there.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SurfaceEstimate {
+    /// Their mean (Pa). Mean, not median: the readings' noise is Gaussian and they are few.
+    pub pressure_pa: f64,
+    /// Their sample standard deviation (Pa): one reading's noise; `None` from one reading.
+    pub reading_sigma_pa: Option<f64>,
+    /// 1-sigma error of the mean (Pa): `reading_sigma_pa` / √n, or `None`.
+    pub mean_sigma_pa: Option<f64>,
+}
+
+/// The surface pressure from the readings taken at the surface (the robot there before a
+/// dive); `None` without readings.
+pub fn surface_estimate(readings_pa: &[f64]) -> Option<SurfaceEstimate> {
+    let n = readings_pa.len() as f64;
+    let mean = readings_pa.iter().sum::<f64>() / n;
+    let reading_sigma_pa = (readings_pa.len() >= 2)
+        .then(|| (readings_pa.iter().map(|p| (p - mean).powi(2)).sum::<f64>() / (n - 1.0)).sqrt());
+    (!readings_pa.is_empty()).then_some(SurfaceEstimate {
+        pressure_pa: mean,
+        reading_sigma_pa,
+        mean_sigma_pa: reading_sigma_pa.map(|s| s / n.sqrt()),
+    })
 }
 
 /// Evaluates Σ coefficients[i] · x^i (Horner).
@@ -120,6 +158,9 @@ mod tests {
         density_kg_m3: 998.0,
         salinity_ppt: 0.0,
         surface_pressure_pa: 101_325.0,
+        surface_pressure_sigma_pa: 3.0,
+        reading_sigma_pa: 30.0,
+        density_relative_sigma: 0.0025,
         surface_z_m: 2.7,
         sensor_above_microphone_m: 0.05,
     };
@@ -154,7 +195,7 @@ mod tests {
         for z in [0.0, 0.4, 1.9, 2.6] {
             assert!((FRESH.microphone_z_m(FRESH.pressure_pa_at(z)) - z).abs() < 1e-12, "{z}");
         }
-        let fix = FRESH.fix(p, 20.0);
+        let fix = FRESH.fix(p, 20.0, 1);
         assert_eq!(fix.microphone_z_m, FRESH.microphone_z_m(p));
         // 1 m of water (0.098 bar) adds 0.016 m/s: small but counted.
         let at_surface = sound_speed_m_s(20.0, 0.0, 0.0);
@@ -162,8 +203,32 @@ mod tests {
     }
 
     #[test]
-    fn surface_pressure_is_the_mean_of_the_first_readings() {
-        assert_eq!(surface_pressure_pa(&[]), None);
-        assert_eq!(surface_pressure_pa(&[101_000.0, 101_010.0, 101_020.0]), Some(101_010.0));
+    fn the_z_sigma_adds_the_noise_of_the_mean_the_surface_and_the_density() {
+        let rho_g = 998.0 * STANDARD_GRAVITY_M_S2;
+        let p = FRESH.surface_pressure_pa + 2.0 * rho_g;
+        // One reading: 30 Pa of noise and 3 Pa of surface, and 0.25 % of 2 m.
+        let one = FRESH.fix(p, 20.0, 1).microphone_z_sigma_m;
+        let expected = ((30.0f64.powi(2) + 9.0).sqrt() / rho_g).hypot(0.005);
+        assert!((one - expected).abs() < 1e-12, "{one} vs {expected}");
+        // The mean of 25 readings: the noise over 5; at the surface the density adds nothing.
+        let mean = FRESH.fix(p, 20.0, 25).microphone_z_sigma_m;
+        assert!(
+            (mean - ((36.0f64 + 9.0).sqrt() / rho_g).hypot(0.005)).abs() < 1e-12,
+            "{mean}"
+        );
+        let at_surface = FRESH.fix(FRESH.surface_pressure_pa, 20.0, 1).microphone_z_sigma_m;
+        assert!((at_surface - (909.0f64).sqrt() / rho_g).abs() < 1e-12, "{at_surface}");
+    }
+
+    #[test]
+    fn the_surface_is_the_mean_of_the_first_readings_with_their_spread() {
+        assert_eq!(surface_estimate(&[]), None);
+        let one = surface_estimate(&[101_000.0]).unwrap();
+        assert_eq!((one.pressure_pa, one.reading_sigma_pa), (101_000.0, None));
+        let s = surface_estimate(&[101_000.0, 101_010.0, 101_020.0, 101_030.0]).unwrap();
+        assert_eq!(s.pressure_pa, 101_015.0);
+        let sigma = (500.0f64 / 3.0).sqrt();
+        assert!((s.reading_sigma_pa.unwrap() - sigma).abs() < 1e-9, "{s:?}");
+        assert!((s.mean_sigma_pa.unwrap() - sigma / 2.0).abs() < 1e-9, "{s:?}");
     }
 }

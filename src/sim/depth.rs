@@ -34,7 +34,8 @@ impl SimDepthSensor {
     pub fn new(config: &DepthConfig, tank: &Tank, trajectory: Trajectory) -> Result<SimDepthSensor, NoSimTable> {
         let sim = config.sim.ok_or(NoSimTable)?;
         Ok(SimDepthSensor {
-            water: config.water_column(tank, sim.air_pressure_pa),
+            // The truth: its surface and noise figures are not used.
+            water: config.water_column(tank, sim.air_pressure_pa, 0.0, 0.0),
             sim,
             trajectory,
             period_s: 1.0 / config.sample_rate_hz,
@@ -136,6 +137,32 @@ mod tests {
         assert!((z - 1.2 - bias).abs() < 5.0 * sigma, "{z}: expected a bias of {bias}");
     }
 
+    /// The z's reported 1-sigma is honest: over 300 starts (surface taken from 10 readings, one
+    /// reading 1.35 m down, 50 Pa of noise) the errors it normalises have an RMS of at most 1
+    /// (below 1 by the density's share, which the simulated water does not have).
+    #[test]
+    fn the_reported_z_sigma_covers_the_error() {
+        let (mut depth, tank) = config();
+        let surface = tank.depth_m() - depth.sensor_above_microphone_m;
+        let mut sum_squares = 0.0;
+        let starts = 300;
+        for seed in 0..starts {
+            let sim = depth.sim.as_mut().unwrap();
+            sim.pressure_noise_pa = 50.0;
+            sim.seed = seed;
+            let trajectory = move |t: f64| if t < 1.0 { surface } else { 1.35 };
+            let sensor = SimDepthSensor::new(&depth, &tank, Box::new(trajectory)).unwrap();
+            let fix = DepthGauge::start(Box::new(sensor), &depth, &tank)
+                .unwrap()
+                .read()
+                .unwrap();
+            sum_squares += ((fix.microphone_z_m - 1.35) / fix.microphone_z_sigma_m).powi(2);
+        }
+        let rms = (sum_squares / starts as f64).sqrt();
+        println!("normalised RMS z error over {starts} starts: {rms:.3}");
+        assert!((0.6..=1.05).contains(&rms), "normalised RMS error {rms}");
+    }
+
     #[test]
     fn readings_follow_the_trajectory_at_the_sampling_rate() {
         let (mut depth, tank) = config();
@@ -144,7 +171,7 @@ mod tests {
         depth.sim.as_mut().unwrap().pressure_noise_pa = 0.0;
         // Sinking at 0.1 m/s from 2 m.
         let mut sensor = SimDepthSensor::new(&depth, &tank, Box::new(|t| 2.0 - 0.1 * t)).unwrap();
-        let water = depth.water_column(&tank, 101_325.0);
+        let water = depth.water_column(&tank, 101_325.0, 0.0, 0.0);
         for n in 0..20 {
             assert!((sensor.next_reading_s() - n as f64 * 0.2).abs() < 1e-12);
             let z = water.microphone_z_m(sensor.read().unwrap().pressure_pa);

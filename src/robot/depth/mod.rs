@@ -23,7 +23,7 @@ pub mod ms5837;
 
 use std::time::Duration;
 
-use crate::config::{Config, DepthConfig, Tank};
+use crate::config::{Config, DepthConfig, Tank, CONFIGURED_SURFACE_SIGMA_PA};
 use crate::core::depth::{self, DepthFix, WaterColumn};
 
 #[cfg(feature = "depth")]
@@ -75,25 +75,31 @@ pub struct DepthGauge {
 }
 
 impl DepthGauge {
-    /// Starts on `sensor` as `[depth]` says: the surface pressure is the configured one, or the
-    /// mean of the first `surface_readings` readings (the robot at the surface).
+    /// Starts on `sensor` as `[depth]` says: the surface pressure is the configured one (known
+    /// to [`CONFIGURED_SURFACE_SIGMA_PA`]), or the mean of the first `surface_readings`
+    /// readings (the robot at the surface), whose spread, when larger than
+    /// `depth.pressure_sigma_pa`, is then one reading's noise.
     pub fn start(
         mut sensor: Box<dyn DepthSensor>,
         config: &DepthConfig,
         tank: &Tank,
     ) -> Result<DepthGauge, DepthError> {
-        let surface_pressure_pa = match config.surface_pressure_pa {
-            Some(p) => p,
+        let floor_pa = config.pressure_sigma_pa;
+        let (surface_pa, surface_sigma_pa, reading_sigma_pa) = match config.surface_pressure_pa {
+            Some(p) => (p, CONFIGURED_SURFACE_SIGMA_PA, floor_pa),
             None => {
                 let readings = (0..config.surface_readings.max(1))
                     .map(|_| sensor.read().map(|r| r.pressure_pa))
                     .collect::<Result<Vec<f64>, DepthError>>()?;
-                depth::surface_pressure_pa(&readings).expect("at least one reading was taken")
+                let surface = depth::surface_estimate(&readings).expect("at least one reading was taken");
+                let reading_sigma_pa = surface.reading_sigma_pa.unwrap_or(0.0).max(floor_pa);
+                let mean_sigma_pa = reading_sigma_pa / (readings.len() as f64).sqrt();
+                (surface.pressure_pa, mean_sigma_pa, reading_sigma_pa)
             }
         };
         Ok(DepthGauge {
             sensor,
-            water: config.water_column(tank, surface_pressure_pa),
+            water: config.water_column(tank, surface_pa, surface_sigma_pa, reading_sigma_pa),
             sample_period: Duration::from_secs_f64(1.0 / config.sample_rate_hz),
         })
     }
@@ -110,15 +116,27 @@ impl DepthGauge {
             .transpose()
     }
 
-    /// One reading as the microphone's z and the sound speed there.
+    /// One reading as the microphone's z (with its 1-sigma) and the sound speed there.
     pub fn read(&mut self) -> Result<DepthFix, DepthError> {
-        let reading = self.sensor.read()?;
-        if !(0.0..=40.0).contains(&reading.temperature_c) {
-            return Err(DepthError::TemperatureOutOfRange {
-                temperature_c: reading.temperature_c,
-            });
+        self.read_mean(1)
+    }
+
+    /// The mean of `count` readings taken back to back (at least one) as one fix: the noise of
+    /// the mean is one reading's over √count (the daemon spreads them over a capture window).
+    pub fn read_mean(&mut self, count: usize) -> Result<DepthFix, DepthError> {
+        let count = count.max(1);
+        let (mut pressure_pa, mut temperature_c) = (0.0, 0.0);
+        for _ in 0..count {
+            let reading = self.sensor.read()?;
+            if !(0.0..=40.0).contains(&reading.temperature_c) {
+                return Err(DepthError::TemperatureOutOfRange {
+                    temperature_c: reading.temperature_c,
+                });
+            }
+            pressure_pa += reading.pressure_pa / count as f64;
+            temperature_c += reading.temperature_c / count as f64;
         }
-        Ok(self.water.fix(reading.pressure_pa, reading.temperature_c))
+        Ok(self.water.fix(pressure_pa, temperature_c, count))
     }
 
     /// The water column, with the surface pressure in use.
@@ -202,16 +220,44 @@ mod tests {
         let one_metre = depth.water.density_kg_m3() * depth::STANDARD_GRAVITY_M_S2;
         let sensor = replay(&[100_990.0, 101_010.0, 101_000.0 + one_metre], 20.0);
         let mut gauge = DepthGauge::start(sensor, &depth, &config.tank).unwrap();
-        assert_eq!(gauge.water().surface_pressure_pa, 101_000.0);
+        let water = *gauge.water();
+        assert_eq!(water.surface_pressure_pa, 101_000.0);
+        // Their spread (14 Pa) is below the configured floor (30 Pa): the floor is one reading's noise.
+        assert_eq!(water.reading_sigma_pa, 30.0);
+        assert!(
+            (water.surface_pressure_sigma_pa - 30.0 / 2f64.sqrt()).abs() < 1e-9,
+            "{water:?}"
+        );
         let fix = gauge.read().unwrap();
         assert!((fix.sensor_depth_m - 1.0).abs() < 1e-9, "{fix:?}");
         assert!((fix.microphone_z_m - 1.7).abs() < 1e-9, "{fix:?}");
         assert!((fix.sound_speed_m_s - 1482.4).abs() < 0.1, "{fix:?}");
+        assert!((0.003..0.005).contains(&fix.microphone_z_sigma_m), "{fix:?}");
         assert_eq!(gauge.sample_period(), Duration::from_millis(100));
+
+        // Two readings spread wider than the floor: their spread is the noise.
+        let sensor = replay(&[100_900.0, 101_100.0], 20.0);
+        let gauge = DepthGauge::start(sensor, &depth, &config.tank).unwrap();
+        assert!((gauge.water().reading_sigma_pa - 100.0 * 2f64.sqrt()).abs() < 1e-9);
 
         depth.surface_pressure_pa = Some(100_000.0);
         let gauge = DepthGauge::start(replay(&[], 20.0), &depth, &config.tank).unwrap();
         assert_eq!(gauge.water().surface_pressure_pa, 100_000.0);
+        assert_eq!(gauge.water().surface_pressure_sigma_pa, CONFIGURED_SURFACE_SIGMA_PA);
+    }
+
+    #[test]
+    fn the_mean_of_readings_is_one_fix_with_the_noise_of_the_mean() {
+        let config = Config::default();
+        let mut depth = config.depth.clone().unwrap();
+        depth.surface_pressure_pa = Some(101_000.0);
+        let sensor = replay(&[110_000.0, 110_200.0, 110_400.0, 110_600.0], 20.0);
+        let mut gauge = DepthGauge::start(sensor, &depth, &config.tank).unwrap();
+        let mean = gauge.read_mean(4).unwrap();
+        let water = *gauge.water();
+        assert_eq!(mean, water.fix(110_300.0, 20.0, 4));
+        assert!(mean.microphone_z_sigma_m < water.fix(110_300.0, 20.0, 1).microphone_z_sigma_m);
+        assert!(gauge.read_mean(1).is_err(), "the replay is exhausted");
     }
 
     #[test]
