@@ -11,12 +11,16 @@
 //! pressure taken at start, giving the microphone's z and the sound speed per reading.
 //!
 //! - `ms5837`: the MS5837's arithmetic (PROM CRC, compensation), pure, always built (fuzzed);
-//! - `i2c`: [`Ms5837`], the bus (only with the `depth` feature).
+//! - `driver`: [`Ms5837`], its command sequence over any [`Ms5837Bus`] (tested on a simulated
+//!   chip);
+//! - `i2c`: [`RppalBus`], the bus through rppal, and [`open_ms5837_i2c`] (only with the
+//!   `depth` feature).
 //!
 //! A small driver rather than an embedded-hal one (such as the `ms5837` crate): rppal speaks
 //! embedded-hal only behind its `embedded-hal` features, a second set of traits and
 //! dependencies for a bus of five commands.
 
+mod driver;
 #[cfg(feature = "depth")]
 mod i2c;
 pub mod ms5837;
@@ -26,8 +30,9 @@ use std::time::Duration;
 use crate::config::{Config, DepthConfig, Tank, CONFIGURED_SURFACE_SIGMA_PA};
 use crate::core::depth::{self, DepthFix, WaterColumn};
 
+pub use driver::{Ms5837, Ms5837Bus};
 #[cfg(feature = "depth")]
-pub use i2c::Ms5837;
+pub use i2c::{open as open_ms5837_i2c, RppalBus};
 
 /// One reading of the sensor.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -168,7 +173,7 @@ fn open_ms5837(config: &DepthConfig, variant: ms5837::Variant) -> Result<Option<
     let oversampling = ms5837::Oversampling::from_ratio(config.oversampling).ok_or(DepthError::Oversampling {
         ratio: config.oversampling,
     })?;
-    let sensor = Ms5837::open(config.i2c_bus, config.i2c_address, variant, oversampling)?;
+    let sensor = open_ms5837_i2c(config.i2c_bus, config.i2c_address, variant, oversampling)?;
     Ok(Some(Box::new(sensor)))
 }
 
