@@ -29,8 +29,10 @@ const MAX_PRESSURE_SIGMA_PA: f64 = 10_000.0;
 const DENSITY_RANGE_KG_M3: (f64, f64) = (950.0, 1100.0);
 /// The sound speed formula's salinity range (ppt).
 const MAX_SALINITY_PPT: f64 = 40.0;
+/// The highest air pressure a surface may be at (Pa): above the highest on record (108.4 kPa).
+pub const MAX_AIR_PRESSURE_PA: f64 = 110_000.0;
 /// Air pressures a surface may be at (Pa): 5.5 km of altitude up to the highest on record.
-const AIR_PRESSURE_RANGE_PA: (f64, f64) = (50_000.0, 110_000.0);
+const AIR_PRESSURE_RANGE_PA: (f64, f64) = (50_000.0, MAX_AIR_PRESSURE_PA);
 /// Fastest reading rate (Hz): the daemon averages readings, it does not need more.
 const MAX_SAMPLE_RATE_HZ: f64 = 50.0;
 /// The farthest the sensor may sit from the microphone on a small robot fish (m).

@@ -39,7 +39,8 @@ mod transmit;
 pub use audio::{AudioBackend, AudioConfig, SampleFormatChoice};
 use check::Invalid;
 pub use depth::{
-    DepthBackend, DepthConfig, SimDepthConfig, Water, CONFIGURED_SURFACE_SIGMA_PA, FRESH_WATER_KG_M3, SEA_WATER_KG_M3,
+    DepthBackend, DepthConfig, SimDepthConfig, Water, CONFIGURED_SURFACE_SIGMA_PA, FRESH_WATER_KG_M3,
+    MAX_AIR_PRESSURE_PA, SEA_WATER_KG_M3,
 };
 pub use fins::{FinPatternConfig, FinsConfig};
 pub use output::OutputConfig;

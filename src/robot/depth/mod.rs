@@ -27,7 +27,7 @@ pub mod ms5837;
 
 use std::time::Duration;
 
-use crate::config::{Config, DepthConfig, Tank, CONFIGURED_SURFACE_SIGMA_PA};
+use crate::config::{Config, DepthConfig, Tank, CONFIGURED_SURFACE_SIGMA_PA, MAX_AIR_PRESSURE_PA};
 use crate::core::depth::{self, DepthFix, WaterColumn};
 
 pub use driver::{Ms5837, Ms5837Bus};
@@ -60,6 +60,12 @@ pub enum DepthError {
         backend: &'static str,
         feature: &'static str,
     },
+    #[error(
+        "the depth sensor reads {pressure_pa:.0} Pa at start, more than the air's anywhere \
+         ({max_pa:.0} Pa): the robot is under water, so the surface pressure cannot be taken now \
+         (set depth.surface_pressure_pa, or start at the surface)"
+    )]
+    NotAtSurface { pressure_pa: f64, max_pa: f64 },
     #[error("backend \"sim\" is the simulator's sensor (crate::sim::depth), not the robot's")]
     Simulated,
     #[error("oversampling {ratio} is not one of the MS5837's ratios")]
@@ -83,7 +89,10 @@ impl DepthGauge {
     /// Starts on `sensor` as `[depth]` says: the surface pressure is the configured one (known
     /// to [`CONFIGURED_SURFACE_SIGMA_PA`]), or the mean of the first `surface_readings`
     /// readings (the robot at the surface), whose spread, when larger than
-    /// `depth.pressure_sigma_pa`, is then one reading's noise.
+    /// `depth.pressure_sigma_pa`, is then one reading's noise. Readings above any air pressure
+    /// are refused ([`DepthError::NotAtSurface`]); a start less than ~1 m down is not caught
+    /// here: its depth would be taken for the surface, so whoever restarts the gauge mid-dive
+    /// must configure the surface pressure or check z against an acoustic fix.
     pub fn start(
         mut sensor: Box<dyn DepthSensor>,
         config: &DepthConfig,
@@ -97,6 +106,12 @@ impl DepthGauge {
                     .map(|_| sensor.read().map(|r| r.pressure_pa))
                     .collect::<Result<Vec<f64>, DepthError>>()?;
                 let surface = depth::surface_estimate(&readings).expect("at least one reading was taken");
+                if surface.pressure_pa > MAX_AIR_PRESSURE_PA {
+                    return Err(DepthError::NotAtSurface {
+                        pressure_pa: surface.pressure_pa,
+                        max_pa: MAX_AIR_PRESSURE_PA,
+                    });
+                }
                 let reading_sigma_pa = surface.reading_sigma_pa.unwrap_or(0.0).max(floor_pa);
                 let mean_sigma_pa = reading_sigma_pa / (readings.len() as f64).sqrt();
                 (surface.pressure_pa, mean_sigma_pa, reading_sigma_pa)
