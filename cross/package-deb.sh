@@ -101,6 +101,7 @@ grep -q 'adduser --quiet --system --group --home /var/lib/fishloc' "$control/pos
     fail "postinst does not create the fishloc system user"
 grep -q 'adduser --quiet fishloc audio' "$control/postinst" || fail "postinst does not add fishloc to audio"
 grep -q 'adduser --quiet fishloc gpio' "$control/postinst" || fail "postinst does not add fishloc to gpio"
+grep -q 'adduser --quiet fishloc i2c' "$control/postinst" || fail "postinst does not add fishloc to i2c"
 grep -q '/var/lib/fishloc' "$control/postinst" || fail "postinst does not create /var/lib/fishloc"
 grep -q 'systemctl\|deb-systemd' "$control/postinst" || fail "postinst does not enable the unit"
 grep -q 'udevadm trigger --subsystem-match=sound' "$control/postinst" || fail "postinst does not apply the udev rule"
