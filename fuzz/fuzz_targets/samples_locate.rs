@@ -1,9 +1,9 @@
 //! Fuzz target: arbitrary samples (NaN, infinities, huge values included) and hints straight
 //! into `Locator::locate`, bypassing the capture stage's checks, so the matched filter, arrival
-//! detector and solver see whatever a buggy or hostile source could hand them. The samples are
-//! either raw f32 or a simulated recording of the default tank (in the short window of
-//! `common::short_config`) with fuzzer-chosen samples overwritten, which drives the detector
-//! and solver deep.
+//! detector and solver see whatever a buggy or hostile source could hand them (a depth among the
+//! hints: three speakers then suffice). The samples are either raw f32 or a simulated recording
+//! of the default tank (in the short window of `common::short_config`) with fuzzer-chosen
+//! samples overwritten, which drives the detector and solver deep.
 #![no_main]
 
 mod common;
@@ -14,6 +14,7 @@ use arbitrary::Arbitrary;
 use fishloc::core::arrivals::LocateHints;
 use fishloc::config::Config;
 use fishloc::core::pipeline::Locator;
+use fishloc::core::solution::DepthMeasurement;
 use fishloc::sim::tank::{Scenario, TankSimulator};
 use libfuzzer_sys::fuzz_target;
 
@@ -33,6 +34,8 @@ struct Input {
     expected_start_s: f64,
     sample_clock_ppm: f64,
     sample_clock_sigma_ppm: f64,
+    /// A depth hint (z, sigma), NaN and non-positive sigmas included.
+    depth: Option<(f64, f64)>,
 }
 
 struct State {
@@ -80,6 +83,7 @@ fuzz_target!(|input: Input| {
             expected_start_s: input.expected_start_s,
             sample_clock_ppm: input.sample_clock_ppm,
             sample_clock_sigma_ppm: input.sample_clock_sigma_ppm,
+            depth: input.depth.map(|(z_m, sigma_m)| DepthMeasurement { z_m, sigma_m }),
         };
         let outcome = s.locator.locate(&s.samples, &hints);
         common::check_outcome(&outcome, &s.config);

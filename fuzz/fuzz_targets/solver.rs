@@ -1,13 +1,13 @@
 //! Fuzz target: `solution::solve` on arbitrary speaker positions (NaN, infinite, coincident,
-//! coplanar), pseudoranges, sigmas and settings. It must return (never panic or loop without
-//! bound), and a fix must be finite, inside the tank and within the GDOP limit.
+//! coplanar), pseudoranges, sigmas, settings and an optional depth. It must return (never panic
+//! or loop without bound), and a fix must be finite, inside the tank and within the GDOP limit.
 #![no_main]
 
 use std::sync::LazyLock;
 
 use arbitrary::Arbitrary;
 use fishloc::config::Config;
-use fishloc::core::solution::{self, Measurement, SolverSettings};
+use fishloc::core::solution::{self, DepthMeasurement, Measurement, SolverSettings};
 use libfuzzer_sys::fuzz_target;
 
 /// Parsed once: parsing costs more than most solves.
@@ -25,6 +25,8 @@ struct Input {
     max_iterations: u16,
     convergence_m: f64,
     false_alarm_probability: f64,
+    /// A measured depth (z, sigma): three speakers then suffice.
+    depth: Option<(f64, f64)>,
 }
 
 #[derive(Debug, Arbitrary)]
@@ -69,7 +71,8 @@ fuzz_target!(|input: Input| {
         false_alarm_probability: input.false_alarm_probability,
         sample_clock: None,
     };
-    if let Ok(fix) = solution::solve(&settings, &measurements) {
+    let depth = input.depth.map(|(z_m, sigma_m)| DepthMeasurement { z_m, sigma_m });
+    if let Ok(fix) = solution::solve_with_depth(&settings, &measurements, depth) {
         assert!(settings.tank.admits_fix(fix.position_m), "{:?}", fix.position_m);
         assert!(fix.clock_bias_m.is_finite());
         assert!(fix.dop.gdop <= settings.gdop_limit, "{}", fix.dop.gdop);

@@ -31,6 +31,7 @@ use crate::core::setup::Setup;
 use crate::core::signal::fine_block::FineBlock;
 use crate::core::signal::matched_filter::MatchedFilter;
 use crate::core::signal::split::SplitComplex;
+use crate::core::solution::DepthMeasurement;
 
 /// Full-rate samples searched before the coarse peak for an earlier (direct) path.
 const LOOKBACK_SAMPLES: i64 = 56;
@@ -64,7 +65,8 @@ const MAIN_LOBE_HALF_WIDTH: usize = 3;
 /// is faint its reflections, up to this much longer, are what the slot holds.
 const REFLECTION_SLACK_M: f64 = 1.5;
 
-/// Where the transmission should be and how the receiver's sample clock runs.
+/// Where the transmission should be, how the receiver's sample clock runs, and what else the
+/// caller measured of the receiver this cycle (a depth).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct LocateHints {
     /// Expected transmission start, seconds after the first sample (the daemon's clock
@@ -75,6 +77,9 @@ pub struct LocateHints {
     /// 1-sigma of `sample_clock_ppm` (ppm): the solver fits the error within it; 0 takes
     /// `sample_clock_ppm` as exact.
     pub sample_clock_sigma_ppm: f64,
+    /// The receiver's z (m above the floor) from a depth gauge, with its 1-sigma: the solver
+    /// takes it as one more observation, so three speakers give a fix (`depth_aided`).
+    pub depth: Option<DepthMeasurement>,
 }
 
 impl LocateHints {
@@ -84,6 +89,7 @@ impl LocateHints {
             expected_start_s: setup.capture.pre_roll_s,
             sample_clock_ppm: 0.0,
             sample_clock_sigma_ppm: setup.solver.sample_clock_sigma_ppm,
+            depth: None,
         }
     }
 }

@@ -102,6 +102,8 @@ pub enum InvalidHints {
     SampleClockSigmaPpm(f64),
     #[error("expected transmission start {0} s is outside +-{MAX_EXPECTED_START_S} s")]
     ExpectedStartS(f64),
+    #[error("depth measurement z = {z_m} m with sigma {sigma_m} m: z must be finite and sigma positive")]
+    Depth { z_m: f64, sigma_m: f64 },
 }
 
 /// The pipeline's answer for one recording.
@@ -366,6 +368,14 @@ impl Locator {
         if !(hints.expected_start_s.is_finite() && hints.expected_start_s.abs() <= MAX_EXPECTED_START_S) {
             return invalid(InvalidHints::ExpectedStartS(hints.expected_start_s));
         }
+        if let Some(d) = hints.depth {
+            if !(d.z_m.is_finite() && d.sigma_m.is_finite() && d.sigma_m > 0.0) {
+                return invalid(InvalidHints::Depth {
+                    z_m: d.z_m,
+                    sigma_m: d.sigma_m,
+                });
+            }
+        }
         let arrivals = match self.detector.detect(&mut self.filter, samples, hints) {
             Ok(a) => a,
             Err(why) => return Outcome::no_signal(setup, why.into()),
@@ -451,7 +461,7 @@ impl Locator {
         if let Some(model) = &mut self.settings.sample_clock {
             pseudorange::apply_hints(model, hints);
         }
-        solution::solve(&self.settings, &self.measurements)
+        solution::solve_with_depth(&self.settings, &self.measurements, hints.depth)
     }
 
     /// Refits every heard chirp with the paths the tank predicts for a receiver at `position`

@@ -55,7 +55,7 @@ pub struct SpeakerRecord {
 
 /// The version of docs/RECORDS.md the records follow; each addition bumps it and is noted in
 /// its changelog.
-pub const SCHEMA_VERSION: u32 = 3;
+pub const SCHEMA_VERSION: u32 = 4;
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct FixRecord {
@@ -69,6 +69,9 @@ pub struct FixRecord {
     pub reason: Option<String>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub reason_code: Option<String>,
+    /// A fix: what it rests on, `pseudorange` or `depth_aided` ([`crate::core::solution::Mode::code`]).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub mode: Option<String>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub position_m: Option<[f64; 3]>,
     /// Transmission start on the recording's time axis (s after its first sample).
@@ -86,8 +89,8 @@ pub struct FixRecord {
     pub error_m: Option<ErrorRecord>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub residual_test: Option<ResidualTestRecord>,
-    /// A fix: whether a residual test checked it (five or more speakers) and it passed; four
-    /// speakers leave no redundancy, so nothing could verify it.
+    /// A fix: whether a residual test checked it (five or more observations: speakers, plus a
+    /// depth) and it passed; four leave no redundancy, so nothing could verify it.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub verified: Option<bool>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -126,6 +129,7 @@ impl FixRecord {
             status: verdict.status(),
             reason: verdict.reason().map(|r| r.to_string()),
             reason_code: verdict.reason_code().map(str::to_string),
+            mode: solution.map(|s| s.mode.code().to_string()),
             position_m: solution.map(|s| s.position_m.map(mm)),
             clock_bias_s: solution.map(|s| round(s.clock_bias_m / sound_speed_m_s, 8)),
             gdop: solution.map(|s| round(s.dop.gdop, 3)),
@@ -251,6 +255,7 @@ pub(crate) mod tests {
             status: Status::Rejected,
             reason: Some("why".into()),
             reason_code: Some("gdop".into()),
+            mode: Some("pseudorange".into()),
             position_m: Some([0.0; 3]),
             clock_bias_s: Some(0.0),
             gdop: Some(1.0),
@@ -316,6 +321,8 @@ pub(crate) mod tests {
                 speakers: 4,
             },
             Rejection::NonPositiveSigma { index: 0, sigma_m: 0.0 },
+            Rejection::NonPositiveDepthSigma { sigma_m: 0.0 },
+            Rejection::Ambiguous { separation_m: 1.0 },
         ];
         let mut rejected: Vec<RejectReason> = solver.into_iter().map(RejectReason::from).collect();
         rejected.extend([
@@ -326,6 +333,10 @@ pub(crate) mod tests {
             RejectReason::InvalidHints(InvalidHints::SampleClockPpm(f64::NAN)),
             RejectReason::InvalidHints(InvalidHints::SampleClockSigmaPpm(f64::NAN)),
             RejectReason::InvalidHints(InvalidHints::ExpectedStartS(f64::NAN)),
+            RejectReason::InvalidHints(InvalidHints::Depth {
+                z_m: f64::NAN,
+                sigma_m: 0.02,
+            }),
             RejectReason::AmbiguousSequence { alignments: 2 },
         ]);
         for reason in &rejected {
@@ -339,14 +350,17 @@ pub(crate) mod tests {
                     | Rejection::OutsideTank { .. }
                     | Rejection::ResidualTestFailed { .. }
                     | Rejection::UnknownSpeaker { .. }
-                    | Rejection::NonPositiveSigma { .. },
+                    | Rejection::NonPositiveSigma { .. }
+                    | Rejection::NonPositiveDepthSigma { .. }
+                    | Rejection::Ambiguous { .. },
                 )
                 | RejectReason::Clipped { .. }
                 | RejectReason::AmbiguousSequence { .. }
                 | RejectReason::InvalidHints(
                     InvalidHints::SampleClockPpm(_)
                     | InvalidHints::SampleClockSigmaPpm(_)
-                    | InvalidHints::ExpectedStartS(_),
+                    | InvalidHints::ExpectedStartS(_)
+                    | InvalidHints::Depth { .. },
                 ) => {}
             }
         }

@@ -285,6 +285,7 @@ impl Daemon {
             // The microphone's I2S clocks come from the same crystal as the receiver clock
             // whose drift is tracked; the solver still fits the ratio within its prior.
             sample_clock_sigma_ppm: self.config.solver.sample_clock_sigma_ppm,
+            depth: None,
         };
         let capture_started = Instant::now();
         let captured = self.capture(&window);

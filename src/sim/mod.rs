@@ -3,13 +3,15 @@
 //! (transducer and microphone responses, reverberation, unmodelled echoes, clock error, pink
 //! noise, a misjudged tank), [`source`] serves them to the daemon through the
 //! robot's [`crate::robot::audio::AudioSource`] trait, [`eval`] scores the locator on them,
-//! [`dataset_eval`] scores it on recordings made elsewhere, with their ground truth, and
+//! [`dataset_eval`] scores it on recordings made elsewhere, with their ground truth,
+//! [`depth_eval`] scores depth-aided fixes with one speaker silent, and
 //! [`disturbance`] adds clicks, onsets, knocks and hum and scores the locator against them.
 //!
 //! May import: [`crate::core`], [`crate::config`], [`crate::io`], [`crate::robot`]. Never: the
 //! other bench tools.
 
 pub mod dataset_eval;
+pub mod depth_eval;
 pub mod disturbance;
 pub mod eval;
 pub mod rig;

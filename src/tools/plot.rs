@@ -30,6 +30,7 @@ use crate::core::command::{CommandBank, CommandDecision, CommandTrace};
 use crate::core::pipeline::{Outcome, SpeakerObservation};
 use crate::core::signal::chirp::Chirp;
 use crate::core::signal::matched_filter::MatchedFilter;
+use crate::core::solution::Mode;
 
 /// Rms / median of a Rayleigh-distributed envelope: the noise estimate the arrivals stage uses.
 const RAYLEIGH_RMS_PER_MEDIAN: f32 = 1.201_122_4;
@@ -248,7 +249,10 @@ fn describe_verdict(outcome: &Outcome) -> String {
             match &s.residual_test {
                 Some(t) if t.passed => "residual test passed",
                 Some(_) => "residual test failed",
-                None => "unverified (4 speakers: no redundancy)",
+                None => match s.mode {
+                    Mode::Pseudorange => "unverified (4 speakers: no redundancy)",
+                    Mode::DepthAided => "depth-aided, unverified (3 speakers and the depth: no redundancy)",
+                },
             }
         ),
         None => format!(

@@ -12,6 +12,7 @@ use fishloc::config::Config;
 use fishloc::core::arrivals::LocateHints;
 use fishloc::core::pipeline::{Locator, Verdict};
 use fishloc::core::report::FixRecord;
+use fishloc::core::solution::DepthMeasurement;
 use fishloc::io::wav::{self, OutputFormat};
 use fishloc::sim::tank::{Scenario, TankSimulator};
 
@@ -42,6 +43,15 @@ enum Command {
         /// Receiver sample-clock error in ppm, if known.
         #[arg(long, default_value_t = 0.0)]
         drift_ppm: f64,
+        /// The receiver's depth below the water surface (m), e.g. from a pressure sensor: taken as
+        /// z = tank depth - D (the tank full to its rim, so the surface is at the tank's depth),
+        /// one more measurement of the fix, so three speakers give one (`"mode":"depth_aided"`).
+        /// The same depth applies to every recording given. Without it a fix needs four speakers.
+        #[arg(long, value_name = "D", allow_hyphen_values = true)]
+        depth_m: Option<f64>,
+        /// 1-sigma of --depth-m (m).
+        #[arg(long, value_name = "S", default_value_t = 0.02, requires = "depth_m")]
+        depth_sigma_m: f64,
         /// Also draw each recording's matched-filter output to DIR/<name>.png.
         #[arg(long, value_name = "DIR")]
         #[cfg_attr(not(feature = "tools"), arg(hide = true))]
@@ -181,6 +191,11 @@ enum Command {
         /// disturbances on top, beside clean.
         #[arg(long)]
         negatives: Option<usize>,
+        /// Instead: every position with each speaker silent in turn, located without a depth and
+        /// with the true z plus Gaussian noise of this 1-sigma (m): the depth-aided fixes' errors
+        /// and 95 % coverage. Takes --seeds, --snr-db, --effects (one case) and --seed-set.
+        #[arg(long, value_name = "SIGMA_M", conflicts_with = "negatives")]
+        depth_aided: Option<f64>,
     },
     /// Build the transmitter file (--write) and/or play it on every scheduled period (--play, Pi 4).
     Transmit {
@@ -344,12 +359,15 @@ fn main() -> ExitCode {
             config,
             expect_start_s,
             drift_ppm,
+            depth_m,
+            depth_sigma_m,
             plot,
             recordings,
         } => locate(
             config.as_deref(),
             expect_start_s,
             drift_ppm,
+            depth_m.map(|d| (d, depth_sigma_m)),
             plot.as_deref(),
             &recordings,
         ),
@@ -432,8 +450,12 @@ fn main() -> ExitCode {
             seed_set,
             sample_clock_ppm,
             negatives,
+            depth_aided,
             list,
         } => load_config(config.as_deref()).and_then(|config| {
+            if let Some(sigma) = depth_aided {
+                return eval_depth_aided(&config, &snr_db, seeds, effects.map(|c| c.0), seed_set, sigma);
+            }
             if let Some(negatives) = negatives {
                 let result = fishloc::sim::disturbance::evaluate(&config, negatives, seeds)
                     .context("cannot evaluate disturbances")?;
@@ -494,15 +516,20 @@ fn main() -> ExitCode {
     }
 }
 
+/// `depth`: --depth-m and --depth-sigma-m, below the surface.
 fn locate(
     config: Option<&Path>,
     expect_start_s: Option<f64>,
     drift_ppm: f64,
+    depth: Option<(f64, f64)>,
     plot_dir: Option<&Path>,
     recordings: &[PathBuf],
 ) -> anyhow::Result<()> {
     tools::refuse_png_without_tools("locate --plot", plot_dir.is_some())?;
     let config = load_config(config)?;
+    let depth = depth
+        .map(|(d, sigma)| depth_measurement(&config, d, sigma))
+        .transpose()?;
     if let Some(dir) = plot_dir {
         std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
     }
@@ -512,6 +539,7 @@ fn locate(
     if let Some(s) = expect_start_s {
         hints.expected_start_s = s;
     }
+    hints.depth = depth;
     let mut samples = Vec::with_capacity(config.window_samples());
     let mut reader = wav::RecordingReader::default();
     let mut failures = Vec::new();
@@ -549,6 +577,24 @@ fn locate(
         );
     }
     Ok(())
+}
+
+/// The z of a receiver `depth_m` below the surface of the configured tank, full to its rim.
+fn depth_measurement(config: &Config, depth_m: f64, sigma_m: f64) -> anyhow::Result<DepthMeasurement> {
+    let tank_depth_m = config.tank.depth_m();
+    if !depth_m.is_finite() || depth_m < 0.0 {
+        bail!("--depth-m {depth_m}: the depth below the surface must be a finite number >= 0");
+    }
+    if depth_m > tank_depth_m {
+        bail!("--depth-m {depth_m}: deeper than the configured tank ({tank_depth_m} m)");
+    }
+    if !(sigma_m.is_finite() && sigma_m > 0.0) {
+        bail!("--depth-sigma-m {sigma_m}: the depth's 1-sigma must be a positive number of metres");
+    }
+    Ok(DepthMeasurement {
+        z_m: tank_depth_m - depth_m,
+        sigma_m,
+    })
 }
 
 fn eval_dataset(config: &Config, dir: &Path, list: bool) -> anyhow::Result<()> {
@@ -635,6 +681,35 @@ fn eval(config: &Config, run: &SimulatorEval) -> anyhow::Result<()> {
             );
         }
     }
+    Ok(())
+}
+
+/// `eval --depth-aided`: one case (the ideal rig on the paper's positions by default, or the one
+/// `--effects` names on the report set).
+fn eval_depth_aided(
+    config: &Config,
+    snr_db: &[f64],
+    seeds: u64,
+    cases: Option<Vec<fishloc::sim::eval::RigCase>>,
+    seed_set: Option<fishloc::sim::eval::SeedSet>,
+    depth_sigma_m: f64,
+) -> anyhow::Result<()> {
+    use fishloc::sim::eval::{RigCase, SeedSet};
+    if !(depth_sigma_m.is_finite() && depth_sigma_m > 0.0) {
+        bail!("--depth-aided {depth_sigma_m}: the depth's 1-sigma must be a positive number of metres");
+    }
+    let (case, default_set) = match cases.as_deref() {
+        None => (RigCase::Ideal, SeedSet::Paper),
+        Some([case]) => (case.clone(), SeedSet::Report),
+        Some(_) => bail!("--depth-aided takes one --effects case"),
+    };
+    let set = seed_set.unwrap_or(default_set);
+    let results = fishloc::sim::depth_eval::evaluate(config, snr_db, seeds, &case, set, depth_sigma_m)
+        .context("cannot evaluate")?;
+    print!(
+        "{}",
+        fishloc::sim::depth_eval::format_results(&case, set, depth_sigma_m, &results)
+    );
     Ok(())
 }
 

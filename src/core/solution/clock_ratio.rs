@@ -19,7 +19,7 @@ use nalgebra::{Matrix4, SMatrix, SVector, Vector3, Vector4};
 use serde::Serialize;
 
 use super::gauss_newton::converge;
-use super::{LeastSquaresFix, Measurement, Rejection, SolverSettings};
+use super::{DepthMeasurement, LeastSquaresFix, Measurement, Rejection, SolverSettings};
 
 type Matrix5 = SMatrix<f64, 5, 5>;
 type Vector5 = SVector<f64, 5>;
@@ -113,6 +113,7 @@ pub(super) fn iterate(
     model: &SampleClockModel,
     measurements: &[Measurement],
     used: &[bool],
+    depth: Option<&DepthMeasurement>,
     start: Vector4<f64>,
 ) -> Result<LeastSquaresFix, Rejection> {
     // The largest emission offset turns a ratio step (ppm) into metres for the convergence test.
@@ -120,7 +121,7 @@ pub(super) fn iterate(
     let fit = converge(
         settings,
         start.push(0.0),
-        |state| linearize(settings, model, measurements, used, state),
+        |state| linearize(settings, model, measurements, used, depth, state),
         |step| step.fixed_rows::<4>(0).norm().max((step[4] * emission_span_m).abs()),
     )?;
     let (state, inverse) = (fit.state, fit.inverse);
@@ -140,12 +141,14 @@ pub(super) fn iterate(
 }
 
 /// Normal matrix, right-hand side and sum(w r^2) at `state` = (x, y, z, b, d), the prior
-/// included; Jacobian rows are [(1 + d·1e-6)(X - S_i) / R_i, 1, (R_i + E_i)·1e-6].
+/// included; Jacobian rows are [(1 + d·1e-6)(X - S_i) / R_i, 1, (R_i + E_i)·1e-6], and
+/// [0, 0, 1, 0, 0] for a depth.
 fn linearize(
     settings: &SolverSettings,
     model: &SampleClockModel,
     measurements: &[Measurement],
     used: &[bool],
+    depth: Option<&DepthMeasurement>,
     state: &Vector5,
 ) -> (Matrix5, Vector5, f64) {
     let prior_weight = model.prior_sigma_ppm.powi(-2);
@@ -180,6 +183,12 @@ fn linearize(
         let weight = m.sigma_m.powi(-2);
         normal += weight * jacobian * jacobian.transpose();
         gradient += weight * residual * jacobian;
+        chi_square += weight * residual * residual;
+    }
+    if let Some(d) = depth {
+        let (weight, residual) = (d.weight(), d.z_m - state[2]);
+        normal[(2, 2)] += weight;
+        gradient[2] += weight * residual;
         chi_square += weight * residual * residual;
     }
     (normal, gradient, chi_square)

@@ -1,6 +1,7 @@
 //! Precision of a fix: dilutions of precision and error radii.
 //!
-//! Input: speaker positions and a receiver position (DOPs: geometry only, unit weights), or a fit's
+//! Input: speaker positions and a receiver position (DOPs: geometry only, unit weights; a depth
+//! counted at its weight relative to the pseudoranges), or a fit's
 //! weighted covariance over (x, y, z, b) (m^2).
 //! Output: a [`Dop`] (GDOP, PDOP, HDOP, VDOP, TDOP) and an [`ErrorEstimate`] (1-sigma per axis, the
 //! radius of the 95 % horizontal circle, the 95 % vertical bound).
@@ -55,6 +56,16 @@ impl ErrorEstimate {
 /// DOPs of the speakers seen from `position` (geometry only). `None` when the geometry is singular,
 /// a speaker sits at `position`, or a value is not finite.
 pub fn dop_at(speakers: &[[f64; 3]], position: [f64; 3]) -> Option<Dop> {
+    dops(speakers, position, None)
+}
+
+/// [`dop_at`] with a measured depth as one more row [0, 0, 1, 0] of weight `depth_weight`
+/// (relative to a pseudorange's 1): so three speakers have DOPs too.
+pub(super) fn dop_with_depth(speakers: &[[f64; 3]], position: [f64; 3], depth_weight: f64) -> Option<Dop> {
+    dops(speakers, position, Some(depth_weight))
+}
+
+fn dops(speakers: &[[f64; 3]], position: [f64; 3], depth_weight: Option<f64>) -> Option<Dop> {
     let receiver = Vector3::from(position);
     let mut normal = Matrix4::zeros();
     for &s in speakers {
@@ -65,6 +76,9 @@ pub fn dop_at(speakers: &[[f64; 3]], position: [f64; 3]) -> Option<Dop> {
         }
         let row = (d / range).push(1.0);
         normal += row * row.transpose();
+    }
+    if let Some(weight) = depth_weight {
+        normal[(2, 2)] += weight;
     }
     let g = normal_equations::symmetric_inverse(&normal_equations::factor(&normal)?);
     Some(Dop {

@@ -8,7 +8,8 @@
 use nalgebra::{Matrix4, SMatrix, SVector, Vector4};
 
 use super::{
-    clock_ratio, normal_equations, used_rows, validate, Measurement, Rejection, SampleClockEstimate, SolverSettings,
+    clock_ratio, normal_equations, used_rows, validate, DepthMeasurement, Measurement, Rejection, SampleClockEstimate,
+    SolverSettings,
 };
 
 /// A converged Gauss-Newton fit.
@@ -32,27 +33,34 @@ pub fn gauss_newton(
     measurements: &[Measurement],
     start: [f64; 4],
 ) -> Result<LeastSquaresFix, Rejection> {
-    validate(settings, measurements)?;
+    validate(settings, measurements, None)?;
     if !start.iter().all(|v| v.is_finite()) {
         return Err(Rejection::NonFinite);
     }
-    iterate(settings, measurements, &vec![true; measurements.len()], start.into())
+    iterate(
+        settings,
+        measurements,
+        &vec![true; measurements.len()],
+        None,
+        start.into(),
+    )
 }
 
-/// Gauss-Newton over the `used` measurements (assumed validated).
+/// Gauss-Newton over the `used` measurements and the depth (assumed validated).
 pub(super) fn iterate(
     settings: &SolverSettings,
     measurements: &[Measurement],
     used: &[bool],
+    depth: Option<&DepthMeasurement>,
     start: Vector4<f64>,
 ) -> Result<LeastSquaresFix, Rejection> {
     if let Some(model) = clock_ratio::active(settings) {
-        return clock_ratio::iterate(settings, model, measurements, used, start);
+        return clock_ratio::iterate(settings, model, measurements, used, depth, start);
     }
     let fit = converge(
         settings,
         start,
-        |state| linearize(settings, measurements, used, state),
+        |state| linearize(settings, measurements, used, depth, state),
         |step| step.norm(),
     )?;
     Ok(LeastSquaresFix {
@@ -111,11 +119,12 @@ pub(super) fn converge<const D: usize>(
 }
 
 /// Normal matrix A^T W A, right-hand side A^T W r and sum(w r^2) at `state`; Jacobian rows are
-/// [(X - S_i) / R_i, 1].
+/// [(X - S_i) / R_i, 1], and [0, 0, 1, 0] for a depth.
 fn linearize(
     settings: &SolverSettings,
     measurements: &[Measurement],
     used: &[bool],
+    depth: Option<&DepthMeasurement>,
     state: &Vector4<f64>,
 ) -> (Matrix4<f64>, Vector4<f64>, f64) {
     let mut normal = Matrix4::zeros();
@@ -134,6 +143,12 @@ fn linearize(
         normal += row.weight * jacobian * jacobian.transpose();
         gradient += row.weight * residual * jacobian;
         chi_square += row.weight * residual * residual;
+    }
+    if let Some(d) = depth {
+        let (weight, residual) = (d.weight(), d.z_m - state.z);
+        normal[(2, 2)] += weight;
+        gradient[2] += weight * residual;
+        chi_square += weight * residual * residual;
     }
     (normal, gradient, chi_square)
 }

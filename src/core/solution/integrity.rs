@@ -1,6 +1,6 @@
 //! Integrity: the chi-square residual test and fault exclusion.
 //!
-//! Input: a fit's weighted residual sum of squares, how many measurements it used and the
+//! Input: a fit's weighted residual sum of squares, how many observations it used and the
 //! false-alarm probability; for exclusion, measurements whose full fit failed the test.
 //! Output: a [`ResidualTest`] (statistic, threshold, degrees of freedom, verdict); the best fit
 //! without one measurement, when that fit passes its own test.
@@ -9,7 +9,7 @@ use serde::Serialize;
 
 use super::{assemble, fit, Measurement, Solution, SolverSettings, MIN_MEASUREMENTS};
 
-/// Chi-square test of sum((r_i / sigma_i)^2) with dof = used measurements - 4.
+/// Chi-square test of sum((r_i / sigma_i)^2) (the depth's included) with dof = observations - 4.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct ResidualTest {
     pub statistic: f64,
@@ -18,11 +18,16 @@ pub struct ResidualTest {
     pub passed: bool,
 }
 
-/// The test of a fit with weighted residual sum of squares `chi_square` over `used` measurements;
-/// `None` when four (or fewer) leave no redundancy to test.
-pub(super) fn residual_test(chi_square: f64, used: usize, false_alarm_probability: f64) -> Option<ResidualTest> {
-    (used > MIN_MEASUREMENTS).then(|| {
-        let dof = used - MIN_MEASUREMENTS;
+/// The test of a fit with weighted residual sum of squares `chi_square` over `observations`
+/// (used pseudoranges, plus one for a depth); `None` when four (or fewer) leave no redundancy to
+/// test.
+pub(super) fn residual_test(
+    chi_square: f64,
+    observations: usize,
+    false_alarm_probability: f64,
+) -> Option<ResidualTest> {
+    (observations > MIN_MEASUREMENTS).then(|| {
+        let dof = observations - MIN_MEASUREMENTS;
         let threshold = chi_square_quantile_upper(false_alarm_probability, dof);
         ResidualTest {
             statistic: chi_square,
@@ -34,16 +39,17 @@ pub(super) fn residual_test(chi_square: f64, used: usize, false_alarm_probabilit
 }
 
 /// Refits without each measurement in turn; the subset with the smallest statistic wins if it
-/// passes its own test.
+/// passes its own test. Pseudoranges alone: see `super::solve_with_depth` for why not with a
+/// depth.
 pub(super) fn exclude_one(settings: &SolverSettings, measurements: &[Measurement]) -> Option<Solution> {
     let mut best: Option<Solution> = None;
     for excluded in 0..measurements.len() {
         let mut used = vec![true; measurements.len()];
         used[excluded] = false;
-        let Ok(fix) = fit(settings, measurements, &used) else {
+        let Ok(fix) = fit(settings, measurements, &used, None) else {
             continue;
         };
-        let Ok(candidate) = assemble(settings, measurements, used, Some(excluded), &fix) else {
+        let Ok(candidate) = assemble(settings, measurements, used, Some(excluded), None, &fix) else {
             continue;
         };
         let statistic = |s: &Solution| s.residual_test.map_or(f64::INFINITY, |t| t.statistic);

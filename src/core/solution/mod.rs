@@ -3,23 +3,29 @@
 //! Input: [`SolverSettings`] (speaker positions in metres, the tank, limits) and one [`Measurement`]
 //! per heard speaker: the pseudorange P_i = |X - S_i| + b (metres, b = receiver clock bias expressed
 //! in metres) and its 1-sigma error.
+//! Optionally a [`DepthMeasurement`] (the receiver's z and its 1-sigma): one more weighted row of
+//! the fit, so three speakers give a fix ([`Mode::DepthAided`]) and four or more a tighter z.
 //! Output: a [`Solution`] (position, bias, weighted covariance, DOPs, 95 % error radii, residuals,
 //! the chi-square residual test and which speaker it excluded) or a [`Rejected`] whose typed
 //! [`Rejection`] says why no fix is given, with the best attempt attached for diagnostics.
 //!
 //! Method: Bancroft's weighted closed form gives up to two start points; Gauss-Newton (iterative
 //! weighted least squares on 4x4 normal equations, Cholesky, all on the stack) refines each, and the
-//! candidate inside the tank with the smaller weighted residual wins. With five or more speakers a
-//! chi-square test on the normalised residuals guards integrity; with six or more a failed test
-//! tries excluding each speaker in turn (RAIM-style fault exclusion).
+//! candidate inside the tank with the smaller weighted residual wins. With a depth the start points
+//! come from the closed form with z known (`depth.rs`), and two distinct candidates that both lie
+//! inside the tank and both fit are refused as ambiguous. With five or more observations
+//! (pseudoranges, and the depth when given) a chi-square test on the normalised residuals guards
+//! integrity; with six or more speakers and no depth a failed test tries excluding each speaker
+//! in turn (RAIM-style fault exclusion).
 //!
 //! This file holds the public types and the solve-and-reject flow; each stage has its own file:
-//! `bancroft.rs` (start points), `gauss_newton.rs` (the fit and its covariance),
+//! `bancroft.rs` (start points), `depth.rs` (the depth row and its start points), `gauss_newton.rs` (the fit and its covariance),
 //! `normal_equations.rs` (the Cholesky factor all of them share and when it counts as singular),
 //! `dop.rs` (DOPs and error radii), `integrity.rs` (residual test, fault exclusion).
 
 mod bancroft;
 mod clock_ratio;
+mod depth;
 mod dop;
 mod gauss_newton;
 mod integrity;
@@ -35,12 +41,17 @@ use crate::core::setup::Setup;
 
 pub use bancroft::bancroft;
 pub use clock_ratio::{SampleClockEstimate, SampleClockModel};
+pub use depth::{DepthMeasurement, Mode};
 pub use dop::{dop_at, horizontal_radius_m, Dop, ErrorEstimate};
 pub use gauss_newton::{gauss_newton, LeastSquaresFix};
 pub use integrity::{chi_square_quantile_upper, ResidualTest};
 
-/// Unknowns x, y, z and b: a fix needs at least this many pseudoranges.
+/// Unknowns x, y, z and b: a fix needs at least this many observations (pseudoranges, and a
+/// depth when given).
 const MIN_MEASUREMENTS: usize = 4;
+/// With a depth, another converged candidate farther than this many 3D sigmas (sqrt of the
+/// position covariance's trace) from the chosen fix is a distinct answer, not the same root.
+const AMBIGUITY_SIGMAS: f64 = 3.0;
 /// Speakers closer than this (rms, m) to their best-fit plane leave the fix mirror-ambiguous;
 /// the same bound `config` applies to the configured speakers.
 const MIN_OUT_OF_PLANE_M: f64 = 0.05;
@@ -107,6 +118,8 @@ pub struct Solution {
     pub iterations: usize,
     /// The fitted sample-clock error, when it was an unknown.
     pub sample_clock: Option<SampleClockEstimate>,
+    /// Whether a depth took part.
+    pub mode: Mode,
 }
 
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -144,6 +157,13 @@ pub enum Rejection {
     },
     #[error("measurement {index} has sigma {sigma_m} m: it must be positive")]
     NonPositiveSigma { index: usize, sigma_m: f64 },
+    #[error("the depth measurement has sigma {sigma_m} m: it must be positive")]
+    NonPositiveDepthSigma { sigma_m: f64 },
+    #[error(
+        "ambiguous fix: two solutions {separation_m:.3} m apart both lie inside the tank and both fit the \
+         pseudoranges and the depth, and nothing tells which is true"
+    )]
+    Ambiguous { separation_m: f64 },
 }
 
 impl Rejection {
@@ -159,6 +179,8 @@ impl Rejection {
             Rejection::ResidualTestFailed { .. } => "residual_test",
             Rejection::UnknownSpeaker { .. } => "unknown_speaker",
             Rejection::NonPositiveSigma { .. } => "non_positive_sigma",
+            Rejection::NonPositiveDepthSigma { .. } => "non_positive_depth_sigma",
+            Rejection::Ambiguous { .. } => "ambiguous",
         }
     }
 }
@@ -177,20 +199,36 @@ impl From<Rejection> for Rejected {
     }
 }
 
-/// Solves for position and clock bias, then applies the integrity checks (residual test with fault
-/// exclusion, GDOP limit, tank walls).
+/// Solves for position and clock bias from pseudoranges alone: [`solve_with_depth`] without one.
 // The Err path carries the attempted Solution by value, as the pipeline reports it; a fix is made
 // once per cycle, so the size of the Result does not matter.
 #[allow(clippy::result_large_err)]
 pub fn solve(settings: &SolverSettings, measurements: &[Measurement]) -> Result<Solution, Rejected> {
-    validate(settings, measurements)?;
+    solve_with_depth(settings, measurements, None)
+}
+
+/// Solves for position and clock bias from the pseudoranges and, when given, a measured depth,
+/// then applies the integrity checks (residual test with fault exclusion, GDOP limit, tank walls).
+/// The depth is an argument beside the pseudoranges, not a setting: like them it is this cycle's
+/// measurement.
+#[allow(clippy::result_large_err)] // as `solve`
+pub fn solve_with_depth(
+    settings: &SolverSettings,
+    measurements: &[Measurement],
+    depth: Option<DepthMeasurement>,
+) -> Result<Solution, Rejected> {
+    let depth = depth.as_ref();
+    validate(settings, measurements, depth)?;
     let all = vec![true; measurements.len()];
-    let full_fit = fit(settings, measurements, &all)?;
-    let full = assemble(settings, measurements, all, None, &full_fit)?;
+    let full_fit = fit(settings, measurements, &all, depth)?;
+    let full = assemble(settings, measurements, all, None, depth, &full_fit)?;
 
     let chosen = match full.residual_test {
         Some(test) if !test.passed => {
-            let fallback = if measurements.len() > MIN_MEASUREMENTS + 1 {
+            // No exclusion with a depth: a wrong depth hides in a subset whose z is weakly
+            // determined (five speakers and a depth 0.5 m off: without one speaker the fit passed,
+            // 0.5 m off in z with a 95 % bound of 4 cm), so a failed test rejects the fix.
+            let fallback = if depth.is_none() && measurements.len() > MIN_MEASUREMENTS + 1 {
                 integrity::exclude_one(settings, measurements)
             } else {
                 None
@@ -240,12 +278,34 @@ struct Row {
     weight: f64,
 }
 
-fn validate(settings: &SolverSettings, measurements: &[Measurement]) -> Result<(), Rejection> {
-    if measurements.len() < MIN_MEASUREMENTS {
+/// Observations of a fit over `pseudoranges` speakers: the depth is one more.
+fn observations(pseudoranges: usize, depth: Option<&DepthMeasurement>) -> usize {
+    pseudoranges + usize::from(depth.is_some())
+}
+
+/// Speakers a fix needs: four, or three with a depth.
+fn speakers_needed(depth: Option<&DepthMeasurement>) -> usize {
+    MIN_MEASUREMENTS - usize::from(depth.is_some())
+}
+
+fn validate(
+    settings: &SolverSettings,
+    measurements: &[Measurement],
+    depth: Option<&DepthMeasurement>,
+) -> Result<(), Rejection> {
+    if measurements.len() < speakers_needed(depth) {
         return Err(Rejection::TooFewSpeakers {
             heard: measurements.len(),
-            needed: MIN_MEASUREMENTS,
+            needed: speakers_needed(depth),
         });
+    }
+    if let Some(d) = depth {
+        if !(d.z_m.is_finite() && d.sigma_m.is_finite()) {
+            return Err(Rejection::NonFinite);
+        }
+        if d.sigma_m <= 0.0 {
+            return Err(Rejection::NonPositiveDepthSigma { sigma_m: d.sigma_m });
+        }
     }
     // An infinite GDOP limit means no limit; NaN would silently disable it.
     if !(settings.convergence_m.is_finite() && settings.false_alarm_probability.is_finite())
@@ -274,25 +334,42 @@ fn validate(settings: &SolverSettings, measurements: &[Measurement]) -> Result<(
     clock_ratio::validate(settings, measurements)
 }
 
-/// Best converged fit over the `used` measurements: Gauss-Newton from each Bancroft candidate, the
-/// one inside the tank preferred, then the smaller weighted residual.
-fn fit(settings: &SolverSettings, measurements: &[Measurement], used: &[bool]) -> Result<LeastSquaresFix, Rejection> {
+/// Best converged fit over the `used` measurements (and the depth): Gauss-Newton from each start
+/// point (Bancroft's, or with a depth the closed form at that z), the one inside the tank
+/// preferred, then the smaller weighted residual. With a depth, another candidate inside the tank
+/// that also fits and lies apart from the chosen one makes the fix [`Rejection::Ambiguous`].
+fn fit(
+    settings: &SolverSettings,
+    measurements: &[Measurement],
+    used: &[bool],
+    depth: Option<&DepthMeasurement>,
+) -> Result<LeastSquaresFix, Rejection> {
     let rows: Vec<Row> = used_rows(settings, measurements, used).collect();
-    if rows.len() < MIN_MEASUREMENTS {
+    if rows.len() < speakers_needed(depth) {
         return Err(Rejection::TooFewSpeakers {
             heard: rows.len(),
-            needed: MIN_MEASUREMENTS,
+            needed: speakers_needed(depth),
         });
     }
-    // NaN (an overflowing scatter) counts as degenerate too.
-    let out_of_plane = geometry::rms_distance_from_best_plane(rows.iter().map(|r| r.position.into()));
-    if out_of_plane.is_nan() || out_of_plane < MIN_OUT_OF_PLANE_M {
-        return Err(Rejection::Degenerate);
-    }
+    let starts = match depth {
+        // A measured z tells a mirror image about a tilted speaker plane apart; about a vertical
+        // one both images fit, and the ambiguity check below refuses them.
+        Some(d) => depth::candidates(&rows, d)?,
+        None => {
+            // NaN (an overflowing scatter) counts as degenerate too.
+            let out_of_plane = geometry::rms_distance_from_best_plane(rows.iter().map(|r| r.position.into()));
+            if out_of_plane.is_nan() || out_of_plane < MIN_OUT_OF_PLANE_M {
+                return Err(Rejection::Degenerate);
+            }
+            bancroft::candidates(&rows)?
+        }
+    };
     let mut best: Option<(bool, LeastSquaresFix)> = None;
+    // At most two start points: the converged candidate that lost, if any.
+    let mut runner_up: Option<(bool, LeastSquaresFix)> = None;
     let mut first_failure = None;
-    for start in bancroft::candidates(&rows)? {
-        match gauss_newton::iterate(settings, measurements, used, start) {
+    for start in starts {
+        match gauss_newton::iterate(settings, measurements, used, depth, start) {
             Ok(fix) => {
                 let inside = settings.tank.admits_fix([fix.state[0], fix.state[1], fix.state[2]]);
                 let better = match &best {
@@ -302,7 +379,9 @@ fn fit(settings: &SolverSettings, measurements: &[Measurement], used: &[bool]) -
                     }
                 };
                 if better {
-                    best = Some((inside, fix));
+                    runner_up = best.replace((inside, fix));
+                } else {
+                    runner_up = Some((inside, fix));
                 }
             }
             Err(e) => {
@@ -311,10 +390,43 @@ fn fit(settings: &SolverSettings, measurements: &[Measurement], used: &[bool]) -
         }
     }
     match (best, first_failure) {
-        (Some((_, fix)), _) => Ok(fix),
+        (Some((inside, fix)), _) => {
+            if let (Some(_), true, Some((true, other))) = (depth, inside, runner_up) {
+                check_unambiguous(settings, rows.len(), depth, &fix, &other)?;
+            }
+            Ok(fix)
+        }
         (None, Some(e)) => Err(e),
         (None, None) => Err(Rejection::Degenerate),
     }
+}
+
+/// `fix` and `other`, both inside the tank: ambiguous when `other` passes its residual test (or,
+/// with no redundancy, fits exactly as any converged candidate does) and lies more than
+/// [`AMBIGUITY_SIGMAS`] from `fix`.
+fn check_unambiguous(
+    settings: &SolverSettings,
+    speakers: usize,
+    depth: Option<&DepthMeasurement>,
+    fix: &LeastSquaresFix,
+    other: &LeastSquaresFix,
+) -> Result<(), Rejection> {
+    let c = &fix.covariance_m2;
+    let sigma_3d = (c[0][0] + c[1][1] + c[2][2]).sqrt();
+    let separation_m = geometry::distance(
+        [fix.state[0], fix.state[1], fix.state[2]],
+        [other.state[0], other.state[1], other.state[2]],
+    );
+    let other_fits = integrity::residual_test(
+        other.chi_square,
+        observations(speakers, depth),
+        settings.false_alarm_probability,
+    )
+    .is_none_or(|t| t.passed);
+    if other_fits && separation_m > AMBIGUITY_SIGMAS * sigma_3d {
+        return Err(Rejection::Ambiguous { separation_m });
+    }
+    Ok(())
 }
 
 fn used_rows<'a>(
@@ -337,13 +449,17 @@ fn assemble(
     measurements: &[Measurement],
     used: Vec<bool>,
     excluded: Option<usize>,
+    depth: Option<&DepthMeasurement>,
     fix: &LeastSquaresFix,
 ) -> Result<Solution, Rejection> {
     let position_m = [fix.state[0], fix.state[1], fix.state[2]];
-    let used_speakers: Vec<[f64; 3]> = used_rows(settings, measurements, &used)
-        .map(|r| r.position.into())
-        .collect();
-    let dop = dop_at(&used_speakers, position_m).ok_or(Rejection::Degenerate)?;
+    let rows: Vec<Row> = used_rows(settings, measurements, &used).collect();
+    let used_speakers: Vec<[f64; 3]> = rows.iter().map(|r| r.position.into()).collect();
+    let dop = match depth {
+        None => dop_at(&used_speakers, position_m),
+        Some(d) => dop::dop_with_depth(&used_speakers, position_m, depth::dop_weight(&rows, d)),
+    }
+    .ok_or(Rejection::Degenerate)?;
     let residuals_m = measurements
         .iter()
         .map(|m| match settings.speakers.get(m.speaker) {
@@ -354,7 +470,11 @@ fn assemble(
             None => f64::NAN,
         })
         .collect();
-    let residual_test = integrity::residual_test(fix.chi_square, used_speakers.len(), settings.false_alarm_probability);
+    let residual_test = integrity::residual_test(
+        fix.chi_square,
+        observations(used_speakers.len(), depth),
+        settings.false_alarm_probability,
+    );
     Ok(Solution {
         position_m,
         clock_bias_m: fix.state[3],
@@ -367,5 +487,6 @@ fn assemble(
         residual_test,
         iterations: fix.iterations,
         sample_clock: fix.sample_clock,
+        mode: Mode::of(depth),
     })
 }
