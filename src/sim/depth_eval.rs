@@ -2,12 +2,13 @@
 //! otherwise need the missing speaker. Prints figures; asserts nothing (docs/ACCURACY.md).
 //!
 //! Input: a config, SNRs, seeds, a rig case and seed set as [`crate::sim::eval`] takes them, and
-//! the depth gauge's 1-sigma. Each position of the seed set is rendered once per speaker with
-//! that speaker silent, and located twice: without a depth (which must give no fix) and with the
-//! true z plus Gaussian noise of that sigma.
-//! Output: per SNR, the fixes without and with the depth, why the rest were rejected, the 3D
-//! error median/p95/max of the depth-aided fixes, how often their 95 % radii held the truth, and
-//! the fixes wrong and presented as good.
+//! the depth gauge's 1-sigma and bias. Each position of the seed set is rendered with every
+//! speaker heard, then once per speaker with that speaker silent, and located twice: without a
+//! depth (with one silent there must be no fix) and with the true z plus the bias plus Gaussian
+//! noise of that sigma.
+//! Output: per SNR and case (all heard, one silent), the fixes without and with the depth, why
+//! the rest were rejected, the 3D error median/p95/max of the depth-aided fixes, how often their
+//! 95 % radii held the truth, and the fixes wrong and presented as good.
 
 use std::collections::BTreeMap;
 
@@ -28,6 +29,8 @@ const DEPTH_NOISE_SEED: u64 = 0xDE9_7A1D;
 #[derive(Debug, Clone, PartialEq)]
 pub struct DepthAidedResult {
     pub snr_db: f64,
+    /// Each speaker silent in turn; else every speaker heard.
+    pub one_silent: bool,
     pub recordings: usize,
     /// Fixes without the depth (one speaker silent: there should be none).
     pub fixes_without_depth: usize,
@@ -50,6 +53,7 @@ pub fn evaluate(
     case: &RigCase,
     seed_set: SeedSet,
     depth_sigma_m: f64,
+    depth_bias_m: f64,
 ) -> Result<Vec<DepthAidedResult>, SimError> {
     let sims: Vec<TankSimulator> = case_rigs(config, seeds, case, seed_set)
         .into_iter()
@@ -59,9 +63,13 @@ pub fn evaluate(
     let plain = LocateHints::from_setup(&config.setup());
     let mut samples = Vec::with_capacity(config.window_samples());
     let mut results = Vec::new();
-    for &snr_db in snrs_db {
+    let silences: Vec<Option<usize>> = std::iter::once(None)
+        .chain((0..config.speakers.len()).map(Some))
+        .collect();
+    for (&snr_db, one_silent) in snrs_db.iter().flat_map(|s| [(s, false), (s, true)]) {
         let mut r = DepthAidedResult {
             snr_db,
+            one_silent,
             recordings: 0,
             fixes_without_depth: 0,
             fixes: 0,
@@ -74,13 +82,13 @@ pub fn evaluate(
         let mut errors = Vec::new();
         for (seed, sim) in (0..seeds).zip(&sims) {
             for (i, &p) in seed_set.positions(seed).iter().enumerate() {
-                for silent in 0..config.speakers.len() {
+                for &silent in silences.iter().filter(|s| s.is_some() == one_silent) {
                     let tag = seed_set.noise_base() + seed * 1000 + i as u64;
                     let scenario = Scenario {
                         snr_db,
-                        seed: tag * 16 + silent as u64,
+                        seed: tag * 16 + silent.map_or(15, |k| k as u64),
                         clock_offset_s: ((tag * 7919) % 101) as f64 / 1000.0 - 0.05,
-                        silent_speakers: vec![silent],
+                        silent_speakers: silent.into_iter().collect(),
                         ..Scenario::at(p)
                     };
                     sim.render(&scenario, &mut samples)?;
@@ -90,7 +98,7 @@ pub fn evaluate(
                     let noise: f64 = StandardNormal.sample(&mut rng);
                     let hints = LocateHints {
                         depth: Some(DepthMeasurement {
-                            z_m: p[2] + depth_sigma_m * noise,
+                            z_m: p[2] + depth_bias_m + depth_sigma_m * noise,
                             sigma_m: depth_sigma_m,
                         }),
                         ..plain
@@ -118,12 +126,18 @@ pub fn evaluate(
     Ok(results)
 }
 
-/// The evaluation as a text table under a line naming the case, seed set and depth sigma.
-pub fn format_results(case: &RigCase, seed_set: SeedSet, depth_sigma_m: f64, results: &[DepthAidedResult]) -> String {
+/// The evaluation as a text table under a line naming the case, seed set and depth error.
+pub fn format_results(
+    case: &RigCase,
+    seed_set: SeedSet,
+    depth_sigma_m: f64,
+    depth_bias_m: f64,
+    results: &[DepthAidedResult],
+) -> String {
     let mut out = format!(
-        "one speaker silent (each in turn), depth sigma {depth_sigma_m} m; effects: {}, seed set {}\n\
-         snr_db  fixes w/o depth  depth-aided fixes  3D median/p95/max (m)    inside 95 % XY / Z  wrong+good  \
-         refused (reason: count)\n",
+        "depth sigma {depth_sigma_m} m, bias {depth_bias_m} m; effects: {}, seed set {}\n\
+         snr_db  speakers    fixes w/o depth  depth-aided fixes  3D median/p95/max (m)    inside 95 % XY / Z  \
+         wrong+good  refused (reason: count)\n",
         case.name(),
         seed_set.name()
     );
@@ -137,8 +151,10 @@ pub fn format_results(case: &RigCase, seed_set: SeedSet, depth_sigma_m: f64, res
         let percent = |n: usize| 100.0 * n as f64 / r.fixes as f64;
         let refused: Vec<String> = r.rejections.iter().map(|(code, n)| format!("{code}: {n}")).collect();
         out += &format!(
-            "{:>6.1}  {:>6}/{:<6}    {:>6}/{:<6}      {:.4} / {:.4} / {:.4}   {:>5.1} / {:>5.1} %    {:>5}       {}\n",
+            "{:>6.1}  {:<10}  {:>6}/{:<6}    {:>6}/{:<6}      {:.4} / {:.4} / {:.4}   {:>5.1} / {:>5.1} %    {:>5}       \
+             {}\n",
             r.snr_db,
+            if r.one_silent { "one silent" } else { "all heard" },
             r.fixes_without_depth,
             r.recordings,
             r.fixes,

@@ -191,11 +191,15 @@ enum Command {
         /// disturbances on top, beside clean.
         #[arg(long)]
         negatives: Option<usize>,
-        /// Instead: every position with each speaker silent in turn, located without a depth and
-        /// with the true z plus Gaussian noise of this 1-sigma (m): the depth-aided fixes' errors
-        /// and 95 % coverage. Takes --seeds, --snr-db, --effects (one case) and --seed-set.
+        /// Instead: every position with every speaker heard, then with each silent in turn,
+        /// located without a depth and with the true z plus --depth-bias-m plus Gaussian noise of
+        /// this 1-sigma (m): the depth-aided fixes' errors and 95 % coverage. Takes --seeds,
+        /// --snr-db, --effects (one case) and --seed-set.
         #[arg(long, value_name = "SIGMA_M", conflicts_with = "negatives")]
         depth_aided: Option<f64>,
+        /// With --depth-aided: a depth gauge this far off (m; positive: reads the receiver higher).
+        #[arg(long, default_value_t = 0.0, allow_hyphen_values = true, requires = "depth_aided")]
+        depth_bias_m: f64,
     },
     /// Build the transmitter file (--write) and/or play it on every scheduled period (--play, Pi 4).
     Transmit {
@@ -451,10 +455,12 @@ fn main() -> ExitCode {
             sample_clock_ppm,
             negatives,
             depth_aided,
+            depth_bias_m,
             list,
         } => load_config(config.as_deref()).and_then(|config| {
             if let Some(sigma) = depth_aided {
-                return eval_depth_aided(&config, &snr_db, seeds, effects.map(|c| c.0), seed_set, sigma);
+                let depth = (sigma, depth_bias_m);
+                return eval_depth_aided(&config, &snr_db, seeds, effects.map(|c| c.0), seed_set, depth);
             }
             if let Some(negatives) = negatives {
                 let result = fishloc::sim::disturbance::evaluate(&config, negatives, seeds)
@@ -692,9 +698,12 @@ fn eval_depth_aided(
     seeds: u64,
     cases: Option<Vec<fishloc::sim::eval::RigCase>>,
     seed_set: Option<fishloc::sim::eval::SeedSet>,
-    depth_sigma_m: f64,
+    (depth_sigma_m, depth_bias_m): (f64, f64),
 ) -> anyhow::Result<()> {
     use fishloc::sim::eval::{RigCase, SeedSet};
+    if !depth_bias_m.is_finite() {
+        bail!("--depth-bias-m {depth_bias_m}: must be a finite number of metres");
+    }
     if !(depth_sigma_m.is_finite() && depth_sigma_m > 0.0) {
         bail!("--depth-aided {depth_sigma_m}: the depth's 1-sigma must be a positive number of metres");
     }
@@ -704,11 +713,11 @@ fn eval_depth_aided(
         Some(_) => bail!("--depth-aided takes one --effects case"),
     };
     let set = seed_set.unwrap_or(default_set);
-    let results = fishloc::sim::depth_eval::evaluate(config, snr_db, seeds, &case, set, depth_sigma_m)
+    let results = fishloc::sim::depth_eval::evaluate(config, snr_db, seeds, &case, set, depth_sigma_m, depth_bias_m)
         .context("cannot evaluate")?;
     print!(
         "{}",
-        fishloc::sim::depth_eval::format_results(&case, set, depth_sigma_m, &results)
+        fishloc::sim::depth_eval::format_results(&case, set, depth_sigma_m, depth_bias_m, &results)
     );
     Ok(())
 }

@@ -62,9 +62,9 @@ impl Mode {
 /// The depth's weight in the unit-weight DOPs: the pseudoranges count 1 each there, so the depth
 /// counts as the used pseudoranges' mean variance over its own (a depth as good as a typical
 /// pseudorange counts as one more of them).
-pub(super) fn dop_weight(rows: &[Row], depth: &DepthMeasurement) -> f64 {
-    let mean_variance = rows.iter().map(|r| 1.0 / r.weight).sum::<f64>() / rows.len() as f64;
-    mean_variance * depth.weight()
+pub(super) fn dop_weight(rows: impl Iterator<Item = Row>, depth: &DepthMeasurement) -> f64 {
+    let (count, variance) = rows.fold((0usize, 0.0), |(n, sum), r| (n + 1, sum + 1.0 / r.weight));
+    variance / count as f64 * depth.weight()
 }
 
 /// Start points (x, y, z, b) at z = `depth.z_m` (see the module doc), with the speakers centred

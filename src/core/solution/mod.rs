@@ -453,11 +453,15 @@ fn assemble(
     fix: &LeastSquaresFix,
 ) -> Result<Solution, Rejection> {
     let position_m = [fix.state[0], fix.state[1], fix.state[2]];
-    let rows: Vec<Row> = used_rows(settings, measurements, &used).collect();
-    let used_speakers: Vec<[f64; 3]> = rows.iter().map(|r| r.position.into()).collect();
+    let used_speakers: Vec<[f64; 3]> = used_rows(settings, measurements, &used)
+        .map(|r| r.position.into())
+        .collect();
     let dop = match depth {
         None => dop_at(&used_speakers, position_m),
-        Some(d) => dop::dop_with_depth(&used_speakers, position_m, depth::dop_weight(&rows, d)),
+        Some(d) => {
+            let weight = depth::dop_weight(used_rows(settings, measurements, &used), d);
+            dop::dop_with_depth(&used_speakers, position_m, weight)
+        }
     }
     .ok_or(Rejection::Degenerate)?;
     let residuals_m = measurements
