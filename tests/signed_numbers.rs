@@ -28,6 +28,20 @@ const ROWS: &[(&str, &str, &str, &[&str], Expect)] = &[
     ),
     (
         "locate",
+        "--depth-m",
+        "-0.5",
+        &["REC"],
+        Expect::Refuses("--depth-m -0.5: the depth below the surface must be a finite number >= 0"),
+    ),
+    (
+        "locate",
+        "--depth-sigma-m",
+        "-0.02",
+        &["--depth-m", "1", "REC"],
+        Expect::Refuses("--depth-sigma-m -0.02: the depth's 1-sigma must be a positive"),
+    ),
+    (
+        "locate",
         "--expect-start-s",
         "-0.1",
         &["REC"],
@@ -85,6 +99,21 @@ const ROWS: &[(&str, &str, &str, &[&str], Expect)] = &[
         Expect::Prints("-10.0 ms"),
     ),
     ("eval", "--snr-db", "-3", &["--seeds", "1"], Expect::Prints("\n  -3.0 ")),
+    (
+        "eval",
+        "--depth-aided",
+        "-0.02",
+        &[],
+        Expect::Refuses("--depth-aided -0.02: the depth's 1-sigma must be a positive"),
+    ),
+    (
+        "eval",
+        "--depth-bias-m",
+        "-0.5",
+        // The bias passes its check; the zero sigma is then refused, so nothing is evaluated.
+        &["--depth-aided", "0"],
+        Expect::Refuses("--depth-aided 0: the depth's 1-sigma must be a positive"),
+    ),
     (
         "eval",
         "--tank-wider-m",

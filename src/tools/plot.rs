@@ -30,6 +30,7 @@ use crate::core::command::{CommandBank, CommandDecision, CommandTrace};
 use crate::core::pipeline::{Outcome, SpeakerObservation};
 use crate::core::signal::chirp::Chirp;
 use crate::core::signal::matched_filter::MatchedFilter;
+use crate::core::solution::Mode;
 
 /// Rms / median of a Rayleigh-distributed envelope: the noise estimate the arrivals stage uses.
 const RAYLEIGH_RMS_PER_MEDIAN: f32 = 1.201_122_4;
@@ -245,10 +246,14 @@ fn describe_verdict(outcome: &Outcome) -> String {
             s.error.horizontal_95_m,
             s.error.vertical_95_m,
             s.dop.gdop,
-            match &s.residual_test {
-                Some(t) if t.passed => "residual test passed",
-                Some(_) => "residual test failed",
-                None => "unverified (4 speakers: no redundancy)",
+            match (&s.residual_test, s.mode) {
+                (Some(_), _) if s.verified() => "residual test passed",
+                (Some(t), Mode::DepthAided) if t.passed => {
+                    "depth-aided, unverified (residual test passed, but too few speakers to check the depth)"
+                }
+                (Some(_), _) => "residual test failed",
+                (None, Mode::Pseudorange) => "unverified (4 speakers: no redundancy)",
+                (None, Mode::DepthAided) => "depth-aided, unverified (3 speakers and the depth: no redundancy)",
             }
         ),
         None => format!(
