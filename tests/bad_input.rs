@@ -352,6 +352,41 @@ fn rows(dir: &Path) -> Vec<Row> {
                 "unknown variant `pwm`, expected one of `gpio`, `simulated`, `logged`",
             ),
         },
+        Row {
+            input: "config that never searches (acquisition.lost_after_cycles = 0)",
+            config: Some(config_file(
+                dir,
+                "lost.toml",
+                DEFAULT_TOML.replace("lost_after_cycles = 3", "lost_after_cycles = 0"),
+            )),
+            recording: clean.clone(),
+            expect: error(
+                "lost.toml",
+                "key `acquisition.lost_after_cycles`: 0 must be between 1 and 8640 cycles",
+            ),
+        },
+        Row {
+            input: "config whose search window overflows the buffers (schedule.period_s = 90)",
+            config: Some(config_file(
+                dir,
+                "search.toml",
+                DEFAULT_TOML
+                    .replace("period_s = 10.0", "period_s = 90.0")
+                    .replace("watchdog_s = 30.0", "watchdog_s = 95.0"),
+            )),
+            recording: clean.clone(),
+            expect: error("search.toml", "makes a search window (period + capture.window_s)"),
+        },
+        Row {
+            input: "config with a negative lost count (acquisition.lost_after_cycles = -1)",
+            config: Some(config_file(
+                dir,
+                "lost-negative.toml",
+                DEFAULT_TOML.replace("lost_after_cycles = 3", "lost_after_cycles = -1"),
+            )),
+            recording: clean.clone(),
+            expect: error("lost-negative.toml", "lost_after_cycles"),
+        },
         row(
             "a file that does not exist",
             dir.join("absent.wav"),

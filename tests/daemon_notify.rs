@@ -44,7 +44,8 @@ fn the_notify_messages_arrive_in_order_with_one_watchdog_ping_and_status_per_cyc
     assert_eq!(per_cycle.len(), 2 * cycles, "{messages:?}");
     for (cycle, pair) in per_cycle.chunks(2).enumerate() {
         assert_eq!(pair[0], "WATCHDOG=1", "{messages:?}");
-        let status = format!("STATUS=cycle {cycle}: ");
+        // A zero-offset run tracks from its first window.
+        let status = format!("STATUS=tracking: cycle {cycle}: ");
         assert!(pair[1].starts_with(&status), "{messages:?}");
     }
 }

@@ -146,6 +146,9 @@ fn two_hundred_cycles_with_a_drifting_clock_and_a_moving_robot() {
             "{line}"
         );
         assert_eq!(line["class"], "FIX");
+        // A clock that is right tracks from its first window: acquisition never searches.
+        assert_eq!(line["state"], "tracking", "{line}");
+        assert_eq!(line["clock"]["period_ambiguous"], false, "{line}");
     }
 
     // The pins follow the state machine fed with the detected commands, and no fin moves in a

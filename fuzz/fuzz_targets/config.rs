@@ -1,7 +1,8 @@
 //! Fuzz target: arbitrary text → `Config::from_toml_str`, and → `FinsConfig::from_config_text`
 //! (`fishloc fins-off`'s reading of `[fins]` alone). Both must return, an accepted config must be
-//! one the pipeline can be built from without an unbounded allocation or loop, and every
-//! accepted config's `[fins]` is accepted alone too, with the same pins.
+//! one the pipeline can be built from without an unbounded allocation or loop (the search
+//! window of `[acquisition]` included), and every accepted config's `[fins]` is accepted alone
+//! too, with the same pins.
 #![no_main]
 
 use fishloc::config::{Config, FinsConfig, MAX_SOLVER_ITERATIONS, MAX_WINDOW_SAMPLES};
@@ -20,6 +21,8 @@ fuzz_target!(|text: &str| {
                 [config.fins.tail_pin, config.fins.left_pin, config.fins.right_pin]
             );
             assert!(config.window_samples() <= MAX_WINDOW_SAMPLES);
+            assert!(config.search_window_samples() <= MAX_WINDOW_SAMPLES);
+            assert!(config.acquisition.lost_after_cycles >= 1);
             assert!(config.solver.max_iterations <= MAX_SOLVER_ITERATIONS);
             assert!(config.speakers.len() >= 4);
             assert!(config.speakers.iter().all(|s| s.position_m.iter().all(|v| v.is_finite())));

@@ -8,7 +8,7 @@
 //!
 //! One file per section, or per few small sections that belong together: `signal` (sound speed,
 //! sample rate, chirp, sequence), `speakers`, `tank`, `processing` (capture, detection, solver),
-//! `audio`, `timing` (schedule, drift), `fins`, `commands`, `output` and `transmit`. Each holds
+//! `audio`, `timing` (schedule, drift, acquisition), `fins`, `commands`, `output` and `transmit`. Each holds
 //! its section's checks as free functions (`validate*`) taking the section: the robot's sections
 //! and the core's are checked alike, and a core type keeps its one definition, in the core, with
 //! no impl or trait added to it from here. A check that reads more than one section is one of
@@ -39,7 +39,7 @@ use check::Invalid;
 pub use fins::{FinOutputKind, FinPatternConfig, FinsConfig};
 pub use output::OutputConfig;
 pub use processing::{MAX_REFINE_PASSES, MAX_SOLVER_ITERATIONS};
-pub use timing::{DriftConfig, ScheduleConfig};
+pub use timing::{AcquisitionConfig, DriftConfig, ScheduleConfig};
 pub use transmit::TransmitConfig;
 
 pub use crate::core::capture::{AutoKeyword, ChannelChoice};
@@ -83,6 +83,7 @@ pub struct Config {
     pub audio: AudioConfig,
     pub schedule: ScheduleConfig,
     pub drift: DriftConfig,
+    pub acquisition: AcquisitionConfig,
     pub fins: FinsConfig,
     pub commands: CommandSettings,
     pub output: OutputConfig,
@@ -149,6 +150,25 @@ impl Config {
         (self.capture.window_s * self.fs()).round() as usize
     }
 
+    /// Seconds in a search window: a period plus a normal window, so that wherever the
+    /// transmission falls, one normal window's worth around it lies inside.
+    pub fn search_window_s(&self) -> f64 {
+        self.schedule.period_s + self.capture.window_s
+    }
+
+    /// Samples in one search window.
+    pub fn search_window_samples(&self) -> usize {
+        (self.search_window_s() * self.fs()).round() as usize
+    }
+
+    /// What the core is told for a search window: the setup with the capture window a search
+    /// window long.
+    pub fn search_setup(&self) -> Setup {
+        let mut setup = self.setup();
+        setup.capture.window_s = self.search_window_s();
+        setup
+    }
+
     /// Every check, in file order. A check across sections comes right after the own checks of
     /// the last section it reads, so it only sees values that passed those, and a value that
     /// breaks several rules is always reported under the same one. The channel map's length is
@@ -170,6 +190,8 @@ impl Config {
         timing::validate_schedule(&self.schedule)?;
         self.check_period_against_window()?;
         timing::validate_drift(&self.drift)?;
+        timing::validate_acquisition(&self.acquisition)?;
+        self.check_search_window()?;
         fins::validate(&self.fins)?;
         self.check_watchdog_against_period()?;
         commands::validate(&self.commands)?;
@@ -267,6 +289,19 @@ impl Config {
                 format!(
                     "{} s leaves no time between capture windows of capture.window_s {} s",
                     self.schedule.period_s, self.capture.window_s
+                ),
+            ));
+        }
+        Ok(())
+    }
+
+    fn check_search_window(&self) -> Result<(), Invalid> {
+        if self.search_window_samples() > MAX_WINDOW_SAMPLES {
+            return Err(Invalid::new(
+                "schedule.period_s",
+                format!(
+                    "{} s makes a search window (period + capture.window_s) of more than {MAX_WINDOW_SAMPLES} samples",
+                    self.schedule.period_s
                 ),
             ));
         }

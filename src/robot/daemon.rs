@@ -16,6 +16,12 @@
 //! instant simulated clock only moves when the loop sleeps, and nothing runs during its
 //! captures).
 //!
+//! Acquisition ([`Acquisition`]): while searching, the window is a search window (a period
+//! plus a normal window, from the normal window's opening), located by a second [`Locator`]
+//! planned for that length once; its fix sets the clock offset modulo the period
+//! ([`DriftTracker::step_to`]) and no command is heard from it. The record's `state` says which
+//! kind of window the cycle captured.
+//!
 //! Clock offset: the window opens `pre_roll` before the transmission expected at
 //! `period * k + offset + correction` on the receiver clock. A receiver ahead of the
 //! transmitter by `d` sees the transmission `d - correction` late, so the fix's clock bias
@@ -49,8 +55,9 @@ use crate::config::Config;
 use crate::core::arrivals::LocateHints;
 use crate::core::capture::{to_mono, CaptureInfo};
 use crate::core::command::{CommandBank, DetectedCommand};
-use crate::core::pipeline::{Locator, NoSignalReason, Outcome};
+use crate::core::pipeline::{Locator, NoSignalReason, Outcome, Verdict};
 use crate::core::report::FixRecord;
+use crate::robot::acquisition::{offset_modulo_period, Acquisition, AcquisitionState, WindowOutcome};
 use crate::robot::audio::{AudioError, AudioSource, CaptureWindow};
 use crate::robot::clock::Clock;
 use crate::robot::drift::{ClockSample, DriftError, DriftRejection, DriftTracker};
@@ -107,6 +114,8 @@ pub struct ClockRecord {
     /// Why the tracker did not learn the measured offset.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub rejected: Option<DriftRejection>,
+    /// Whether the offset came from a search, so it is known only modulo the period.
+    pub period_ambiguous: bool,
 }
 
 /// One line of the results log.
@@ -115,6 +124,8 @@ pub struct CycleRecord {
     #[serde(flatten)]
     pub fix: FixRecord,
     pub cycle: u64,
+    /// The kind of window this cycle captured.
+    pub state: AcquisitionState,
     /// When the transmission was expected, on the receiver clock (UTC).
     pub time_utc: String,
     pub clock: ClockRecord,
@@ -175,7 +186,10 @@ pub struct Daemon {
     clock_runs_by_itself: bool,
     schedule: Schedule,
     drift: DriftTracker,
+    acquisition: Acquisition,
     locator: Locator,
+    /// Planned for search windows.
+    search_locator: Locator,
     commands: CommandBank,
     frames: Vec<f32>,
     mono: Vec<f32>,
@@ -190,10 +204,13 @@ pub struct Daemon {
 impl Daemon {
     pub fn new(parts: DaemonParts) -> Result<Daemon, DaemonError> {
         let config = parts.config;
+        let most_frames = config.search_window_samples();
         Ok(Daemon {
             schedule: Schedule::from_config(&config)?,
             drift: DriftTracker::new(&config.drift)?,
+            acquisition: Acquisition::new(&config.acquisition),
             locator: Locator::new(&config.setup()),
+            search_locator: Locator::new(&config.search_setup()),
             commands: CommandBank::new(&config.setup()),
             fins: Mutex::new(FinDriver::new(&config.fins, Arc::clone(&parts.fins))),
             shared_fins: parts.fins,
@@ -202,8 +219,8 @@ impl Daemon {
             sink: parts.sink,
             notifier: parts.notifier,
             clock_runs_by_itself: parts.clock_runs_by_itself,
-            frames: Vec::with_capacity(config.window_samples() * usize::from(config.audio.channels)),
-            mono: Vec::with_capacity(config.window_samples()),
+            frames: Vec::with_capacity(most_frames * usize::from(config.audio.channels)),
+            mono: Vec::with_capacity(most_frames),
             cycle: 0,
             previous_correction_s: 0.0,
             unstepped_gap_s: None,
@@ -285,12 +302,21 @@ impl Daemon {
             // whose drift is tracked; the solver still fits the ratio within its prior.
             sample_clock_sigma_ppm: self.config.solver.sample_clock_sigma_ppm,
         };
+        let state = self.acquisition.state();
+        let frames = match state {
+            AcquisitionState::Tracking => self.config.window_samples(),
+            AcquisitionState::Searching => self.config.search_window_samples(),
+        };
         let capture_started = Instant::now();
-        let captured = self.capture(&window);
+        let captured = self.capture(&window, frames);
         let processing_started = Instant::now();
+        let locator = match state {
+            AcquisitionState::Tracking => &mut self.locator,
+            AcquisitionState::Searching => &mut self.search_locator,
+        };
         let (outcome, clipped, frames_captured) = match captured {
             Ok(captured) => (
-                self.locator.locate_capture(&self.mono, &captured.info, &hints),
+                locator.locate_capture(&self.mono, &captured.info, &hints),
                 captured.info.clipped_samples,
                 captured.short_of_window,
             ),
@@ -300,20 +326,25 @@ impl Daemon {
                 (capture_failed(&self.config, reason), 0, None)
             }
         };
-        let command = self
-            .commands
-            .hear(&self.mono, &outcome, hints.sample_clock_ppm)
-            .detected();
+        // A search window's fix only sets the clock: a command acts from a normal window alone.
+        let command = match state {
+            AcquisitionState::Tracking => self
+                .commands
+                .hear(&self.mono, &outcome, hints.sample_clock_ppm)
+                .detected(),
+            AcquisitionState::Searching => None,
+        };
         let fix = FixRecord::new(&outcome, None, self.config.sound_speed_m_s, clipped).with_command(command);
-        let bias_s = outcome
-            .verdict
-            .fix()
-            .map(|s| s.clock_bias_m / self.config.sound_speed_m_s);
-        let clock = self.track_clock(&outcome, bias_s, &hints, &window, correction_s, stepped_s);
+        let next = self.acquisition.after_window(window_outcome(&outcome));
+        if next != state {
+            log::info!("cycle {}: {} from the next window on", self.cycle, next.name());
+        }
+        let clock = self.track_clock(state, &outcome, &hints, &window, correction_s, stepped_s);
         let fins = self.drive_fins(command);
         let record = CycleRecord {
             fix,
             cycle: self.cycle,
+            state,
             time_utc: window
                 .transmission_utc()
                 .map(|t| t.to_rfc3339_opts(SecondsFormat::Millis, true))
@@ -342,11 +373,12 @@ impl Daemon {
         }))
     }
 
-    /// Captures `window` into `self.mono` and notes the source's overrun count.
-    fn capture(&mut self, window: &Window) -> Result<Captured, CaptureFailure> {
+    /// Captures `frames` from `window`'s opening into `self.mono` and notes the source's
+    /// overrun count.
+    fn capture(&mut self, window: &Window, frames: usize) -> Result<Captured, CaptureFailure> {
         let capture = CaptureWindow {
             start_local_s: window.opens_local_s,
-            frames: self.config.window_samples(),
+            frames,
             sample_rate: self.config.sample_rate_hz,
         };
         let report = if self.clock_runs_by_itself {
@@ -394,26 +426,50 @@ impl Daemon {
         Ok(Captured { info, short_of_window })
     }
 
-    /// Feeds an accepted fix's clock offset to the tracker and reports the clock.
+    /// Feeds an accepted fix's clock offset to the tracker and reports the clock. A search
+    /// window's offset is taken modulo the period, and the tracker steps to it.
     fn track_clock(
         &mut self,
+        state: AcquisitionState,
         outcome: &Outcome,
-        bias_s: Option<f64>,
         hints: &LocateHints,
         window: &Window,
         correction_s: f64,
         stepped_s: f64,
     ) -> ClockRecord {
-        let measured_offset_s = bias_s.map(|bias| bias - hints.expected_start_s + correction_s);
+        let sound_speed = self.config.sound_speed_m_s;
+        let bias_s = outcome.verdict.fix().map(|s| s.clock_bias_m / sound_speed);
+        let measured_offset_s = bias_s.map(|bias| {
+            let offset_s = bias - hints.expected_start_s + correction_s;
+            match state {
+                AcquisitionState::Tracking => offset_s,
+                AcquisitionState::Searching => offset_modulo_period(offset_s, self.schedule.period_s()),
+            }
+        });
         let mut rejected = None;
         if let (Some(offset_s), Some(solution)) = (measured_offset_s, outcome.verdict.fix()) {
-            let sigma_s = solution.covariance_m2[3][3].max(0.0).sqrt() / self.config.sound_speed_m_s;
-            let state = self.drift.update(ClockSample {
-                at_local_s: window.transmission_local_s - stepped_s,
-                offset_s,
-                sigma_s,
-            });
-            rejected = state.last_update_rejected;
+            let sigma_s = solution.covariance_m2[3][3].max(0.0).sqrt() / sound_speed;
+            let drift = match state {
+                AcquisitionState::Tracking => self.drift.update(ClockSample {
+                    at_local_s: window.transmission_local_s - stepped_s,
+                    offset_s,
+                    sigma_s,
+                }),
+                AcquisitionState::Searching => {
+                    log::info!(
+                        "cycle {}: the search found the transmission: clock offset {offset_s:.6} s modulo the period",
+                        self.cycle
+                    );
+                    // Stamped when the transmission was found, not when it was expected.
+                    let found_local_s = window.opens_local_s + solution.clock_bias_m / sound_speed;
+                    self.drift.step_to(ClockSample {
+                        at_local_s: found_local_s - stepped_s,
+                        offset_s,
+                        sigma_s,
+                    })
+                }
+            };
+            rejected = drift.last_update_rejected;
             if let Some(r) = rejected {
                 log::warn!("cycle {}: clock offset not learned: {r}", self.cycle);
             }
@@ -421,15 +477,16 @@ impl Daemon {
         let one_sample_s = 1.0 / self.config.fs();
         let window_moved = (correction_s - self.previous_correction_s).abs() >= one_sample_s;
         self.previous_correction_s = correction_s;
-        let state = self.drift.state();
+        let drift = self.drift.state();
         ClockRecord {
-            offset_s: state.offset_s,
-            drift_ppm: state.drift_ppm,
+            offset_s: drift.offset_s,
+            drift_ppm: drift.drift_ppm,
             correction_s,
             window_moved,
             measured_offset_s,
             stepped_s,
             rejected,
+            period_ambiguous: self.acquisition.period_ambiguous(),
         }
     }
 
@@ -475,6 +532,15 @@ fn milliseconds(d: Duration) -> f64 {
 /// The outcome of a cycle whose capture failed.
 fn capture_failed(config: &Config, reason: String) -> Outcome {
     Outcome::no_signal(&config.setup(), NoSignalReason::Capture(reason))
+}
+
+/// What a cycle's window gave, for the acquisition.
+fn window_outcome(outcome: &Outcome) -> WindowOutcome {
+    match &outcome.verdict {
+        Verdict::Fix(_) => WindowOutcome::Fix,
+        Verdict::NoSignal(NoSignalReason::Capture(_)) => WindowOutcome::NotCaptured,
+        _ => WindowOutcome::NoFix,
+    }
 }
 
 /// The loop's clock for waiting: sleeps from fin edge to fin edge, ticking the fins at each.
@@ -552,10 +618,11 @@ fn lock<T>(mutex: &Mutex<T>) -> MutexGuard<'_, T> {
 /// What a cycle gave, in one line for the service manager (`systemctl status`).
 fn status_line(record: &CycleRecord) -> String {
     let fix = &record.fix;
+    let state = record.state.name();
     match fix.position_m {
-        Some([x, y, z]) => format!("cycle {}: fix at ({x:.3}, {y:.3}, {z:.3}) m", record.cycle),
+        Some([x, y, z]) => format!("{state}: cycle {}: fix at ({x:.3}, {y:.3}, {z:.3}) m", record.cycle),
         None => format!(
-            "cycle {}: no fix ({}): {}",
+            "{state}: cycle {}: no fix ({}): {}",
             record.cycle,
             fix.reason_code.as_deref().unwrap_or_default(),
             fix.reason.as_deref().unwrap_or_default()
@@ -586,6 +653,7 @@ mod tests {
                 ..full_record()
             },
             cycle: 3,
+            state: AcquisitionState::Tracking,
             time_utc: String::new(),
             clock: ClockRecord {
                 offset_s: 0.0,
@@ -595,6 +663,7 @@ mod tests {
                 measured_offset_s: Some(0.0),
                 stepped_s: 0.0,
                 rejected: Some(rejected),
+                period_ambiguous: false,
             },
             xruns: 0,
             fins: FinLevels::OFF,
@@ -643,8 +712,12 @@ mod tests {
     fn the_status_line_says_where_the_fish_is_or_why_not() {
         let mut record = full_cycle_record(DriftRejection::InvalidSample);
         record.fix.position_m = Some([0.77, -0.77, 1.87]);
-        assert_eq!(status_line(&record), "cycle 3: fix at (0.770, -0.770, 1.870) m");
+        assert_eq!(
+            status_line(&record),
+            "tracking: cycle 3: fix at (0.770, -0.770, 1.870) m"
+        );
         record.fix.position_m = None;
-        assert_eq!(status_line(&record), "cycle 3: no fix (gdop): why");
+        record.state = AcquisitionState::Searching;
+        assert_eq!(status_line(&record), "searching: cycle 3: no fix (gdop): why");
     }
 }

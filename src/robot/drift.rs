@@ -247,6 +247,22 @@ impl DriftTracker {
         &self.state
     }
 
+    /// Learns `sample` wherever it lies, keeping the learned drift rate: a search found the
+    /// transmission away from the prediction, so the clock was stepped (or never right), which
+    /// moves the offset, not the crystal's rate. The fit so far moves by the step.
+    pub fn step_to(&mut self, sample: ClockSample) -> &DriftState {
+        if let (Some(line), true) = (self.line, sample.at_local_s.is_finite() && sample.offset_s.is_finite()) {
+            let step_s = sample.offset_s - line.at(sample.at_local_s);
+            self.accepted.items.iter_mut().for_each(|s| s.offset_s += step_s);
+            self.line = Some(Line {
+                offset_at_ref_s: line.offset_at_ref_s + step_s,
+                ..line
+            });
+        }
+        self.jumps.clear();
+        self.update(sample)
+    }
+
     /// Adds `sample` to the fit if it agrees with the prediction and keeps the drift plausible.
     fn learn(&mut self, sample: ClockSample) -> Result<(), DriftRejection> {
         if let Some(line) = self.line {
@@ -542,6 +558,29 @@ mod tests {
         }
         assert!(rejected > 10);
         assert!((t.state().drift_ppm + 80.0).abs() < 0.5, "{:?}", t.state());
+    }
+
+    #[test]
+    fn a_step_to_a_searched_offset_is_learned_at_once_and_keeps_the_drift() {
+        let mut t = tracker();
+        let mut rx = Receiver::new(0.0, 40.0, 7);
+        for cycle in 0..20 {
+            t.update(rx.sample(cycle));
+        }
+        let before = t.state().drift_ppm;
+        let mut found = rx.sample(20);
+        found.offset_s += 3.0;
+        let state = *t.step_to(found);
+        assert_eq!(state.last_update_rejected, None);
+        assert!((state.offset_s - found.offset_s).abs() < 1e-5, "{state:?}");
+        assert!((state.drift_ppm - before).abs() < 0.5, "{state:?} vs {before}");
+        // The next normal sample, three seconds on, is no jump.
+        let mut next = rx.sample(21);
+        next.offset_s += 3.0;
+        assert_eq!(t.update(next).last_update_rejected, None);
+        // From nothing, a step starts the fit.
+        let mut cold = tracker();
+        assert!((cold.step_to(found).offset_s - found.offset_s).abs() < 1e-9);
     }
 
     #[test]

@@ -1,13 +1,15 @@
 //! The receiver's runtime on the robot: the daemon loop ([`daemon`], `fishloc run`) and its edges,
 //! each one trait with real backends: [`audio`] (capture), [`fins`] (actuation and fail-safes),
 //! [`clock`] (wall and monotonic time), [`schedule`] (when the transmitter plays), [`drift`]
-//! (the receiver clock's offset and drift), [`sink`] (the results log), [`notify`] (the
+//! (the receiver clock's offset and drift), [`acquisition`] (tracking or searching for the
+//! transmission), [`sink`] (the results log), [`notify`] (the
 //! service manager: readiness, status, watchdog), [`time_sync`] (whether NTP had set the system
 //! clock at start).
 //!
 //! May import: [`crate::core`], [`crate::config`], [`crate::io`]. Never: the simulator or the
 //! bench tools ([`crate::sim`] implements this room's traits; the binary assembles them).
 
+pub mod acquisition;
 pub mod audio;
 pub mod clock;
 pub mod daemon;

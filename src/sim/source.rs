@@ -16,17 +16,22 @@
 //! `pre_roll_s + clock_offset_s`. A window opening at true time `W` holds the transmission of
 //! period `k` (true time `T_k = k * period + offset`), the one closest to `W + pre_roll`, so
 //! `clock_offset_s = T_k - W - pre_roll`; the sample clock drifts with the receiver clock.
+//!
+//! A window longer than `capture.window_s` (the daemon's search window) holds every
+//! transmission that reaches into it: the first one to start inside it, whose truth is
+//! recorded, rendered with the noise, and the others (cut at the window's edges) added
+//! without noise at the same level.
 
 use std::collections::VecDeque;
 use std::sync::{Arc, Mutex, MutexGuard};
 
-use crate::config::{ChannelChoice, Config};
+use crate::config::{ChannelChoice, Config, Setup};
 use crate::core::command::{command_chirps, COMMANDS};
 use crate::core::protocol::FinCommand;
 use crate::core::signal::chirp::Chirp;
 use crate::robot::audio::{AudioError, AudioSource, CaptureReport, CaptureWindow};
 use crate::robot::clock::{Clock, SimClock};
-use crate::sim::tank::{Emission, Scenario, TankSimulator};
+use crate::sim::tank::{Emission, Scenario, TankSimulator, Truth};
 
 /// The robot's path: a horizontal circle, one turn every `period_s` of true time (a radius of
 /// 0 keeps it still).
@@ -160,6 +165,9 @@ impl TruthLog {
 
 pub struct SimSource {
     simulator: TankSimulator,
+    setup: Setup,
+    /// For windows longer than the configured one, planned at the first such window.
+    long_simulator: Option<TankSimulator>,
     clock: Arc<SimClock>,
     settings: SimSettings,
     chirps: [Arc<Chirp>; 3],
@@ -176,6 +184,8 @@ pub struct SimSource {
     channels: usize,
     mic_channel: usize,
     mono: Vec<f32>,
+    /// A long window's other transmissions, one at a time.
+    other: Vec<f32>,
     truths: TruthLog,
 }
 
@@ -194,6 +204,8 @@ impl SimSource {
         let speakers = config.speakers.len() as f64;
         Ok(SimSource {
             simulator: TankSimulator::new(&config.setup()),
+            setup: config.setup(),
+            long_simulator: None,
             clock,
             settings,
             chirps: command_chirps(&config.setup()),
@@ -209,6 +221,7 @@ impl SimSource {
             channels,
             mic_channel,
             mono: Vec::with_capacity(config.window_samples()),
+            other: Vec::new(),
             truths: TruthLog::default(),
         })
     }
@@ -234,6 +247,75 @@ impl SimSource {
         let index = COMMANDS.iter().position(|&c| c == command).unwrap_or(0);
         Arc::clone(&self.chirps[index])
     }
+
+    /// The transmission of period `k` in a window opening at true time `window_true_s`.
+    fn scenario(&self, k: i64, window_true_s: f64, drift_ppm: f64, snr_db: f64) -> Scenario {
+        let transmission_true_s = self.transmission_true_s(k);
+        let position_m = self
+            .settings
+            .path
+            .position_at(transmission_true_s + self.sequence_middle_s);
+        Scenario {
+            receiver_m: position_m,
+            snr_db,
+            clock_offset_s: transmission_true_s - window_true_s - self.pre_roll_s,
+            drift_ppm,
+            multipath: self.settings.multipath,
+            seed: self.settings.seed ^ (k as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15),
+            silent_speakers: Vec::new(),
+            extra: self
+                .settings
+                .commands
+                .command_for(k)
+                .map(|c| Emission {
+                    chirp: self.chirp_of(c),
+                    speaker: self.command_speaker,
+                    at_s: self.command_at_s,
+                    amplitude: 1.0,
+                })
+                .into_iter()
+                .collect(),
+        }
+    }
+
+    /// Renders a window of `frames` (more than the configured window) into `self.mono`:
+    /// the first transmission starting inside it with the noise, every other one reaching into
+    /// it at the same level without. Returns the first one's period and truth.
+    fn render_long(&mut self, frames: usize, window_true_s: f64, drift_ppm: f64) -> Result<(i64, Truth), AudioError> {
+        if self.long_simulator.as_ref().map(TankSimulator::window_samples) != Some(frames) {
+            let mut setup = self.setup.clone();
+            setup.capture.window_s = frames as f64 / self.fs;
+            self.long_simulator = Some(TankSimulator::new(&setup));
+        }
+        let rate = 1.0 + drift_ppm * 1e-6;
+        let window_end_true_s = window_true_s + frames as f64 / (self.fs * rate);
+        let first = ((window_true_s - self.offset_s) / self.period_s).ceil() as i64;
+        let first = (first - 1..=first + 1)
+            .find(|&k| self.transmission_true_s(k) >= window_true_s)
+            .unwrap_or(first);
+        let scenario = self.scenario(first, window_true_s, drift_ppm, self.settings.snr_db);
+        let simulator = self.long_simulator.as_ref().expect("planned above");
+        let sim_error = |e| AudioError::Capture(format!("simulated tank: {e}"));
+        let truth = simulator.render(&scenario, &mut self.mono).map_err(sim_error)?;
+        // The transmission before can still be arriving (its command chirp included).
+        let reach_back_s = self.command_at_s + 1.0;
+        let others = (first - 2..first + 3)
+            .filter(|&k| k != first)
+            .filter(|&k| {
+                let t = self.transmission_true_s(k);
+                t + reach_back_s > window_true_s && t < window_end_true_s
+            })
+            .collect::<Vec<_>>();
+        for k in others {
+            let quiet = self.scenario(k, window_true_s, drift_ppm, f64::INFINITY);
+            let other = simulator.render(&quiet, &mut self.other).map_err(sim_error)?;
+            let gain = (truth.scale / other.scale) as f32;
+            for (m, &o) in self.mono.iter_mut().zip(&self.other) {
+                *m += o * gain;
+            }
+        }
+        Ok((first, truth))
+    }
 }
 
 impl AudioSource for SimSource {
@@ -249,39 +331,30 @@ impl AudioSource for SimSource {
         let rate = 1.0 + drift_ppm * 1e-6;
         let window_true_s = self.clock.true_s() - (self.clock.now_s() - window.start_local_s) / rate;
 
-        let expected_true_s = window_true_s + self.pre_roll_s;
-        let guess = ((expected_true_s - self.offset_s) / self.period_s).round() as i64;
-        let (period_index, transmission_true_s) = (guess - 1..=guess + 1)
-            .map(|k| (k, self.transmission_true_s(k)))
-            .min_by(|a, b| (a.1 - expected_true_s).abs().total_cmp(&(b.1 - expected_true_s).abs()))
-            .unwrap_or((guess, self.transmission_true_s(guess)));
+        let (period_index, truth) = if window.frames > self.simulator.window_samples() {
+            self.render_long(window.frames, window_true_s, drift_ppm)?
+        } else {
+            let expected_true_s = window_true_s + self.pre_roll_s;
+            let guess = ((expected_true_s - self.offset_s) / self.period_s).round() as i64;
+            let period_index = (guess - 1..=guess + 1)
+                .min_by(|&a, &b| {
+                    let distance = |k| (self.transmission_true_s(k) - expected_true_s).abs();
+                    distance(a).total_cmp(&distance(b))
+                })
+                .unwrap_or(guess);
+            let scenario = self.scenario(period_index, window_true_s, drift_ppm, self.settings.snr_db);
+            let truth = self
+                .simulator
+                .render(&scenario, &mut self.mono)
+                .map_err(|e| AudioError::Capture(format!("simulated tank: {e}")))?;
+            (period_index, truth)
+        };
+        let transmission_true_s = self.transmission_true_s(period_index);
         let position_m = self
             .settings
             .path
             .position_at(transmission_true_s + self.sequence_middle_s);
         let command = self.settings.commands.command_for(period_index);
-        let scenario = Scenario {
-            receiver_m: position_m,
-            snr_db: self.settings.snr_db,
-            clock_offset_s: transmission_true_s - window_true_s - self.pre_roll_s,
-            drift_ppm,
-            multipath: self.settings.multipath,
-            seed: self.settings.seed ^ (period_index as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15),
-            silent_speakers: Vec::new(),
-            extra: command
-                .map(|c| Emission {
-                    chirp: self.chirp_of(c),
-                    speaker: self.command_speaker,
-                    at_s: self.command_at_s,
-                    amplitude: 1.0,
-                })
-                .into_iter()
-                .collect(),
-        };
-        let truth = self
-            .simulator
-            .render(&scenario, &mut self.mono)
-            .map_err(|e| AudioError::Capture(format!("simulated tank: {e}")))?;
         self.mono.resize(window.frames, 0.0);
 
         out.clear();
