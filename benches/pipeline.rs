@@ -1,4 +1,5 @@
-//! Speed of the localization pipeline on one 2.5 s, 48 kHz recording, whole and by stage.
+//! Speed of the localization pipeline on one 2.5 s, 48 kHz recording, whole and by stage, and
+//! of the daemon's search window (a period plus a normal window).
 //! `cargo bench --bench pipeline`; figures are recorded in docs/PERFORMANCE.md.
 
 use criterion::{black_box, criterion_group, criterion_main, Criterion};
@@ -39,6 +40,24 @@ fn stages(c: &mut Criterion) {
     let mut locator = Locator::new(&config.setup());
     c.bench_function("locate (whole pipeline, 2.5 s recording)", |b| {
         b.iter(|| black_box(locator.locate(black_box(&samples), &hints)))
+    });
+
+    // The daemon's search window, the transmission 6 s in (where a clock 6 s slow puts it).
+    let search_setup = config.search_setup();
+    let mut long = Vec::new();
+    let scenario = Scenario {
+        snr_db: 20.0,
+        seed: 7,
+        clock_offset_s: 6.013,
+        ..Scenario::at(RECEIVER_M)
+    };
+    TankSimulator::new(&search_setup)
+        .render(&scenario, &mut long)
+        .expect("scenario inside the tank");
+    let mut search_locator = Locator::new(&search_setup);
+    assert!(search_locator.locate(&long, &hints).verdict.fix().is_some());
+    c.bench_function("locate (search window, 12.5 s recording)", |b| {
+        b.iter(|| black_box(search_locator.locate(black_box(&long), &hints)))
     });
 
     let chirp = Chirp::localization(&config.setup());

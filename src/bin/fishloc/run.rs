@@ -137,8 +137,8 @@ fn log_clock_sync_at_start() {
     match fishloc::robot::time_sync::clock_sync() {
         sync @ ClockSync::Synchronised(_) => log::info!("system clock at start: {sync}"),
         sync => log::warn!(
-            "system clock at start: {sync}; the capture window is placed by this clock, so if it is off by more \
-             than the window's slack, no chirp is heard"
+            "system clock at start: {sync}; the capture window is placed by this clock: if it is off by more \
+             than the window's slack, the first window hears nothing and the daemon searches a whole period"
         ),
     }
 }

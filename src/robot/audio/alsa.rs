@@ -64,7 +64,7 @@ pub struct AlsaSettings {
     pub sample_format: SampleFormatChoice,
     /// ALSA buffer in frames; 0 for cpal's default.
     pub buffer_frames: u32,
-    /// Frames the ring holds: the longest window plus slack.
+    /// Frames the ring holds: the longest window (a search window) plus slack.
     pub ring_frames: usize,
     pub reopen_backoff_max: Duration,
 }
@@ -78,7 +78,7 @@ impl AlsaSettings {
             sample_rate: config.sample_rate_hz,
             sample_format: audio.sample_format,
             buffer_frames: audio.buffer_frames,
-            ring_frames: config.window_samples() + (RING_SLACK_S * config.fs()) as usize,
+            ring_frames: config.search_window_samples() + (RING_SLACK_S * config.fs()) as usize,
             reopen_backoff_max: Duration::from_secs_f64(audio.reopen_backoff_max_s),
         }
     }
