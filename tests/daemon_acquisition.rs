@@ -2,6 +2,8 @@
 //! than the capture window's slack at start, or stepped mid-run, is found by a search window
 //! and tracked again, and a command heard while searching moves no fin.
 
+mod common;
+
 use std::sync::Arc;
 
 use fishloc::config::{distance, Config};
@@ -235,5 +237,47 @@ fn a_step_mid_run_is_lost_after_the_configured_cycles_then_found_again() {
             .filter(|t| t.time_s > searched_from && t.time_s < first_again - 1e-6)
             .all(|t| !t.on),
         "{label}: a fin went on while searching"
+    );
+}
+
+#[test]
+fn fishloc_run_on_a_clock_off_by_one_and_a_half_seconds_finds_the_transmission() {
+    let dir = tempfile::tempdir().unwrap();
+    let results = dir.path().join("results.jsonl");
+    let output = common::fishloc()
+        .args([
+            "run",
+            "--sim",
+            "--sim-clock-offset-s",
+            "1.5",
+            "--cycles",
+            "4",
+            "--results",
+        ])
+        .arg(&results)
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&output.stdout);
+    assert!(output.status.success(), "{}", String::from_utf8_lossy(&output.stderr));
+    let cycles: Vec<&str> = stdout.lines().filter(|l| l.starts_with('#')).collect();
+    assert_eq!(cycles.len(), 4, "{stdout}");
+    let shown: Vec<(bool, bool)> = cycles
+        .iter()
+        .map(|l| (l.contains(" searching "), l.contains(" at (")))
+        .collect();
+    // A normal window without a fix, the search's fix, then normal windows' fixes.
+    assert_eq!(
+        shown,
+        [(false, false), (true, true), (false, true), (false, true)],
+        "{stdout}"
+    );
+    let states: Vec<String> = std::fs::read_to_string(&results)
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str::<serde_json::Value>(l).unwrap()["state"].to_string())
+        .collect();
+    assert_eq!(
+        states,
+        ["\"tracking\"", "\"searching\"", "\"tracking\"", "\"tracking\""]
     );
 }

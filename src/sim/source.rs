@@ -461,6 +461,44 @@ mod tests {
     }
 
     #[test]
+    fn a_search_window_holds_every_transmission_reaching_into_it() {
+        let config = Config::default();
+        let clock = Arc::new(SimClock::new(START + 3.0, 0.0).unwrap());
+        let mut source = SimSource::new(&config, Arc::clone(&clock), SimSettings::default()).unwrap();
+        // Opening 0.3 s before a transmission: the next one, 10.3 s in, is inside too.
+        let window = CaptureWindow {
+            start_local_s: START + 10.0 - 0.3,
+            frames: config.search_window_samples(),
+            sample_rate: config.sample_rate_hz,
+        };
+        let mut frames = Vec::new();
+        source.capture(&window, &mut frames).unwrap();
+        let truth = source.truths().last().unwrap();
+        assert_eq!(truth.period_index, (START / 10.0) as i64 + 1);
+        assert!(truth.sequence_inside);
+        let mut mono = Vec::new();
+        to_mono(&frames, 2, config.capture.channel, &mut mono).unwrap();
+        assert_eq!(mono.len(), config.search_window_samples());
+        let fs = config.fs();
+        let rms = |from_s: f64, to_s: f64| {
+            let part = &mono[(from_s * fs) as usize..(to_s * fs) as usize];
+            (part.iter().map(|v| f64::from(*v).powi(2)).sum::<f64>() / part.len() as f64).sqrt()
+        };
+        // Both sequences stand far above the quiet between them.
+        let quiet = rms(4.0, 9.0);
+        assert!(rms(0.3, 1.3) > 5.0 * quiet && rms(10.3, 11.3) > 5.0 * quiet, "{quiet}");
+        let hints = LocateHints::from_setup(&config.setup());
+        let outcome = Locator::new(&config.search_setup()).locate(&mono, &hints);
+        let Verdict::Fix(s) = &outcome.verdict else {
+            panic!("{outcome:?}")
+        };
+        assert!(crate::config::distance(s.position_m, truth.position_m) < 0.15);
+        // The fix is one of the two transmissions, a whole period apart.
+        let bias_s = s.clock_bias_m / config.sound_speed_m_s;
+        assert!((bias_s - 0.3).abs() < 1e-3 || (bias_s - 10.3).abs() < 1e-3, "{bias_s}");
+    }
+
+    #[test]
     fn command_plans_pick_periods() {
         let every = CommandPlan::EveryKth { k: 3 };
         let picked: Vec<_> = (0..9).map(|p| every.command_for(p)).collect();

@@ -257,9 +257,10 @@ fn describe(report: &CycleReport, truths: Option<&TruthLog>) -> String {
     };
     let on = |b: bool| if b { "on " } else { "off" };
     let mut line = format!(
-        "#{:<4} {}  {position}  clock {:+.3} ms {:+.1} ppm{}  command {command}  fins tail {} left {} right {}",
+        "#{:<4} {}  {:<9}  {position}  clock {:+.3} ms {:+.1} ppm{}  command {command}  fins tail {} left {} right {}",
         r.cycle,
         r.time_utc,
+        r.state.name(),
         r.clock.offset_s * 1e3,
         r.clock.drift_ppm,
         if r.clock.window_moved { " (window moved)" } else { "" },
