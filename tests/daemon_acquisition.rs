@@ -29,8 +29,9 @@ struct Run {
     lines: Vec<serde_json::Value>,
 }
 
-/// Runs `cycles` on `clock` with a command in every transmission.
-fn run(clock: Arc<SimClock>, cycles: u64) -> Run {
+/// Runs `cycles` on `clock` with a command in every transmission; `right_at_start` tells the
+/// daemon the clock was right at start (as NTP's flag would).
+fn run(clock: Arc<SimClock>, cycles: u64, right_at_start: bool) -> Run {
     let config = Config::default();
     let settings = SimSettings {
         commands: CommandPlan::EveryKth { k: 1 },
@@ -51,6 +52,9 @@ fn run(clock: Arc<SimClock>, cycles: u64) -> Run {
         clock_runs_by_itself: false,
     })
     .unwrap();
+    if right_at_start {
+        daemon = daemon.with_clock_right_at_start();
+    }
     let mut reports = Vec::new();
     let stop = daemon.run(&|| false, Some(cycles), &mut |r| reports.push(r.clone()));
     assert_eq!(stop.unwrap(), StopReason::CyclesDone);
@@ -93,8 +97,9 @@ fn first_audible_period(run: &Run, cycle: usize) -> i64 {
 /// Checks cycles `from..`: the first normal window with a fix comes within
 /// [`MAX_PERIODS_TO_TRACKING`] of `audible_period`, every later cycle is a normal window with
 /// a fix as accurate as a normal run's and its command the one played; the clock's offset is
-/// the receiver's error modulo the period. Returns the first tracking fix's cycle.
-fn assert_tracking_again(run: &Run, from: usize, audible_period: i64, label: &str) -> usize {
+/// the receiver's error modulo the period, flagged `ambiguous`. Returns the first tracking fix's
+/// cycle.
+fn assert_tracking_again(run: &Run, from: usize, audible_period: i64, ambiguous: bool, label: &str) -> usize {
     let config = Config::default();
     let period_s = config.schedule.period_s;
     let tracked = (from..run.reports.len())
@@ -124,12 +129,14 @@ fn assert_tracking_again(run: &Run, from: usize, audible_period: i64, label: &st
         assert!(error_m < 0.10, "{label}: cycle {c}: {error_m} m");
         assert_eq!(r.fix.command.map(|c| c.command), t.command, "{label}: cycle {c}");
         let measured = r.clock.measured_offset_s.expect("an offset");
-        let truth = t.clock_error_s - period_s * (t.clock_error_s / period_s).round();
+        let error = measured - t.clock_error_s;
+        let error = error - period_s * (error / period_s).round();
         assert!(
-            (measured - truth).abs() < 1e-4,
-            "{label}: cycle {c}: {measured} vs {truth}"
+            error.abs() < 1e-4,
+            "{label}: cycle {c}: {measured} vs {}",
+            t.clock_error_s
         );
-        assert!(r.clock.period_ambiguous, "{label}: cycle {c}");
+        assert_eq!(r.clock.period_ambiguous, ambiguous, "{label}: cycle {c}");
         assert!(r.clock.rejected.is_none(), "{label}: cycle {c}: {:?}", r.clock);
     }
     tracked
@@ -171,7 +178,7 @@ fn assert_no_command_while_searching(run: &Run, label: &str) {
 fn a_wrong_clock_at_start_is_found_by_a_search_and_tracked() {
     for offset_s in [1.5, -1.5, 4.0, -4.0, 123.0] {
         let label = format!("offset {offset_s:+} s");
-        let run = run(clock(offset_s), 8);
+        let run = run(clock(offset_s), 8, false);
         assert_eq!(run.lines.len(), run.reports.len());
         // The first window is a normal one; it gives no fix, so the daemon searches.
         assert_eq!(run.reports[0].record.state, AcquisitionState::Tracking, "{label}");
@@ -180,20 +187,30 @@ fn a_wrong_clock_at_start_is_found_by_a_search_and_tracked() {
         assert_eq!(run.lines[1]["state"], "searching", "{label}");
         assert_eq!(run.lines[0]["clock"]["period_ambiguous"], false, "{label}");
         assert_eq!(run.lines[1]["clock"]["period_ambiguous"], true, "{label}");
-        assert_tracking_again(&run, 1, first_audible_period(&run, 0), &label);
+        assert_tracking_again(&run, 1, first_audible_period(&run, 0), true, &label);
         assert_no_command_while_searching(&run, &label);
     }
 }
 
 #[test]
 fn a_step_mid_run_is_lost_after_the_configured_cycles_then_found_again() {
+    for right_at_start in [false, true] {
+        let label = if right_at_start {
+            "step of -7 s, the clock right at start"
+        } else {
+            "step of -7 s"
+        };
+        step_mid_run(right_at_start, label);
+    }
+}
+
+fn step_mid_run(right_at_start: bool, label: &str) {
     let config = Config::default();
     let lost_after = config.acquisition.lost_after_cycles as usize;
     let clock = clock(0.0);
     let step_at_true_s = START + 41.0;
     clock.step_at_true_s(step_at_true_s, -7.0);
-    let run = run(Arc::clone(&clock), 14);
-    let label = "step of -7 s";
+    let run = run(Arc::clone(&clock), 14, right_at_start);
     let first_after = run
         .truths
         .iter()
@@ -212,11 +229,18 @@ fn a_step_mid_run_is_lost_after_the_configured_cycles_then_found_again() {
     }
     let search = first_after + lost_after;
     assert_eq!(run.reports[search].record.state, AcquisitionState::Searching, "{label}");
-    // Found modulo the period: -7 s is +3 s.
-    let tracked = assert_tracking_again(&run, search, first_audible_period(&run, search), label);
+    // The search sees +3 s modulo the period; the step measured since the last fix makes it
+    // -7 s, known whole only when the clock was right at start.
+    let audible = first_audible_period(&run, search);
+    let tracked = assert_tracking_again(&run, search, audible, !right_at_start, label);
     let clock_record = &run.reports[tracked].record.clock;
     assert!((clock_record.stepped_s + 7.0).abs() < 1e-6, "{clock_record:?}");
-    assert!((clock_record.correction_s - 3.0).abs() < 0.01, "{clock_record:?}");
+    assert!((clock_record.correction_s + 7.0).abs() < 0.01, "{clock_record:?}");
+    let true_error = run.truths[tracked].clock_error_s;
+    assert!(
+        (clock_record.offset_s - true_error).abs() < 1e-4,
+        "{clock_record:?} vs {true_error}"
+    );
     // The drift learned before the step carries over.
     assert!((clock_record.drift_ppm - DRIFT_PPM).abs() < 5.0, "{clock_record:?}");
     // Commands obeyed only from normal windows with a fix; none from the search.

@@ -17,10 +17,14 @@
 //! changes nothing.
 //!
 //! Period ambiguity: a periodic transmission gives the clock offset modulo the period, so a
-//! search takes the offset nearest zero ([`offset_modulo_period`]) and the offset stays
-//! `period_ambiguous` from then on: nothing in the tank tells which period the transmitter
-//! was in. (Normal windows make the schedule's standing assumption, a clock within the capture
-//! window's slack of right, and are not flagged.)
+//! search takes the value nearest the offset the daemon expected ([`offset_nearest`]: the
+//! tracker's prediction plus the clock steps measured since it last learned an offset; 0 before
+//! any). That expectation is anchored only when the clock was known right at start (NTP had set
+//! it, [`Acquisition::with_clock_right_at_start`]): every change since is then a measured step or
+//! the tracked drift, so the period is known. Otherwise the offset stays `period_ambiguous` from
+//! the search on: nothing in the tank tells which period the transmitter was in. (Normal windows
+//! make the schedule's standing assumption, a clock within the capture window's slack of right,
+//! and are not flagged.)
 
 use serde::Serialize;
 
@@ -64,6 +68,7 @@ pub struct Acquisition {
     confirmed: bool,
     /// Consecutive normal windows without an accepted fix.
     misses: u32,
+    clock_right_at_start: bool,
     period_ambiguous: bool,
 }
 
@@ -75,8 +80,16 @@ impl Acquisition {
             state: AcquisitionState::Tracking,
             confirmed: false,
             misses: 0,
+            clock_right_at_start: false,
             period_ambiguous: false,
         }
+    }
+
+    /// The clock was known right at start (NTP had set it): a search's offset, taken nearest
+    /// the expected one, is then not ambiguous.
+    pub fn with_clock_right_at_start(mut self) -> Acquisition {
+        self.clock_right_at_start = true;
+        self
     }
 
     /// The state the next window is captured in.
@@ -98,7 +111,7 @@ impl Acquisition {
                 self.state = AcquisitionState::Tracking;
                 self.confirmed = false;
                 self.misses = 0;
-                self.period_ambiguous = true;
+                self.period_ambiguous = !self.clock_right_at_start;
             }
             (AcquisitionState::Searching, WindowOutcome::NoFix) => {}
             (AcquisitionState::Tracking, WindowOutcome::Fix) => {
@@ -116,9 +129,11 @@ impl Acquisition {
     }
 }
 
-/// `offset_s` less the whole periods that bring it nearest zero: in [-period/2, period/2].
-pub fn offset_modulo_period(offset_s: f64, period_s: f64) -> f64 {
-    offset_s - period_s * (offset_s / period_s).round()
+/// `offset_s` less the whole periods that bring it nearest `expected_s`: within half a period
+/// of it.
+pub fn offset_nearest(offset_s: f64, expected_s: f64, period_s: f64) -> f64 {
+    let from_expected_s = offset_s - expected_s;
+    expected_s + from_expected_s - period_s * (from_expected_s / period_s).round()
 }
 
 #[cfg(test)]
@@ -196,17 +211,26 @@ mod tests {
     }
 
     #[test]
-    fn the_offset_is_taken_nearest_zero_modulo_the_period() {
-        for (offset, expected) in [
-            (1.5, 1.5),
-            (-1.5, -1.5),
-            (4.0, 4.0),
-            (123.0, 3.0),
-            (-7.0, 3.0),
-            (8.0, -2.0),
+    fn the_offset_is_taken_nearest_the_expected_one_modulo_the_period() {
+        for (offset, expected, got_expected) in [
+            (1.5, 0.0, 1.5),
+            (-1.5, 0.0, -1.5),
+            (4.0, 0.0, 4.0),
+            (123.0, 0.0, 3.0),
+            (8.0, 0.0, -2.0),
+            // A step of -7 s measured: the search's +3 s is -7 s.
+            (3.0, -7.0, -7.0),
+            (13.002, -6.999, -6.998),
         ] {
-            let got = offset_modulo_period(offset, 10.0);
-            assert!((got - expected).abs() < 1e-9, "{offset}: {got}");
+            let got = offset_nearest(offset, expected, 10.0);
+            assert!((got - got_expected).abs() < 1e-9, "{offset} near {expected}: {got}");
         }
+    }
+
+    #[test]
+    fn a_clock_right_at_start_leaves_no_period_ambiguity() {
+        let mut a = acquisition(3).with_clock_right_at_start();
+        assert_eq!(states(&mut a, &[false, true]), [Searching, Tracking]);
+        assert!(!a.period_ambiguous());
     }
 }

@@ -57,7 +57,7 @@ use crate::core::capture::{to_mono, CaptureInfo};
 use crate::core::command::{CommandBank, DetectedCommand};
 use crate::core::pipeline::{Locator, NoSignalReason, Outcome, Verdict};
 use crate::core::report::FixRecord;
-use crate::robot::acquisition::{offset_modulo_period, Acquisition, AcquisitionState, WindowOutcome};
+use crate::robot::acquisition::{offset_nearest, Acquisition, AcquisitionState, WindowOutcome};
 use crate::robot::audio::{AudioError, AudioSource, CaptureWindow};
 use crate::robot::clock::Clock;
 use crate::robot::drift::{ClockSample, DriftError, DriftRejection, DriftTracker};
@@ -197,6 +197,9 @@ pub struct Daemon {
     previous_correction_s: f64,
     /// Wall-clock minus monotonic time at the first cycle (s).
     unstepped_gap_s: Option<f64>,
+    /// `stepped_s` when the tracker last learned an offset: the steps since then are not in
+    /// its prediction.
+    stepped_at_last_learned_s: f64,
     /// The source's overrun count at its latest successful capture.
     xruns: u64,
 }
@@ -224,9 +227,17 @@ impl Daemon {
             cycle: 0,
             previous_correction_s: 0.0,
             unstepped_gap_s: None,
+            stepped_at_last_learned_s: 0.0,
             xruns: 0,
             config,
         })
+    }
+
+    /// The clock was known right at start (NTP had set it): a search's offset is then known
+    /// whole (see [`crate::robot::acquisition`]).
+    pub fn with_clock_right_at_start(mut self) -> Daemon {
+        self.acquisition = self.acquisition.with_clock_right_at_start();
+        self
     }
 
     /// Runs cycles until `stop()` says so, `max_cycles` are done or the source is exhausted,
@@ -427,7 +438,9 @@ impl Daemon {
     }
 
     /// Feeds an accepted fix's clock offset to the tracker and reports the clock. A search
-    /// window's offset is taken modulo the period, and the tracker steps to it.
+    /// window's offset is known modulo the period: it is taken nearest the offset expected (the
+    /// window's correction plus the clock steps since the tracker last learned one), and the
+    /// tracker steps to it.
     fn track_clock(
         &mut self,
         state: AcquisitionState,
@@ -443,7 +456,10 @@ impl Daemon {
             let offset_s = bias - hints.expected_start_s + correction_s;
             match state {
                 AcquisitionState::Tracking => offset_s,
-                AcquisitionState::Searching => offset_modulo_period(offset_s, self.schedule.period_s()),
+                AcquisitionState::Searching => {
+                    let expected_s = correction_s + stepped_s - self.stepped_at_last_learned_s;
+                    offset_nearest(offset_s, expected_s, self.schedule.period_s())
+                }
             }
         });
         let mut rejected = None;
@@ -470,8 +486,9 @@ impl Daemon {
                 }
             };
             rejected = drift.last_update_rejected;
-            if let Some(r) = rejected {
-                log::warn!("cycle {}: clock offset not learned: {r}", self.cycle);
+            match rejected {
+                Some(r) => log::warn!("cycle {}: clock offset not learned: {r}", self.cycle),
+                None => self.stepped_at_last_learned_s = stepped_s,
             }
         }
         let one_sample_s = 1.0 / self.config.fs();

@@ -68,6 +68,7 @@ pub fn run(config: Config, options: &RunOptions) -> anyhow::Result<()> {
     });
     let sink = JsonlFile::open(&results)?;
 
+    let mut clock_right_at_start = false;
     let (clock, source, fins, clock_runs_by_itself, truths): Edges = match backend {
         AudioBackend::Sim => {
             let clock = Arc::new(
@@ -92,7 +93,7 @@ pub fn run(config: Config, options: &RunOptions) -> anyhow::Result<()> {
             (clock, Box::new(source), fins, options.speed > 0.0, None)
         }
         AudioBackend::Alsa => {
-            log_clock_sync_at_start();
+            clock_right_at_start = log_clock_sync_at_start();
             let clock: Arc<dyn Clock> = Arc::new(SystemClock);
             let source = alsa_source(&config, Arc::clone(&clock))?;
             let fins = fins(&config, fin_output, Arc::clone(&clock))?;
@@ -117,6 +118,9 @@ pub fn run(config: Config, options: &RunOptions) -> anyhow::Result<()> {
         clock_runs_by_itself,
     })
     .context("cannot start the daemon")?;
+    if clock_right_at_start {
+        daemon = daemon.with_clock_right_at_start();
+    }
     if truths.is_some() {
         println!(
             "simulated tank: receiver clock {:+.1} ms, {:+.1} ppm; results to {}",
@@ -132,14 +136,21 @@ pub fn run(config: Config, options: &RunOptions) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// The live capture window is placed by the system clock: say at start whether NTP had set it.
-fn log_clock_sync_at_start() {
+/// The live capture window is placed by the system clock: say at start whether NTP had set it,
+/// and return whether it had (a search then knows the offset's whole periods).
+fn log_clock_sync_at_start() -> bool {
     match fishloc::robot::time_sync::clock_sync() {
-        sync @ ClockSync::Synchronised(_) => log::info!("system clock at start: {sync}"),
-        sync => log::warn!(
-            "system clock at start: {sync}; the capture window is placed by this clock: if it is off by more \
+        sync @ ClockSync::Synchronised(_) => {
+            log::info!("system clock at start: {sync}");
+            true
+        }
+        sync => {
+            log::warn!(
+                "system clock at start: {sync}; the capture window is placed by this clock: if it is off by more \
              than the window's slack, the first window hears nothing and the daemon searches a whole period"
-        ),
+            );
+            false
+        }
     }
 }
 
