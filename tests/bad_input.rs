@@ -378,6 +378,19 @@ fn rows(dir: &Path) -> Vec<Row> {
             expect: error("search.toml", "makes a search window (period + capture.window_s)"),
         },
         Row {
+            input: "config whose watchdog would trip during a search (fins.watchdog_s = 20)",
+            config: Some(config_file(
+                dir,
+                "watchdog.toml",
+                DEFAULT_TOML.replace("watchdog_s = 30.0", "watchdog_s = 20.0"),
+            )),
+            recording: clean.clone(),
+            expect: error(
+                "watchdog.toml",
+                "key `fins.watchdog_s`: 20 s must exceed the longest cycle, 22.5 s",
+            ),
+        },
+        Row {
             input: "config with a negative lost count (acquisition.lost_after_cycles = -1)",
             config: Some(config_file(
                 dir,

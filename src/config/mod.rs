@@ -308,12 +308,16 @@ impl Config {
         Ok(())
     }
 
+    /// The daemon feeds the watchdog once per cycle, and its longest cycle waits up to a period
+    /// for a search window's opening and then records the search window.
     fn check_watchdog_against_period(&self) -> Result<(), Invalid> {
-        if self.fins.watchdog_s <= self.schedule.period_s {
+        let longest_cycle_s = self.schedule.period_s + self.search_window_s();
+        if self.fins.watchdog_s <= longest_cycle_s {
             return Err(Invalid::new(
                 "fins.watchdog_s",
                 format!(
-                    "{} s must exceed schedule.period_s {} s: the daemon feeds the watchdog once per cycle",
+                    "{} s must exceed the longest cycle, {longest_cycle_s} s (schedule.period_s {} s of waiting, then a \
+                     search window of schedule.period_s + capture.window_s): the daemon feeds the watchdog once per cycle",
                     self.fins.watchdog_s, self.schedule.period_s
                 ),
             ));
