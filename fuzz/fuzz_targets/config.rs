@@ -2,10 +2,12 @@
 //! (`fishloc fins-off`'s reading of `[fins]` alone). Both must return, an accepted config must be
 //! one the pipeline can be built from without an unbounded allocation or loop (the search
 //! window of `[acquisition]` included), and every accepted config's `[fins]` is accepted alone
-//! too, with the same pins.
+//! too, with the same pins. An accepted `[depth]` gives an MS5837 ratio and a water column that
+//! turns a pressure into a finite z.
 #![no_main]
 
 use fishloc::config::{Config, FinsConfig, MAX_SOLVER_ITERATIONS, MAX_WINDOW_SAMPLES};
+use fishloc::robot::depth::ms5837::Oversampling;
 use libfuzzer_sys::fuzz_target;
 
 fuzz_target!(|text: &str| {
@@ -26,6 +28,14 @@ fuzz_target!(|text: &str| {
             assert!(config.solver.max_iterations <= MAX_SOLVER_ITERATIONS);
             assert!(config.speakers.len() >= 4);
             assert!(config.speakers.iter().all(|s| s.position_m.iter().all(|v| v.is_finite())));
+            if let Some(depth) = &config.depth {
+                assert!(Oversampling::from_ratio(depth.oversampling).is_some());
+                assert!(depth.sample_rate_hz > 0.0 && depth.sample_rate_hz.is_finite());
+                let surface_pa = depth.surface_pressure_pa.unwrap_or(101_325.0);
+                let water = depth.water_column(&config.tank, surface_pa, 100.0, depth.pressure_sigma_pa);
+                let fix = water.fix(surface_pa + 20_000.0, 20.0, 1);
+                assert!(fix.microphone_z_m.is_finite() && fix.microphone_z_sigma_m.is_finite());
+            }
         }
         Err(e) => assert!(e.to_string().starts_with("config fuzz.toml: "), "{e}"),
     }
