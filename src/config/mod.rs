@@ -9,10 +9,10 @@
 //!
 //! One file per section, or per few small sections that belong together: `signal` (sound speed,
 //! sample rate, chirp, sequence), `speakers`, `tank`, `processing` (capture, detection, solver),
-//! `audio`, `timing` (schedule, drift), `fins`, `commands`, `depth`, `output` and `transmit`.
-//! Each holds its section's checks as free functions (`validate*`) taking the section: the
-//! robot's sections and the core's are checked alike, and a core type keeps its one definition,
-//! in the core, with no impl or trait added to it from here. A check that reads more than one section is one of
+//! `audio`, `timing` (schedule, drift, acquisition), `fins`, `commands`, `depth`, `output` and
+//! `transmit`. Each holds its section's checks as free functions (`validate*`) taking the
+//! section: the robot's sections and the core's are checked alike, and a core type keeps its one
+//! definition, in the core, with no impl or trait added to it from here. A check that reads more than one section is one of
 //! [`Config`]'s `check_*` methods below, and `Config::validate` lists every step in order.
 //!
 //! May import: [`crate::core`]. Never: files, devices, threads, clocks (this is a schema).
@@ -45,7 +45,7 @@ pub use depth::{
 pub use fins::{FinOutputKind, FinPatternConfig, FinsConfig};
 pub use output::OutputConfig;
 pub use processing::{MAX_REFINE_PASSES, MAX_SOLVER_ITERATIONS};
-pub use timing::{DriftConfig, ScheduleConfig};
+pub use timing::{AcquisitionConfig, DriftConfig, ScheduleConfig};
 pub use transmit::TransmitConfig;
 
 pub use crate::core::capture::{AutoKeyword, ChannelChoice};
@@ -89,6 +89,7 @@ pub struct Config {
     pub audio: AudioConfig,
     pub schedule: ScheduleConfig,
     pub drift: DriftConfig,
+    pub acquisition: AcquisitionConfig,
     pub fins: FinsConfig,
     pub commands: CommandSettings,
     /// The depth sensor; absent: none.
@@ -158,6 +159,25 @@ impl Config {
         (self.capture.window_s * self.fs()).round() as usize
     }
 
+    /// Seconds in a search window: a period plus a normal window, so that wherever the
+    /// transmission falls, one normal window's worth around it lies inside.
+    pub fn search_window_s(&self) -> f64 {
+        self.schedule.period_s + self.capture.window_s
+    }
+
+    /// Samples in one search window.
+    pub fn search_window_samples(&self) -> usize {
+        (self.search_window_s() * self.fs()).round() as usize
+    }
+
+    /// What the core is told for a search window: the setup with the capture window a search
+    /// window long.
+    pub fn search_setup(&self) -> Setup {
+        let mut setup = self.setup();
+        setup.capture.window_s = self.search_window_s();
+        setup
+    }
+
     /// Every check, in file order. A check across sections comes right after the own checks of
     /// the last section it reads, so it only sees values that passed those, and a value that
     /// breaks several rules is always reported under the same one. The channel map's length is
@@ -179,6 +199,8 @@ impl Config {
         timing::validate_schedule(&self.schedule)?;
         self.check_period_against_window()?;
         timing::validate_drift(&self.drift)?;
+        timing::validate_acquisition(&self.acquisition)?;
+        self.check_search_window()?;
         fins::validate(&self.fins)?;
         self.check_watchdog_against_period()?;
         commands::validate(&self.commands)?;
@@ -285,12 +307,29 @@ impl Config {
         Ok(())
     }
 
+    fn check_search_window(&self) -> Result<(), Invalid> {
+        if self.search_window_samples() > MAX_WINDOW_SAMPLES {
+            return Err(Invalid::new(
+                "schedule.period_s",
+                format!(
+                    "{} s makes a search window (period + capture.window_s) of more than {MAX_WINDOW_SAMPLES} samples",
+                    self.schedule.period_s
+                ),
+            ));
+        }
+        Ok(())
+    }
+
+    /// The daemon feeds the watchdog once per cycle, and its longest cycle waits up to a period
+    /// for a search window's opening and then records the search window.
     fn check_watchdog_against_period(&self) -> Result<(), Invalid> {
-        if self.fins.watchdog_s <= self.schedule.period_s {
+        let longest_cycle_s = self.schedule.period_s + self.search_window_s();
+        if self.fins.watchdog_s <= longest_cycle_s {
             return Err(Invalid::new(
                 "fins.watchdog_s",
                 format!(
-                    "{} s must exceed schedule.period_s {} s: the daemon feeds the watchdog once per cycle",
+                    "{} s must exceed the longest cycle, {longest_cycle_s} s (schedule.period_s {} s of waiting, then a \
+                     search window of schedule.period_s + capture.window_s): the daemon feeds the watchdog once per cycle",
                     self.fins.watchdog_s, self.schedule.period_s
                 ),
             ));
