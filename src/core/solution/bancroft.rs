@@ -70,21 +70,7 @@ pub(super) fn candidates(rows: &[Row]) -> Result<Vec<Vector4<f64>>, Rejection> {
     let v = cholesky.solve(&b_ones);
 
     // <y, y> = 2 lambda gives <v,v> lambda^2 + 2 (<u,v> - 1) lambda + <u,u> = 0.
-    let qa = lorentz(&v, &v);
-    let qb = 2.0 * (lorentz(&u, &v) - 1.0);
-    let qc = lorentz(&u, &u);
-    let lambdas: Vec<f64> = if qa.abs() <= 1e-12 * (qb.abs() + qc.abs()) {
-        vec![-qc / qb]
-    } else {
-        // Noise can push the discriminant slightly negative; the vertex is then the best start.
-        let root = (qb * qb - 4.0 * qa * qc).max(0.0).sqrt();
-        if root == 0.0 {
-            vec![-qb / (2.0 * qa)]
-        } else {
-            let q = -0.5 * (qb + qb.signum() * root);
-            vec![q / qa, qc / q]
-        }
-    };
+    let lambdas = lambda_roots(lorentz(&v, &v), lorentz(&u, &v), lorentz(&u, &u));
     Ok(lambdas
         .into_iter()
         .map(|lambda| {
@@ -98,4 +84,22 @@ pub(super) fn candidates(rows: &[Row]) -> Result<Vec<Vector4<f64>>, Rejection> {
 /// The Lorentz product <u, v> = u0 v0 + u1 v1 + u2 v2 - u3 v3.
 fn lorentz(u: &Vector4<f64>, v: &Vector4<f64>) -> f64 {
     u.xyz().dot(&v.xyz()) - u.w * v.w
+}
+
+/// The roots of <v,v> lambda^2 + 2 (<u,v> - 1) lambda + <u,u> = 0, given the three Lorentz
+/// products, under whichever Lorentz product the caller's problem has (4D here, 3D with the
+/// depth known): one where the quadratic degenerates, the vertex where noise pushed the
+/// discriminant slightly negative (it is then the best start), else both.
+pub(super) fn lambda_roots(vv: f64, uv: f64, uu: f64) -> Vec<f64> {
+    let (qa, qb, qc) = (vv, 2.0 * (uv - 1.0), uu);
+    if qa.abs() <= 1e-12 * (qb.abs() + qc.abs()) {
+        return vec![-qc / qb];
+    }
+    let root = (qb * qb - 4.0 * qa * qc).max(0.0).sqrt();
+    if root == 0.0 {
+        vec![-qb / (2.0 * qa)]
+    } else {
+        let q = -0.5 * (qb + qb.signum() * root);
+        vec![q / qa, qc / q]
+    }
 }

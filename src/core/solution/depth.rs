@@ -104,21 +104,7 @@ pub(super) fn candidates(rows: &[Row], depth: &DepthMeasurement) -> Result<Vec<V
     let cholesky = normal_equations::factor(&normal).ok_or(Rejection::Degenerate)?;
     let u = cholesky.solve(&b_alpha);
     let v = cholesky.solve(&b_ones);
-    let qa = lorentz(&v, &v);
-    let qb = 2.0 * (lorentz(&u, &v) - 1.0);
-    let qc = lorentz(&u, &u);
-    let lambdas: Vec<f64> = if qa.abs() <= 1e-12 * (qb.abs() + qc.abs()) {
-        vec![-qc / qb]
-    } else {
-        // Noise can push the discriminant slightly negative; the vertex is then the best start.
-        let root = (qb * qb - 4.0 * qa * qc).max(0.0).sqrt();
-        if root == 0.0 {
-            vec![-qb / (2.0 * qa)]
-        } else {
-            let q = -0.5 * (qb + qb.signum() * root);
-            vec![q / qa, qc / q]
-        }
-    };
+    let lambdas = super::bancroft::lambda_roots(lorentz(&v, &v), lorentz(&u, &v), lorentz(&u, &u));
     Ok(lambdas
         .into_iter()
         .map(|lambda| {
