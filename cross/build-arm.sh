@@ -199,7 +199,7 @@ if [[ ${FISHLOC_SKIP_MUSL:-0} != 1 ]]; then
     export CARGO_TARGET_ARM_UNKNOWN_LINUX_MUSLEABIHF_RUNNER="qemu-arm -cpu arm1176"
     export FISHLOC_TEST_RUNNER="qemu-arm -cpu arm1176"
     # shellcheck disable=SC2054 # one argument; the comma belongs to cargo
-    musl_args=(--profile arm-test --locked --no-default-features --features gpio,systemd --target "$musl_target"
+    musl_args=(--profile arm-test --locked --no-default-features --features gpio,depth,systemd --target "$musl_target"
         "${build_std[@]}")
     musl_tests=(--lib --test reference --test golden --test fuzz_regressions --test daemon_notify --test daemon_faults
         --test bad_input)
