@@ -8,7 +8,7 @@ root=$(dirname "$here")
 reference=${FISHLOC_REFERENCE_DIR:-$root/../shared/reference}
 corpus=$here/corpus
 mkdir -p "$corpus/wav_locate" "$corpus/config" "$corpus/samples_locate" "$corpus/solver" "$corpus/command" \
-    "$corpus/dataset" "$corpus/depth_decode"
+    "$corpus/dataset" "$corpus/depth_decode" "$corpus/results_log"
 
 if [ -f "$reference/10ms_chirp_seq.wav" ]; then
     cp -f "$reference"/*.wav "$corpus/wav_locate/"
@@ -50,6 +50,9 @@ if [ -f "$eval_dev/truth.jsonl" ]; then
 else
     echo "seed.sh: no eval-dev files in $eval_dev; the dataset corpus starts empty" >&2
 fi
+
+# results_log: the results log of a short simulated run.
+"$fishloc" run --sim --cycles 2 --results "$corpus/results_log/run.jsonl" >/dev/null
 
 # samples_locate, solver, command and depth_decode take structured input (the arbitrary crate): a few random seeds.
 for i in 1 2 3 4; do

@@ -4,7 +4,8 @@
 //! [`clock`] (wall and monotonic time), [`schedule`] (when the transmitter plays), [`drift`]
 //! (the receiver clock's offset and drift), [`acquisition`] (tracking or searching for the
 //! transmission), [`sink`] (the results log), [`notify`] (the
-//! service manager: readiness, status, watchdog), [`time_sync`] (whether NTP had set the system
+//! service manager: readiness, status, watchdog), [`status`] (the results log summarised for
+//! `fishloc status`), [`time_sync`] (whether NTP had set the system
 //! clock at start).
 //!
 //! May import: [`crate::core`], [`crate::config`], [`crate::io`]. Never: the simulator or the
@@ -20,4 +21,5 @@ pub mod fins;
 pub mod notify;
 pub mod schedule;
 pub mod sink;
+pub mod status;
 pub mod time_sync;

@@ -163,6 +163,18 @@ enum Command {
         #[arg(long)]
         config: Option<PathBuf>,
     },
+    /// What the results log says of the robot: tracking or searching, the last fix's age and
+    /// quality, the clock's offset and drift, capture overruns, commands obeyed.
+    Status {
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// The results log (default: the config's output.results_log).
+        #[arg(long)]
+        results: Option<PathBuf>,
+        /// One JSON object instead of a sentence.
+        #[arg(long)]
+        json: bool,
+    },
     /// Accuracy evaluation on the paper's positions at several SNRs, multipath on, or with
     /// --dataset on recordings with ground truth (prints figures).
     Eval {
@@ -312,6 +324,20 @@ fn load_config(path: Option<&Path>) -> anyhow::Result<Config> {
     }
 }
 
+/// `status`: the results log at `path`, summarised now.
+fn status(path: PathBuf, json: bool) -> anyhow::Result<()> {
+    let log =
+        std::fs::read_to_string(&path).with_context(|| format!("{}: cannot read the results log", path.display()))?;
+    let now_s = chrono::Utc::now().timestamp_millis() as f64 / 1e3;
+    let status = fishloc::robot::status::Status::of_log(&log, now_s).with_context(|| path.display().to_string())?;
+    if json {
+        println!("{}", serde_json::to_string(&status)?);
+    } else {
+        println!("{status}");
+    }
+    Ok(())
+}
+
 /// `fins-off`: only `[fins]` is read (see `FinsConfig::from_config_text`).
 #[cfg(feature = "gpio")]
 fn fins_off(path: Option<&Path>) -> anyhow::Result<()> {
@@ -453,6 +479,8 @@ fn main() -> ExitCode {
             };
             run::run(config, &options)
         }),
+        Command::Status { config, results, json } => load_config(config.as_deref())
+            .and_then(|config| status(results.unwrap_or_else(|| config.output.results_log.into()), json)),
         #[cfg(feature = "gpio")]
         Command::FinsOff { config } => fins_off(config.as_deref()),
         #[cfg(not(feature = "gpio"))]
