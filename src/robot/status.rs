@@ -61,33 +61,31 @@ impl Status {
         if lines.last().is_some_and(|l| serde_json::from_str::<Value>(l).is_err()) {
             lines.pop();
         }
-        let mut status: Option<Status> = None;
-        let (mut fixes, mut commands, mut last_fix) = (0, BTreeMap::new(), None);
+        let (mut fixes, mut commands, mut last_fix, mut last) = (0, BTreeMap::new(), None, None);
         for (index, text) in lines.iter().enumerate() {
-            let line = index + 1;
             let bad = |why: &str| StatusError::NotAResultsLine {
-                line,
+                line: index + 1,
                 why: why.to_string(),
             };
             let record: Value = serde_json::from_str(text).map_err(|e| bad(&e.to_string()))?;
             let cycle = record["cycle"].as_u64().ok_or_else(|| bad("no `cycle`"))?;
-            let time_s = record["time_utc"]
+            let age_s = record["time_utc"]
                 .as_str()
                 .and_then(|t| chrono::DateTime::parse_from_rfc3339(t).ok())
-                .map(|t| t.timestamp_millis() as f64 / 1e3)
+                .map(|t| now_unix_s - t.timestamp_millis() as f64 / 1e3)
                 .ok_or_else(|| bad("no `time_utc` in RFC 3339"))?;
             if record["status"] == "fix" {
                 fixes += 1;
-                let position = record["position_m"]
+                let position: Vec<f64> = record["position_m"]
                     .as_array()
-                    .map(|p| p.iter().filter_map(Value::as_f64));
-                let position: Vec<f64> = position.map(Iterator::collect).unwrap_or_default();
+                    .map(|p| p.iter().filter_map(Value::as_f64).collect())
+                    .unwrap_or_default();
                 let [x, y, z] = position[..] else {
                     return Err(bad("a fix without `position_m`"));
                 };
                 last_fix = Some(LastFix {
                     cycle,
-                    age_s: now_unix_s - time_s,
+                    age_s,
                     position_m: [x, y, z],
                     horizontal_95_m: record["error_m"]["horizontal_95"].as_f64().unwrap_or(f64::NAN),
                     vertical_95_m: record["error_m"]["vertical_95"].as_f64().unwrap_or(f64::NAN),
@@ -97,25 +95,22 @@ impl Status {
             if let Some(name) = record["command"]["name"].as_str() {
                 *commands.entry(name.to_string()).or_insert(0) += 1;
             }
-            status = Some(Status {
-                state: record["state"].as_str().unwrap_or("tracking").to_string(),
-                last_cycle: cycle,
-                last_cycle_age_s: now_unix_s - time_s,
-                cycles: line,
-                fixes: 0,
-                last_fix: None,
-                clock_offset_s: record["clock"]["offset_s"].as_f64(),
-                clock_drift_ppm: record["clock"]["drift_ppm"].as_f64(),
-                period_ambiguous: record["clock"]["period_ambiguous"].as_bool().unwrap_or(false),
-                xruns: record["xruns"].as_u64().unwrap_or(0),
-                commands: BTreeMap::new(),
-            });
+            last = Some((record, cycle, age_s));
         }
-        let mut status = status.ok_or(StatusError::Empty)?;
-        status.fixes = fixes;
-        status.last_fix = last_fix;
-        status.commands = commands;
-        Ok(status)
+        let (record, last_cycle, last_cycle_age_s) = last.ok_or(StatusError::Empty)?;
+        Ok(Status {
+            state: record["state"].as_str().unwrap_or("tracking").to_string(),
+            last_cycle,
+            last_cycle_age_s,
+            cycles: lines.len(),
+            fixes,
+            last_fix,
+            clock_offset_s: record["clock"]["offset_s"].as_f64(),
+            clock_drift_ppm: record["clock"]["drift_ppm"].as_f64(),
+            period_ambiguous: record["clock"]["period_ambiguous"].as_bool().unwrap_or(false),
+            xruns: record["xruns"].as_u64().unwrap_or(0),
+            commands,
+        })
     }
 }
 
