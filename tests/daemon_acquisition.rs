@@ -47,6 +47,7 @@ fn run(clock: Arc<SimClock>, cycles: u64, right_at_start: bool) -> Run {
         clock: clock.clone(),
         source: Box::new(source),
         sink: Box::new(JsonlFile::open(&log).unwrap()),
+        outputs: Vec::new(),
         fins: SharedFins::new(sim_fins.clone()),
         notifier: Arc::new(NullNotifier),
         clock_runs_by_itself: false,

@@ -141,6 +141,7 @@ fn run(
         clock: clock.clone(),
         source,
         sink,
+        outputs: Vec::new(),
         fins: SharedFins::new(sim_fins.clone()),
         notifier: Arc::new(NullNotifier),
         clock_runs_by_itself: false,

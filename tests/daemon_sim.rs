@@ -48,6 +48,7 @@ fn run_daemon(
         clock: clock.clone(),
         source,
         sink: Box::new(JsonlFile::open(&log).unwrap()),
+        outputs: Vec::new(),
         fins: SharedFins::new(sim_fins.clone()),
         notifier: Arc::new(NullNotifier),
         clock_runs_by_itself: false,

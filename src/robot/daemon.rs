@@ -1,9 +1,9 @@
 //! The daemon loop (`fishloc run`): it only orchestrates the edges, once per transmission.
 //!
 //! Input: [`DaemonParts`]: the config, a [`Clock`], an [`AudioSource`], a [`ResultSink`], the
-//! [`SharedFins`] and a [`ServiceNotifier`]. Output, per cycle: one [`CycleRecord`] written to
+//! [`FixOutput`]s, the [`SharedFins`] and a [`ServiceNotifier`]. Output, per cycle: one [`CycleRecord`] written to
 //! the sink (the FIX record flattened, its `command` the one obeyed, plus `cycle`, `time_utc`, `clock`, `xruns`,
-//! `fins`, `timing` and, after a short capture, `frames_captured`) and handed to the caller as a
+//! `fins`, `timing` and, after a short capture, `frames_captured`), published to each output and handed to the caller as a
 //! [`CycleReport`]; fin levels on the output; to the service manager: ready at start, a watchdog
 //! ping and a one-line status after every completed cycle, stopping at the end.
 //!
@@ -63,6 +63,7 @@ use crate::robot::clock::Clock;
 use crate::robot::drift::{ClockSample, DriftError, DriftRejection, DriftTracker};
 use crate::robot::fins::{FinDriver, FinError, FinLevels, SharedFins, Watchdog};
 use crate::robot::notify::ServiceNotifier;
+use crate::robot::outputs::FixOutput;
 use crate::robot::schedule::{Schedule, ScheduleError, Window};
 use crate::robot::sink::ResultSink;
 
@@ -88,6 +89,8 @@ pub struct DaemonParts {
     pub clock: Arc<dyn Clock>,
     pub source: Box<dyn AudioSource>,
     pub sink: Box<dyn ResultSink>,
+    /// Published to after the sink, each cycle (gpsd, chrony); none by default.
+    pub outputs: Vec<Box<dyn FixOutput>>,
     pub fins: Arc<SharedFins>,
     pub notifier: Arc<dyn ServiceNotifier>,
     /// Whether time passes on its own while a capture blocks (the system clock, a paced
@@ -180,6 +183,7 @@ pub struct Daemon {
     clock: Arc<dyn Clock>,
     source: Box<dyn AudioSource>,
     sink: Box<dyn ResultSink>,
+    outputs: Vec<Box<dyn FixOutput>>,
     shared_fins: Arc<SharedFins>,
     fins: Mutex<FinDriver>,
     notifier: Arc<dyn ServiceNotifier>,
@@ -220,6 +224,7 @@ impl Daemon {
             clock: parts.clock,
             source: parts.source,
             sink: parts.sink,
+            outputs: parts.outputs,
             notifier: parts.notifier,
             clock_runs_by_itself: parts.clock_runs_by_itself,
             frames: Vec::with_capacity(most_frames * usize::from(config.audio.channels)),
@@ -376,6 +381,11 @@ impl Daemon {
         };
         if let Some(e) = &sink_error {
             log::error!("cycle {}: {e}", self.cycle);
+        }
+        for output in &mut self.outputs {
+            if let Err(e) = output.publish(&record, &window) {
+                log::warn!("cycle {}: {e}", self.cycle);
+            }
         }
         self.cycle += 1;
         CycleEnd::Completed(Box::new(CycleReport {

@@ -3,7 +3,7 @@
 //! [`depth`] (pressure and water temperature: the microphone's z and the sound speed),
 //! [`clock`] (wall and monotonic time), [`schedule`] (when the transmitter plays), [`drift`]
 //! (the receiver clock's offset and drift), [`acquisition`] (tracking or searching for the
-//! transmission), [`sink`] (the results log), [`notify`] (the
+//! transmission), [`sink`] (the results log), [`outputs`] (what other software reads: gpsd, chrony), [`notify`] (the
 //! service manager: readiness, status, watchdog), [`status`] (the results log summarised for
 //! `fishloc status`), [`time_sync`] (whether NTP had set the system
 //! clock at start).
@@ -19,6 +19,7 @@ pub mod depth;
 pub mod drift;
 pub mod fins;
 pub mod notify;
+pub mod outputs;
 pub mod schedule;
 pub mod sink;
 pub mod status;

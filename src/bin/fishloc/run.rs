@@ -113,6 +113,7 @@ pub fn run(config: Config, options: &RunOptions) -> anyhow::Result<()> {
         clock,
         source,
         sink: Box::new(sink),
+        outputs: Vec::new(),
         fins,
         notifier,
         clock_runs_by_itself,
