@@ -14,8 +14,11 @@
 #             no font), release profile: the binary the .deb ships, built together with the ALSA tests that
 #             run it (one build: see the stage)                                     -> target/arm-gnu
 #   gnu-test  what only this build has, under plain qemu-arm: cpal's capture and playback through ALSA
-#             (tests/alsa_*.rs)
-#   gnu-check readelf -A on the release binary: Tag_CPU_arch v6/v6KZ, no Thumb-2, no NEON; glibc <= 2.36
+#             (tests/alsa_*.rs), on the host's bookworm glibc and libasound2 (32-bit time_t)
+#   gnu-trixie the same tests and the binary on Debian trixie's own loader, glibc and libasound2t64 (64-bit
+#             time_t: see src/robot/audio/alsa_time64.rs), unpacked from its armhf archive (cross/debian-release.sh)
+#   gnu-check readelf -A on the release binary: Tag_CPU_arch v6/v6KZ, no Thumb-2, no NEON; glibc <= 2.36; no
+#             ALSA call that carries a time imported (the binary defines the two cpal makes)
 #   musl      static arm-unknown-linux-musleabihf, the robot's features less alsa (cpal cannot be static),
 #             arm-test profile (release without LTO, 16 codegen units: see Cargo.toml), under qemu-arm
 #             -cpu arm1176 (the real Pi Zero CPU model), same readelf check         -> target/arm-musl
@@ -174,8 +177,21 @@ CARGO_TARGET_DIR=target/arm-gnu nice -n 10 cargo-zigbuild test --release "${gnu_
     --no-fail-fast || fail "tests failed under qemu-arm ($gnu_target)"
 stage_done
 
-stage gnu-check
 gnu_binary="target/arm-gnu/$gnu_target/release/fishloc"
+
+stage gnu-trixie
+# shellcheck source=cross/debian-release.sh
+source cross/debian-release.sh
+debian_release_sysroot trixie libc6 libasound2t64 libgcc-s1
+trixie_alsa="$($debian_release_runner --list "$gnu_binary" | awk '$1 == "libasound.so.2" {print $3}')"
+[[ $trixie_alsa == "$crate_root"/target/releases/trixie/* ]] || fail "trixie's loader took libasound from $trixie_alsa"
+echo "  on trixie: $($debian_release_runner "$gnu_binary" --version), libasound from $trixie_alsa"
+CARGO_TARGET_ARM_UNKNOWN_LINUX_GNUEABIHF_RUNNER="$debian_release_runner" FISHLOC_TEST_RUNNER="$debian_release_runner" \
+    CARGO_TARGET_DIR=target/arm-gnu nice -n 10 cargo-zigbuild test --release "${gnu_args[@]}" "${gnu_tests[@]}" \
+    --no-fail-fast || fail "tests failed on trixie's glibc and libasound2t64 ($gnu_target)"
+stage_done
+
+stage gnu-check
 check_armv6 "$gnu_binary"
 newest_glibc="$("$readelf" -V "$gnu_binary" | grep -o 'GLIBC_2\.[0-9]*' | sort -t. -k2 -n -u | tail -1)"
 echo "  newest glibc symbol version: $newest_glibc"
@@ -185,6 +201,13 @@ echo "  newest glibc symbol version: $newest_glibc"
 alsa_build_output="$(ls -t target/arm-gnu/"$gnu_target"/release/build/alsa-sys-*/output 2>/dev/null | head -1)"
 grep -qsx 'cargo:rustc-link-lib=asound' "$alsa_build_output" ||
     fail "alsa-sys did not link libasound for $gnu_target: was the alsa feature lost, or pkg-config not found it?"
+# A libasound of either time_t serves the binary only while it imports no ALSA call that carries a time: the
+# two cpal makes are defined in the binary (src/robot/audio/alsa_time64.rs) and reach the library through
+# dlsym; the *_tstamp_mode/type setters take plain ints.
+alsa_time_calls="$("$readelf" --dyn-syms -W "$gnu_binary" | awk '$7 == "UND" {print $8}' | sed 's/@.*//' |
+    grep -E '^snd_.*(tstamp|timestamp|timespec)' | grep -vxE 'snd_pcm_sw_params_set_tstamp_(mode|type)' || true)"
+[[ -z $alsa_time_calls ]] ||
+    fail "$gnu_binary imports ALSA calls that carry a time (see src/robot/audio/alsa_time64.rs): $alsa_time_calls"
 # The linker keeps libasound.so.2 only once the binary calls into ALSA (the daemon's capture does).
 echo "  shared libraries: $("$readelf" -d "$gnu_binary" | sed -n 's/.*Shared library: \[\(.*\)\]/\1/p' | tr '\n' ' ')"
 stage_done

@@ -2,7 +2,10 @@
 # Makes the robot's Debian package, target/deb/fishloc_<version>_armhf.deb, from the ARM build of
 # cross/build-arm.sh (target/arm-gnu), and checks what is inside it: an ARMv6 binary of the robot's feature set
 # (no bench-tool plots), the config as a conffile, the systemd unit, the maintainer scripts that create the
-# fishloc user, and the dependency on libasound2.
+# fishloc user, man pages the binary wrote, and the dependency on libasound2 or trixie's libasound2t64.
+# Then the transmitter's package (Pi 4), target/deb/fishloc-transmitter_<version>_armhf.deb, from the same
+# binary with its own unit; and both packages' dependencies resolved against Debian bookworm's and trixie's armhf
+# package indexes (cross/debian-release.sh fetches them: deb.debian.org must be reachable).
 #
 # Installs cargo-deb from crates.io if it is missing. Run cross/build-arm.sh first (or set
 # FISHLOC_BUILD_ARM=1 to let this script run it). The systemd unit must be at systemd/fishloc.service;
@@ -61,6 +64,11 @@ WantedBy=multi-user.target
 EOF
 fi
 
+# The man pages, rendered by the binary the package ships (its features decide which commands there are).
+man_dir="$crate_root/target/man/robot"
+rm -rf "$man_dir"
+qemu-arm "$binary" man --out "$man_dir" || fail "the ARM binary could not write its man pages under qemu-arm"
+
 version="$(cargo metadata --no-deps --format-version 1 | python3 -c \
     'import json, sys; print(next(p["version"] for p in json.load(sys.stdin)["packages"] if p["name"] == "fishloc"))')"
 deb="$out_dir/fishloc_${version}_armhf.deb"
@@ -80,7 +88,13 @@ echo "$contents"
 field() { dpkg-deb -f "$deb" "$1"; }
 [[ $(field Architecture) == armhf ]] || fail "Architecture is '$(field Architecture)', not armhf"
 [[ $(field Version) == "$version" ]] || fail "Version is '$(field Version)', not $version"
-field Depends | grep -Eq '(^|, )libasound2( |,|$)' || fail "Depends ($(field Depends)) lacks libasound2"
+# Bookworm's libasound2 or trixie's libasound2t64 (the binary serves either time_t: src/robot/audio/alsa_time64.rs).
+field Depends | grep -Eq '(^|, )libasound2 \(>= [0-9.]+\) \| libasound2t64( |,|$)' ||
+    fail "Depends ($(field Depends)) lacks libasound2 | libasound2t64"
+for page in fishloc fishloc-run fishloc-locate fishloc-status fishloc-fins-off; do
+    echo "$contents" | grep -Eq " \./usr/share/man/man1/$page\.1\.gz\$" || fail "no man page $page(1) in the package"
+done
+! echo "$contents" | grep -q 'man1/fishloc-plot' || fail "the package has a man page for plot, which its binary lacks"
 echo "$contents" | grep -Eq ' \./usr/bin/fishloc$' || fail "no /usr/bin/fishloc in the package"
 echo "$contents" | grep -Eq ' \./etc/fishloc/fishloc\.toml$' || fail "no /etc/fishloc/fishloc.toml in the package"
 echo "$contents" | grep -Eq ' \./(usr/)?lib/systemd/system/fishloc\.service$' || fail "no fishloc.service in the package"
@@ -127,5 +141,51 @@ usage="$(qemu-arm "$unpacked/usr/bin/fishloc" --help)" || fail "packaged fishloc
     fail "packaged fishloc has the \`plot\` command: not built with --no-default-features --features robot"
 
 echo
-echo "package-deb.sh: ok: $deb ($(stat -c %s "$deb") bytes) in $((SECONDS - started)) s"
+echo "==== the transmitter's package (Pi 4), from the same binary ===="
+transmitter_deb="$out_dir/fishloc-transmitter_${version}_armhf.deb"
+rm -f "$transmitter_deb"
+cargo deb --no-build --target "$target" --variant transmitter --output "$transmitter_deb"
+[[ -f $transmitter_deb ]] || fail "cargo deb did not write $transmitter_deb"
+transmitter_contents="$(dpkg-deb -c "$transmitter_deb")"
+echo "$transmitter_contents"
+[[ $(dpkg-deb -f "$transmitter_deb" Package) == fishloc-transmitter ]] || fail "the transmitter's package is misnamed"
+[[ $(dpkg-deb -f "$transmitter_deb" Conflicts) == fishloc && $(field Conflicts) == fishloc-transmitter ]] ||
+    fail "the two packages must conflict (both own /usr/bin/fishloc)"
+for shipped in usr/bin/fishloc etc/fishloc/fishloc.toml usr/share/man/man1/fishloc-transmit.1.gz \
+    usr/share/doc/fishloc-transmitter/DEPLOY.md usr/lib/systemd/system/chrony-wait.service.d/fishloc-bounded.conf; do
+    echo "$transmitter_contents" | grep -Eq " \./$shipped\$" || fail "no /$shipped in the transmitter's package"
+done
+echo "$transmitter_contents" | grep -Eq ' \./(usr/)?lib/systemd/system/fishloc-transmitter\.service$' ||
+    fail "no fishloc-transmitter.service in the transmitter's package"
+! echo "$transmitter_contents" | grep -Eq 'fishloc\.service$|udev' ||
+    fail "the transmitter's package has the robot's unit or udev rule"
+transmitter_control="$(mktemp -d)"
+dpkg-deb -e "$transmitter_deb" "$transmitter_control"
+grep -qx /etc/fishloc/fishloc.toml "$transmitter_control/conffiles" || fail "the transmitter's config is not a conffile"
+grep -q 'adduser --quiet fishloc audio' "$transmitter_control/postinst" ||
+    fail "the transmitter's postinst does not add fishloc to audio"
+grep -q 'fishloc-transmitter.service' "$transmitter_control/postinst" ||
+    fail "the transmitter's postinst does not enable its unit"
+sh -n "$transmitter_control/postinst" || fail "the transmitter's postinst is not valid sh"
+rm -rf "$transmitter_control"
+dpkg-deb --fsys-tarfile "$transmitter_deb" | tar -xO ./usr/bin/fishloc | cmp -s - "$unpacked/usr/bin/fishloc" ||
+    fail "the transmitter's package has another binary than the robot's"
+
+# Both packages' dependencies resolve on each release Raspberry Pi OS is built on, from an empty system.
+# shellcheck source=cross/debian-release.sh
+source cross/debian-release.sh
+for package in "$deb" "$transmitter_deb"; do
+    for release in bookworm:libasound2 trixie:libasound2t64; do
+        plan="$(debian_release_apt "${release%%:*}" install -s "$package")" ||
+            fail "$(basename "$package"): its dependencies do not resolve on Debian ${release%%:*} armhf"
+        grep -q "^Inst ${release#*:} " <<<"$plan" ||
+            fail "$(basename "$package"): on ${release%%:*}, apt would not install ${release#*:}"
+        echo "ok: $(basename "$package") on Debian ${release%%:*} armhf: apt resolves it from an empty system" \
+            "($(grep -c '^Inst ' <<<"$plan") packages), with $(sed -n "s/^Inst ${release#*:} (\([^ ]*\) .*/${release#*:} \1/p" <<<"$plan")"
+    done
+done
+
+echo
+echo "package-deb.sh: ok: $deb ($(stat -c %s "$deb") bytes), $transmitter_deb ($(stat -c %s "$transmitter_deb") bytes)" \
+    "in $((SECONDS - started)) s"
 [[ -z $placeholder ]] || echo "WARNING: built with a PLACEHOLDER unit; do not install this package"

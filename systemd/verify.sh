@@ -84,36 +84,55 @@ for wait in systemd-time-wait-sync.service chrony-wait.service; do
         fail "the package does not install the bounded wait for $wait"
 done
 echo "verify.sh: ordering OK: After= time-set.target time-sync.target $mic, nothing pulled in but the device"
-sed "s#/usr/bin/fishloc#$bin#g" "$unit" >"$tmp/fishloc.service"
-grep -q "ExecStart=$bin run" "$tmp/fishloc.service" || { echo "verify.sh: ExecStart not rewritten" >&2; exit 1; }
-
-status=0
-output=$(systemd-analyze verify --man=no "$tmp/fishloc.service" 2>&1) || status=$?
-# Complaints about other units on this machine (e.g. a broken distribution unit) are not ours.
-ours=$(grep -F "fishloc.service" <<<"$output" || true)
-if [[ $status -ne 0 || -n "$ours" ]]; then
-    echo "$output" >&2
-    echo "verify.sh: systemd/fishloc.service FAILED verification (exit $status)" >&2
-    exit 1
-fi
-[[ -n "$output" ]] && echo "verify.sh: unrelated messages from systemd-analyze:"$'\n'"$output"
-echo "verify.sh: systemd/fishloc.service OK (checked against $bin)"
-
+# `systemd-analyze verify` and the exposure score of one of the package's units, on a copy whose
+# /usr/bin/fishloc is the built binary: check_unit <unit file>
 max_exposure=${FISHLOC_MAX_EXPOSURE:-1.0}
 version=$(systemd-analyze --version | awk 'NR == 1 {print $2}')
-if ((version < 250)); then
-    echo "verify.sh: SKIPPED the exposure check: systemd $version has no 'systemd-analyze security --offline' (needs 250)"
-    exit 0
-fi
-# --threshold counts tenths of the printed score.
-threshold=$(awk -v m="$max_exposure" 'BEGIN {printf "%d", m * 10 + 0.5}')
-status=0
-report=$(systemd-analyze security --offline=yes --no-pager --threshold="$threshold" "$tmp/fishloc.service" 2>&1) || status=$?
-score=$(sed -n 's/.*Overall exposure level for fishloc.service: \([0-9.]*\).*/\1/p' <<<"$report")
-[[ -n "$score" ]] || { echo "$report" >&2; echo "verify.sh: no exposure score from systemd-analyze security" >&2; exit 1; }
-echo "verify.sh: exposure $score (at most $max_exposure allowed); what is still open:"
-grep '✗' <<<"$report" | sed -E 's/ {2,}/  /g; s/^/  /'
-if [[ $status -ne 0 ]]; then
-    echo "verify.sh: systemd/fishloc.service exposure $score is above $max_exposure: a hardening option was lost" >&2
-    exit 1
-fi
+check_unit() {
+    local source="$1" name copy status output ours report score threshold
+    name=$(basename "$source")
+    copy="$tmp/$name"
+    sed "s#/usr/bin/fishloc#$bin#g" "$source" >"$copy"
+    grep -q "ExecStart=$bin " "$copy" || { echo "verify.sh: $name: ExecStart not rewritten" >&2; exit 1; }
+
+    status=0
+    output=$(systemd-analyze verify --man=no "$copy" 2>&1) || status=$?
+    # Complaints about other units on this machine (e.g. a broken distribution unit) are not ours.
+    ours=$(grep -F "$name" <<<"$output" || true)
+    if [[ $status -ne 0 || -n "$ours" ]]; then
+        echo "$output" >&2
+        echo "verify.sh: systemd/$name FAILED verification (exit $status)" >&2
+        exit 1
+    fi
+    [[ -n "$output" ]] && echo "verify.sh: unrelated messages from systemd-analyze:"$'\n'"$output"
+    echo "verify.sh: systemd/$name OK (checked against $bin)"
+
+    if ((version < 250)); then
+        echo "verify.sh: SKIPPED the exposure check of $name: systemd $version has no" \
+            "'systemd-analyze security --offline' (needs 250)"
+        return
+    fi
+    # --threshold counts tenths of the printed score.
+    threshold=$(awk -v m="$max_exposure" 'BEGIN {printf "%d", m * 10 + 0.5}')
+    status=0
+    report=$(systemd-analyze security --offline=yes --no-pager --threshold="$threshold" "$copy" 2>&1) || status=$?
+    score=$(sed -n "s/.*Overall exposure level for $name: \([0-9.]*\).*/\1/p" <<<"$report")
+    [[ -n "$score" ]] || { echo "$report" >&2; echo "verify.sh: no exposure score for $name" >&2; exit 1; }
+    echo "verify.sh: $name exposure $score (at most $max_exposure allowed); what is still open:"
+    grep '✗' <<<"$report" | sed -E 's/ {2,}/  /g; s/^/  /'
+    if [[ $status -ne 0 ]]; then
+        echo "verify.sh: systemd/$name exposure $score is above $max_exposure: a hardening option was lost" >&2
+        exit 1
+    fi
+}
+
+check_unit "$unit"
+# The transmitter's unit (package fishloc-transmitter): after time-sync.target without pulling it in.
+transmitter="$here/fishloc-transmitter.service"
+for key in Wants Requires Requisite BindsTo; do
+    ! sed -n "s/^$key=//p" "$transmitter" | tr ' ' '\n' | grep -qxE 'time-s(et|ync)\.target' ||
+        fail "fishloc-transmitter.service: $key= a time target: systemd.special(7) leaves that to its providers"
+done
+sed -n 's/^After=//p' "$transmitter" | tr ' ' '\n' | grep -qx time-sync.target ||
+    fail "fishloc-transmitter.service is not ordered After=time-sync.target: it would play on an unsynchronised clock"
+check_unit "$transmitter"

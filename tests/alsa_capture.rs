@@ -188,3 +188,46 @@ fn missing_device_is_named() {
     );
     assert!(e.to_string().contains("fishloc-no-such-card"), "{e}");
 }
+
+/// On 32-bit ARM glibc, ALSA's two timespec calls (cpal makes them for every capture chunk) must
+/// write the caller's 8-byte timespec and nothing past it, whichever `time_t` the libasound it
+/// runs on has: build-arm.sh runs this against bookworm's libasound2 and trixie's
+/// libasound2t64 (see src/robot/audio/alsa_time64.rs: these names bind to the binary's own
+/// definitions). Called straight, trixie's library writes 16 bytes here. A freshly allocated
+/// status holds zero timestamps.
+#[cfg(all(target_arch = "arm", target_env = "gnu"))]
+#[test]
+fn alsa_timespec_calls_write_the_callers_timespec_and_no_more() {
+    use std::ffi::{c_int, c_void};
+    extern "C" {
+        fn snd_pcm_status_malloc(status: *mut *mut c_void) -> c_int;
+        fn snd_pcm_status_free(status: *mut c_void);
+        fn snd_pcm_status_get_htstamp(status: *const c_void, timestamp: *mut c_void);
+        fn snd_pcm_status_get_trigger_htstamp(status: *const c_void, timestamp: *mut c_void);
+    }
+    #[repr(C, align(8))]
+    struct Slot([u8; 16]);
+    const UNTOUCHED: u8 = 0xa5;
+
+    let mut status = std::ptr::null_mut();
+    assert_eq!(unsafe { snd_pcm_status_malloc(&mut status) }, 0);
+    let calls: [(&str, unsafe extern "C" fn(*const c_void, *mut c_void)); 2] = [
+        ("snd_pcm_status_get_htstamp", snd_pcm_status_get_htstamp),
+        ("snd_pcm_status_get_trigger_htstamp", snd_pcm_status_get_trigger_htstamp),
+    ];
+    for (name, call) in calls {
+        let mut slot = Slot([UNTOUCHED; 16]);
+        unsafe { call(status, slot.0.as_mut_ptr().cast()) };
+        assert_eq!(
+            slot.0[..8],
+            [0; 8],
+            "{name}: the timespec is not the status's zero time"
+        );
+        assert_eq!(
+            slot.0[8..],
+            [UNTOUCHED; 8],
+            "{name} wrote past the caller's 8-byte timespec"
+        );
+    }
+    unsafe { snd_pcm_status_free(status) };
+}

@@ -163,6 +163,13 @@ enum Command {
         #[arg(long)]
         config: Option<PathBuf>,
     },
+    /// Write this binary's man pages (fishloc.1 and one per command) into a folder: the
+    /// packages ship them, made by the very binary they ship.
+    #[command(hide = true)]
+    Man {
+        #[arg(long, value_name = "DIR")]
+        out: PathBuf,
+    },
     /// What the results log says of the robot: tracking or searching, the last fix's age and
     /// quality, the clock's offset and drift, capture overruns, commands obeyed.
     Status {
@@ -481,6 +488,7 @@ fn main() -> ExitCode {
         }),
         Command::Status { config, results, json } => load_config(config.as_deref())
             .and_then(|config| status(results.unwrap_or_else(|| config.output.results_log.into()), json)),
+        Command::Man { out } => write_man_pages(&out),
         #[cfg(feature = "gpio")]
         Command::FinsOff { config } => fins_off(config.as_deref()),
         #[cfg(not(feature = "gpio"))]
@@ -837,6 +845,15 @@ fn demo(config: &Config, position: [f64; 3], snr_db: f64, seed: u64) -> anyhow::
         FixRecord::new(&outcome, None, config.sound_speed_m_s, 0).to_json_line()
     );
     Ok(())
+}
+
+/// Renders the man pages from the command tree this binary was built with (its features decide
+/// which commands there are), one file per command.
+fn write_man_pages(out: &Path) -> anyhow::Result<()> {
+    use clap::CommandFactory;
+    std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
+    clap_mangen::generate_to(Cli::command(), out)
+        .with_context(|| format!("cannot write the man pages into {}", out.display()))
 }
 
 #[cfg(test)]

@@ -10,6 +10,7 @@
 
 #[cfg(feature = "alsa")]
 pub mod alsa;
+pub mod alsa_time64;
 pub mod deferred;
 pub mod wav_source;
 
