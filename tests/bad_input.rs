@@ -407,6 +407,33 @@ fn rows(dir: &Path) -> Vec<Row> {
             recording: clean.clone(),
             expect: error("lost-negative.toml", "lost_after_cycles"),
         },
+        Row {
+            input: "config naming the microphone by an ALSA PCM string (audio.device = \"plughw:CARD=x,DEV=0\")",
+            config: Some(config_file(
+                dir,
+                "audio-pcm-string.toml",
+                DEFAULT_TOML.replacen(
+                    "device = \"default\"",
+                    "device = \"plughw:CARD=sndrpii2scard,DEV=0\"",
+                    1,
+                ),
+            )),
+            recording: clean.clone(),
+            expect: error("audio-pcm-string.toml", "audio.device"),
+        },
+        Row {
+            input: "config naming the transmitter's card by an ALSA PCM string (transmit.device = \"hw:1,0\")",
+            config: Some(config_file(
+                dir,
+                "transmit-pcm-string.toml",
+                DEFAULT_TOML.replace(
+                    "device = \"default\"\n# Channels the device is opened with",
+                    "device = \"hw:1,0\"\n# Channels the device is opened with",
+                ),
+            )),
+            recording: clean.clone(),
+            expect: error("transmit-pcm-string.toml", "cpal 0.16 cannot open"),
+        },
         depth(
             "[depth] backend unknown (`\"ms5837\"`)",
             "depth-backend.toml",

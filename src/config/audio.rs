@@ -3,7 +3,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::check::{positive, Invalid};
+use super::check::{cpal_device, positive, Invalid};
 
 /// Which [`crate::robot::audio::AudioSource`] the daemon captures from.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -45,11 +45,8 @@ pub struct AudioConfig {
 }
 
 pub(super) fn validate(audio: &AudioConfig) -> Result<(), Invalid> {
-    if audio.backend == AudioBackend::Alsa && audio.device.trim().is_empty() {
-        return Err(Invalid::new(
-            "audio.device",
-            "is empty; name an ALSA device such as \"default\"",
-        ));
+    if audio.backend == AudioBackend::Alsa {
+        cpal_device("audio.device", &audio.device)?;
     }
     if !(1..=32).contains(&audio.channels) {
         return Err(Invalid::new(

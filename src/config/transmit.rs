@@ -3,13 +3,14 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::check::Invalid;
+use super::check::{cpal_device, Invalid};
 
 /// The transmitter's output device (`fishloc transmit --play` on the Pi 4).
 #[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct TransmitConfig {
-    /// cpal output device name ("default" or a card name as cpal lists it).
+    /// cpal output device name: "default" or the card's name as `aplay -l` shows it in brackets
+    /// (not an ALSA PCM string such as `plughw:CARD=Device,DEV=0`, which cpal 0.16 cannot open).
     pub device: String,
     /// Channels the device is opened with (at least the highest mapped channel + 1).
     pub channels: u16,
@@ -18,12 +19,7 @@ pub struct TransmitConfig {
 }
 
 pub(super) fn validate(transmit: &TransmitConfig) -> Result<(), Invalid> {
-    if transmit.device.trim().is_empty() {
-        return Err(Invalid::new(
-            "transmit.device",
-            "is empty; name an output device such as \"default\"",
-        ));
-    }
+    cpal_device("transmit.device", &transmit.device)?;
     if !(1..=32).contains(&transmit.channels) {
         return Err(Invalid::new(
             "transmit.channels",
