@@ -404,9 +404,28 @@ fn init_logging() -> bool {
             let text = format!("{} {}: {}", record.level(), record.target(), record.args());
             buf.write_all(prefixed_lines(syslog_prefix(record.level()), &text).as_bytes())
         });
+        // The default hook's lines carry no priority (the journal files them as info).
+        std::panic::set_hook(Box::new(|info| {
+            let backtrace = std::backtrace::Backtrace::capture();
+            let captured = backtrace.status() == std::backtrace::BacktraceStatus::Captured;
+            eprint!(
+                "{}",
+                journal_panic_lines(&info.to_string(), captured.then(|| backtrace.to_string()))
+            );
+        }));
     }
     builder.init();
     journal
+}
+
+/// A panic's message (and backtrace, when RUST_BACKTRACE asked for one) as journal lines at
+/// priority crit, so `journalctl -p err` shows why the daemon restarted.
+fn journal_panic_lines(message: &str, backtrace: Option<String>) -> String {
+    let text = match backtrace {
+        Some(trace) => format!("panic: {message}\n{trace}"),
+        None => format!("panic: {message}"),
+    };
+    prefixed_lines("<2>", text.trim_end())
 }
 
 fn main() -> ExitCode {
@@ -918,6 +937,16 @@ mod tests {
             let row = format!("(\"{command}\",\"--{long}\"");
             assert!(covered.contains(&row), "tests/signed_numbers.rs has no row {row}...)");
         }
+    }
+
+    #[test]
+    fn a_panic_reaches_the_journal_at_crit_on_every_line() {
+        let lines = super::journal_panic_lines("panicked at src/x.rs:1:2:\nboom", Some("0: main\n1: start\n".into()));
+        assert_eq!(
+            lines,
+            "<2>panic: panicked at src/x.rs:1:2:\n<2>boom\n<2>0: main\n<2>1: start\n"
+        );
+        assert_eq!(super::journal_panic_lines("boom", None), "<2>panic: boom\n");
     }
 
     #[test]
