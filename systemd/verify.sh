@@ -12,6 +12,9 @@
 # device unit that systemd/60-fishloc-microphone.rules names; the NTP-wait drop-in bounded and
 # loading cleanly on this machine's wait service; and every file the unit's Documentation=, the
 # rule and the drop-in stand for shipped by the package (Cargo.toml's deb assets).
+# Last, the unit with systemd/nmea-network.conf (the drop-in for [nmea]: IPv4 to the loopback):
+# it must verify cleanly, and its exposure stay at most FISHLOC_MAX_NMEA_EXPOSURE (default 1.3,
+# what it scores with systemd 252: the network costs 0.4, docs/DEPLOY.md 8a).
 set -euo pipefail
 
 here=$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)
@@ -83,6 +86,8 @@ for wait in systemd-time-wait-sync.service chrony-wait.service; do
     grep -q "^systemd/wait-for-ntp-bounded.conf -> /usr/lib/systemd/system/$wait.d/" <<<"$installed" ||
         fail "the package does not install the bounded wait for $wait"
 done
+grep -q "^systemd/nmea-network.conf -> /usr/share/fishloc/" <<<"$installed" ||
+    fail "the package does not ship systemd/nmea-network.conf"
 echo "verify.sh: ordering OK: After= time-set.target time-sync.target $mic, nothing pulled in but the device"
 sed "s#/usr/bin/fishloc#$bin#g" "$unit" >"$tmp/fishloc.service"
 grep -q "ExecStart=$bin run" "$tmp/fishloc.service" || { echo "verify.sh: ExecStart not rewritten" >&2; exit 1; }
@@ -115,5 +120,23 @@ echo "verify.sh: exposure $score (at most $max_exposure allowed); what is still 
 grep '✗' <<<"$report" | sed -E 's/ {2,}/  /g; s/^/  /'
 if [[ $status -ne 0 ]]; then
     echo "verify.sh: systemd/fishloc.service exposure $score is above $max_exposure: a hardening option was lost" >&2
+    exit 1
+fi
+
+# The same copy with the [nmea] drop-in beside it, where systemd-analyze finds drop-ins.
+mkdir "$tmp/fishloc.service.d"
+cp "$here/nmea-network.conf" "$tmp/fishloc.service.d/nmea.conf"
+output=$(systemd-analyze verify --man=no "$tmp/fishloc.service" 2>&1) || fail "with nmea-network.conf: $output"
+ours=$(grep -F -e "fishloc.service" -e "nmea.conf" <<<"$output" || true)
+[[ -z "$ours" ]] || fail "with nmea-network.conf: $ours"
+max_nmea=${FISHLOC_MAX_NMEA_EXPOSURE:-1.3}
+threshold=$(awk -v m="$max_nmea" 'BEGIN {printf "%d", m * 10 + 0.5}')
+status=0
+report=$(systemd-analyze security --offline=yes --no-pager --threshold="$threshold" "$tmp/fishloc.service" 2>&1) || status=$?
+score=$(sed -n 's/.*Overall exposure level for fishloc.service: \([0-9.]*\).*/\1/p' <<<"$report")
+[[ -n "$score" ]] || { echo "$report" >&2; echo "verify.sh: no exposure score with nmea-network.conf" >&2; exit 1; }
+echo "verify.sh: with nmea-network.conf ([nmea] on): exposure $score (at most $max_nmea allowed)"
+if [[ $status -ne 0 ]]; then
+    echo "verify.sh: with nmea-network.conf the exposure $score is above $max_nmea" >&2
     exit 1
 fi

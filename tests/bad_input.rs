@@ -193,6 +193,13 @@ fn rows(dir: &Path) -> Vec<Row> {
         recording: clean.clone(),
         expect: Expect::Error { names: name, says },
     };
+    // One bad `[nmea]` value, likewise.
+    let nmea = |input, name: &'static str, (from, to): (&str, &str), says| Row {
+        input,
+        config: Some(config_file(dir, name, DEFAULT_TOML.replacen(from, to, 1))),
+        recording: clean.clone(),
+        expect: Expect::Error { names: name, says },
+    };
     let record = |status, reason_code| Expect::Record { status, reason_code };
     vec![
         row(
@@ -514,6 +521,48 @@ fn rows(dir: &Path) -> Vec<Row> {
             "depth-sim-temperature-noise.toml",
             ("temperature_noise_c = 0.01", "temperature_noise_c = nan"),
             "key `depth.sim.temperature_noise_c`: NaN must be a finite number >= 0",
+        ),
+        nmea(
+            "[nmea] address a host name, not a number",
+            "nmea-address.toml",
+            ("address = \"127.0.0.1:10110\"", "address = \"localhost:10110\""),
+            "key `nmea.address`: `localhost:10110` is not a numeric address and port (e.g. 127.0.0.1:10110)",
+        ),
+        nmea(
+            "[nmea] talker of three letters (`\"GPS\"`)",
+            "nmea-talker.toml",
+            ("talker = \"GP\"", "talker = \"GPS\""),
+            "key `nmea.talker`: `GPS` is not two capital letters (e.g. GP)",
+        ),
+        nmea(
+            "[nmea] origin at the pole (latitude 90)",
+            "nmea-latitude.toml",
+            ("origin_latitude_deg = 0.0", "origin_latitude_deg = 90.0"),
+            "key `nmea.origin_latitude_deg`: 90 must be within [-80, 80]",
+        ),
+        nmea(
+            "[nmea] longitude 200",
+            "nmea-longitude.toml",
+            ("origin_longitude_deg = 0.0", "origin_longitude_deg = 200.0"),
+            "key `nmea.origin_longitude_deg`: 200 must be within [-180, 180]",
+        ),
+        nmea(
+            "[nmea] origin 10 km above the sea",
+            "nmea-altitude.toml",
+            ("origin_altitude_m = 0.0", "origin_altitude_m = 10000.0"),
+            "key `nmea.origin_altitude_m`: 10000 m must be within [-500, 9000]",
+        ),
+        nmea(
+            "[nmea] heading negative (-10)",
+            "nmea-heading.toml",
+            ("heading_deg = 0.0", "heading_deg = -10.0"),
+            "key `nmea.heading_deg`: -10 must be within [0, 360)",
+        ),
+        nmea(
+            "[nmea] without `enabled`",
+            "nmea-enabled.toml",
+            ("enabled = false\n", ""),
+            "missing field `enabled`",
         ),
         row(
             "a file that does not exist",

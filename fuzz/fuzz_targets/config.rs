@@ -3,7 +3,8 @@
 //! one the pipeline can be built from without an unbounded allocation or loop (the search
 //! window of `[acquisition]` included), and every accepted config's `[fins]` is accepted alone
 //! too, with the same pins. An accepted `[depth]` gives an MS5837 ratio and a water column that
-//! turns a pressure into a finite z.
+//! turns a pressure into a finite z. An accepted `[nmea]` has an address and a talker, and puts
+//! any point of the tank at a finite latitude, longitude and altitude.
 #![no_main]
 
 use fishloc::config::{Config, FinsConfig, MAX_SOLVER_ITERATIONS, MAX_WINDOW_SAMPLES};
@@ -35,6 +36,16 @@ fuzz_target!(|text: &str| {
                 let water = depth.water_column(&config.tank, surface_pa, 100.0, depth.pressure_sigma_pa);
                 let fix = water.fix(surface_pa + 20_000.0, 20.0, 1);
                 assert!(fix.microphone_z_m.is_finite() && fix.microphone_z_sigma_m.is_finite());
+            }
+            if let Some(nmea) = &config.nmea {
+                let (_, _) = (nmea.socket_address(), nmea.talker_id());
+                let origin = nmea.origin();
+                for corner in [[-50.0, -50.0, -10.0], [50.0, 50.0, 10.0]] {
+                    let p = origin.geodetic(corner);
+                    assert!(p.latitude_deg.abs() < 90.0, "{p:?}");
+                    assert!((-180.0..180.0).contains(&p.longitude_deg), "{p:?}");
+                    assert!(p.altitude_m.is_finite(), "{p:?}");
+                }
             }
         }
         Err(e) => assert!(e.to_string().starts_with("config fuzz.toml: "), "{e}"),

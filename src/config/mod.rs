@@ -3,13 +3,13 @@
 //! Input: TOML text (reading a file and its chirp template is [`crate::io::config_file`]'s).
 //! Output: a [`Config`] whose every value has been checked, or a [`ConfigError`] that names the
 //! offending key and the problem. Every section and key is required (but for the optional
-//! `[depth]` section, absent on a robot without the sensor, and its few keys that say "absent:
+//! `[depth]` section, absent on a robot without the sensor, the optional `[nmea]`, and its few keys that say "absent:
 //! ...") and unknown keys are refused, so a typo never silently falls back to a default. [`Config::setup`] hands the core the part it
 //! needs; the core's types are this schema's sections, and the core never imports this module.
 //!
 //! One file per section, or per few small sections that belong together: `signal` (sound speed,
 //! sample rate, chirp, sequence), `speakers`, `tank`, `processing` (capture, detection, solver),
-//! `audio`, `timing` (schedule, drift, acquisition), `fins`, `commands`, `depth`, `output` and
+//! `audio`, `timing` (schedule, drift, acquisition), `fins`, `commands`, `depth`, `output`, `nmea` and
 //! `transmit`. Each holds its section's checks as free functions (`validate*`) taking the
 //! section: the robot's sections and the core's are checked alike, and a core type keeps its one
 //! definition, in the core, with no impl or trait added to it from here. A check that reads more than one section is one of
@@ -26,6 +26,7 @@ mod check;
 mod commands;
 mod depth;
 mod fins;
+mod nmea;
 mod output;
 mod processing;
 mod signal;
@@ -43,6 +44,7 @@ pub use depth::{
     MAX_AIR_PRESSURE_PA, SEA_WATER_KG_M3,
 };
 pub use fins::{FinOutputKind, FinPatternConfig, FinsConfig};
+pub use nmea::NmeaConfig;
 pub use output::OutputConfig;
 pub use processing::{MAX_REFINE_PASSES, MAX_SOLVER_ITERATIONS};
 pub use timing::{AcquisitionConfig, DriftConfig, ScheduleConfig};
@@ -96,6 +98,9 @@ pub struct Config {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub depth: Option<DepthConfig>,
     pub output: OutputConfig,
+    /// NMEA 0183 for gpsd and chart plotters; absent: none.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub nmea: Option<NmeaConfig>,
     pub transmit: TransmitConfig,
 }
 
@@ -209,6 +214,9 @@ impl Config {
             depth::validate(depth)?;
         }
         output::validate(&self.output)?;
+        if let Some(nmea) = &self.nmea {
+            nmea::validate(nmea)?;
+        }
         self.check_channel_map_length()?;
         transmit::validate(&self.transmit)
     }

@@ -7,7 +7,8 @@
 //! predicts there) and the solution again → [`report`] (→ one JSON record). [`pipeline`] chains
 //! them with buffers made once; [`command`] classifies the command chirp. [`setup`] is what the
 //! core is told of a deployment, [`geometry`] the tank and distances, [`protocol`] the values a
-//! command carries, [`depth`] a pressure reading's z and sound speed.
+//! command carries, [`depth`] a pressure reading's z and sound speed; [`nmea`] turns a record
+//! into the NMEA 0183 sentences gpsd and chart plotters read.
 //!
 //! May import: nothing else of this crate. Never: files (`std::fs`), threads, processes, the
 //! network, clocks (`SystemTime`, `Instant`), devices (cpal, rppal) or service notification
@@ -19,6 +20,7 @@ pub mod capture;
 pub mod command;
 pub mod depth;
 pub mod geometry;
+pub mod nmea;
 pub mod pipeline;
 pub mod propagation;
 pub mod protocol;

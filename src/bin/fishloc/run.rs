@@ -18,6 +18,8 @@ use fishloc::robot::clock::{Clock, SimClock, SystemClock};
 use fishloc::robot::daemon::{CycleReport, Daemon, DaemonParts, StopReason};
 use fishloc::robot::fins::{install_panic_failsafe, SharedFins, SignalFailsafe, SimFins};
 use fishloc::robot::notify::ServiceNotifier;
+use fishloc::robot::outputs::nmea::NmeaOutput;
+use fishloc::robot::outputs::FixOutput;
 use fishloc::robot::sink::JsonlFile;
 use fishloc::robot::time_sync::ClockSync;
 use fishloc::sim::source::{SimSettings, SimSource, TruthLog};
@@ -108,12 +110,13 @@ pub fn run(config: Config, options: &RunOptions) -> anyhow::Result<()> {
     let cycles = options
         .cycles
         .or((backend == AudioBackend::Sim).then_some(DEFAULT_SIM_CYCLES));
+    let outputs = outputs(&config)?;
     let mut daemon = Daemon::new(DaemonParts {
         config,
         clock,
         source,
         sink: Box::new(sink),
-        outputs: Vec::new(),
+        outputs,
         fins,
         notifier,
         clock_runs_by_itself,
@@ -135,6 +138,18 @@ pub fn run(config: Config, options: &RunOptions) -> anyhow::Result<()> {
         log::info!("stopped on request");
     }
     Ok(())
+}
+
+/// What other software reads besides the results log: `[nmea]` when enabled.
+fn outputs(config: &Config) -> anyhow::Result<Vec<Box<dyn FixOutput>>> {
+    let mut outputs: Vec<Box<dyn FixOutput>> = Vec::new();
+    if let Some(nmea) = config.nmea.as_ref().filter(|n| n.enabled) {
+        let output = NmeaOutput::new(nmea.socket_address(), nmea.talker_id(), nmea.origin())
+            .with_context(|| format!("cannot open a UDP socket for [nmea] to {}", nmea.address))?;
+        log::info!("publishing {}", output.describe());
+        outputs.push(Box::new(output));
+    }
+    Ok(outputs)
 }
 
 /// The live capture window is placed by the system clock: say at start whether NTP had set it,
