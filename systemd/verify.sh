@@ -83,22 +83,31 @@ for wait in systemd-time-wait-sync.service chrony-wait.service; do
     grep -q "^systemd/wait-for-ntp-bounded.conf -> /usr/lib/systemd/system/$wait.d/" <<<"$installed" ||
         fail "the package does not install the bounded wait for $wait"
 done
+grep -q "^systemd/nmea-network.conf -> /usr/share/fishloc/" <<<"$installed" ||
+    fail "the package does not ship systemd/nmea-network.conf"
 echo "verify.sh: ordering OK: After= time-set.target time-sync.target $mic, nothing pulled in but the device"
 # `systemd-analyze verify` and the exposure score of one of the package's units, on a copy whose
-# /usr/bin/fishloc is the built binary: check_unit <unit file>
-max_exposure=${FISHLOC_MAX_EXPOSURE:-1.0}
+# /usr/bin/fishloc is the built binary, with a drop-in beside it if one is named:
+# check_unit <unit file> [<largest exposure> <drop-in>]
 version=$(systemd-analyze --version | awk 'NR == 1 {print $2}')
 check_unit() {
-    local source="$1" name copy status output ours report score threshold
+    local source="$1" max_exposure="${2:-${FISHLOC_MAX_EXPOSURE:-1.0}}" dropin="${3:-}"
+    local name copy status output ours report score threshold
     name=$(basename "$source")
     copy="$tmp/$name"
+    rm -rf "$copy.d"
     sed "s#/usr/bin/fishloc#$bin#g" "$source" >"$copy"
+    if [[ -n $dropin ]]; then
+        mkdir "$copy.d"
+        cp "$dropin" "$copy.d/"
+        name="$name with $(basename "$dropin")"
+    fi
     grep -q "ExecStart=$bin " "$copy" || { echo "verify.sh: $name: ExecStart not rewritten" >&2; exit 1; }
 
     status=0
     output=$(systemd-analyze verify --man=no "$copy" 2>&1) || status=$?
     # Complaints about other units on this machine (e.g. a broken distribution unit) are not ours.
-    ours=$(grep -F "$name" <<<"$output" || true)
+    ours=$(grep -F -e "$(basename "$source")" -e "${dropin:-$source}" <<<"$output" || true)
     if [[ $status -ne 0 || -n "$ours" ]]; then
         echo "$output" >&2
         echo "verify.sh: systemd/$name FAILED verification (exit $status)" >&2
@@ -116,7 +125,7 @@ check_unit() {
     threshold=$(awk -v m="$max_exposure" 'BEGIN {printf "%d", m * 10 + 0.5}')
     status=0
     report=$(systemd-analyze security --offline=yes --no-pager --threshold="$threshold" "$copy" 2>&1) || status=$?
-    score=$(sed -n "s/.*Overall exposure level for $name: \([0-9.]*\).*/\1/p" <<<"$report")
+    score=$(sed -n "s/.*Overall exposure level for $(basename "$source"): \([0-9.]*\).*/\1/p" <<<"$report")
     [[ -n "$score" ]] || { echo "$report" >&2; echo "verify.sh: no exposure score for $name" >&2; exit 1; }
     echo "verify.sh: $name exposure $score (at most $max_exposure allowed); what is still open:"
     grep '✗' <<<"$report" | sed -E 's/ {2,}/  /g; s/^/  /'
@@ -127,6 +136,8 @@ check_unit() {
 }
 
 check_unit "$unit"
+# With [nmea] on, the drop-in that opens loopback UDP (DEPLOY §8a) costs exposure: its own limit.
+check_unit "$unit" "${FISHLOC_MAX_NMEA_EXPOSURE:-1.3}" "$here/nmea-network.conf"
 # The transmitter's unit (package fishloc-transmitter): after time-sync.target without pulling it in.
 transmitter="$here/fishloc-transmitter.service"
 for key in Wants Requires Requisite BindsTo; do

@@ -1,11 +1,13 @@
 //! Outputs other software reads: each cycle published beyond the results log (NMEA sentences
-//! for gpsd and chart plotters, time samples for chrony).
+//! for gpsd and chart plotters ([`nmea`]), time samples for chrony).
 //!
 //! Input: a completed cycle's [`CycleRecord`] and its [`Window`] (the receiver-clock times the
 //! record's clock offset refers to), after the record went to the results log. Output: whatever
 //! the output sends. A failure is returned, logged by the loop and never stops it: the results
 //! log stays the record of truth, and a reader that is down (gpsd restarting, chrony not yet
 //! up) only misses cycles.
+
+pub mod nmea;
 
 use crate::robot::daemon::CycleRecord;
 use crate::robot::schedule::Window;
