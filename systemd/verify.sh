@@ -68,6 +68,24 @@ for wait in systemd-time-wait-sync.service chrony-wait.service; do
     [[ -z $complaints ]] || fail "the drop-in for $wait: $complaints"
     echo "verify.sh: $wait with the drop-in: TimeoutStartSec=$bound, loads cleanly"
 done
+# The chrony drop-in (fishloc's refclock socket handed to the fishloc group), where chrony is installed.
+socket_dropin="$here/chrony-fishloc-socket.conf"
+grep -q '^ExecStartPost=-+/bin/chgrp fishloc /run/chrony.fishloc.sock$' "$socket_dropin" ||
+    fail "$socket_dropin does not hand /run/chrony.fishloc.sock to the fishloc group"
+shipped=""
+for dir in /lib/systemd/system /usr/lib/systemd/system; do
+    [[ -f $dir/chrony.service ]] && shipped=$dir/chrony.service && break
+done
+if [[ -n $shipped ]]; then
+    mkdir -p "$tmp/chrony/chrony.service.d"
+    cp "$shipped" "$tmp/chrony/"
+    cp "$socket_dropin" "$tmp/chrony/chrony.service.d/fishloc-socket.conf"
+    complaints=$(systemd-analyze verify --man=no "$tmp/chrony/chrony.service" 2>&1 | grep -F fishloc-socket.conf || true)
+    [[ -z $complaints ]] || fail "the drop-in for chrony.service: $complaints"
+    echo "verify.sh: chrony.service with the socket drop-in loads cleanly"
+else
+    echo "verify.sh: no chrony.service on this machine: its socket drop-in not loaded"
+fi
 # What the package installs (destinations of [package.metadata.deb] assets), one path a line.
 installed=$(python3 -c '
 import sys, tomllib
@@ -85,6 +103,8 @@ for wait in systemd-time-wait-sync.service chrony-wait.service; do
 done
 grep -q "^systemd/nmea-network.conf -> /usr/share/fishloc/" <<<"$installed" ||
     fail "the package does not ship systemd/nmea-network.conf"
+grep -q "^systemd/chrony-fishloc-socket.conf -> /usr/lib/systemd/system/chrony.service.d/" <<<"$installed" ||
+    fail "the package does not install the chrony socket drop-in"
 echo "verify.sh: ordering OK: After= time-set.target time-sync.target $mic, nothing pulled in but the device"
 # `systemd-analyze verify` and the exposure score of one of the package's units, on a copy whose
 # /usr/bin/fishloc is the built binary, with a drop-in beside it if one is named:

@@ -405,6 +405,29 @@ fn rows(dir: &Path) -> Vec<Row> {
             ),
         },
         Row {
+            input: "[chrony] socket a relative path",
+            config: Some(config_file(
+                dir,
+                "chrony-relative.toml",
+                format!("{DEFAULT_TOML}\n[chrony]\nsocket = \"chrony.fishloc.sock\"\nmax_sigma_s = 0.0001\n"),
+            )),
+            recording: clean.clone(),
+            expect: error(
+                "chrony-relative.toml",
+                "key `chrony.socket`: `chrony.fishloc.sock` is not an absolute path",
+            ),
+        },
+        Row {
+            input: "[chrony] max_sigma_s beyond 10 ms (1.0)",
+            config: Some(config_file(
+                dir,
+                "chrony-sigma.toml",
+                format!("{DEFAULT_TOML}\n[chrony]\nsocket = \"/run/chrony.fishloc.sock\"\nmax_sigma_s = 1.0\n"),
+            )),
+            recording: clean.clone(),
+            expect: error("chrony-sigma.toml", "key `chrony.max_sigma_s`: 1 s is above 0.01 s"),
+        },
+        Row {
             input: "config with a negative lost count (acquisition.lost_after_cycles = -1)",
             config: Some(config_file(
                 dir,

@@ -4,7 +4,8 @@
 //! window of `[acquisition]` included), and every accepted config's `[fins]` is accepted alone
 //! too, with the same pins. An accepted `[depth]` gives an MS5837 ratio and a water column that
 //! turns a pressure into a finite z. An accepted `[nmea]` has an address and a talker, and puts
-//! any point of the tank at a finite latitude, longitude and altitude.
+//! any point of the tank at a finite latitude, longitude and altitude; an accepted `[chrony]` an
+//! absolute socket path that fits a `sockaddr_un` and a sigma bound within (0, 10 ms].
 #![no_main]
 
 use fishloc::config::{Config, FinsConfig, MAX_SOLVER_ITERATIONS, MAX_WINDOW_SAMPLES};
@@ -46,6 +47,10 @@ fuzz_target!(|text: &str| {
                     assert!((-180.0..180.0).contains(&p.longitude_deg), "{p:?}");
                     assert!(p.altitude_m.is_finite(), "{p:?}");
                 }
+            }
+            if let Some(chrony) = &config.chrony {
+                assert!(chrony.socket.starts_with('/') && chrony.socket.len() <= 107);
+                assert!(chrony.max_sigma_s > 0.0 && chrony.max_sigma_s <= 0.01);
             }
         }
         Err(e) => assert!(e.to_string().starts_with("config fuzz.toml: "), "{e}"),

@@ -9,8 +9,8 @@
 //!
 //! One file per section, or per few small sections that belong together: `signal` (sound speed,
 //! sample rate, chirp, sequence), `speakers`, `tank`, `processing` (capture, detection, solver),
-//! `audio`, `timing` (schedule, drift, acquisition), `fins`, `commands`, `depth`, `output`, `nmea` and
-//! `transmit`. Each holds its section's checks as free functions (`validate*`) taking the
+//! `audio`, `timing` (schedule, drift, acquisition), `fins`, `commands`, `depth`, `output`, `nmea`,
+//! `transmit` and `chrony`. Each holds its section's checks as free functions (`validate*`) taking the
 //! section: the robot's sections and the core's are checked alike, and a core type keeps its one
 //! definition, in the core, with no impl or trait added to it from here. A check that reads more than one section is one of
 //! [`Config`]'s `check_*` methods below, and `Config::validate` lists every step in order.
@@ -23,6 +23,7 @@ use serde::{Deserialize, Serialize};
 
 mod audio;
 mod check;
+mod chrony;
 mod commands;
 mod depth;
 mod fins;
@@ -39,6 +40,7 @@ mod transmit;
 
 pub use audio::{AudioBackend, AudioConfig, SampleFormatChoice};
 use check::Invalid;
+pub use chrony::ChronyConfig;
 pub use depth::{
     DepthBackend, DepthConfig, SimDepthConfig, Water, CONFIGURED_SURFACE_SIGMA_PA, FRESH_WATER_KG_M3,
     MAX_AIR_PRESSURE_PA, SEA_WATER_KG_M3,
@@ -102,6 +104,9 @@ pub struct Config {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub nmea: Option<NmeaConfig>,
     pub transmit: TransmitConfig,
+    /// The acoustic clock as a reference clock for chrony; absent: nothing sent.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub chrony: Option<ChronyConfig>,
 }
 
 impl Default for Config {
@@ -218,7 +223,11 @@ impl Config {
             nmea::validate(nmea)?;
         }
         self.check_channel_map_length()?;
-        transmit::validate(&self.transmit)
+        transmit::validate(&self.transmit)?;
+        if let Some(section) = &self.chrony {
+            chrony::validate(section)?;
+        }
+        Ok(())
     }
 
     /// When the last speaker's chirp ends, `start_s` plus the sequence's length.

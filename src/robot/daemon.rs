@@ -111,6 +111,10 @@ pub struct ClockRecord {
     /// This cycle's measured offset, from an accepted fix.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub measured_offset_s: Option<f64>,
+    /// The measured offset's 1-sigma (s), from the fix's clock-bias variance: for the outputs
+    /// (chrony), not logged (the FIX record's schema stays as it is).
+    #[serde(skip)]
+    pub measured_sigma_s: Option<f64>,
     /// How far the receiver clock has been stepped since the first cycle (s): the change in
     /// wall-clock minus monotonic time, read at the window's opening.
     pub stepped_s: f64,
@@ -473,9 +477,14 @@ impl Daemon {
                 }
             }
         });
+        let measured_sigma_s = outcome
+            .verdict
+            .fix()
+            .map(|solution| solution.covariance_m2[3][3].max(0.0).sqrt() / sound_speed);
         let mut rejected = None;
-        if let (Some(offset_s), Some(solution)) = (measured_offset_s, outcome.verdict.fix()) {
-            let sigma_s = solution.covariance_m2[3][3].max(0.0).sqrt() / sound_speed;
+        if let (Some(offset_s), Some(solution), Some(sigma_s)) =
+            (measured_offset_s, outcome.verdict.fix(), measured_sigma_s)
+        {
             let drift = match state {
                 AcquisitionState::Tracking => self.drift.update(ClockSample {
                     at_local_s: window.transmission_local_s - stepped_s,
@@ -512,6 +521,7 @@ impl Daemon {
             correction_s,
             window_moved,
             measured_offset_s,
+            measured_sigma_s,
             stepped_s,
             rejected,
             period_ambiguous: self.acquisition.period_ambiguous(),
@@ -667,14 +677,14 @@ fn panic_message(panic: &(dyn std::any::Any + Send)) -> String {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use std::collections::BTreeSet;
 
     use super::*;
     use crate::core::report::tests::{doc_column, field_names, full_record};
 
     /// A cycle record with every optional field present, the clock's rejection `rejected`.
-    fn full_cycle_record(rejected: DriftRejection) -> CycleRecord {
+    pub(crate) fn full_cycle_record(rejected: DriftRejection) -> CycleRecord {
         CycleRecord {
             fix: FixRecord {
                 file: None,
@@ -689,6 +699,7 @@ mod tests {
                 correction_s: 0.0,
                 window_moved: false,
                 measured_offset_s: Some(0.0),
+                measured_sigma_s: Some(1e-5),
                 stepped_s: 0.0,
                 rejected: Some(rejected),
                 period_ambiguous: false,

@@ -18,6 +18,7 @@ use fishloc::robot::clock::{Clock, SimClock, SystemClock};
 use fishloc::robot::daemon::{CycleReport, Daemon, DaemonParts, StopReason};
 use fishloc::robot::fins::{install_panic_failsafe, SharedFins, SignalFailsafe, SimFins};
 use fishloc::robot::notify::ServiceNotifier;
+use fishloc::robot::outputs::chrony::ChronySock;
 use fishloc::robot::outputs::nmea::NmeaOutput;
 use fishloc::robot::outputs::FixOutput;
 use fishloc::robot::sink::JsonlFile;
@@ -140,13 +141,18 @@ pub fn run(config: Config, options: &RunOptions) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// What other software reads besides the results log: `[nmea]` when enabled.
+/// What other software reads besides the results log: `[nmea]` when enabled, `[chrony]`.
 fn outputs(config: &Config) -> anyhow::Result<Vec<Box<dyn FixOutput>>> {
     let mut outputs: Vec<Box<dyn FixOutput>> = Vec::new();
     if let Some(nmea) = config.nmea.as_ref().filter(|n| n.enabled) {
         let output = NmeaOutput::new(nmea.socket_address(), nmea.talker_id(), nmea.origin())
             .with_context(|| format!("cannot open a UDP socket for [nmea] to {}", nmea.address))?;
         log::info!("publishing {}", output.describe());
+        outputs.push(Box::new(output));
+    }
+    if let Some(chrony) = &config.chrony {
+        let output = ChronySock::new(chrony).context("cannot open a socket to send chrony samples")?;
+        log::info!("time samples to {}", output.describe());
         outputs.push(Box::new(output));
     }
     Ok(outputs)

@@ -7,6 +7,7 @@
 //! log stays the record of truth, and a reader that is down (gpsd restarting, chrony not yet
 //! up) only misses cycles.
 
+pub mod chrony;
 pub mod nmea;
 
 use crate::robot::daemon::CycleRecord;
