@@ -18,7 +18,10 @@
 //! (`systemd/chrony-fishloc-socket.conf`). systemd itself is not PID 1 here, so `systemd-run`
 //! cannot start the unit; `systemd/verify.sh` checks the unit's properties.
 //!
-//! chronyd absent: the tests say they skip; under CI=true that fails them.
+//! Without `--chrony-from-sim` a simulated run sends nothing (its clock is not the system
+//! clock); that needs no chronyd.
+//!
+//! chronyd absent: the tests that need it say they skip; under CI=true that fails them.
 
 mod common;
 
@@ -177,6 +180,7 @@ fn run_args(config: &Path, results: &Path) -> Vec<String> {
     let mut args: Vec<String> = [
         "run",
         "--sim",
+        "--chrony-from-sim",
         "--speed",
         "1",
         "--sim-drift-ppm",
@@ -267,6 +271,44 @@ fn chronyd_accepts_the_daemons_clock_samples() {
     check_accepted(&chronyd, &results);
 }
 
+#[test]
+fn a_simulated_clock_sends_chrony_nothing_unless_asked() {
+    use std::os::unix::net::UnixDatagram;
+
+    let dir = tempfile::tempdir().unwrap();
+    let socket = dir.path().join("fishloc.sock");
+    let chronyd = UnixDatagram::bind(&socket).unwrap();
+    chronyd.set_nonblocking(true).unwrap();
+    let config = dir.path().join("fishloc.toml");
+    std::fs::write(&config, config_text(&socket)).unwrap();
+    let results = dir.path().join("results.jsonl");
+    let run = |flags: &[&str]| {
+        let output = common::fishloc()
+            .args(["run", "--sim", "--cycles", "2", "--config"])
+            .arg(&config)
+            .arg("--results")
+            .arg(&results)
+            .args(flags)
+            .output()
+            .unwrap();
+        assert!(output.status.success(), "{}", String::from_utf8_lossy(&output.stderr));
+        String::from_utf8_lossy(&output.stderr).to_string()
+    };
+    let mut buf = [0u8; 64];
+    let stderr = run(&[]);
+    assert!(stderr.contains("[chrony] ignored"), "{stderr}");
+    assert!(
+        chronyd.recv(&mut buf).is_err(),
+        "a simulated clock's sample reached chrony"
+    );
+    let stderr = run(&["--chrony-from-sim"]);
+    assert!(stderr.contains("the simulated clock's time samples to"), "{stderr}");
+    let len = chronyd
+        .recv(&mut buf)
+        .expect("--chrony-from-sim sends the simulated clock's samples");
+    assert_eq!(len, if cfg!(target_pointer_width = "64") { 40 } else { 32 });
+}
+
 /// Whether this machine can build the sandbox: root, with `unshare` and `setpriv`.
 fn sandbox_possible() -> Result<(), String> {
     if user_name() != "root" {
@@ -349,7 +391,7 @@ fn chronyd_accepts_them_from_inside_the_units_sandbox() {
     let output = command.output().unwrap();
     let stderr = String::from_utf8_lossy(&output.stderr);
     assert!(output.status.success(), "{stderr}");
-    let failed = stderr.lines().any(|l| l.contains("WARN") && l.contains("chrony SOCK"));
+    let failed = stderr.lines().any(|l| l.contains("cycle") && l.contains("chrony SOCK"));
     assert!(!failed, "the daemon could not send: {stderr}");
     check_accepted(&chronyd, &results);
 }

@@ -151,6 +151,10 @@ enum Command {
         /// Simulated receiver clock offset at the start (s).
         #[arg(long, default_value_t = 0.03, allow_hyphen_values = true)]
         sim_clock_offset_s: f64,
+        /// Send [chrony] the simulated or replayed clock's offsets too (for tests): they are not
+        /// the system clock's, so without this a simulated run or a replay sends chrony nothing.
+        #[arg(long)]
+        chrony_from_sim: bool,
     },
     /// Drive every fin pin off on the GPIO (for systemd's ExecStopPost).
     ///
@@ -493,6 +497,7 @@ fn main() -> ExitCode {
             results,
             sim_drift_ppm,
             sim_clock_offset_s,
+            chrony_from_sim,
         } => load_config(config.as_deref()).and_then(|config| {
             let options = run::RunOptions {
                 sim,
@@ -502,6 +507,7 @@ fn main() -> ExitCode {
                 results,
                 sim_drift_ppm,
                 sim_clock_offset_s,
+                chrony_from_sim,
             };
             run::run(config, &options)
         }),

@@ -50,6 +50,8 @@ pub struct RunOptions {
     pub results: Option<PathBuf>,
     pub sim_drift_ppm: f64,
     pub sim_clock_offset_s: f64,
+    /// `--chrony-from-sim`: [chrony] also on a simulated or replay clock.
+    pub chrony_from_sim: bool,
 }
 
 pub fn run(config: Config, options: &RunOptions) -> anyhow::Result<()> {
@@ -111,7 +113,7 @@ pub fn run(config: Config, options: &RunOptions) -> anyhow::Result<()> {
     let cycles = options
         .cycles
         .or((backend == AudioBackend::Sim).then_some(DEFAULT_SIM_CYCLES));
-    let outputs = outputs(&config)?;
+    let outputs = outputs(&config, backend, options.chrony_from_sim)?;
     let mut daemon = Daemon::new(DaemonParts {
         config,
         clock,
@@ -141,8 +143,9 @@ pub fn run(config: Config, options: &RunOptions) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// What other software reads besides the results log: `[nmea]` when enabled, `[chrony]`.
-fn outputs(config: &Config) -> anyhow::Result<Vec<Box<dyn FixOutput>>> {
+/// What other software reads besides the results log: `[nmea]` when enabled, `[chrony]` from the
+/// live clock (or a simulated one with `--chrony-from-sim`).
+fn outputs(config: &Config, backend: AudioBackend, chrony_from_sim: bool) -> anyhow::Result<Vec<Box<dyn FixOutput>>> {
     let mut outputs: Vec<Box<dyn FixOutput>> = Vec::new();
     if let Some(nmea) = config.nmea.as_ref().filter(|n| n.enabled) {
         let output = NmeaOutput::new(nmea.socket_address(), nmea.talker_id(), nmea.origin())
@@ -151,9 +154,22 @@ fn outputs(config: &Config) -> anyhow::Result<Vec<Box<dyn FixOutput>>> {
         outputs.push(Box::new(output));
     }
     if let Some(chrony) = &config.chrony {
-        let output = ChronySock::new(chrony).context("cannot open a socket to send chrony samples")?;
-        log::info!("time samples to {}", output.describe());
-        outputs.push(Box::new(output));
+        // Only the live clock is the system clock chrony disciplines: a simulated or replayed
+        // clock's offsets would be a wrong time fed to it.
+        if backend == AudioBackend::Alsa || chrony_from_sim {
+            let output = ChronySock::new(chrony).context("cannot open a socket to send chrony samples")?;
+            if backend == AudioBackend::Alsa {
+                log::info!("time samples to {}", output.describe());
+            } else {
+                log::warn!(
+                    "the simulated clock's time samples to {} (--chrony-from-sim)",
+                    output.describe()
+                );
+            }
+            outputs.push(Box::new(output));
+        } else {
+            log::warn!("[chrony] ignored: a simulated run's or a replay's clock is not the system clock");
+        }
     }
     Ok(outputs)
 }
