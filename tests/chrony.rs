@@ -35,6 +35,9 @@ use fishloc::config::DEFAULT_TOML;
 /// The simulated receiver's clock offset (s): chrony must see its negative.
 const RECEIVER_AHEAD_S: f64 = 0.0123;
 const CYCLES: u32 = 3;
+/// The tests' refclock: poll 2 with filter 1, a filtered sample every 4 s from the last one
+/// received, and a sample valid until 8 s old (2^(poll+1)); a robot's are in docs/DEPLOY.md.
+const TEST_OPTIONS: &str = "refid FISH poll 2 filter 1 precision 1e-4 delay 0.002";
 /// How long chronyd may take to create its socket, and to poll the last sample in (s).
 const CHRONYD_WAIT: Duration = Duration::from_secs(20);
 
@@ -66,17 +69,16 @@ struct Chronyd {
 
 impl Chronyd {
     /// Starts chronyd with its files in `dir` (which must be its user's and closed to others,
-    /// for its command socket) and its refclock socket at `socket`, and waits for the socket.
-    fn start(chronyd: &Path, dir: &Path, socket: &Path) -> Chronyd {
+    /// for its command socket) and its refclock socket at `socket` with the refclock's
+    /// `options`, and waits for the socket.
+    fn start(chronyd: &Path, dir: &Path, socket: &Path, options: &str) -> Chronyd {
         // Closed to others, or chronyd refuses its command socket there.
         std::fs::set_permissions(dir, std::fs::Permissions::from_mode(0o700)).unwrap();
         let conf = dir.join("chrony.conf");
-        // poll 2 with filter 1: a filtered sample every 4 s from the last one received, and a
-        // sample is valid until 8 s old (2^(poll+1)); a robot's settings are in docs/DEPLOY.md.
         std::fs::write(
             &conf,
             format!(
-                "refclock SOCK {socket} refid FISH poll 2 filter 1 precision 1e-4 delay 0.002\n\
+                "refclock SOCK {socket} {options}\n\
                  port 0\ncmdport 0\nbindcmdaddress {dir}/chronyd.sock\npidfile {dir}/chronyd.pid\n\
                  driftfile {dir}/drift\nlogdir {dir}\nlog refclocks\n",
                 dir = dir.display(),
@@ -262,13 +264,33 @@ fn check_accepted(chronyd: &Chronyd, results: &Path) {
 fn chronyd_accepts_the_daemons_clock_samples() {
     let Some(chronyd_bin) = find_chronyd() else { return };
     let dir = tempfile::tempdir().unwrap();
-    let chronyd = Chronyd::start(&chronyd_bin, dir.path(), &dir.path().join("fishloc.sock"));
+    let chronyd = Chronyd::start(&chronyd_bin, dir.path(), &dir.path().join("fishloc.sock"), TEST_OPTIONS);
     let config = dir.path().join("fishloc.toml");
     std::fs::write(&config, config_text(&chronyd.socket)).unwrap();
     let results = dir.path().join("results.jsonl");
     let output = common::fishloc().args(run_args(&config, &results)).output().unwrap();
     assert!(output.status.success(), "{}", String::from_utf8_lossy(&output.stderr));
     check_accepted(&chronyd, &results);
+}
+
+#[test]
+fn chronyd_takes_the_refclock_line_docs_deploy_gives() {
+    let Some(chronyd_bin) = find_chronyd() else { return };
+    let deploy = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/docs/DEPLOY.md")).unwrap();
+    let prefix = "refclock SOCK /run/chrony.fishloc.sock ";
+    let line = deploy
+        .lines()
+        .find(|l| l.starts_with(prefix))
+        .expect("DEPLOY.md's refclock line");
+    let dir = tempfile::tempdir().unwrap();
+    // An option chronyd does not take is a fatal error at start, before the socket.
+    let chronyd = Chronyd::start(
+        &chronyd_bin,
+        dir.path(),
+        &dir.path().join("fishloc.sock"),
+        &line[prefix.len()..],
+    );
+    drop(chronyd);
 }
 
 #[test]
@@ -350,7 +372,7 @@ fn chronyd_accepts_them_from_inside_the_units_sandbox() {
     std::fs::create_dir(&run).unwrap();
     std::fs::set_permissions(&run, std::fs::Permissions::from_mode(0o755)).unwrap();
     let socket = run.join("chrony.fishloc.sock");
-    let chronyd = Chronyd::start(&chronyd_bin, &chronyd_dir, &socket);
+    let chronyd = Chronyd::start(&chronyd_bin, &chronyd_dir, &socket, TEST_OPTIONS);
     // chronyd made the socket as root, writable by root alone: the package's drop-in hands it
     // to the daemon's group (here before the daemon starts, as ExecStartPost= does).
     std::os::unix::fs::chown(&socket, None, Some(gid)).unwrap();
