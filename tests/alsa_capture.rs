@@ -1,8 +1,11 @@
 //! End-to-end test of the cpal capture path: ALSA's `file` PCM plugin reads its `infile` (a FIFO
 //! this test feeds at the real sample rate, since the `null` slave has no clock of its own), and
 //! [`AlsaSource`] must deliver a window of exactly those samples, at the right time.
-//! ALSA is pointed at a config the test writes through `ALSA_CONFIG_PATH`.
+//! ALSA is pointed at a config the test writes through `ALSA_CONFIG_PATH`. `fishloc check
+//! --record` is run through the same plugin, on the simulated tank's sound.
 #![cfg(feature = "alsa")]
+
+mod common;
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -70,9 +73,13 @@ fn fed_frame(index: u64, chirp: &[f32]) -> [i32; 2] {
     [s24 << 8, index as i32]
 }
 
-/// Feeds the FIFO in real time from a thread; returns when the feed started (wall clock) and a
-/// flag that stops it. The thread ends by itself when the reader closes the FIFO.
-fn start_feeder(fifo: &Path, chirp: Vec<f32>) -> (mpsc::Receiver<f64>, Arc<AtomicBool>) {
+/// Feeds the FIFO in real time from a thread with the frames `frame` gives by index; returns when
+/// the feed started (wall clock) and a flag that stops it. The thread ends by itself when the
+/// reader closes the FIFO.
+fn start_feeder(
+    fifo: &Path,
+    frame: impl Fn(u64) -> [i32; 2] + Send + 'static,
+) -> (mpsc::Receiver<f64>, Arc<AtomicBool>) {
     let (started_tx, started_rx) = mpsc::channel();
     let stop = Arc::new(AtomicBool::new(false));
     let fifo = fifo.to_path_buf();
@@ -89,7 +96,7 @@ fn start_feeder(fifo: &Path, chirp: Vec<f32>) -> (mpsc::Receiver<f64>, Arc<Atomi
             }
             bytes.clear();
             for index in chunk * CHUNK as u64..(chunk + 1) * CHUNK as u64 {
-                for v in fed_frame(index, &chirp) {
+                for v in frame(index) {
                     bytes.extend_from_slice(&v.to_le_bytes());
                 }
             }
@@ -127,7 +134,8 @@ fn file_plugin_samples_arrive_exactly_and_in_place() {
     )
     .samples()
     .to_vec();
-    let (started, stop) = start_feeder(&fixture.fifo, chirp.clone());
+    let fed = chirp.clone();
+    let (started, stop) = start_feeder(&fixture.fifo, move |index| fed_frame(index, &fed));
     let mut source = AlsaSource::open(settings("default")).unwrap();
     let t0 = started.recv_timeout(Duration::from_secs(5)).unwrap();
     assert!(source.describe().contains("default"));
@@ -187,4 +195,88 @@ fn missing_device_is_named() {
         "{e}"
     );
     assert!(e.to_string().contains("fishloc-no-such-card"), "{e}");
+}
+
+/// `fishloc check --record` hears what the microphone hears: the simulated tank's recording, fed
+/// round and round at the real rate (a transmission every 2.5 s) as 24-bit samples in S32 frames;
+/// 3.5 s recorded from wherever the feed is then hold a whole sequence somewhere, which the
+/// whole-window search finds. `--save` keeps the frames, and checking the saved file reports the
+/// same chirps.
+#[test]
+fn check_record_reports_the_chirps_fed_through_the_file_plugin() {
+    use fishloc::config::Config;
+    use fishloc::sim::tank::{Scenario, TankSimulator};
+    let fixture = fixture();
+    let receiver = [0.5, -0.8, 1.3];
+    let config = Config::default();
+    let mut heard = Vec::new();
+    let scenario = Scenario {
+        snr_db: 30.0,
+        seed: 5,
+        ..Scenario::at(receiver)
+    };
+    TankSimulator::new(&config.setup())
+        .render(&scenario, &mut heard)
+        .unwrap();
+    let period = heard.len() as u64;
+    let (_started, stop) = start_feeder(&fixture.fifo, move |index| {
+        let s24 = (f64::from(heard[(index % period) as usize]) * 8_388_607.0).round() as i32;
+        [s24 << 8, 0]
+    });
+    let dir = tempfile::tempdir().unwrap();
+    let saved = dir.path().join("saved.wav");
+    // ALSA reads the FIFO a buffer at a time: one write's worth, so every read is whole.
+    let toml = dir.path().join("fishloc.toml");
+    let text = fishloc::config::DEFAULT_TOML.replace("buffer_frames = 9600", &format!("buffer_frames = {CHUNK}"));
+    std::fs::write(&toml, text).unwrap();
+    let out = common::fishloc()
+        .args(["check", "--record", "--seconds", "3.5", "--json", "--config"])
+        .arg(&toml)
+        .arg("--save")
+        .arg(&saved)
+        .output()
+        .unwrap();
+    stop.store(true, Ordering::Relaxed);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    let report: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert!(report["source"].as_str().unwrap().contains("`default`"), "{report}");
+    assert_eq!(report["seconds"], 3.5, "{report}");
+    assert_eq!(report["advice"]["verdict"], "fine", "{report}");
+    assert_eq!(report["level"]["clipped_samples"], 0, "{report}");
+    let peak = report["level"]["peak_dbfs"].as_f64().unwrap();
+    let expected_peak = 20.0 * f64::from(heard_peak(&config, &scenario)).log10();
+    assert!(
+        (peak - expected_peak).abs() < 0.2,
+        "peak {peak} dBFS, fed {expected_peak}: {report}"
+    );
+    assert_eq!(report["fix"]["status"], "fix", "{report}");
+    let fix = report["fix"]["position_m"].as_array().unwrap();
+    let error = fix
+        .iter()
+        .zip(receiver)
+        .map(|(f, t)| (f.as_f64().unwrap() - t).powi(2))
+        .sum::<f64>()
+        .sqrt();
+    assert!(error < 0.1, "{error} m off: {report}");
+
+    let again = common::fishloc()
+        .args(["check", "--json", "--config"])
+        .arg(&toml)
+        .arg(&saved)
+        .output()
+        .unwrap();
+    assert!(again.status.success(), "{}", String::from_utf8_lossy(&again.stderr));
+    let again: serde_json::Value = serde_json::from_slice(&again.stdout).unwrap();
+    assert_eq!(again["chirps"], report["chirps"]);
+    assert_eq!(again["level"], report["level"]);
+}
+
+/// The largest magnitude of the simulated recording, as it reaches the FIFO (24 bits).
+fn heard_peak(config: &fishloc::config::Config, scenario: &fishloc::sim::tank::Scenario) -> f32 {
+    let mut heard = Vec::new();
+    fishloc::sim::tank::TankSimulator::new(&config.setup())
+        .render(scenario, &mut heard)
+        .unwrap();
+    heard.iter().fold(0.0f32, |m, v| m.max(v.abs()))
 }

@@ -98,6 +98,13 @@ const ROWS: &[(&str, &str, &str, &[&str], Expect)] = &[
         &["--sim", "--cycles", "1", "--results", "OUT"],
         Expect::Prints("-10.0 ms"),
     ),
+    (
+        "check",
+        "--seconds",
+        "-1",
+        &["--record"],
+        Expect::Refuses("--seconds -1: must be positive"),
+    ),
     ("eval", "--snr-db", "-3", &["--seeds", "1"], Expect::Prints("\n  -3.0 ")),
     (
         "eval",

@@ -5,7 +5,8 @@
 //! (arrivals → pseudoranges) → [`solution`] (pseudoranges → position, clock bias, integrity),
 //! then [`refine`] (a first fix → each chirp refitted with the reflections [`propagation`]
 //! predicts there) and the solution again → [`report`] (→ one JSON record). [`pipeline`] chains
-//! them with buffers made once; [`command`] classifies the command chirp. [`setup`] is what the
+//! them with buffers made once; [`command`] classifies the command chirp; [`check`] reports a
+//! recording's level and chirps for `fishloc check`. [`setup`] is what the
 //! core is told of a deployment, [`geometry`] the tank and distances, [`protocol`] the values a
 //! command carries, [`depth`] a pressure reading's z and sound speed.
 //!
@@ -16,6 +17,7 @@
 
 pub mod arrivals;
 pub mod capture;
+pub mod check;
 pub mod command;
 pub mod depth;
 pub mod geometry;

@@ -341,9 +341,52 @@ pub fn write_mono(path: &Path, samples: &[f32], sample_rate: u32, format: Output
     w.finalize().map_err(write_err)
 }
 
+/// Writes interleaved frames in [-1, 1] (clamped) as 32-bit integers, as a capture device
+/// delivered them: samples read from S32 frames come back bit for bit.
+pub fn write_s32_interleaved(
+    path: &Path,
+    interleaved: &[f32],
+    channels: u16,
+    sample_rate: u32,
+) -> Result<(), WavError> {
+    let spec = hound::WavSpec {
+        channels,
+        sample_rate,
+        bits_per_sample: 32,
+        sample_format: hound::SampleFormat::Int,
+    };
+    let write_err = |e: hound::Error| WavError::Write {
+        path: path.into(),
+        reason: e.to_string(),
+    };
+    let mut w = hound::WavWriter::create(path, spec).map_err(write_err)?;
+    for &v in interleaved {
+        let s = (f64::from(v) * 2_147_483_648.0)
+            .round()
+            .clamp(f64::from(i32::MIN), f64::from(i32::MAX)) as i32;
+        w.write_sample(s).map_err(write_err)?;
+    }
+    w.finalize().map_err(write_err)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn s32_frames_round_trip_bit_for_bit() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("capture.wav");
+        // 24-bit samples left-justified, and both extremes.
+        let frames: Vec<f32> = [i32::MIN, i32::MAX & !0xff, 0, 5 << 8, -(1234 << 8), 77 << 8]
+            .iter()
+            .map(|&s| s as f32 / 2_147_483_648.0)
+            .collect();
+        write_s32_interleaved(&p, &frames, 2, 48000).unwrap();
+        let audio = read(&p).unwrap();
+        assert_eq!((audio.channels, audio.sample_rate), (2, 48000));
+        assert_eq!(audio.interleaved, frames);
+    }
 
     #[test]
     fn formats_round_trip() {

@@ -6,6 +6,7 @@ use std::process::ExitCode;
 use anyhow::{bail, Context};
 use clap::{Parser, Subcommand, ValueEnum};
 
+mod check;
 mod tools;
 
 use fishloc::config::Config;
@@ -174,6 +175,32 @@ enum Command {
         /// One JSON object instead of a sentence.
         #[arg(long)]
         json: bool,
+    },
+    /// Does the robot hear the transmitter? Records one window from the microphone (--record) or
+    /// reads a recording, and reports its level (peak and RMS in dBFS, clipped samples, DC
+    /// offset), each speaker's chirp (arrival, SNR, margin over the detector's threshold), the
+    /// fix if one was possible, and gain advice. The window is a whole period and more by
+    /// default, searched whole: no synchronised clock needed.
+    Check {
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Record from the microphone (audio.device, or --device; needs `--features alsa`).
+        #[arg(long, conflicts_with = "recording", required_unless_present = "recording")]
+        record: bool,
+        /// The ALSA capture device (default: audio.device).
+        #[arg(long, requires = "record")]
+        device: Option<String>,
+        /// Seconds to record (default: schedule.period_s + capture.window_s, a search window).
+        #[arg(long, requires = "record", allow_hyphen_values = true)]
+        seconds: Option<f64>,
+        /// Also write the recorded frames here (S32 WAV, as the device delivered them).
+        #[arg(long, value_name = "WAV", requires = "record")]
+        save: Option<PathBuf>,
+        /// One JSON object instead of sentences.
+        #[arg(long)]
+        json: bool,
+        /// A recording to check instead of the microphone (WAV).
+        recording: Option<PathBuf>,
     },
     /// Accuracy evaluation on the paper's positions at several SNRs, multipath on, or with
     /// --dataset on recordings with ground truth (prints figures).
@@ -481,6 +508,24 @@ fn main() -> ExitCode {
         }),
         Command::Status { config, results, json } => load_config(config.as_deref())
             .and_then(|config| status(results.unwrap_or_else(|| config.output.results_log.into()), json)),
+        Command::Check {
+            config,
+            record: _,
+            device,
+            seconds,
+            save,
+            json,
+            recording,
+        } => load_config(config.as_deref()).and_then(|config| {
+            let options = check::CheckOptions {
+                recording,
+                device,
+                seconds,
+                save,
+                json,
+            };
+            check::check(&config, &options)
+        }),
         #[cfg(feature = "gpio")]
         Command::FinsOff { config } => fins_off(config.as_deref()),
         #[cfg(not(feature = "gpio"))]
