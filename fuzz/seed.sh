@@ -8,7 +8,8 @@ root=$(dirname "$here")
 reference=${FISHLOC_REFERENCE_DIR:-$root/../shared/reference}
 corpus=$here/corpus
 mkdir -p "$corpus/wav_locate" "$corpus/config" "$corpus/samples_locate" "$corpus/solver" "$corpus/command" \
-    "$corpus/dataset" "$corpus/depth_decode" "$corpus/results_log"
+    "$corpus/dataset" "$corpus/depth_decode" "$corpus/results_log" \
+    "$corpus/replay_start_time"
 
 if [ -f "$reference/10ms_chirp_seq.wav" ]; then
     cp -f "$reference"/*.wav "$corpus/wav_locate/"
@@ -53,6 +54,11 @@ fi
 
 # results_log: the results log of a short simulated run.
 "$fishloc" run --sim --cycles 2 --results "$corpus/results_log/run.jsonl" >/dev/null
+
+# replay_start_time: a sidecar and the file names a replay reads times from.
+printf '{"start_utc": "2026-12-18T01:30:00.000Z"}' >"$corpus/replay_start_time/sidecar.json"
+printf 'rec-20261218T013000.250Z.wav' >"$corpus/replay_start_time/basic-name"
+printf '2026-12-18T03:30:00+02:00.wav' >"$corpus/replay_start_time/rfc3339-name"
 
 # samples_locate, solver, command and depth_decode take structured input (the arbitrary crate): a few random seeds.
 for i in 1 2 3 4; do

@@ -712,6 +712,110 @@ fn every_bad_dataset_is_refused_by_name() {
     assert!(failures.is_empty(), "{}", failures.join("\n"));
 }
 
+/// What a replayed recording is, its name, its sidecar, and the error's (file, text), or `None`
+/// for the control.
+type ReplayRow = (
+    &'static str,
+    &'static str,
+    Option<&'static str>,
+    Option<(&'static str, &'static str)>,
+);
+
+/// `fishloc run` replaying recordings whose start times cannot be read (a sidecar, a time in
+/// the name) refuses before any cycle with an error naming the file and the problem; the
+/// control (a good sidecar) replays. Printed as a table, as the ones above.
+#[test]
+fn every_bad_replay_start_time_is_refused_by_name() {
+    let tmp = tempfile::tempdir().unwrap();
+    let clean = simulate(tmp.path(), "clean.wav", None, &["--position", "0.77,-0.77,1.87"]);
+    let rows: [ReplayRow; 6] = [
+        (
+            "control: a good sidecar",
+            "rec.wav",
+            Some(r#"{"start_utc": "2026-12-18T01:29:59.500Z"}"#),
+            None,
+        ),
+        (
+            "a sidecar that is not JSON",
+            "rec.wav",
+            Some("start at half past one"),
+            Some(("rec.wav.json", "expected value")),
+        ),
+        (
+            "a sidecar with a time that is not RFC 3339",
+            "rec.wav",
+            Some(r#"{"start_utc": "18/12/2026 01:30"}"#),
+            Some(("rec.wav.json", "`18/12/2026 01:30`")),
+        ),
+        (
+            "a sidecar with another key",
+            "rec.wav",
+            Some(r#"{"start": "2026-12-18T01:30:00Z"}"#),
+            Some(("rec.wav.json", "unknown field `start`")),
+        ),
+        (
+            "a time in the name without a zone",
+            "rec-20261218T013000.wav",
+            None,
+            Some(("rec-20261218T013000.wav", "no zone")),
+        ),
+        (
+            "a time in the name that does not exist (month 13)",
+            "rec-20261318T013000Z.wav",
+            None,
+            Some(("rec-20261318T013000Z.wav", "out of range")),
+        ),
+    ];
+    let mut failures = Vec::new();
+    println!("| replayed recording | what the user sees |\n|---|---|");
+    for (i, (input, name, sidecar, expect)) in rows.iter().enumerate() {
+        let dir = tmp.path().join(format!("replay{i}"));
+        std::fs::create_dir(&dir).unwrap();
+        std::fs::copy(&clean, dir.join(name)).unwrap();
+        if let Some(text) = sidecar {
+            std::fs::write(dir.join(format!("{name}.json")), text).unwrap();
+        }
+        let text = fishloc::config::DEFAULT_TOML
+            .replace("backend = \"alsa\"", "backend = \"wav\"")
+            .replace("replay = []", &format!("replay = [{:?}]", dir.display().to_string()));
+        let config = config_file(&dir, "replay.toml", text);
+        let results = dir.join("results.jsonl");
+        let args: [&std::ffi::OsStr; 7] = [
+            "run".as_ref(),
+            "--config".as_ref(),
+            config.as_os_str(),
+            "--fins".as_ref(),
+            "simulated".as_ref(),
+            "--results".as_ref(),
+            results.as_os_str(),
+        ];
+        let r = run(&args);
+        let last = r.stderr.lines().last().unwrap_or("").to_string();
+        println!(
+            "| {input} | exit {}: `{}` |",
+            r.code.unwrap_or(-1),
+            last.replace(&format!("{}/", dir.display()), "")
+        );
+        let failed = match expect {
+            _ if r.stderr.contains("panicked") || r.code.is_none() => Some(format!("crashed (exit {:?})", r.code)),
+            None if r.code != Some(0)
+                || !std::fs::read_to_string(&results).is_ok_and(|l| l.contains("\"status\":\"fix\"")) =>
+            {
+                Some(format!("the control did not replay to a fix: {}", r.stderr))
+            }
+            None => None,
+            Some((names, says)) if r.code == Some(0) || !(last.contains(names) && last.contains(says)) => Some(
+                format!("expected an error naming `{names}` with `{says}`: {}", r.stderr),
+            ),
+            Some(_) => None,
+        };
+        if let Some(f) = failed {
+            failures.push(format!("{input}: {f}"));
+        }
+    }
+    assert!(failures.is_empty(), "{}", failures.join("\n"));
+}
+
 /// Whether this machine has a GPIO that `fins-off` would really drive.
 #[cfg(feature = "gpio")]
 fn has_gpio() -> bool {

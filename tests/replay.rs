@@ -146,7 +146,8 @@ fn a_directory_of_recordings_replays_through_the_daemon_with_logged_fins() {
     );
     let transitions = fin_transitions(&stderr);
     eprintln!("{stdout}fin transitions (fin, on, replay clock s): {transitions:?}");
-    let commanded_at = utc_s(&records[1]) - config.capture.pre_roll_s;
+    // Obeyed once the window has closed (a capture returns then, on the replay clock too).
+    let commanded_at = utc_s(&records[1]) - config.capture.pre_roll_s + config.capture.window_s;
     for fin in ["tail", "left"] {
         let ons: Vec<f64> = transitions.iter().filter(|t| t.0 == fin && t.1).map(|t| t.2).collect();
         // Oscillating at its frequency for command_duration_s: about 2 Hz * 5 s = 10 pulses.
@@ -199,4 +200,105 @@ fn the_config_chooses_the_fins() {
     assert_eq!(records.len(), 4);
     assert_eq!(records[1]["command"]["name"], "left");
     assert_eq!(records[1]["fins"]["left"], true);
+}
+
+/// Recordings that carry their start times (two by name, the rest by sidecar) with a gap of three
+/// periods: the replay clock starts at the first, each record is stamped with its recording's
+/// time, the gap is silence, so the daemon loses the transmission after `lost_after_cycles`
+/// windows, searches, finds it in the recordings after the gap and tracks again with the clock
+/// offset they were made with, as on the robot.
+#[test]
+fn recordings_with_start_times_replay_at_those_times_and_a_gap_is_searched_across() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path();
+    let config = Config::default();
+    let recs = dir.join("rec");
+    std::fs::create_dir(&recs).unwrap();
+    let position = RECEIVER.map(|v| v.to_string()).join(",");
+    let offset = CLOCK_OFFSET_S.to_string();
+    // 2027-01-15T08:00:00Z; each recording begins at an unmoved window's opening.
+    let t0_s = 1.8e9;
+    let period_s = config.schedule.period_s;
+    let opens_s = (config.schedule.offset_s - config.capture.pre_roll_s).rem_euclid(period_s);
+    let periods = [0u32, 1, 5, 6, 7, 8];
+    for (n, k) in periods.iter().enumerate() {
+        let start_s = t0_s + opens_s + f64::from(*k) * period_s;
+        let start = chrono::DateTime::from_timestamp_millis((start_s * 1e3).round() as i64).unwrap();
+        let name = if n < 2 {
+            format!("rec{n}-{}.wav", start.format("%Y%m%dT%H%M%S%.3fZ"))
+        } else {
+            let sidecar = format!(r#"{{"start_utc": "{}"}}"#, start.to_rfc3339());
+            std::fs::write(recs.join(format!("rec{n}.wav.json")), sidecar).unwrap();
+            format!("rec{n}.wav")
+        };
+        let seed = n.to_string();
+        let out = format!("rec/{name}");
+        let args = [
+            "simulate",
+            "--position",
+            &position,
+            "--clock-offset-s",
+            &offset,
+            "--seed",
+            &seed,
+            "-o",
+            &out,
+        ];
+        fishloc(&args, dir);
+    }
+    let text = DEFAULT_TOML
+        .replace("backend = \"alsa\"", "backend = \"wav\"")
+        .replace("replay = []", "replay = [\"rec\"]");
+    std::fs::write(dir.join("replay.toml"), text).unwrap();
+    let out = fishloc(
+        &[
+            "run",
+            "--config",
+            "replay.toml",
+            "--fins",
+            "simulated",
+            "--results",
+            "results.jsonl",
+        ],
+        dir,
+    );
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let results = std::fs::read_to_string(dir.join("results.jsonl")).unwrap();
+    let records: Vec<serde_json::Value> = results.lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    let summary: Vec<(u32, String, String)> = records
+        .iter()
+        .map(|r| {
+            let k = ((utc_s(r) - config.capture.pre_roll_s - opens_s - t0_s) / period_s).round() as u32;
+            (
+                k,
+                r["state"].as_str().unwrap().into(),
+                r["status"].as_str().unwrap().into(),
+            )
+        })
+        .collect();
+    eprintln!("{stdout}(period, state, status): {summary:?}");
+    let lost_after = config.acquisition.lost_after_cycles;
+    assert_eq!(lost_after, 3, "the expectation below is written for 3");
+    let tracking_fix = |k: u32| (k, "tracking".to_string(), "fix".to_string());
+    let expected = vec![
+        tracking_fix(0),
+        tracking_fix(1),
+        // The gap: silence, heard as nothing, three windows running.
+        (2, "tracking".into(), "no_signal".into()),
+        (3, "tracking".into(), "no_signal".into()),
+        (4, "tracking".into(), "no_signal".into()),
+        // A search window from period 5's opening covers period 6 too.
+        (5, "searching".into(), "fix".into()),
+        tracking_fix(7),
+        tracking_fix(8),
+    ];
+    assert_eq!(summary, expected, "{results}");
+    for r in records.iter().filter(|r| r["status"] == "fix") {
+        let measured = r["clock"]["measured_offset_s"].as_f64().unwrap();
+        assert!((measured - CLOCK_OFFSET_S).abs() < 2e-4, "{}", r["clock"]);
+    }
+    // Found by the search, so known modulo the period only, and the window follows it.
+    assert_eq!(records[5]["clock"]["period_ambiguous"], true, "{}", records[5]);
+    let last_correction = records[7]["clock"]["correction_s"].as_f64().unwrap();
+    assert!((last_correction - CLOCK_OFFSET_S).abs() < 2e-4, "{}", records[7]);
 }

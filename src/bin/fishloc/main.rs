@@ -123,8 +123,10 @@ enum Command {
     /// obey command chirps, drive the fins, append one JSON line per cycle to the results log.
     ///
     /// With audio.backend = "wav" it replays the recordings through the same daemon on a replay
-    /// clock: one recording per period, each begun at an unmoved window's opening, as fast as
-    /// they are located (or at --speed); pick the fins with --fins (e.g. logged, on a PC).
+    /// clock, as fast as they are located (or at --speed): at their start times when they carry
+    /// them (a sidecar REC.wav.json `{"start_utc": "<RFC 3339>"}`, or a UTC time in the name such
+    /// as rec-20261218T013000Z.wav; a gap is silence), else one per period, each begun at an
+    /// unmoved window's opening. Pick the fins with --fins (e.g. logged, on a PC).
     Run {
         #[arg(long)]
         config: Option<PathBuf>,

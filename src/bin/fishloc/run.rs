@@ -2,9 +2,11 @@
 //! fail-safes) from the config and the flags, runs it, and prints each cycle for a user.
 //!
 //! A replay (`audio.backend = "wav"`) runs the same daemon on a replay clock: a [`SimClock`]
-//! without drift, starting now, on which time moves only when the daemon waits (or at
-//! `--speed`), so the recordings take consecutive periods and a day of them replays in the time
-//! it takes to locate them; the fins are those `fins.output` / `--fins` name.
+//! without drift on which time moves only when the daemon waits (or at `--speed`), so a day of
+//! recordings replays in the time it takes to locate them. Recordings that carry their start
+//! times (a `<file>.json` sidecar or a UTC time in the name) are replayed at those times, the
+//! clock starting at the first, gaps heard as silence; others take consecutive periods from now.
+//! The fins are those `fins.output` / `--fins` name.
 
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -22,6 +24,9 @@ use fishloc::robot::sink::JsonlFile;
 use fishloc::robot::time_sync::ClockSync;
 use fishloc::sim::source::{SimSettings, SimSource, TruthLog};
 
+/// A replay of recordings with start times begins this long before the first, so the window
+/// opening as it began is the first one waited for.
+const REPLAY_LEAD_S: f64 = 0.001;
 /// Cycles a simulated run does unless told otherwise.
 const DEFAULT_SIM_CYCLES: u64 = 30;
 /// After SIGTERM / SIGINT (fins already off) the loop gets this long to finish a cycle in
@@ -83,12 +88,19 @@ pub fn run(config: Config, options: &RunOptions) -> anyhow::Result<()> {
             (clock, Box::new(source), fins, options.speed > 0.0, Some(truths))
         }
         AudioBackend::Wav => {
-            let clock = Arc::new(SimClock::new(SystemClock.now_s(), options.speed)?);
             let timeline = ReplayTimeline {
                 period_s: config.schedule.period_s,
                 opens_s: config.schedule.offset_s - config.capture.pre_roll_s,
             };
-            let source = WavReplaySource::from_config(&config.audio)?.with_timeline(timeline);
+            let source = WavReplaySource::from_config(&config.audio)?
+                .with_start_times(config.schedule.period_s)?
+                .with_timeline(timeline);
+            // Recordings with times replay on their own: the clock starts just before the first.
+            let start_s = source
+                .first_start_s()
+                .map_or_else(|| SystemClock.now_s(), |t| t - REPLAY_LEAD_S);
+            let clock = Arc::new(SimClock::new(start_s, options.speed)?);
+            let source = source.with_clock(clock.clone());
             let fins = fins(&config, fin_output, clock.clone())?;
             (clock, Box::new(source), fins, options.speed > 0.0, None)
         }

@@ -11,6 +11,7 @@
 #[cfg(feature = "alsa")]
 pub mod alsa;
 pub mod deferred;
+pub mod replay_time;
 pub mod wav_source;
 
 use std::time::Duration;
@@ -61,6 +62,8 @@ pub enum AudioError {
     Exhausted,
     #[error("replay list: {path}: {reason}")]
     Replay { path: std::path::PathBuf, reason: String },
+    #[error("replay list: {0}")]
+    StartTime(#[from] replay_time::StartTimeError),
     #[error(transparent)]
     Wav(#[from] crate::io::wav::WavError),
     #[error("capture failed: {0}")]
