@@ -26,6 +26,12 @@ pub trait Clock: Send + Sync {
     /// runs at the wall clock's rate (the kernel slews both alike), so `now_s() - monotonic_s()`
     /// changes only when the wall clock is stepped.
     fn monotonic_s(&self) -> f64;
+    /// Real seconds that pass while this clock advances one: 1 for the system clock, `1 / speed`
+    /// for a simulated clock paced at `speed`, 0 for an instant one (it moves only when waited
+    /// on). Real-time timeouts (the fins' watchdog) scale by it, so a slow replay does not trip them.
+    fn real_s_per_clock_s(&self) -> f64 {
+        1.0
+    }
 }
 
 impl<C: Clock + ?Sized> Clock for Arc<C> {
@@ -37,6 +43,9 @@ impl<C: Clock + ?Sized> Clock for Arc<C> {
     }
     fn monotonic_s(&self) -> f64 {
         (**self).monotonic_s()
+    }
+    fn real_s_per_clock_s(&self) -> f64 {
+        (**self).real_s_per_clock_s()
     }
 }
 
@@ -327,11 +336,28 @@ impl Clock for SimClock {
         state.apply_steps_due(now);
         state.local_at(now) - state.stepped_s
     }
+
+    fn real_s_per_clock_s(&self) -> f64 {
+        match self.pace {
+            Pace::Instant => 0.0,
+            Pace::Scaled { speed } => 1.0 / speed,
+        }
+    }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn real_time_per_clock_second_follows_the_pace() {
+        assert_eq!(SystemClock.real_s_per_clock_s(), 1.0);
+        assert_eq!(SimClock::new(START, 0.25).unwrap().real_s_per_clock_s(), 4.0);
+        assert_eq!(SimClock::new(START, 10.0).unwrap().real_s_per_clock_s(), 0.1);
+        assert_eq!(SimClock::new(START, 0.0).unwrap().real_s_per_clock_s(), 0.0);
+        let shared: Arc<dyn Clock> = Arc::new(SimClock::new(START, 0.5).unwrap());
+        assert_eq!(shared.real_s_per_clock_s(), 2.0);
+    }
 
     const START: f64 = 1_797_000_000.0; // 2026-12-11
 

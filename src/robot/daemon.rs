@@ -67,6 +67,14 @@ use crate::robot::outputs::FixOutput;
 use crate::robot::schedule::{Schedule, ScheduleError, Window};
 use crate::robot::sink::ResultSink;
 
+/// The fins' watchdog runs on real time; `fins.watchdog_s` is clock time (a few cycles). A
+/// replay or simulation paced slower than real time stretches it by the pace, so a slow replay
+/// does not trip it; a faster or instant one keeps the real-time bound, never a shorter one (a
+/// cycle's computing takes its real time whatever the pace).
+fn watchdog_timeout(watchdog_s: f64, clock: &dyn Clock) -> Duration {
+    Duration::from_secs_f64(watchdog_s * clock.real_s_per_clock_s().max(1.0))
+}
+
 /// While a capture runs, the helper thread re-reads the clock at least this often (clock s),
 /// so it ends soon after the capture.
 const CAPTURE_TICK_CHUNK_S: f64 = 0.1;
@@ -255,7 +263,7 @@ impl Daemon {
     ) -> Result<StopReason, DaemonError> {
         let watchdog = Watchdog::start(
             Arc::clone(&self.shared_fins),
-            Duration::from_secs_f64(self.config.fins.watchdog_s),
+            watchdog_timeout(self.config.fins.watchdog_s, &*self.clock),
         )?;
         self.notifier.ready();
         log::info!(
@@ -672,6 +680,25 @@ mod tests {
 
     use super::*;
     use crate::core::report::tests::{doc_column, field_names, full_record};
+    use crate::robot::clock::{SimClock, SystemClock};
+
+    /// A replay at a quarter of real time gets four times the watchdog's clock time in real time;
+    /// real time, a faster pace and an instant clock keep it as configured.
+    #[test]
+    fn the_watchdog_stretches_with_a_pace_slower_than_real_time() {
+        let sim = |speed| SimClock::new(1.8e9, speed).unwrap();
+        let timeout = |clock: &dyn Clock| watchdog_timeout(30.0, clock).as_secs_f64();
+        assert_eq!(timeout(&sim(0.25)), 120.0);
+        assert_eq!(timeout(&sim(0.5)), 60.0);
+        for same in [
+            timeout(&SystemClock),
+            timeout(&sim(1.0)),
+            timeout(&sim(20.0)),
+            timeout(&sim(0.0)),
+        ] {
+            assert_eq!(same, 30.0);
+        }
+    }
 
     /// A cycle record with every optional field present, the clock's rejection `rejected`.
     fn full_cycle_record(rejected: DriftRejection) -> CycleRecord {
