@@ -84,13 +84,13 @@ field Depends | grep -Eq '(^|, )libasound2( |,|$)' || fail "Depends ($(field Dep
 echo "$contents" | grep -Eq ' \./usr/bin/fishloc$' || fail "no /usr/bin/fishloc in the package"
 echo "$contents" | grep -Eq ' \./etc/fishloc/fishloc\.toml$' || fail "no /etc/fishloc/fishloc.toml in the package"
 echo "$contents" | grep -Eq ' \./(usr/)?lib/systemd/system/fishloc\.service$' || fail "no fishloc.service in the package"
-# What the unit's Documentation=, After= and its bounded NTP wait rely on (systemd/verify.sh).
+# What the unit's Documentation= and After= rely on (systemd/verify.sh).
 for shipped in usr/share/doc/fishloc/DEPLOY.md usr/share/doc/fishloc/README.md \
-    usr/lib/udev/rules.d/60-fishloc-microphone.rules \
-    usr/lib/systemd/system/systemd-time-wait-sync.service.d/fishloc-bounded.conf \
-    usr/lib/systemd/system/chrony-wait.service.d/fishloc-bounded.conf; do
+    usr/lib/udev/rules.d/60-fishloc-microphone.rules; do
     echo "$contents" | grep -Eq " \./$shipped\$" || fail "no /$shipped in the package"
 done
+# Nothing for systemd-time-wait-sync: the package neither enables nor bounds it (systemd/fishloc.service).
+! echo "$contents" | grep -q 'systemd-time-wait-sync' || fail "the package installs something for systemd-time-wait-sync"
 
 control="$(mktemp -d)"
 unpacked="$(mktemp -d)"

@@ -9,9 +9,10 @@
 # see docs/RELIABILITY.md "Least privilege"). Older systemd skips this part, saying so.
 # Before both, the unit's ordering (see its [Unit] comments): after time-set.target and
 # time-sync.target without pulling either in, nothing on sound.target, and after the microphone's
-# device unit that systemd/60-fishloc-microphone.rules names; the NTP-wait drop-in bounded and
-# loading cleanly on this machine's wait service; and every file the unit's Documentation=, the
-# rule and the drop-in stand for shipped by the package (Cargo.toml's deb assets).
+# device unit that systemd/60-fishloc-microphone.rules names; this machine's chrony-wait (the
+# bounded wait the unit's comments point to) bounded; every file the unit's Documentation= and the
+# rule stand for shipped by the package (Cargo.toml's deb assets), and nothing for
+# systemd-time-wait-sync.
 set -euo pipefail
 
 here=$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)
@@ -52,21 +53,15 @@ grep -q 'KERNEL=="controlC\*"' "$rule" && grep -q 'TAG+="systemd"' "$rule" ||
 mic="$(systemd-escape --path "$alias").device"
 values Wants | grep -qxF "$mic" && values After | grep -qxF "$mic" ||
     fail "not Wants= and After= $mic, the microphone's device unit that $rule names"
-dropin="$here/wait-for-ntp-bounded.conf"
-bound=$(sed -n 's/^TimeoutStartSec=//p' "$dropin")
-[[ -n $bound && $bound != infinity && $bound != 0 ]] || fail "$dropin does not bound the wait (TimeoutStartSec=$bound)"
-for wait in systemd-time-wait-sync.service chrony-wait.service; do
-    shipped=""
-    for dir in /lib/systemd/system /usr/lib/systemd/system; do
-        [[ -f $dir/$wait ]] && shipped=$dir/$wait && break
-    done
-    [[ -n $shipped ]] || { echo "verify.sh: no $wait on this machine: its drop-in not loaded"; continue; }
-    mkdir -p "$tmp/wait/$wait.d"
-    cp "$shipped" "$tmp/wait/"
-    cp "$dropin" "$tmp/wait/$wait.d/fishloc-bounded.conf"
-    complaints=$(systemd-analyze verify --man=no "$tmp/wait/$wait" 2>&1 | grep -F fishloc-bounded.conf || true)
-    [[ -z $complaints ]] || fail "the drop-in for $wait: $complaints"
-    echo "verify.sh: $wait with the drop-in: TimeoutStartSec=$bound, loads cleanly"
+# The wait the unit's comments point to, where one is wanted: chrony-wait, bounded by its own
+# timeout as this machine's chrony ships it. (systemd-time-wait-sync waits forever: never used.)
+for dir in /lib/systemd/system /usr/lib/systemd/system; do
+    [[ -f $dir/chrony-wait.service ]] || continue
+    bound=$(sed -n 's/^TimeoutStartSec=//p' "$dir/chrony-wait.service" | tail -n 1)
+    [[ -n $bound && $bound != infinity && $bound != 0 ]] ||
+        fail "$dir/chrony-wait.service does not bound its wait (TimeoutStartSec=${bound:-unset}), as the unit's comments say"
+    echo "verify.sh: chrony-wait.service waits at most TimeoutStartSec=$bound"
+    break
 done
 # What the package installs (destinations of [package.metadata.deb] assets), one path a line.
 installed=$(python3 -c '
@@ -79,10 +74,8 @@ for doc in $(values Documentation | sed -n 's#^file://##p'); do
 done
 grep -q "^systemd/60-fishloc-microphone.rules -> /usr/lib/udev/rules.d/" <<<"$installed" ||
     fail "the package does not install $rule under /usr/lib/udev/rules.d/"
-for wait in systemd-time-wait-sync.service chrony-wait.service; do
-    grep -q "^systemd/wait-for-ntp-bounded.conf -> /usr/lib/systemd/system/$wait.d/" <<<"$installed" ||
-        fail "the package does not install the bounded wait for $wait"
-done
+! grep -q "systemd-time-wait-sync" <<<"$installed" ||
+    fail "the package installs something for systemd-time-wait-sync, whose wait is infinite"
 echo "verify.sh: ordering OK: After= time-set.target time-sync.target $mic, nothing pulled in but the device"
 sed "s#/usr/bin/fishloc#$bin#g" "$unit" >"$tmp/fishloc.service"
 grep -q "ExecStart=$bin run" "$tmp/fishloc.service" || { echo "verify.sh: ExecStart not rewritten" >&2; exit 1; }
