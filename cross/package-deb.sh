@@ -98,15 +98,14 @@ done
 echo "$contents" | grep -Eq ' \./usr/bin/fishloc$' || fail "no /usr/bin/fishloc in the package"
 echo "$contents" | grep -Eq ' \./etc/fishloc/fishloc\.toml$' || fail "no /etc/fishloc/fishloc.toml in the package"
 echo "$contents" | grep -Eq ' \./(usr/)?lib/systemd/system/fishloc\.service$' || fail "no fishloc.service in the package"
-# What the unit's Documentation=, After=, its bounded NTP wait and chrony's socket drop-in rely on
-# (systemd/verify.sh).
+# What the unit's Documentation=, After= and chrony's socket drop-in rely on (systemd/verify.sh).
 for shipped in usr/share/doc/fishloc/DEPLOY.md usr/share/doc/fishloc/README.md \
     usr/lib/udev/rules.d/60-fishloc-microphone.rules \
-    usr/lib/systemd/system/systemd-time-wait-sync.service.d/fishloc-bounded.conf \
-    usr/lib/systemd/system/chrony-wait.service.d/fishloc-bounded.conf \
     usr/lib/systemd/system/chrony.service.d/fishloc-socket.conf; do
     echo "$contents" | grep -Eq " \./$shipped\$" || fail "no /$shipped in the package"
 done
+# Nothing for systemd-time-wait-sync: the package neither enables nor bounds it (systemd/fishloc.service).
+! echo "$contents" | grep -q 'systemd-time-wait-sync' || fail "the package installs something for systemd-time-wait-sync"
 
 control="$(mktemp -d)"
 unpacked="$(mktemp -d)"
@@ -154,7 +153,7 @@ echo "$transmitter_contents"
 [[ $(dpkg-deb -f "$transmitter_deb" Conflicts) == fishloc && $(field Conflicts) == fishloc-transmitter ]] ||
     fail "the two packages must conflict (both own /usr/bin/fishloc)"
 for shipped in usr/bin/fishloc etc/fishloc/fishloc.toml usr/share/man/man1/fishloc-transmit.1.gz \
-    usr/share/doc/fishloc-transmitter/DEPLOY.md usr/lib/systemd/system/chrony-wait.service.d/fishloc-bounded.conf; do
+    usr/share/doc/fishloc-transmitter/DEPLOY.md; do
     echo "$transmitter_contents" | grep -Eq " \./$shipped\$" || fail "no /$shipped in the transmitter's package"
 done
 echo "$transmitter_contents" | grep -Eq ' \./(usr/)?lib/systemd/system/fishloc-transmitter\.service$' ||

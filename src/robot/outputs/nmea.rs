@@ -105,6 +105,7 @@ mod tests {
                 correction_s: 0.0,
                 window_moved: false,
                 measured_offset_s: None,
+                measured_sigma_s: None,
                 stepped_s: 0.0,
                 rejected: None,
                 period_ambiguous: true,
