@@ -28,3 +28,4 @@ pub mod report;
 pub mod setup;
 pub mod signal;
 pub mod solution;
+pub mod tracking;

@@ -5,6 +5,7 @@
 //! robot's [`crate::robot::audio::AudioSource`] trait, [`eval`] scores the locator on them,
 //! [`dataset_eval`] scores it on recordings made elsewhere, with their ground truth,
 //! [`depth_eval`] scores depth-aided fixes with one speaker silent, and
+//! [`track_eval`] scores the tracking filter on a swimming fish,
 //! [`disturbance`] adds clicks, onsets, knocks and hum and scores the locator against them;
 //! [`depth`] is the simulated pressure / temperature sensor (the robot's
 //! [`crate::robot::depth::DepthSensor`]).
@@ -20,3 +21,4 @@ pub mod eval;
 pub mod rig;
 pub mod source;
 pub mod tank;
+pub mod track_eval;

@@ -233,6 +233,11 @@ enum Command {
         /// With --depth-aided: a depth gauge this far off (m; positive: reads the receiver higher).
         #[arg(long, default_value_t = 0.0, allow_hyphen_values = true, requires = "depth_aided")]
         depth_bias_m: f64,
+        /// Instead: the tracking filter on a fish swimming for this many 10 s cycles (the
+        /// derivation's steady state first). Pseudoranges from the measurement model, or with
+        /// --effects (one case) rendered and located at the first --snr-db. docs/TRACKING.md.
+        #[arg(long, value_name = "CYCLES", conflicts_with_all = ["negatives", "depth_aided"])]
+        track: Option<usize>,
     },
     /// Build the transmitter file (--write) and/or play it on every scheduled period (--play, Pi 4).
     Transmit {
@@ -507,8 +512,12 @@ fn main() -> ExitCode {
             negatives,
             depth_aided,
             depth_bias_m,
+            track,
             list,
         } => load_config(config.as_deref()).and_then(|config| {
+            if let Some(cycles) = track {
+                return eval_track(&config, cycles, &snr_db, effects.map(|c| c.0), seed_set);
+            }
             if let Some(sigma) = depth_aided {
                 let depth = (sigma, depth_bias_m);
                 return eval_depth_aided(&config, &snr_db, seeds, effects.map(|c| c.0), seed_set, depth);
@@ -787,6 +796,29 @@ fn eval_depth_aided(
         "{}",
         fishloc::sim::depth_eval::format_results(&case, set, depth_sigma_m, depth_bias_m, &results)
     );
+    Ok(())
+}
+
+/// `eval --track`: the measurement model by default, rendered recordings with `--effects`.
+fn eval_track(
+    config: &Config,
+    cycles: usize,
+    snr_db: &[f64],
+    cases: Option<Vec<fishloc::sim::eval::RigCase>>,
+    seed_set: Option<fishloc::sim::eval::SeedSet>,
+) -> anyhow::Result<()> {
+    use fishloc::sim::track_eval::{evaluate, TrackEval};
+    let rendered = match cases.as_deref() {
+        None => None,
+        Some([case]) => Some((case.clone(), snr_db.first().copied().unwrap_or(20.0))),
+        Some(_) => bail!("--track takes one --effects case"),
+    };
+    let run = TrackEval {
+        cycles,
+        seed_set: seed_set.unwrap_or(fishloc::sim::eval::SeedSet::Report),
+        rendered,
+    };
+    print!("{}", evaluate(config, &run).context("cannot evaluate")?);
     Ok(())
 }
 
