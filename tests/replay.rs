@@ -24,28 +24,33 @@ fn fishloc(args: &[&str], dir: &Path) -> std::process::Output {
     out
 }
 
+/// `fishloc simulate` of the receiver at `RECEIVER`, its clock `CLOCK_OFFSET_S` ahead, into
+/// `dir/rec/name`.
+fn simulate_recording(dir: &Path, name: &str, seed: impl ToString) {
+    let (position, offset) = (RECEIVER.map(|v| v.to_string()).join(","), CLOCK_OFFSET_S.to_string());
+    let out = format!("rec/{name}");
+    let seed = seed.to_string();
+    let args = [
+        "simulate",
+        "--position",
+        &position,
+        "--clock-offset-s",
+        &offset,
+        "--seed",
+        &seed,
+        "-o",
+        &out,
+    ];
+    fishloc(&args, dir);
+}
+
 /// rec0, rec2, rec3 from `fishloc simulate`; rec1 the tank's sound of `transmit --write --command
 /// left`; all with the receiver clock `CLOCK_OFFSET_S` ahead.
 fn recordings(dir: &Path, config: &Config) {
     let recs = dir.join("rec");
     std::fs::create_dir(&recs).unwrap();
-    let offset = CLOCK_OFFSET_S.to_string();
-    let position = RECEIVER.map(|v| v.to_string()).join(",");
     for k in [0, 2, 3] {
-        let seed = k.to_string();
-        let out = format!("rec/rec{k}.wav");
-        let args = [
-            "simulate",
-            "--position",
-            &position,
-            "--clock-offset-s",
-            &offset,
-            "--seed",
-            &seed,
-            "-o",
-            &out,
-        ];
-        fishloc(&args, dir);
+        simulate_recording(dir, &format!("rec{k}.wav"), k);
     }
     fishloc(&["transmit", "--write", "tx.wav", "--command", "left"], dir);
     let tx = wav::read(&dir.join("tx.wav")).unwrap();
@@ -214,8 +219,6 @@ fn recordings_with_start_times_replay_at_those_times_and_a_gap_is_searched_acros
     let config = Config::default();
     let recs = dir.join("rec");
     std::fs::create_dir(&recs).unwrap();
-    let position = RECEIVER.map(|v| v.to_string()).join(",");
-    let offset = CLOCK_OFFSET_S.to_string();
     // 2027-01-15T08:00:00Z; each recording begins at an unmoved window's opening.
     let t0_s = 1.8e9;
     let period_s = config.schedule.period_s;
@@ -231,20 +234,7 @@ fn recordings_with_start_times_replay_at_those_times_and_a_gap_is_searched_acros
             std::fs::write(recs.join(format!("rec{n}.wav.json")), sidecar).unwrap();
             format!("rec{n}.wav")
         };
-        let seed = n.to_string();
-        let out = format!("rec/{name}");
-        let args = [
-            "simulate",
-            "--position",
-            &position,
-            "--clock-offset-s",
-            &offset,
-            "--seed",
-            &seed,
-            "-o",
-            &out,
-        ];
-        fishloc(&args, dir);
+        simulate_recording(dir, &name, n);
     }
     let text = DEFAULT_TOML
         .replace("backend = \"alsa\"", "backend = \"wav\"")
