@@ -1,9 +1,15 @@
-//! `fishloc plot`: a simulated recording drawn as a PNG of the documented size.
+//! `fishloc plot`: a simulated recording drawn as a PNG of the documented size, its command panel
+//! drawn from the fix's transmission start and not at all without a fix.
 
 mod common;
 
 use fishloc::config::Config;
+use fishloc::core::arrivals::LocateHints;
+use fishloc::core::command::{command_chirp, CommandBank, SEARCH_BEFORE_S};
+use fishloc::core::pipeline::Locator;
+use fishloc::core::protocol::FinCommand;
 use fishloc::io::wav::{self, OutputFormat};
+use fishloc::tools::plot::{plot_recording, recording_png_size, CommandPanel};
 
 #[test]
 fn plot_command_draws_a_png() {
@@ -71,4 +77,110 @@ fn plot_of_a_missing_file_names_it() {
         .unwrap();
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("/nonexistent/rec.wav"));
+}
+
+/// The transmitter file with a "right" command chirp as heard at (-1.2, 1.5, 0.6) m, the
+/// transmission starting `start_s` into the window.
+fn recording_with_right_command(config: &Config, dir: &std::path::Path, start_s: f64) -> Vec<f32> {
+    let tx_path = dir.join("tx.wav");
+    let out = common::fishloc()
+        .args(["transmit", "--command", "right", "--write"])
+        .arg(&tx_path)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    common::hear_transmission(config, &wav::read(&tx_path).unwrap(), [-1.2, 1.5, 0.6], start_s, 9)
+}
+
+#[test]
+fn the_command_panel_is_drawn_from_the_fixs_transmission_start() {
+    let tmp = tempfile::tempdir().unwrap();
+    let config = Config::default();
+    let setup = config.setup();
+    let hints = LocateHints::from_setup(&setup);
+    // Well away from the expected start, so that drawing from it would put the segment elsewhere.
+    let start_s = 0.4871;
+    let samples = recording_with_right_command(&config, tmp.path(), start_s);
+    let outcome = Locator::new(&setup).locate(&samples, &hints);
+    let fix_start_s = CommandBank::new(&setup).transmission_start_s(&outcome).expect("a fix");
+    let png = tmp.path().join("rec.png");
+    let panel = plot_recording(&config, &samples, &outcome, &png).unwrap();
+    assert_eq!(common::png_size(&png), recording_png_size());
+    let CommandPanel::Heard {
+        transmission_start_s,
+        decision,
+        traces,
+    } = &panel
+    else {
+        panic!("{panel:?}");
+    };
+    assert_eq!(*transmission_start_s, fix_start_s);
+    assert!((fix_start_s - start_s).abs() < 1e-3, "{fix_start_s} vs {start_s}");
+    assert_eq!(
+        decision.detected.map(|d| d.command),
+        Some(FinCommand::Right),
+        "{decision:?}"
+    );
+    assert!(
+        panel.caption(&config).contains("detected right"),
+        "{}",
+        panel.caption(&config)
+    );
+    let fs = config.fs() * (1.0 + hints.sample_clock_ppm * 1e-6);
+    let segment_start = ((fix_start_s + config.commands.at_s - SEARCH_BEFORE_S) * fs).floor() as usize;
+    for trace in traces.iter() {
+        assert_eq!(trace.first_sample, segment_start, "{:?}", trace.command);
+    }
+    // The "right" filter peaks where its chirp arrives: at_s after the fix's start plus the flight.
+    let right = traces.iter().find(|t| t.command == FinCommand::Right).unwrap();
+    let peak = (0..right.envelope.len())
+        .max_by(|&a, &b| right.envelope[a].total_cmp(&right.envelope[b]))
+        .unwrap();
+    let peak_after_due_s =
+        (right.first_sample + peak * right.step_samples) as f64 / config.fs() - (fix_start_s + config.commands.at_s);
+    let max_flight_s = config.detection.max_range_m / config.sound_speed_m_s;
+    assert!(
+        (-0.005..max_flight_s + 0.005).contains(&peak_after_due_s),
+        "peak {peak_after_due_s} s after the command was due"
+    );
+}
+
+#[test]
+fn without_a_fix_no_command_is_drawn_and_the_plot_says_so() {
+    let tmp = tempfile::tempdir().unwrap();
+    let config = Config::default();
+    let setup = config.setup();
+    let hints = LocateHints::from_setup(&setup);
+    // Only a "right" command chirp, due at the expected start: no localization chirps, no fix.
+    let mut samples = vec![0.0f32; config.window_samples()];
+    let chirp = command_chirp(&setup, FinCommand::Right);
+    let due = ((hints.expected_start_s + config.commands.at_s + 0.003) * config.fs()) as usize;
+    for (v, c) in samples[due..].iter_mut().zip(chirp.samples()) {
+        *v = 0.05 * c;
+    }
+    let mut state = 7u64;
+    for v in samples.iter_mut() {
+        state = state
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        *v += ((state >> 40) as f32 / (1u64 << 24) as f32 - 0.5) * 1e-3;
+    }
+    let outcome = Locator::new(&setup).locate(&samples, &hints);
+    assert!(outcome.verdict.fix().is_none(), "{:?}", outcome.verdict);
+    // From the expected start the bank would call it "right": what the plot used to draw.
+    let guessed = CommandBank::new(&setup).classify(&samples, hints.expected_start_s, hints.sample_clock_ppm);
+    assert_eq!(
+        guessed.detected.map(|d| d.command),
+        Some(FinCommand::Right),
+        "{guessed:?}"
+    );
+    let png = tmp.path().join("rec.png");
+    let panel = plot_recording(&config, &samples, &outcome, &png).unwrap();
+    assert_eq!(panel, CommandPanel::NoFix);
+    assert!(
+        panel.caption(&config).contains("no fix: no command heard"),
+        "{}",
+        panel.caption(&config)
+    );
+    assert_eq!(common::png_size(&png), recording_png_size());
 }

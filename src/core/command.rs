@@ -145,14 +145,16 @@ impl CommandBank {
     /// The command chirp of `samples`, located as `outcome`: searched for from its fix's
     /// transmission start (the clock bias), not at all without a fix.
     pub fn hear(&mut self, samples: &[f32], outcome: &Outcome, sample_clock_ppm: f64) -> CommandHearing {
-        match outcome.verdict.fix() {
-            Some(fix) => CommandHearing::Searched(self.classify(
-                samples,
-                fix.clock_bias_m / self.sound_speed_m_s,
-                sample_clock_ppm,
-            )),
+        match self.transmission_start_s(outcome) {
+            Some(start_s) => CommandHearing::Searched(self.classify(samples, start_s, sample_clock_ppm)),
             None => CommandHearing::NoFix,
         }
+    }
+
+    /// Where [`hear`](Self::hear) takes the transmission to start (s after the first sample):
+    /// the fix's clock bias; `None` without a fix.
+    pub fn transmission_start_s(&self, outcome: &Outcome) -> Option<f64> {
+        outcome.verdict.fix().map(|fix| fix.clock_bias_m / self.sound_speed_m_s)
     }
 
     /// Classifies the command chirp of a recording whose transmission starts

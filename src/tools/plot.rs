@@ -8,10 +8,13 @@
 //! its 95 % error and whether anything verified it, or the reason; below, one inset per speaker
 //! with the full-rate envelope around its chirp (direct path and reflections), the threshold and
 //! the arrival, captioned with what the locator decided about it (SNR, paths, how the arrival was
-//! timed, its sigma and residual, whether the fix used it); at the bottom, the command bank: each
-//! command filter's envelope over its search segment in dB above that filter's noise floor, the
-//! command threshold, when the command was due, and the decision. Text uses DejaVu Sans embedded
-//! in the binary (no system fonts).
+//! timed, its sigma and residual, whether the fix used it); at the bottom, the command bank as
+//! [`CommandBank::hear`] hears it (the daemon and `locate` obey nothing else): each command
+//! filter's envelope over its search segment from the fix's transmission start, in dB above that
+//! filter's noise floor, the command threshold, when the command was due, and the decision; without
+//! a fix no filter output at all, only a caption saying no command was heard, so that a plot never
+//! shows a command the robot would not obey. Text uses DejaVu Sans embedded in the binary (no
+//! system fonts).
 //!
 //! Only with the `tools` feature: the robot never plots, so its build carries neither plotters
 //! nor the font.
@@ -26,7 +29,7 @@ use plotters::style::FontStyle;
 
 use crate::config::Config;
 use crate::core::arrivals::LocateHints;
-use crate::core::command::{CommandBank, CommandDecision, CommandTrace};
+use crate::core::command::{CommandBank, CommandDecision, CommandHearing, CommandTrace};
 use crate::core::pipeline::{Outcome, SpeakerObservation};
 use crate::core::signal::chirp::Chirp;
 use crate::core::signal::matched_filter::MatchedFilter;
@@ -88,8 +91,14 @@ fn speaker_colour(i: usize) -> RGBColor {
     COLOURS[i % COLOURS.len()]
 }
 
-/// Draws the recording's matched-filter output and detected arrivals to `path` (PNG).
-pub fn plot_recording(config: &Config, samples: &[f32], outcome: &Outcome, path: &Path) -> Result<(), PlotError> {
+/// Draws the recording's matched-filter output and detected arrivals to `path` (PNG); returns
+/// what its command panel shows.
+pub fn plot_recording(
+    config: &Config,
+    samples: &[f32],
+    outcome: &Outcome,
+    path: &Path,
+) -> Result<CommandPanel, PlotError> {
     if samples.is_empty() {
         return Err(PlotError::Empty);
     }
@@ -229,9 +238,10 @@ pub fn plot_recording(config: &Config, samples: &[f32], outcome: &Outcome, path:
             .draw_series(LineSeries::new([(0.0, 0.0), (0.0, 1.05)], colour.stroke_width(2)))
             .map_err(e)?;
     }
-    draw_command_panel(config, samples, outcome, &command_area).map_err(e)?;
+    let panel = CommandPanel::new(config, samples, outcome);
+    draw_command_panel(config, &panel, &command_area).map_err(e)?;
     root.present().map_err(e)?;
-    Ok(())
+    Ok(panel)
 }
 
 /// What the locator made of the recording: the fix with its 95 % error and whether anything
@@ -331,33 +341,76 @@ fn wrap(text: &str, width: usize, max_lines: usize) -> Vec<String> {
 /// Colour of each command's trace, in [`crate::core::command::COMMANDS`] order.
 const COMMAND_COLOURS: [RGBColor; 3] = [RGBColor(31, 119, 180), RGBColor(214, 39, 40), RGBColor(44, 160, 44)];
 
-/// The command bank's view of the recording: each filter's envelope over its search segment, in
-/// dB over that filter's noise floor, with the threshold, the due time and the decision.
+/// What the command panel shows: the command bank as [`CommandBank::hear`] hears the recording.
+#[derive(Debug, Clone, PartialEq)]
+pub enum CommandPanel {
+    /// Searched from the fix's transmission start: the decision and each filter's envelope.
+    Heard {
+        /// The fix's transmission start (s after the first sample).
+        transmission_start_s: f64,
+        decision: CommandDecision,
+        traces: Box<[CommandTrace; 3]>,
+    },
+    /// The fix's search segment lies outside the recording: nothing to draw.
+    OutsideRecording { transmission_start_s: f64 },
+    /// No fix, so no command heard: no filter output drawn, since from a guessed start a
+    /// reflection or another sound could pass for a command.
+    NoFix,
+}
+
+impl CommandPanel {
+    /// What the command bank hears in `samples`, located as `outcome`.
+    pub fn new(config: &Config, samples: &[f32], outcome: &Outcome) -> CommandPanel {
+        let ppm = LocateHints::from_setup(&config.setup()).sample_clock_ppm;
+        let mut bank = CommandBank::new(&config.setup());
+        let (Some(transmission_start_s), CommandHearing::Searched(decision)) =
+            (bank.transmission_start_s(outcome), bank.hear(samples, outcome, ppm))
+        else {
+            return CommandPanel::NoFix;
+        };
+        match bank.traces(samples, transmission_start_s, ppm) {
+            Some(traces) => CommandPanel::Heard {
+                transmission_start_s,
+                decision,
+                traces: Box::new(traces),
+            },
+            None => CommandPanel::OutsideRecording { transmission_start_s },
+        }
+    }
+
+    /// The panel's caption.
+    pub fn caption(&self, config: &Config) -> String {
+        match self {
+            CommandPanel::Heard { decision, .. } => {
+                format!("Command bank -- {}", describe_decision(config, decision))
+            }
+            CommandPanel::OutsideRecording { transmission_start_s } => format!(
+                "Command bank: the search segment (transmission start {transmission_start_s:.4} s) lies outside the recording"
+            ),
+            CommandPanel::NoFix => {
+                "Command bank -- no fix: no command heard (a command is only trusted from a fix's transmission start)".into()
+            }
+        }
+    }
+}
+
+/// The command panel: each filter's envelope over its search segment, in dB over that filter's
+/// noise floor, with the threshold, the due time and the decision; otherwise only the caption.
 fn draw_command_panel<DB: DrawingBackend>(
     config: &Config,
-    samples: &[f32],
-    outcome: &Outcome,
+    panel: &CommandPanel,
     area: &DrawingArea<DB, plotters::coord::Shift>,
 ) -> Result<(), DrawingAreaErrorKind<DB::ErrorType>> {
-    let hints = LocateHints::from_setup(&config.setup());
-    // The fix's transmission start, the only one a command is trusted from; without a fix, what
-    // lies after the located sequence or the expected start, to show what was not searched.
-    let start_s = outcome
-        .verdict
-        .fix()
-        .map(|s| s.clock_bias_m / config.sound_speed_m_s)
-        .or(outcome.sequence_start_s)
-        .unwrap_or(hints.expected_start_s);
-    let mut bank = CommandBank::new(&config.setup());
-    let decision = bank.classify(samples, start_s, hints.sample_clock_ppm);
-    let Some(traces) = bank.traces(samples, start_s, hints.sample_clock_ppm) else {
-        area.draw(&Text::new(
-            format!("command bank: the search segment (transmission start {start_s:.4} s) lies outside the recording"),
-            (20, 40),
-            ("sans-serif", 15),
-        ))?;
+    let CommandPanel::Heard {
+        transmission_start_s: start_s,
+        decision,
+        traces,
+    } = panel
+    else {
+        caption_above(area, &panel.caption(config), 15, 2, 20)?;
         return Ok(());
     };
+    let (start_s, traces) = (*start_s, traces.as_ref());
     let fs = config.fs();
     let level_db = |trace: &CommandTrace, v: f32| match trace.noise {
         Some(noise) => (20.0 * (f64::from(v) / noise).log10()).max(COMMAND_FLOOR_DB),
@@ -377,10 +430,7 @@ fn draw_command_panel<DB: DrawingBackend>(
         .fold(config.commands.threshold_db, f64::max)
         + 6.0;
     let mut chart = ChartBuilder::on(area)
-        .caption(
-            format!("Command bank -- {}", describe_decision(config, &decision)),
-            ("sans-serif", 16),
-        )
+        .caption(panel.caption(config), ("sans-serif", 16))
         .margin(10)
         .x_label_area_size(32)
         .y_label_area_size(48)
@@ -399,7 +449,7 @@ fn draw_command_panel<DB: DrawingBackend>(
         ))?
         .label(format!("command due ({due_s:.4} s)"))
         .legend(|(x, y)| PathElement::new([(x, y), (x + 20, y)], RGBColor(200, 160, 0).stroke_width(2)));
-    for ((trace, colour), snr_db) in traces.iter().zip(COMMAND_COLOURS).zip(decision.snr_db) {
+    for ((trace, colour), &snr_db) in traces.iter().zip(COMMAND_COLOURS).zip(&decision.snr_db) {
         chart
             .draw_series(LineSeries::new(
                 trace

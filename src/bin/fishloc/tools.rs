@@ -190,7 +190,8 @@ pub fn plot(config: &Config, recording: &Path, output: &Path) -> anyhow::Result<
         &fishloc::core::arrivals::LocateHints::from_setup(&config.setup()),
     );
     fishloc::tools::plot::plot_recording(config, &samples, &outcome, output)
-        .with_context(|| format!("cannot plot {}", recording.display()))
+        .with_context(|| format!("cannot plot {}", recording.display()))?;
+    Ok(())
 }
 
 /// Where `locate --plot DIR` draws the plot of `recording`.
