@@ -98,10 +98,11 @@ done
 echo "$contents" | grep -Eq ' \./usr/bin/fishloc$' || fail "no /usr/bin/fishloc in the package"
 echo "$contents" | grep -Eq ' \./etc/fishloc/fishloc\.toml$' || fail "no /etc/fishloc/fishloc.toml in the package"
 echo "$contents" | grep -Eq ' \./(usr/)?lib/systemd/system/fishloc\.service$' || fail "no fishloc.service in the package"
-# What the unit's Documentation=, After= and chrony's socket drop-in rely on (systemd/verify.sh).
+# What the unit's Documentation=, After=, chrony's socket drop-in and [nmea] rely on (systemd/verify.sh).
 for shipped in usr/share/doc/fishloc/DEPLOY.md usr/share/doc/fishloc/README.md \
     usr/lib/udev/rules.d/60-fishloc-microphone.rules \
-    usr/lib/systemd/system/chrony.service.d/fishloc-socket.conf; do
+    usr/lib/systemd/system/chrony.service.d/fishloc-socket.conf \
+    usr/lib/systemd/system/fishloc-nmea.socket usr/share/fishloc/nmea-socket.conf; do
     echo "$contents" | grep -Eq " \./$shipped\$" || fail "no /$shipped in the package"
 done
 # Nothing for systemd-time-wait-sync: the package neither enables nor bounds it (systemd/fishloc.service).
@@ -120,6 +121,8 @@ grep -q 'adduser --quiet fishloc i2c' "$control/postinst" || fail "postinst does
 grep -q '/var/lib/fishloc' "$control/postinst" || fail "postinst does not create /var/lib/fishloc"
 grep -q 'systemctl\|deb-systemd' "$control/postinst" || fail "postinst does not enable the unit"
 grep -q 'udevadm trigger --subsystem-match=sound' "$control/postinst" || fail "postinst does not apply the udev rule"
+# [nmea]'s socket is pulled in by its drop-in (DEPLOY section 8a), never enabled by the package.
+! grep -q 'fishloc-nmea' "$control/postinst" || fail "postinst enables fishloc-nmea.socket, which only [nmea] wants"
 # cargo-deb replaces every #DEBHELPER# token, also one inside a comment: only whole-line tokens are allowed.
 for script in cross/debian/*; do
     [[ $(grep -c DEBHELPER "$script") -eq $(grep -cx '#DEBHELPER#' "$script") ]] ||

@@ -12,7 +12,8 @@
 # device unit that systemd/60-fishloc-microphone.rules names; this machine's chrony-wait (the
 # bounded wait the unit's comments point to) bounded; every file the unit's Documentation= and the
 # rule stand for shipped by the package (Cargo.toml's deb assets), and nothing for
-# systemd-time-wait-sync.
+# systemd-time-wait-sync. The unit is checked and scored again with the [nmea] drop-in
+# (nmea-socket.conf: Sockets= only, the same limit), and fishloc-nmea.socket verified.
 set -euo pipefail
 
 here=$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)
@@ -92,8 +93,10 @@ for doc in $(values Documentation | sed -n 's#^file://##p'); do
 done
 grep -q "^systemd/60-fishloc-microphone.rules -> /usr/lib/udev/rules.d/" <<<"$installed" ||
     fail "the package does not install $rule under /usr/lib/udev/rules.d/"
-grep -q "^systemd/nmea-network.conf -> /usr/share/fishloc/" <<<"$installed" ||
-    fail "the package does not ship systemd/nmea-network.conf"
+grep -q "^systemd/nmea-socket.conf -> /usr/share/fishloc/" <<<"$installed" ||
+    fail "the package does not ship systemd/nmea-socket.conf"
+grep -q "^systemd/fishloc-nmea.socket -> /usr/lib/systemd/system/fishloc-nmea.socket$" <<<"$installed" ||
+    fail "the package does not install systemd/fishloc-nmea.socket under /usr/lib/systemd/system/"
 grep -q "^systemd/chrony-fishloc-socket.conf -> /usr/lib/systemd/system/chrony.service.d/" <<<"$installed" ||
     fail "the package does not install the chrony socket drop-in"
 ! grep -q "systemd-time-wait-sync" <<<"$installed" ||
@@ -149,8 +152,23 @@ check_unit() {
 }
 
 check_unit "$unit"
-# With [nmea] on, the drop-in that opens loopback UDP (DEPLOY §8a) costs exposure: its own limit.
-check_unit "$unit" "${FISHLOC_MAX_NMEA_EXPOSURE:-1.3}" "$here/nmea-network.conf"
+# With [nmea] on (DEPLOY §8a): the drop-in only adds Sockets=, the sandbox stays as it is, and so
+# does the limit. The socket unit itself: loads cleanly, is named by the drop-in, is not enabled
+# by itself (no [Install]), and gives its descriptor the name the daemon looks for.
+nmea_dropin="$here/nmea-socket.conf"
+nmea_socket="$here/fishloc-nmea.socket"
+grep -qx "Sockets=$(basename "$nmea_socket")" "$nmea_dropin" || fail "$nmea_dropin does not pass $(basename "$nmea_socket")"
+[[ $(grep -Ec '^[A-Za-z]' "$nmea_dropin") -eq 1 ]] || fail "$nmea_dropin sets more than Sockets=: it must not open the sandbox"
+! grep -q '^\[Install\]' "$nmea_socket" || fail "$nmea_socket has an [Install] section: only the drop-in pulls it in"
+grep -qx 'FileDescriptorName=nmea' "$nmea_socket" && grep -qx 'Service=fishloc.service' "$nmea_socket" ||
+    fail "$nmea_socket must name its descriptor nmea (src/bin/fishloc/run.rs) and belong to fishloc.service"
+grep -Eqx 'ListenDatagram=127\.0\.0\.1:[0-9]+' "$nmea_socket" || fail "$nmea_socket must listen on a loopback UDP port"
+check_unit "$unit" "${FISHLOC_MAX_EXPOSURE:-1.0}" "$nmea_dropin"
+status=0
+output=$(systemd-analyze verify --man=no "$nmea_socket" 2>&1) || status=$?
+ours=$(grep -F "$(basename "$nmea_socket")" <<<"$output" || true)
+[[ $status -eq 0 && -z $ours ]] || { echo "$output" >&2; fail "$(basename "$nmea_socket") FAILED verification (exit $status)"; }
+echo "verify.sh: systemd/$(basename "$nmea_socket") OK"
 # The transmitter's unit (package fishloc-transmitter): after time-sync.target without pulling it in.
 transmitter="$here/fishloc-transmitter.service"
 for key in Wants Requires Requisite BindsTo; do

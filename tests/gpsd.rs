@@ -4,12 +4,15 @@
 //! records of mode 3 at the record's position (converted on the tangent plane) with fishloc's
 //! 1-sigma errors as epx/epy/epv and in GST records; unverified fixes (four speakers, no
 //! redundancy) must come out as mode 1 and no position. Without gpsd and gpspipe the tests say
-//! they skip; under CI=true their absence fails.
+//! they skip; under CI=true their absence fails. And, without gpsd, the daemon as systemd starts
+//! it with fishloc-nmea.socket: sending on the socket passed to it, not on one of its own.
 
 mod common;
 
 use std::io::{BufRead, BufReader};
-use std::net::{TcpListener, TcpStream, UdpSocket};
+use std::net::{SocketAddr, TcpListener, TcpStream, UdpSocket};
+use std::os::fd::AsRawFd;
+use std::os::unix::process::CommandExt;
 use std::path::Path;
 use std::process::{Child, Command, Stdio};
 use std::sync::mpsc::{self, Receiver};
@@ -355,4 +358,103 @@ fn gpsd_shows_no_fix_while_nothing_verifies_the_fixes() {
         assert!(tpv.get("lat").is_none() && tpv.get("lon").is_none(), "{tpv}");
     }
     assert_eq!(class(&s.gpsd, "GST").count(), 0, "no error figures without a fix");
+}
+
+/// `fishloc run --sim` of CYCLES cycles sending `[nmea]` to `receiver`; with `passed`, as systemd
+/// starts it with fishloc-nmea.socket: the socket as fd 3, LISTEN_PID (the daemon's own pid:
+/// set by a shell that then execs it), LISTEN_FDS and LISTEN_FDNAMES (`listen_fds`, e.g. "1").
+fn run_passing(receiver: SocketAddr, passed: Option<(&UdpSocket, &str)>) -> std::process::Output {
+    let dir = tempfile::tempdir().unwrap();
+    let config_path = dir.path().join("fishloc.toml");
+    std::fs::write(&config_path, config(receiver.port(), false)).unwrap();
+    let fishloc = common::fishloc();
+    let mut command = Command::new("sh");
+    command
+        .args(["-c", r#"LISTEN_PID=$$ exec "$@""#, "sh"])
+        .arg(fishloc.get_program())
+        .args(fishloc.get_args())
+        .args([
+            "run",
+            "--sim",
+            "--speed",
+            "0",
+            "--cycles",
+            &CYCLES.to_string(),
+            "--config",
+        ])
+        .arg(&config_path)
+        .arg("--results")
+        .arg(dir.path().join("results.jsonl"))
+        .env("RUST_LOG", "info");
+    if let Some((socket, listen_fds)) = passed {
+        let fd = socket.as_raw_fd();
+        command.env("LISTEN_FDS", listen_fds).env("LISTEN_FDNAMES", "nmea");
+        // Between fork and exec only async-signal-safe calls: dup2 and fcntl.
+        unsafe {
+            command.pre_exec(move || {
+                let status = if fd == 3 {
+                    libc::fcntl(3, libc::F_SETFD, 0)
+                } else {
+                    libc::dup2(fd, 3)
+                };
+                if status == -1 {
+                    return Err(std::io::Error::last_os_error());
+                }
+                Ok(())
+            });
+        }
+    }
+    command.output().unwrap()
+}
+
+#[test]
+fn the_nmea_output_sends_on_the_socket_systemd_passes() {
+    let receiver = UdpSocket::bind("127.0.0.1:0").unwrap();
+    receiver.set_read_timeout(Some(PATIENCE)).unwrap();
+    let passed = UdpSocket::bind("127.0.0.1:0").unwrap();
+    let passed_from = passed.local_addr().unwrap();
+    let senders = |out: &std::process::Output| {
+        assert!(
+            out.status.success(),
+            "fishloc run: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let mut buffer = [0u8; 2048];
+        (0..CYCLES)
+            .map(|_| {
+                let (n, from) = receiver.recv_from(&mut buffer).expect("a datagram every cycle");
+                assert!(
+                    buffer[..n].starts_with(b"$GPRMC,"),
+                    "{:?}",
+                    String::from_utf8_lossy(&buffer[..n])
+                );
+                from
+            })
+            .collect::<Vec<_>>()
+    };
+
+    let out = run_passing(receiver.local_addr().unwrap(), Some((&passed, "1")));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        stderr.contains(&format!("from the service manager's socket {passed_from}")),
+        "{stderr}"
+    );
+    assert_eq!(
+        senders(&out),
+        vec![passed_from; CYCLES],
+        "every datagram from the passed socket"
+    );
+
+    // Run by hand (no LISTEN_*), the daemon makes its own socket: another port.
+    let out = run_passing(receiver.local_addr().unwrap(), None);
+    let own = senders(&out);
+    assert!(own.iter().all(|&from| from != passed_from && from == own[0]), "{own:?}");
+
+    // A malformed count is a clear error, not a guess.
+    let out = run_passing(receiver.local_addr().unwrap(), Some((&passed, "one")));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && stderr.contains(r#"LISTEN_FDS="one" is not a count of file descriptors"#),
+        "{stderr}"
+    );
 }

@@ -4,7 +4,7 @@
 //! [`clock`] (wall and monotonic time), [`schedule`] (when the transmitter plays), [`drift`]
 //! (the receiver clock's offset and drift), [`acquisition`] (tracking or searching for the
 //! transmission), [`sink`] (the results log), [`outputs`] (what other software reads: gpsd, chrony), [`notify`] (the
-//! service manager: readiness, status, watchdog), [`status`] (the results log summarised for
+//! service manager: readiness, status, watchdog), [`activation`] (the sockets it passes), [`status`] (the results log summarised for
 //! `fishloc status`), [`time_sync`] (whether NTP had set the system
 //! clock at start).
 //!
@@ -12,6 +12,7 @@
 //! bench tools ([`crate::sim`] implements this room's traits; the binary assembles them).
 
 pub mod acquisition;
+pub mod activation;
 pub mod audio;
 pub mod clock;
 pub mod daemon;

@@ -8,12 +8,14 @@
 //! clock starting at the first, gaps heard as silence; others take consecutive periods from now.
 //! The fins are those `fins.output` / `--fins` name.
 
+use std::net::UdpSocket;
 use std::path::PathBuf;
 use std::sync::Arc;
 use std::time::Duration;
 
 use anyhow::Context;
 use fishloc::config::{distance, AudioBackend, Config, FinOutputKind};
+use fishloc::robot::activation::take_datagram_socket;
 use fishloc::robot::audio::wav_source::{ReplayTimeline, WavReplaySource};
 use fishloc::robot::audio::AudioSource;
 use fishloc::robot::clock::{Clock, SimClock, SystemClock};
@@ -30,6 +32,8 @@ use fishloc::sim::source::{SimSettings, SimSource, TruthLog};
 /// A replay of recordings with start times begins this long before the first, so the window
 /// opening as it began is the first one waited for.
 const REPLAY_LEAD_S: f64 = 0.001;
+/// fishloc-nmea.socket's `FileDescriptorName=`.
+const NMEA_SOCKET_NAME: &str = "nmea";
 /// Cycles a simulated run does unless told otherwise.
 const DEFAULT_SIM_CYCLES: u64 = 30;
 /// After SIGTERM / SIGINT (fins already off) the loop gets this long to finish a cycle in
@@ -60,6 +64,8 @@ pub struct RunOptions {
 }
 
 pub fn run(config: Config, options: &RunOptions) -> anyhow::Result<()> {
+    // First, before any thread: taking the passed sockets edits the environment.
+    let nmea_socket = take_datagram_socket(NMEA_SOCKET_NAME).context("the sockets systemd passed")?;
     let backend = if options.sim {
         AudioBackend::Sim
     } else {
@@ -125,7 +131,7 @@ pub fn run(config: Config, options: &RunOptions) -> anyhow::Result<()> {
     let cycles = options
         .cycles
         .or((backend == AudioBackend::Sim).then_some(DEFAULT_SIM_CYCLES));
-    let outputs = outputs(&config, backend, options.chrony_from_sim)?;
+    let outputs = outputs(&config, backend, options.chrony_from_sim, nmea_socket)?;
     let mut daemon = Daemon::new(DaemonParts {
         config,
         clock,
@@ -157,13 +163,36 @@ pub fn run(config: Config, options: &RunOptions) -> anyhow::Result<()> {
 
 /// What other software reads besides the results log: `[nmea]` when enabled, `[chrony]` from the
 /// live clock (or a simulated one with `--chrony-from-sim`).
-fn outputs(config: &Config, backend: AudioBackend, chrony_from_sim: bool) -> anyhow::Result<Vec<Box<dyn FixOutput>>> {
+/// `[nmea]` sends on `nmea_socket` when systemd passed one (fishloc-nmea.socket), else on its own.
+fn outputs(
+    config: &Config,
+    backend: AudioBackend,
+    chrony_from_sim: bool,
+    nmea_socket: Option<UdpSocket>,
+) -> anyhow::Result<Vec<Box<dyn FixOutput>>> {
     let mut outputs: Vec<Box<dyn FixOutput>> = Vec::new();
-    if let Some(nmea) = config.nmea.as_ref().filter(|n| n.enabled) {
-        let output = NmeaOutput::new(nmea.socket_address(), nmea.talker_id(), nmea.origin())
-            .with_context(|| format!("cannot open a UDP socket for [nmea] to {}", nmea.address))?;
-        log::info!("publishing {}", output.describe());
-        outputs.push(Box::new(output));
+    match (config.nmea.as_ref().filter(|n| n.enabled), nmea_socket) {
+        (Some(nmea), Some(socket)) => {
+            let output =
+                NmeaOutput::on_passed_socket(socket, nmea.socket_address(), nmea.talker_id(), nmea.origin())
+                    .with_context(|| format!("cannot send [nmea] to {} on the socket systemd passed", nmea.address))?;
+            log::info!("publishing {}", output.describe());
+            outputs.push(Box::new(output));
+        }
+        (Some(nmea), None) => {
+            let output =
+                NmeaOutput::new(nmea.socket_address(), nmea.talker_id(), nmea.origin()).with_context(|| {
+                    format!(
+                        "cannot open a UDP socket for [nmea] to {} (under systemd, whose unit allows no network, \
+                     the socket comes from fishloc-nmea.socket: docs/DEPLOY.md section 8a)",
+                        nmea.address
+                    )
+                })?;
+            log::info!("publishing {}", output.describe());
+            outputs.push(Box::new(output));
+        }
+        (None, Some(_)) => log::warn!("systemd passed a socket for [nmea], which the config does not enable"),
+        (None, None) => {}
     }
     if let Some(chrony) = &config.chrony {
         // Only the live clock is the system clock chrony disciplines: a simulated or replayed

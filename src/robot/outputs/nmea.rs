@@ -5,6 +5,10 @@
 //! address, timed at the window's expected transmission (the receiver clock's UTC): RMC and GGA,
 //! and with a verified fix GST and GBS. UDP needs no listener: with gpsd down the datagram is
 //! simply lost.
+//!
+//! Under systemd the socket is the one `fishloc-nmea.socket` passes
+//! ([`crate::robot::activation`]), made in the host's network namespace, so the unit keeps no
+//! network of its own; run by hand, the output makes its own.
 
 use std::net::{Ipv4Addr, Ipv6Addr, SocketAddr, UdpSocket};
 
@@ -15,6 +19,8 @@ use crate::robot::schedule::Window;
 
 pub struct NmeaOutput {
     socket: UdpSocket,
+    /// Whether the socket is the service manager's (its local address, for [`Self::describe`]).
+    passed_from: Option<SocketAddr>,
     address: SocketAddr,
     talker: Talker,
     origin: TankOrigin,
@@ -31,6 +37,35 @@ impl NmeaOutput {
         };
         Ok(NmeaOutput {
             socket: UdpSocket::bind(local)?,
+            passed_from: None,
+            address,
+            talker,
+            origin,
+            datagram: String::with_capacity(512),
+        })
+    }
+
+    /// On a socket the service manager passed. It is connected to `address`: systemd watches
+    /// the socket while the daemon is not running and would start the service on a datagram
+    /// queued there, and a connected socket accepts datagrams from `address` alone (gpsd sends
+    /// none).
+    pub fn on_passed_socket(
+        socket: UdpSocket,
+        address: SocketAddr,
+        talker: Talker,
+        origin: TankOrigin,
+    ) -> std::io::Result<NmeaOutput> {
+        let local = socket.local_addr()?;
+        if local.is_ipv4() != address.is_ipv4() {
+            return Err(std::io::Error::new(
+                std::io::ErrorKind::InvalidInput,
+                format!("the passed socket is bound to {local}, of another family than {address}"),
+            ));
+        }
+        socket.connect(address)?;
+        Ok(NmeaOutput {
+            socket,
+            passed_from: Some(local),
             address,
             talker,
             origin,
@@ -57,14 +92,23 @@ impl FixOutput for NmeaOutput {
         let fix = NmeaFix::from_record(&record.fix, &self.origin);
         self.datagram.clear();
         write_sentences(&mut self.datagram, self.talker, time, &fix);
-        self.socket
-            .send_to(self.datagram.as_bytes(), self.address)
-            .map_err(|e| self.error(format!("cannot send: {e}")))?;
-        Ok(())
+        match self.socket.send_to(self.datagram.as_bytes(), self.address) {
+            // A connected socket reports an earlier datagram's ICMP "port unreachable": nobody
+            // listening loses the datagram, as on an unconnected socket.
+            Err(e) if e.kind() == std::io::ErrorKind::ConnectionRefused => Ok(()),
+            Err(e) => Err(self.error(format!("cannot send: {e}"))),
+            Ok(_) => Ok(()),
+        }
     }
 
     fn describe(&self) -> String {
-        format!("NMEA 0183 to udp://{}", self.address)
+        match self.passed_from {
+            Some(local) => format!(
+                "NMEA 0183 to udp://{} from the service manager's socket {local}",
+                self.address
+            ),
+            None => format!("NMEA 0183 to udp://{}", self.address),
+        }
     }
 }
 
@@ -75,26 +119,22 @@ mod tests {
     use crate::robot::daemon::{ClockRecord, CycleTiming};
     use crate::robot::fins::FinLevels;
 
-    #[test]
-    fn a_cycle_is_one_datagram_of_sentences_to_the_address() {
-        let listener = UdpSocket::bind("127.0.0.1:0").unwrap();
-        listener
-            .set_read_timeout(Some(std::time::Duration::from_secs(10)))
-            .unwrap();
-        let origin = TankOrigin {
-            latitude_deg: 54.0,
-            longitude_deg: 10.0,
-            altitude_m: 0.0,
-            heading_deg: 0.0,
-        };
-        let talker = Talker::new("GP").unwrap();
-        let mut output = NmeaOutput::new(listener.local_addr().unwrap(), talker, origin).unwrap();
-        assert_eq!(
-            output.describe(),
-            format!("NMEA 0183 to udp://{}", listener.local_addr().unwrap())
-        );
+    const ORIGIN: TankOrigin = TankOrigin {
+        latitude_deg: 54.0,
+        longitude_deg: 10.0,
+        altitude_m: 0.0,
+        heading_deg: 0.0,
+    };
+    const WINDOW: Window = Window {
+        transmission_local_s: 1_797_558_850.0,
+        opens_local_s: 1_797_558_849.5,
+        period_index: 0,
+    };
+
+    /// A cycle that heard nothing.
+    fn silent_cycle() -> CycleRecord {
         let fix = serde_json::from_str(r#"{"class":"FIX","schema":5,"status":"no_signal","speakers":[]}"#).unwrap();
-        let record = CycleRecord {
+        CycleRecord {
             fix,
             cycle: 0,
             state: AcquisitionState::Searching,
@@ -117,12 +157,22 @@ mod tests {
                 processing_ms: 0.0,
             },
             frames_captured: None,
-        };
-        let window = Window {
-            transmission_local_s: 1_797_558_850.0,
-            opens_local_s: 1_797_558_849.5,
-            period_index: 0,
-        };
+        }
+    }
+
+    #[test]
+    fn a_cycle_is_one_datagram_of_sentences_to_the_address() {
+        let listener = UdpSocket::bind("127.0.0.1:0").unwrap();
+        listener
+            .set_read_timeout(Some(std::time::Duration::from_secs(10)))
+            .unwrap();
+        let talker = Talker::new("GP").unwrap();
+        let mut output = NmeaOutput::new(listener.local_addr().unwrap(), talker, ORIGIN).unwrap();
+        assert_eq!(
+            output.describe(),
+            format!("NMEA 0183 to udp://{}", listener.local_addr().unwrap())
+        );
+        let (record, window) = (silent_cycle(), WINDOW);
         output.publish(&record, &window).unwrap();
         let mut buffer = [0u8; 1024];
         let n = listener.recv(&mut buffer).unwrap();
@@ -141,5 +191,42 @@ mod tests {
             .unwrap_err()
             .to_string()
             .contains("is not a date"));
+    }
+
+    #[test]
+    fn a_passed_socket_sends_from_its_own_port_and_nobody_listening_is_no_error() {
+        let listener = UdpSocket::bind("127.0.0.1:0").unwrap();
+        listener
+            .set_read_timeout(Some(std::time::Duration::from_secs(10)))
+            .unwrap();
+        let passed = UdpSocket::bind("127.0.0.1:0").unwrap();
+        let from = passed.local_addr().unwrap();
+        let talker = Talker::new("GP").unwrap();
+        let mut output = NmeaOutput::on_passed_socket(passed, listener.local_addr().unwrap(), talker, ORIGIN).unwrap();
+        assert!(output
+            .describe()
+            .ends_with(&format!("from the service manager's socket {from}")));
+        output.publish(&silent_cycle(), &WINDOW).unwrap();
+        let mut buffer = [0u8; 1024];
+        let (_, sender) = listener.recv_from(&mut buffer).unwrap();
+        assert_eq!(sender, from, "sent from the passed socket");
+
+        // A port nobody listens on: the ICMP refusal a connected socket reports is a lost datagram.
+        let closed = UdpSocket::bind("127.0.0.1:0").unwrap();
+        let nobody = closed.local_addr().unwrap();
+        drop(closed);
+        let passed = UdpSocket::bind("127.0.0.1:0").unwrap();
+        let mut output = NmeaOutput::on_passed_socket(passed, nobody, talker, ORIGIN).unwrap();
+        for _ in 0..3 {
+            output.publish(&silent_cycle(), &WINDOW).unwrap();
+        }
+
+        let v6: SocketAddr = "[::1]:10110".parse().unwrap();
+        let passed = UdpSocket::bind("127.0.0.1:0").unwrap();
+        let wrong = NmeaOutput::on_passed_socket(passed, v6, talker, ORIGIN).err().unwrap();
+        assert!(
+            wrong.to_string().contains("of another family than [::1]:10110"),
+            "{wrong}"
+        );
     }
 }
