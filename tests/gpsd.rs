@@ -363,12 +363,23 @@ fn gpsd_shows_no_fix_while_nothing_verifies_the_fixes() {
 /// `fishloc run --sim` of CYCLES cycles sending `[nmea]` to `receiver`; with `passed`, as systemd
 /// starts it with fishloc-nmea.socket: the socket as fd 3, LISTEN_PID (the daemon's own pid:
 /// set by a shell that then execs it), LISTEN_FDS and LISTEN_FDNAMES (`listen_fds`, e.g. "1").
-fn run_passing(receiver: SocketAddr, passed: Option<(&UdpSocket, &str)>) -> std::process::Output {
+/// With `private_network`, inside a network namespace of its own, as `PrivateNetwork=yes` runs it.
+fn run_passing(
+    receiver: SocketAddr,
+    passed: Option<(&UdpSocket, &str)>,
+    private_network: bool,
+) -> std::process::Output {
     let dir = tempfile::tempdir().unwrap();
     let config_path = dir.path().join("fishloc.toml");
     std::fs::write(&config_path, config(receiver.port(), false)).unwrap();
     let fishloc = common::fishloc();
-    let mut command = Command::new("sh");
+    let mut command = if private_network {
+        let mut unshare = Command::new("unshare");
+        unshare.args(["--net", "sh"]);
+        unshare
+    } else {
+        Command::new("sh")
+    };
     command
         .args(["-c", r#"LISTEN_PID=$$ exec "$@""#, "sh"])
         .arg(fishloc.get_program())
@@ -433,7 +444,7 @@ fn the_nmea_output_sends_on_the_socket_systemd_passes() {
             .collect::<Vec<_>>()
     };
 
-    let out = run_passing(receiver.local_addr().unwrap(), Some((&passed, "1")));
+    let out = run_passing(receiver.local_addr().unwrap(), Some((&passed, "1")), false);
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(
         stderr.contains(&format!("from the service manager's socket {passed_from}")),
@@ -446,15 +457,32 @@ fn the_nmea_output_sends_on_the_socket_systemd_passes() {
     );
 
     // Run by hand (no LISTEN_*), the daemon makes its own socket: another port.
-    let out = run_passing(receiver.local_addr().unwrap(), None);
+    let out = run_passing(receiver.local_addr().unwrap(), None, false);
     let own = senders(&out);
     assert!(own.iter().all(|&from| from != passed_from && from == own[0]), "{own:?}");
 
     // A malformed count is a clear error, not a guess.
-    let out = run_passing(receiver.local_addr().unwrap(), Some((&passed, "one")));
+    let out = run_passing(receiver.local_addr().unwrap(), Some((&passed, "one")), false);
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(
         !out.status.success() && stderr.contains(r#"LISTEN_FDS="one" is not a count of file descriptors"#),
         "{stderr}"
     );
+
+    // In a network namespace of its own (the unit's PrivateNetwork=yes), whose loopback is not the
+    // host's, the passed socket still reaches the host's gpsd: it was made outside.
+    let private_network_possible = Command::new("unshare")
+        .args(["--net", "true"])
+        .status()
+        .is_ok_and(|s| s.success());
+    if private_network_possible {
+        let out = run_passing(receiver.local_addr().unwrap(), Some((&passed, "1")), true);
+        assert_eq!(
+            senders(&out),
+            vec![passed_from; CYCLES],
+            "from a private network namespace"
+        );
+    } else {
+        eprintln!("SKIPPED the private-network run: `unshare --net` is not permitted here (needs root)");
+    }
 }
