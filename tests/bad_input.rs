@@ -998,3 +998,54 @@ fn fins_off_refuses_only_an_unusable_fins_section() {
     }
     assert!(failures.is_empty(), "{}", failures.join("\n"));
 }
+
+/// The service manager's socket announcement (`LISTEN_PID`, `LISTEN_FDS`, `LISTEN_FDNAMES`, read
+/// by `fishloc run` at start for `[nmea]`'s passed socket): a malformed one is refused by name, one
+/// for another process (an activated parent's) is not this process's, and none is a run by hand.
+#[test]
+fn every_bad_socket_announcement_is_refused_by_name() {
+    use fishloc::robot::activation::announced_descriptors;
+    type Row<'a> = (&'a str, [Option<&'a str>; 3], Result<Option<usize>, &'a str>);
+    let rows: [Row; 7] = [
+        (
+            "control: one named socket",
+            [Some("77"), Some("1"), Some("nmea")],
+            Ok(Some(1)),
+        ),
+        ("control: nothing passed (a run by hand)", [None, None, None], Ok(None)),
+        ("for another process", [Some("78"), Some("1"), Some("nmea")], Ok(None)),
+        (
+            "a count that is not a number",
+            [Some("77"), Some("one"), None],
+            Err("LISTEN_FDS=\"one\""),
+        ),
+        (
+            "a negative count",
+            [Some("77"), Some("-1"), None],
+            Err("LISTEN_FDS=\"-1\""),
+        ),
+        (
+            "more than any socket unit passes",
+            [Some("77"), Some("100000"), None],
+            Err("LISTEN_FDS=\"100000\""),
+        ),
+        (
+            "names that do not match the count",
+            [Some("77"), Some("2"), Some("nmea")],
+            Err("names 1 file descriptors, LISTEN_FDS=2"),
+        ),
+    ];
+    let mut failures = Vec::new();
+    for (input, [pid, count, names], expect) in rows {
+        let got = announced_descriptors(pid, count, names, 77);
+        let ok = match (&got, &expect) {
+            (Ok(announced), Ok(n)) => announced.as_ref().map(Vec::len) == *n,
+            (Err(e), Err(says)) => e.to_string().contains(says),
+            _ => false,
+        };
+        if !ok {
+            failures.push(format!("{input}: expected {expect:?}, got {got:?}"));
+        }
+    }
+    assert!(failures.is_empty(), "{}", failures.join("\n"));
+}

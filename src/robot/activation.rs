@@ -13,6 +13,8 @@ use std::os::fd::{AsRawFd, FromRawFd, OwnedFd, RawFd};
 
 /// The first passed file descriptor (`SD_LISTEN_FDS_START`).
 const FIRST_FD: RawFd = 3;
+/// More descriptors than any socket unit passes: a larger `LISTEN_FDS` is refused.
+pub const MAX_PASSED: usize = 1024;
 
 /// Why the passed file descriptors cannot be used.
 #[derive(Debug, thiserror::Error)]
@@ -27,27 +29,25 @@ pub enum ActivationError {
     NotDatagram { fd: RawFd, name: String },
 }
 
-/// The passed datagram socket named `name` (its socket unit's `FileDescriptorName=`), or the
-/// only one passed when none is named. The `LISTEN_*` variables are removed, so nothing the
-/// daemon starts takes the descriptors again; call it before any thread starts. The other
-/// passed descriptors are closed (systemd keeps its own).
-pub fn take_datagram_socket(name: &str) -> Result<Option<UdpSocket>, ActivationError> {
-    let pid = std::env::var("LISTEN_PID").ok();
-    let count = std::env::var("LISTEN_FDS").ok();
-    let names = std::env::var("LISTEN_FDNAMES").ok();
-    for var in ["LISTEN_PID", "LISTEN_FDS", "LISTEN_FDNAMES"] {
-        std::env::remove_var(var);
-    }
-    // Variables inherited from a parent that was itself activated are not for this process.
-    if pid.and_then(|p| p.parse::<u32>().ok()) != Some(std::process::id()) {
+/// What the `LISTEN_*` variables announce for the process `own_pid`: the names of the passed
+/// descriptors (3, 4, ... in order; empty where unnamed), or none when nothing was passed to it
+/// (no variables, or a `LISTEN_PID` of another process, e.g. an activated parent's). Pure: the
+/// variables' text in, checked against the protocol.
+pub fn announced_descriptors(
+    pid: Option<&str>,
+    count: Option<&str>,
+    names: Option<&str>,
+    own_pid: u32,
+) -> Result<Option<Vec<String>>, ActivationError> {
+    if pid.and_then(|p| p.parse::<u32>().ok()) != Some(own_pid) {
         return Ok(None);
     }
-    let Some(count) = count else { return Ok(None) };
-    let count: usize = count
+    let Some(count_text) = count else { return Ok(None) };
+    let count: usize = count_text
         .parse()
         .ok()
-        .filter(|&n: &usize| n <= 1024)
-        .ok_or(ActivationError::Count(count))?;
+        .filter(|&n: &usize| n <= MAX_PASSED)
+        .ok_or_else(|| ActivationError::Count(count_text.to_string()))?;
     let names: Vec<String> = match names {
         Some(names) => names.split(':').map(str::to_owned).collect(),
         None => vec![String::new(); count],
@@ -58,6 +58,22 @@ pub fn take_datagram_socket(name: &str) -> Result<Option<UdpSocket>, ActivationE
             count,
         });
     }
+    Ok(Some(names))
+}
+
+/// The passed datagram socket named `name` (its socket unit's `FileDescriptorName=`), or the
+/// only one passed when none is named. The `LISTEN_*` variables are removed, so nothing the
+/// daemon starts takes the descriptors again; call it before any thread starts. The other
+/// passed descriptors are closed (systemd keeps its own).
+pub fn take_datagram_socket(name: &str) -> Result<Option<UdpSocket>, ActivationError> {
+    let [pid, count, names] = ["LISTEN_PID", "LISTEN_FDS", "LISTEN_FDNAMES"].map(|var| {
+        let value = std::env::var(var).ok();
+        std::env::remove_var(var);
+        value
+    });
+    let announced = announced_descriptors(pid.as_deref(), count.as_deref(), names.as_deref(), std::process::id())?;
+    let Some(names) = announced else { return Ok(None) };
+    let count = names.len();
     let mut passed = Vec::with_capacity(count);
     for (fd, fd_name) in (FIRST_FD..).zip(names) {
         // Set close-on-exec as sd_listen_fds does; fails on a descriptor that is not open.
