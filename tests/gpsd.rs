@@ -194,18 +194,7 @@ fn session(fifth_speaker: bool, enough: impl Fn(&[Value], &[Value]) -> bool) -> 
     std::fs::write(&config_path, config(udp_port, fifth_speaker)).unwrap();
     let results = dir.path().join("results.jsonl");
     let out = common::fishloc()
-        .args([
-            "run",
-            "--sim",
-            "--speed",
-            "0",
-            "--cycles",
-            &CYCLES.to_string(),
-            "--config",
-        ])
-        .arg(&config_path)
-        .arg("--results")
-        .arg(&results)
+        .args(sim_run(&config_path, &results))
         .env("RUST_LOG", "warn")
         .output()
         .unwrap();
@@ -360,6 +349,16 @@ fn gpsd_shows_no_fix_while_nothing_verifies_the_fixes() {
     assert_eq!(class(&s.gpsd, "GST").count(), 0, "no error figures without a fix");
 }
 
+/// The arguments of `fishloc run --sim`: CYCLES cycles as fast as they compute.
+fn sim_run(config: &Path, results: &Path) -> Vec<std::ffi::OsString> {
+    let cycles = CYCLES.to_string();
+    let mut args: Vec<std::ffi::OsString> = ["run", "--sim", "--speed", "0", "--cycles", &cycles, "--config"]
+        .map(Into::into)
+        .into();
+    args.extend([config.into(), "--results".into(), results.into()]);
+    args
+}
+
 /// `fishloc run --sim` of CYCLES cycles sending `[nmea]` to `receiver`; with `passed`, as systemd
 /// starts it with fishloc-nmea.socket: the socket as fd 3, LISTEN_PID (the daemon's own pid:
 /// set by a shell that then execs it), LISTEN_FDS and LISTEN_FDNAMES (`listen_fds`, e.g. "1").
@@ -384,18 +383,7 @@ fn run_passing(
         .args(["-c", r#"LISTEN_PID=$$ exec "$@""#, "sh"])
         .arg(fishloc.get_program())
         .args(fishloc.get_args())
-        .args([
-            "run",
-            "--sim",
-            "--speed",
-            "0",
-            "--cycles",
-            &CYCLES.to_string(),
-            "--config",
-        ])
-        .arg(&config_path)
-        .arg("--results")
-        .arg(dir.path().join("results.jsonl"))
+        .args(sim_run(&config_path, &dir.path().join("results.jsonl")))
         .env("RUST_LOG", "info");
     if let Some((socket, listen_fds)) = passed {
         let fd = socket.as_raw_fd();
