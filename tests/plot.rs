@@ -45,15 +45,7 @@ fn plot_command_draws_a_png() {
 fn plot_of_a_recording_with_a_command_chirp_draws_a_png() {
     let tmp = tempfile::tempdir().unwrap();
     let config = Config::default();
-    let tx_path = tmp.path().join("tx.wav");
-    let out = common::fishloc()
-        .args(["transmit", "--command", "right", "--write"])
-        .arg(&tx_path)
-        .output()
-        .unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    let tx = wav::read(&tx_path).unwrap();
-    let recording = common::hear_transmission(&config, &tx, [-1.2, 1.5, 0.6], 0.4871, 9);
+    let recording = recording_with_right_command(&config, tmp.path(), 0.4871);
     let (rec, png) = (tmp.path().join("rec.wav"), tmp.path().join("rec.png"));
     wav::write_mono(&rec, &recording, config.sample_rate_hz, OutputFormat::S32Stereo).unwrap();
     let out = common::fishloc()

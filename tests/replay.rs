@@ -24,6 +24,14 @@ fn fishloc(args: &[&str], dir: &Path) -> std::process::Output {
     out
 }
 
+/// `dir/replay.toml`: the default config replaying the recordings in `dir/rec`.
+fn write_replay_config(dir: &Path) {
+    let text = DEFAULT_TOML
+        .replace("backend = \"alsa\"", "backend = \"wav\"")
+        .replace("replay = []", "replay = [\"rec\"]");
+    std::fs::write(dir.join("replay.toml"), text).unwrap();
+}
+
 /// `fishloc simulate` of the receiver at `RECEIVER`, its clock `CLOCK_OFFSET_S` ahead, into
 /// `dir/rec/name`.
 fn simulate_recording(dir: &Path, name: &str, seed: impl ToString) {
@@ -91,10 +99,7 @@ fn a_directory_of_recordings_replays_through_the_daemon_with_logged_fins() {
     let dir = tmp.path();
     let config = Config::default();
     recordings(dir, &config);
-    let text = DEFAULT_TOML
-        .replace("backend = \"alsa\"", "backend = \"wav\"")
-        .replace("replay = []", "replay = [\"rec\"]");
-    std::fs::write(dir.join("replay.toml"), text).unwrap();
+    write_replay_config(dir);
     let out = fishloc(
         &[
             "run",
@@ -236,10 +241,7 @@ fn recordings_with_start_times_replay_at_those_times_and_a_gap_is_searched_acros
         };
         simulate_recording(dir, &name, n);
     }
-    let text = DEFAULT_TOML
-        .replace("backend = \"alsa\"", "backend = \"wav\"")
-        .replace("replay = []", "replay = [\"rec\"]");
-    std::fs::write(dir.join("replay.toml"), text).unwrap();
+    write_replay_config(dir);
     let out = fishloc(
         &[
             "run",
