@@ -41,6 +41,8 @@
 //!
 //! Each violation is one line: file:line, the path as written, the chain of paths it resolves to,
 //! and the rule it breaks.
+// A check of the source, not of the target: the host runs it, and the ARM builds leave out syn.
+#![cfg(not(target_arch = "arm"))]
 
 use std::collections::{BTreeMap, BTreeSet, HashMap, HashSet};
 use std::path::Path;

@@ -214,6 +214,56 @@ fn kernel_table() -> &'static KernelTable {
     TABLE.get_or_init(KernelTable::new)
 }
 
+/// Adds `gain * chirp.value_at(n / rate - arrival_s)` to every sample n of `out` it reaches, through
+/// the tabulated kernel (a recording at `rate` samples per second whose first sample is at time 0).
+pub fn add_arrival(out: &mut [f32], chirp: &Chirp, arrival_s: f64, gain: f64, rate: f64) {
+    let samples = chirp.samples();
+    let len = samples.len() as i64;
+    let kernel = kernel_table();
+    let half = kernel.half_width as i64;
+    // Position in chirp samples at receiver sample n: x = n * step - offset.
+    let step = chirp.sample_rate() / rate;
+    let offset = arrival_s * chirp.sample_rate();
+    let first = ((offset - half as f64) / step).ceil().max(0.0);
+    let last = ((offset + (len + half) as f64) / step)
+        .floor()
+        .min(out.len() as f64 - 1.0);
+    if first > last {
+        return;
+    }
+    let (first, last) = (first as usize, last as usize);
+    let mut weights = [0.0; 2 * MAX_KERNEL_HALF_WIDTH];
+    let weights = &mut weights[..2 * kernel.half_width];
+    // Without drift every sample sits at the same fractional offset: blend its weights once.
+    let constant_phase = step == 1.0;
+    let x_first = first as f64 * step - offset;
+    let base_first = x_first.floor();
+    if constant_phase {
+        kernel.blend(x_first - base_first, weights);
+    }
+    for (k, slot) in out[first..=last].iter_mut().enumerate() {
+        let x = (first + k) as f64 * step - offset;
+        let base = if constant_phase {
+            base_first as i64 + k as i64
+        } else {
+            x.floor() as i64
+        };
+        let lo = (base - half + 1).max(0);
+        let hi = (base + half).min(len - 1);
+        if lo > hi {
+            continue;
+        }
+        let tap = (lo - (base - half + 1)) as usize;
+        let chirp_part = &samples[lo as usize..=hi as usize];
+        let value = if constant_phase {
+            dot(chirp_part, &weights[tap..])
+        } else {
+            kernel.interpolate(chirp_part, tap, x - base as f64)
+        };
+        *slot += (gain * value) as f32;
+    }
+}
+
 /// Simulates recordings of one configured tank; built once, renders any number of windows.
 #[derive(Debug, Clone)]
 pub struct TankSimulator {
@@ -226,7 +276,6 @@ pub struct TankSimulator {
     pre_roll_s: f64,
     first_chirp_s: f64,
     stagger_s: f64,
-    kernel: &'static KernelTable,
     rig: RigEffects,
     speaker_chains: Vec<Option<FilterChain>>,
     mic_chain: Option<FilterChain>,
@@ -284,7 +333,6 @@ impl TankSimulator {
             pre_roll_s: setup.capture.pre_roll_s,
             first_chirp_s: setup.sequence.first_chirp_s,
             stagger_s: setup.sequence.stagger_s,
-            kernel: kernel_table(),
             rig,
             speaker_chains,
             mic_chain,
@@ -462,7 +510,7 @@ impl TankSimulator {
         let (lo, hi) = emission.band_hz();
         if let Some(chirp) = Chirp::from_samples(&tail32, emission.sample_rate(), lo, hi) {
             let arrival_s = emit_s + direct.length_m / self.sound_speed_m_s + reverb.onset_s;
-            self.add_arrival(out, &chirp, arrival_s, amplitude * direct.gain * peak, rate);
+            add_arrival(out, &chirp, arrival_s, amplitude * direct.gain * peak, rate);
         }
     }
 
@@ -545,55 +593,7 @@ impl TankSimulator {
     fn add_paths(&self, out: &mut [f32], chirp: &Chirp, emit_s: f64, amplitude: f64, paths: &[Path], rate: f64) {
         for p in paths {
             let arrival_s = emit_s + p.length_m / self.sound_speed_m_s;
-            self.add_arrival(out, chirp, arrival_s, amplitude * p.gain, rate);
-        }
-    }
-
-    /// Adds `gain * chirp.value_at(n / rate - arrival_s)` to every sample n it reaches.
-    fn add_arrival(&self, out: &mut [f32], chirp: &Chirp, arrival_s: f64, gain: f64, rate: f64) {
-        let samples = chirp.samples();
-        let len = samples.len() as i64;
-        let half = self.kernel.half_width as i64;
-        // Position in chirp samples at receiver sample n: x = n * step - offset.
-        let step = chirp.sample_rate() / rate;
-        let offset = arrival_s * chirp.sample_rate();
-        let first = ((offset - half as f64) / step).ceil().max(0.0);
-        let last = ((offset + (len + half) as f64) / step)
-            .floor()
-            .min(out.len() as f64 - 1.0);
-        if first > last {
-            return;
-        }
-        let (first, last) = (first as usize, last as usize);
-        let mut weights = [0.0; 2 * MAX_KERNEL_HALF_WIDTH];
-        let weights = &mut weights[..2 * self.kernel.half_width];
-        // Without drift every sample sits at the same fractional offset: blend its weights once.
-        let constant_phase = step == 1.0;
-        let x_first = first as f64 * step - offset;
-        let base_first = x_first.floor();
-        if constant_phase {
-            self.kernel.blend(x_first - base_first, weights);
-        }
-        for (k, slot) in out[first..=last].iter_mut().enumerate() {
-            let x = (first + k) as f64 * step - offset;
-            let base = if constant_phase {
-                base_first as i64 + k as i64
-            } else {
-                x.floor() as i64
-            };
-            let lo = (base - half + 1).max(0);
-            let hi = (base + half).min(len - 1);
-            if lo > hi {
-                continue;
-            }
-            let tap = (lo - (base - half + 1)) as usize;
-            let chirp_part = &samples[lo as usize..=hi as usize];
-            let value = if constant_phase {
-                dot(chirp_part, &weights[tap..])
-            } else {
-                self.kernel.interpolate(chirp_part, tap, x - base as f64)
-            };
-            *slot += (gain * value) as f32;
+            add_arrival(out, chirp, arrival_s, amplitude * p.gain, rate);
         }
     }
 }

@@ -84,25 +84,16 @@ pub fn hear_transmission(
     let mut out = vec![0.0f32; config.window_samples()];
     for (ch, speaker) in config.speakers.iter().enumerate() {
         let channel: Vec<f32> = tx.interleaved.iter().skip(ch).step_by(tx.channels).copied().collect();
-        let played = Chirp::from_samples(&channel, fs, 4500.0, 8500.0).unwrap();
-        let range = distance(speaker.position_m, receiver);
-        let delay_s = start_s + range / config.sound_speed_m_s;
-        // Only where the channel plays: the interpolation is zero further than 1 ms from its
-        // non-zero samples, and evaluating it over a whole silent channel is what made these
-        // tests slow under qemu.
+        // Only the span where the channel plays, rendered through the simulator's tabulated kernel:
+        // evaluating `Chirp::value_at` over a whole channel is what made these tests slow under qemu.
         let Some(first) = channel.iter().position(|v| *v != 0.0) else {
             continue;
         };
         let last = channel.iter().rposition(|v| *v != 0.0).unwrap_or(first);
-        let (t_lo, t_hi) = (first as f64 / fs - 0.001, last as f64 / fs + 0.001);
-        let n_lo = (((delay_s + t_lo) * fs).floor().max(0.0) as usize).min(out.len());
-        let n_hi = (((delay_s + t_hi) * fs).ceil().max(0.0) as usize + 1).min(out.len());
-        for (n, v) in out.iter_mut().enumerate().take(n_hi).skip(n_lo) {
-            let t = n as f64 / fs - delay_s;
-            if t > -0.001 && t < played.duration_s() + 0.001 {
-                *v += (0.2 / range * played.value_at(t)) as f32;
-            }
-        }
+        let played = Chirp::from_samples(&channel[first..=last], fs, 4500.0, 8500.0).unwrap();
+        let range = distance(speaker.position_m, receiver);
+        let arrival_s = start_s + range / config.sound_speed_m_s + first as f64 / fs;
+        fishloc::sim::tank::add_arrival(&mut out, &played, arrival_s, 0.2 / range, fs);
     }
     let mut state = seed;
     for v in out.iter_mut() {

@@ -122,27 +122,31 @@ impl Chirp {
         let centre = x.floor() as i64;
         let first = (centre - SINC_HALF_WIDTH + 1).max(0);
         let last = (centre + SINC_HALF_WIDTH).min(self.samples.len() as i64 - 1);
+        // Every tap's sinc has the same sine up to sign: sin(pi (x - n)) = (-1)^(centre - n)
+        // sin(pi frac). One sine and one I0(beta) per call, not one per tap: the simulator's
+        // oracles and the tests that render through this run much faster, under qemu above all.
+        let frac = x - centre as f64;
+        let sin_frac = (PI * frac).sin();
+        let window_norm = 1.0 / bessel_i0(KAISER_BETA);
         let mut acc = 0.0;
         for n in first..=last {
-            acc += f64::from(self.samples[n as usize]) * interpolation_kernel(x - n as f64);
+            let sin_pi_d = if (centre - n) % 2 == 0 { sin_frac } else { -sin_frac };
+            acc += f64::from(self.samples[n as usize]) * interpolation_kernel(x - n as f64, sin_pi_d) * window_norm;
         }
         acc
     }
 }
 
-/// Kaiser-windowed sinc, zero beyond `SINC_HALF_WIDTH` samples.
-fn interpolation_kernel(d: f64) -> f64 {
+/// Kaiser-windowed sinc at `d` samples, given sin(pi d), without the window's 1 / I0(beta); zero
+/// beyond `SINC_HALF_WIDTH` samples.
+fn interpolation_kernel(d: f64, sin_pi_d: f64) -> f64 {
     let half = SINC_HALF_WIDTH as f64;
     if d.abs() >= half {
         return 0.0;
     }
-    let sinc = if d.abs() < 1e-12 {
-        1.0
-    } else {
-        (PI * d).sin() / (PI * d)
-    };
+    let sinc = if d.abs() < 1e-12 { 1.0 } else { sin_pi_d / (PI * d) };
     let r = d / half;
-    sinc * bessel_i0(KAISER_BETA * (1.0 - r * r).sqrt()) / bessel_i0(KAISER_BETA)
+    sinc * bessel_i0(KAISER_BETA * (1.0 - r * r).sqrt())
 }
 
 /// Modified Bessel function of the first kind, order 0 (power series), for Kaiser windows.
@@ -217,5 +221,41 @@ mod tests {
         let c = Chirp::from_samples(&[0.0, 0.5, -0.25], 48000.0, 1.0, 2.0).unwrap();
         assert_eq!(c.samples(), &[0.0, 1.0, -0.5]);
         assert!(Chirp::from_samples(&[0.0; 8], 48000.0, 1.0, 2.0).is_none());
+    }
+
+    /// The kernel as first written, one sine and two Bessel series per tap: the oracle of the
+    /// shared-sine `value_at`.
+    fn naive_value_at(chirp: &Chirp, t: f64) -> f64 {
+        let x = t * chirp.fs;
+        let centre = x.floor() as i64;
+        let half = SINC_HALF_WIDTH as f64;
+        (centre - SINC_HALF_WIDTH + 1..=centre + SINC_HALF_WIDTH)
+            .filter(|n| *n >= 0 && *n < chirp.samples.len() as i64)
+            .map(|n| {
+                let d = x - n as f64;
+                let sinc = if d.abs() < 1e-12 {
+                    1.0
+                } else {
+                    (PI * d).sin() / (PI * d)
+                };
+                let r = d / half;
+                let kernel = sinc * bessel_i0(KAISER_BETA * (1.0 - r * r).sqrt()) / bessel_i0(KAISER_BETA);
+                f64::from(chirp.samples[n as usize]) * if d.abs() >= half { 0.0 } else { kernel }
+            })
+            .sum()
+    }
+
+    #[test]
+    fn value_at_matches_the_per_tap_kernel_on_seeded_random_times() {
+        use rand::{Rng, SeedableRng};
+        let chirp = Chirp::sweep(Sweep::Exponential, 4500.0, 8500.0, 0.010, 48000.0);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+        let mut times: Vec<f64> = (0..2000).map(|_| rng.gen_range(-0.002..0.012)).collect();
+        // Whole samples (the sinc's 0/0 point) and the support's edges.
+        times.extend([0.0, 1.0 / 48000.0, 240.0 / 48000.0, -24.0 / 48000.0, 503.0 / 48000.0]);
+        for t in times {
+            let (fast, naive) = (chirp.value_at(t), naive_value_at(&chirp, t));
+            assert!((fast - naive).abs() < 1e-12, "t = {t}: {fast} against {naive}");
+        }
     }
 }
