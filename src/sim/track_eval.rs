@@ -27,7 +27,7 @@ use crate::core::pipeline::Locator;
 use crate::core::solution::{
     chi_square_quantile_upper, solve_with_depth, DepthMeasurement, Measurement, Solution, SolverSettings,
 };
-use crate::core::tracking::{self, steady_state, CycleInput, Source, Tracker, TrackingSettings, Verdict};
+use crate::core::tracking::{self, steady_state, CycleInput, Smoother, Source, Tracker, TrackingSettings, Verdict};
 use crate::sim::eval::{paper_positions, ErrorStats, RigCase, SeedSet};
 use crate::sim::rig::Effect;
 use crate::sim::tank::{Scenario, SimError, TankSimulator};
@@ -138,6 +138,8 @@ struct Scores {
     single_z: Vec<f64>,
     filtered_3d: Vec<f64>,
     filtered_z: Vec<f64>,
+    smoothed_3d: Vec<f64>,
+    smoothed_z: Vec<f64>,
     nees: Vec<f64>,
     cycles: usize,
     single_fixes: usize,
@@ -203,11 +205,47 @@ pub struct TrackEval {
     pub rendered: Option<(RigCase, f64)>,
 }
 
+/// What a run measured.
+struct Measured {
+    scores: Scores,
+    injected: Injected,
+    injected_depth: Injected,
+    episodes: Episodes,
+}
+
 /// Runs the evaluation and returns its report.
 pub fn evaluate(config: &Config, run: &TrackEval) -> Result<String, SimError> {
+    let mut out = derivation(config, &TrackingSettings::new(&config.setup()));
+    let Measured {
+        mut scores,
+        injected,
+        injected_depth,
+        mut episodes,
+    } = simulate(config, run)?;
+    let source = match &run.rendered {
+        None => "the measurement model (pseudoranges drawn from the truth with the configured sigmas)".to_string(),
+        Some((case, snr)) => format!(
+            "rendered recordings through the locator, effects {} at {snr} dB",
+            case.name()
+        ),
+    };
+    out += &format!(
+        "\n{} cycles of {INTERVAL_S} s from {source}, seed set {}\n",
+        scores.cycles,
+        run.seed_set.name()
+    );
+    out += &format_scores(&mut scores, chi_square_quantile_upper(0.05, 3));
+    out += &format_injected("reflection injected, no depth", &injected);
+    out += &format_injected("reflection injected, depth aided", &injected_depth);
+    out += &format_episodes(&mut episodes);
+    Ok(out)
+}
+
+/// The fish, its clock and the filter over `run.cycles` cycles; then the offline smoother over
+/// the same cycles.
+fn simulate(config: &Config, run: &TrackEval) -> Result<Measured, SimError> {
     let setup = config.setup();
     let settings = TrackingSettings::new(&setup);
-    let mut out = derivation(config, &settings);
     let c = setup.sound_speed_m_s;
     let solver = SolverSettings::new(&setup);
     let mut rendered = run.rendered.as_ref().map(|(case, _)| {
@@ -230,7 +268,8 @@ pub fn evaluate(config: &Config, run: &TrackEval) -> Result<String, SimError> {
     let depth = setup.tank.depth_m();
     let mut fish = Fish::new(&mut rng);
     let mut crystal = Crystal::new(&mut rng);
-    let mut tracker = Tracker::new(settings.clone()).expect("derived settings are valid");
+    let mut smoother = Smoother::new(settings.clone()).expect("derived settings are valid");
+    let mut truths = Vec::with_capacity(run.cycles);
     let (mut scores, mut injected, mut injected_depth, mut episodes) = (
         Scores::default(),
         Injected::default(),
@@ -238,7 +277,6 @@ pub fn evaluate(config: &Config, run: &TrackEval) -> Result<String, SimError> {
         Episodes::default(),
     );
     let mut active: Vec<Episode> = Vec::new();
-    let chi2_3 = chi_square_quantile_upper(0.05, 3);
     let m_per_sample = c / setup.fs();
     for k in 0..run.cycles {
         if k > 0 {
@@ -252,6 +290,7 @@ pub fn evaluate(config: &Config, run: &TrackEval) -> Result<String, SimError> {
             sigma_m: DEPTH_SIGMA_M,
         };
         // The schedule follows the filter's predicted offset, as the daemon's does.
+        let tracker = smoother.tracker();
         let correction_s = tracker.predicted_offset_m(INTERVAL_S).map_or(0.0, |m| m / c);
         let cycle = match &mut rendered {
             None => model_cycle(&solver, &settings, truth, c * (crystal.offset_s + jitter_s), &mut rng),
@@ -340,7 +379,8 @@ pub fn evaluate(config: &Config, run: &TrackEval) -> Result<String, SimError> {
         }
         active.retain_mut(|e| step_episode(e, &cycle, &input, gauge, truth, &solver, &mut episodes));
 
-        let report = tracker.cycle(&input, cycle.fix.as_ref()).expect("valid input");
+        let report = smoother.cycle(&input, cycle.fix.as_ref()).expect("valid input");
+        truths.push(truth);
         scores.cycles += 1;
         *scores.verdicts.entry(verdict_name(report.verdict)).or_insert(0) += 1;
         if let Some(fix) = &cycle.fix {
@@ -358,23 +398,18 @@ pub fn evaluate(config: &Config, run: &TrackEval) -> Result<String, SimError> {
             }
         }
     }
-    let source = match &run.rendered {
-        None => "the measurement model (pseudoranges drawn from the truth with the configured sigmas)".to_string(),
-        Some((case, snr)) => format!(
-            "rendered recordings through the locator, effects {} at {snr} dB",
-            case.name()
-        ),
-    };
-    out += &format!(
-        "\n{} cycles of {INTERVAL_S} s from {source}, seed set {}\n",
-        scores.cycles,
-        run.seed_set.name()
-    );
-    out += &format_scores(&mut scores, chi2_3);
-    out += &format_injected("reflection injected, no depth", &injected);
-    out += &format_injected("reflection injected, depth aided", &injected_depth);
-    out += &format_episodes(&mut episodes);
-    Ok(out)
+    for (k, (cycle, truth)) in smoother.finish().iter().zip(truths).enumerate() {
+        if let (Some(e), true) = (cycle.smoothed, k >= 3) {
+            scores.smoothed_3d.push(distance(e.position_m, truth));
+            scores.smoothed_z.push((e.position_m[2] - truth[2]).abs());
+        }
+    }
+    Ok(Measured {
+        scores,
+        injected,
+        injected_depth,
+        episodes,
+    })
 }
 
 fn verdict_name(v: Verdict) -> &'static str {
@@ -550,9 +585,12 @@ fn format_scores(s: &mut Scores, chi2_3: f64) -> String {
         median(&mut s.filtered_3d),
         median(&mut s.filtered_z),
     );
+    let (m3, mz) = (median(&mut s.smoothed_3d), median(&mut s.smoothed_z));
     format!(
         "single fixes {}/{}: 3D median {:.4} m, vertical median {:.4} m\n\
          filtered ({} cycles): 3D median {:.4} m, vertical median {:.4} m (x{:.2} / x{:.2} the single fix's)\n\
+         smoothed offline (RTS over the run, {} cycles): 3D median {:.4} m, vertical median {:.4} m (x{:.2} / x{:.2} \
+         the filtered)\n\
          position NEES (3 dof): mean {:.2} (chi-square: 3), median {:.2} (2.37), p95 {:.2} ({chi2_3:.2}); inside \
          the chi-square 95 % point {:.1} % of {} cycles\n\
          filter verdicts: {}\n",
@@ -565,6 +603,11 @@ fn format_scores(s: &mut Scores, chi2_3: f64) -> String {
         fz,
         f3 / s3,
         fz / sz,
+        s.smoothed_3d.len(),
+        m3,
+        mz,
+        m3 / f3,
+        mz / fz,
         nees_mean,
         nees[0],
         nees[1],
@@ -665,4 +708,30 @@ fn derivation(config: &Config, settings: &TrackingSettings) -> String {
         );
     }
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn smoothing_a_simulated_track_beats_filtering_it() {
+        let run = TrackEval {
+            cycles: 300,
+            seed_set: SeedSet::Tuning,
+            rendered: None,
+        };
+        let mut scores = simulate(&Config::default(), &run).unwrap().scores;
+        assert_eq!(scores.smoothed_3d.len(), scores.filtered_3d.len());
+        let (filtered, smoothed) = (median(&mut scores.filtered_3d), median(&mut scores.smoothed_3d));
+        let (filtered_z, smoothed_z) = (median(&mut scores.filtered_z), median(&mut scores.smoothed_z));
+        assert!(
+            smoothed < filtered,
+            "3D median smoothed {smoothed} m, filtered {filtered} m"
+        );
+        assert!(
+            smoothed_z < filtered_z,
+            "vertical median smoothed {smoothed_z} m, filtered {filtered_z} m"
+        );
+    }
 }

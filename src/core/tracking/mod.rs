@@ -21,10 +21,14 @@
 //! cycle. [`Tracker::reset`] forgets the track (lost), keeping the crystal's drift; after
 //! `reinit_after` withheld cycles in a row (a clock step) the next single fix restarts the track.
 //!
+//! Offline (`smoother.rs`): [`Smoother`] records the filter's forward pass over a whole sequence
+//! and runs the Rauch–Tung–Striebel backward pass over it.
+//!
 //! All matrices are fixed-size (9 states, at most [`MAX_SPEAKERS`] speakers); nothing is
 //! allocated per cycle.
 
 mod model;
+mod smoother;
 mod steady;
 #[cfg(test)]
 mod tests;
@@ -40,6 +44,7 @@ use crate::core::solution::{Measurement, Solution};
 use model::{Covariance, Observation, State, DRIFT, JITTER, OFFSET, POSITION, VELOCITY};
 use update::{Gated, Scalar};
 
+pub use smoother::{SmoothedCycle, Smoother};
 pub use steady::{steady_state, SteadyState};
 pub use update::Source;
 

@@ -32,15 +32,21 @@ fn clock_densities(settings: &TrackingSettings) -> (f64, f64) {
 /// Carries `state` and `covariance` over `elapsed_s`: constant velocity with white acceleration,
 /// offset plus drift with the crystal's noise, and a fresh capture-timing error.
 pub fn predict(settings: &TrackingSettings, elapsed_s: f64, state: &mut State, covariance: &mut Covariance) {
-    let t = elapsed_s;
+    let f = transition(elapsed_s);
+    *state = f * *state;
+    *covariance = f * *covariance * f.transpose() + process_noise(settings, elapsed_s);
+}
+
+/// The state transition over `t` seconds: position += velocity·t, offset += drift·t, the
+/// capture-timing error forgotten (a new recording's is drawn by the process noise).
+pub fn transition(t: f64) -> Covariance {
     let mut f = Covariance::identity();
     for axis in 0..3 {
         f[(POSITION + axis, VELOCITY + axis)] = t;
     }
     f[(OFFSET, DRIFT)] = t;
     f[(JITTER, JITTER)] = 0.0;
-    *state = f * *state;
-    *covariance = f * *covariance * f.transpose() + process_noise(settings, t);
+    f
 }
 
 /// Process noise over `t` seconds (m², m²/s, m²/s²).
