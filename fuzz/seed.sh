@@ -8,7 +8,7 @@ root=$(dirname "$here")
 reference=${FISHLOC_REFERENCE_DIR:-$root/../shared/reference}
 corpus=$here/corpus
 mkdir -p "$corpus/wav_locate" "$corpus/config" "$corpus/samples_locate" "$corpus/solver" "$corpus/command" \
-    "$corpus/dataset" "$corpus/depth_decode" "$corpus/results_log" \
+    "$corpus/dataset" "$corpus/depth_decode" "$corpus/results_log" "$corpus/results_track" \
     "$corpus/replay_start_time"
 
 if [ -f "$reference/10ms_chirp_seq.wav" ]; then
@@ -54,6 +54,8 @@ fi
 
 # results_log: the results log of a short simulated run.
 "$fishloc" run --sim --cycles 2 --results "$corpus/results_log/run.jsonl" >/dev/null
+# results_track: the same kind of log, its first byte the harness's mode (0: the text as it is).
+{ printf '\000'; cat "$corpus/results_log/run.jsonl"; } >"$corpus/results_track/run.jsonl"
 
 # replay_start_time: a sidecar and the file names a replay reads times from.
 printf '{"start_utc": "2026-12-18T01:30:00.000Z"}' >"$corpus/replay_start_time/sidecar.json"

@@ -1049,3 +1049,104 @@ fn every_bad_socket_announcement_is_refused_by_name() {
     }
     assert!(failures.is_empty(), "{}", failures.join("\n"));
 }
+
+/// What a broken results log is, its text made from a good one (three lines from `fishloc run
+/// --sim`), and the error's (line, text), or `None` for the control.
+type ResultsLogRow = (&'static str, String, Option<(&'static str, &'static str)>);
+
+/// `fishloc smooth` refuses a broken results log
+/// with an error naming the line and the field; the control smooths. Printed as a table, as the
+/// ones above.
+#[test]
+fn every_bad_results_log_is_refused_by_name() {
+    let tmp = tempfile::tempdir().unwrap();
+    let good_log = tmp.path().join("good.jsonl");
+    let out = common::fishloc()
+        .args(["run", "--sim", "--cycles", "3", "--results"])
+        .arg(&good_log)
+        .env("RUST_LOG", "error")
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let good = std::fs::read_to_string(&good_log).unwrap();
+    let lines: Vec<&str> = good.lines().collect();
+    assert_eq!(lines.len(), 3);
+    let first_replaced = |from: &str, to: &str| {
+        assert!(lines[0].contains(from), "{from} not in {}", lines[0]);
+        format!("{}\n{}\n{}\n", lines[0].replacen(from, to, 1), lines[1], lines[2])
+    };
+    let rows: [ResultsLogRow; 9] = [
+        ("control: three cycles from `fishloc run --sim`", good.clone(), None),
+        (
+            "a line cut short (not JSON)",
+            format!("{}\n{}\n", lines[0], &lines[1][..40]),
+            Some(("line 2", "not a JSON object")),
+        ),
+        (
+            "a speaker's sigma that is negative",
+            first_replaced("\"sigma_m\":0.03", "\"sigma_m\":-0.03"),
+            Some((
+                "line 1",
+                "field `speakers[0].sigma_m` is -0.03: a sigma must be positive",
+            )),
+        ),
+        (
+            "a schema newer than this fishloc",
+            first_replaced("\"schema\":5", "\"schema\":99"),
+            Some(("line 1", "schema 99 is newer than this fishloc reads")),
+        ),
+        (
+            "a schema older than 3 (no sigma_m)",
+            first_replaced("\"schema\":5", "\"schema\":2"),
+            Some(("line 1", "schema 2 is older than 3")),
+        ),
+        (
+            "a speaker the config does not name (another config)",
+            first_replaced("\"name\":\"S1\"", "\"name\":\"north\""),
+            Some(("line 1", "speaker 0 is `north`, but the config's is `S1`")),
+        ),
+        (
+            "a cycle without `clock.correction_s`",
+            first_replaced("\"correction_s\":", "\"corrected\":"),
+            Some(("line 1", "field `clock.correction_s` is missing")),
+        ),
+        (
+            "lines out of time order",
+            format!("{}\n{}\n", lines[1], lines[0]),
+            Some(("line 2", "the cycle's time is")),
+        ),
+        ("an empty log", "\n".into(), Some(("", "holds no results line"))),
+    ];
+    let mut failures = Vec::new();
+    println!("| results log | what the user sees |\n|---|---|");
+    for (i, (input, text, expect)) in rows.iter().enumerate() {
+        let log = tmp.path().join(format!("log{i}.jsonl"));
+        std::fs::write(&log, text).unwrap();
+        let r = run(&["smooth".as_ref(), log.as_os_str()]);
+        let first = r.stderr.lines().next().unwrap_or("").to_string();
+        println!(
+            "| {input} | exit {}: `{}` |",
+            r.code.unwrap_or(-1),
+            first.replace(&format!("{}/", tmp.path().display()), "")
+        );
+        let failed = match expect {
+            _ if r.stderr.contains("panicked") || r.code.is_none() => Some(format!("crashed (exit {:?})", r.code)),
+            None if r.code != Some(0) || r.stdout.lines().count() != 3 => {
+                Some(format!("the control did not smooth 3 cycles: {}{}", r.stdout, r.stderr))
+            }
+            None => None,
+            Some((line, says)) if r.code == Some(0) || !first.contains(&format!("log{i}.jsonl")) => Some(format!(
+                "expected an error naming the log, {line}, `{says}`: {}",
+                r.stderr
+            )),
+            Some((line, says)) if !(first.contains(line) && first.contains(says)) => {
+                Some(format!("expected an error naming {line} with `{says}`: {}", r.stderr))
+            }
+            Some(_) => None,
+        };
+        if let Some(f) = failed {
+            failures.push(format!("{input}: {f}"));
+        }
+    }
+    assert!(failures.is_empty(), "{}", failures.join("\n"));
+}

@@ -329,6 +329,17 @@ enum Command {
         #[arg(short, long)]
         output: PathBuf,
     },
+    /// Run the tracking filter over a results log and smooth its track offline (RTS): one JSON line
+    /// per cycle with a track (class SMOOTHED, fields in docs/TRACKING.md).
+    Smooth {
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// The results log (JSON lines, docs/RECORDS.md).
+        log: PathBuf,
+        /// Write the smoothed track here (default: stdout).
+        #[arg(short, long)]
+        output: Option<PathBuf>,
+    },
 }
 
 #[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -649,6 +660,9 @@ fn main() -> ExitCode {
             recording,
             output,
         } => load_config(config.as_deref()).and_then(|config| tools::plot(&config, &recording, &output)),
+        Command::Smooth { config, log, output } => {
+            load_config(config.as_deref()).and_then(|config| tools::smooth(&config, &log, output.as_deref()))
+        }
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -180,6 +180,44 @@ pub fn gdop(
     Ok(())
 }
 
+/// Reads the results log at `path` (a progress bar on a terminal) and runs the filter and the
+/// smoother over it.
+fn read_track(
+    config: &Config,
+    path: &Path,
+) -> anyhow::Result<(
+    fishloc::io::results_log::ResultsLog,
+    Vec<fishloc::tools::track::TrackedCycle>,
+)> {
+    let setup = config.setup();
+    let bytes = std::fs::metadata(path).map_or(0, |m| m.len() as usize);
+    let bar = progress_bar(bytes, "reading the results log");
+    let log = fishloc::io::results_log::read(path, &setup, &mut |done, _| bar.set_position(done as u64))
+        .with_context(|| format!("cannot read the results log {}", path.display()))?;
+    bar.finish_and_clear();
+    let tracked =
+        fishloc::tools::track::track(&log, &setup).with_context(|| format!("cannot track {}", path.display()))?;
+    Ok((log, tracked))
+}
+
+/// `fishloc smooth`: the smoothed track of a results log as JSON lines.
+pub fn smooth(config: &Config, log_path: &Path, output: Option<&Path>) -> anyhow::Result<()> {
+    use std::io::Write;
+    let (log, tracked) = read_track(config, log_path)?;
+    let mut text = String::new();
+    for line in fishloc::tools::track::smoothed_records(&log, &tracked) {
+        text.push_str(&line);
+        text.push('\n');
+    }
+    match output {
+        Some(path) => std::fs::write(path, text).with_context(|| format!("cannot write {}", path.display()))?,
+        None => std::io::stdout()
+            .write_all(text.as_bytes())
+            .context("cannot write to stdout")?,
+    }
+    Ok(())
+}
+
 #[cfg(feature = "tools")]
 pub fn plot(config: &Config, recording: &Path, output: &Path) -> anyhow::Result<()> {
     let mut samples = Vec::new();
