@@ -1054,7 +1054,7 @@ fn every_bad_socket_announcement_is_refused_by_name() {
 /// --sim`), and the error's (line, text), or `None` for the control.
 type ResultsLogRow = (&'static str, String, Option<(&'static str, &'static str)>);
 
-/// `fishloc smooth` refuses a broken results log
+/// `fishloc smooth` (and `plot LOG`, which reads logs the same way) refuses a broken results log
 /// with an error naming the line and the field; the control smooths. Printed as a table, as the
 /// ones above.
 #[test]

@@ -176,3 +176,134 @@ fn without_a_fix_no_command_is_drawn_and_the_plot_says_so() {
     );
     assert_eq!(common::png_size(&png), recording_png_size());
 }
+
+/// Runs the simulated daemon for `cycles` cycles with `extra` arguments; its results log.
+fn sim_results_log(dir: &std::path::Path, cycles: u32, extra: &[&str]) -> std::path::PathBuf {
+    let log = dir.join("results.jsonl");
+    let out = common::fishloc()
+        .args(["run", "--sim", "--cycles", &cycles.to_string(), "--results"])
+        .arg(&log)
+        .args(extra)
+        .env("RUST_LOG", "error")
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    log
+}
+
+fn smooth(log: &std::path::Path) -> Vec<serde_json::Value> {
+    let out = common::fishloc().arg("smooth").arg(log).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    String::from_utf8(out.stdout)
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect()
+}
+
+/// The field names docs/TRACKING.md lists for the SMOOTHED record.
+fn documented_smoothed_fields() -> Vec<String> {
+    let doc = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/docs/TRACKING.md")).unwrap();
+    let table = doc
+        .split("### The smoothed track's record")
+        .nth(1)
+        .expect("docs/TRACKING.md documents the SMOOTHED record");
+    let table = table.split("\n#").next().unwrap();
+    let mut fields: Vec<String> = table
+        .lines()
+        .filter_map(|l| l.strip_prefix("| `"))
+        .filter_map(|l| l.split('`').next())
+        .map(String::from)
+        .collect();
+    fields.sort();
+    fields
+}
+
+#[test]
+fn plot_of_a_results_log_draws_the_track_and_smooth_writes_it() {
+    let tmp = tempfile::tempdir().unwrap();
+    let log = sim_results_log(tmp.path(), 20, &[]);
+    let png = tmp.path().join("track.png");
+    let out = common::fishloc()
+        .arg("plot")
+        .arg(&log)
+        .args(["--every", "4", "-o"])
+        .arg(&png)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    // Not a terminal: no progress bar on stderr.
+    assert!(out.stderr.is_empty(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert_eq!(common::png_size(&png), fishloc::tools::track_plot::track_png_size());
+
+    let records = smooth(&log);
+    assert_eq!(records.len(), 20, "every cycle of the simulated run has a track");
+    let documented = documented_smoothed_fields();
+    for (k, r) in records.iter().enumerate() {
+        let mut fields: Vec<String> = r.as_object().unwrap().keys().cloned().collect();
+        fields.sort();
+        assert_eq!(fields, documented, "record {k}: {r}");
+        assert_eq!(r["class"], "SMOOTHED");
+        assert_eq!(r["cycle"], k as u64);
+        // The smoother uses every cycle: its sigmas are never above the filter's (0.1 mm rounding).
+        for axis in 0..3 {
+            let (s, f) = (
+                r["error_m"]["sigma"][axis].as_f64().unwrap(),
+                r["filtered_error_m"]["sigma"][axis].as_f64().unwrap(),
+            );
+            assert!(
+                s <= f + 1e-4,
+                "record {k} axis {axis}: smoothed sigma {s} > filtered {f}"
+            );
+        }
+    }
+    // The last cycle's smoothed estimate is its filtered one; the first one's is narrower.
+    let last = &records[19];
+    assert_eq!(last["position_m"], last["filtered_position_m"]);
+    let sigma_z = |r: &serde_json::Value, key: &str| r[key]["sigma"][2].as_f64().unwrap();
+    assert!(sigma_z(&records[0], "error_m") < sigma_z(&records[0], "filtered_error_m"));
+    assert_eq!(records[0]["verdict"], "initialised");
+}
+
+#[test]
+fn a_search_window_is_not_tracked_and_the_track_starts_after_it() {
+    let tmp = tempfile::tempdir().unwrap();
+    // 1.5 s off: the first normal window misses the transmission and the daemon searches.
+    let log = sim_results_log(tmp.path(), 6, &["--sim-clock-offset-s", "1.5"]);
+    let text = std::fs::read_to_string(&log).unwrap();
+    let states: Vec<String> = text
+        .lines()
+        .map(|l| {
+            serde_json::from_str::<serde_json::Value>(l).unwrap()["state"]
+                .as_str()
+                .unwrap()
+                .to_string()
+        })
+        .collect();
+    assert!(states.iter().any(|s| s == "searching"), "{states:?}");
+    let records = smooth(&log);
+    let cycles: Vec<u64> = records.iter().map(|r| r["cycle"].as_u64().unwrap()).collect();
+    let last_search = states.iter().rposition(|s| s == "searching").unwrap() as u64;
+    assert!(
+        !cycles.is_empty() && cycles.iter().all(|&c| c > last_search),
+        "{cycles:?} vs {states:?}"
+    );
+    assert_eq!(records[0]["verdict"], "initialised");
+    let png = tmp.path().join("track.png");
+    let out = common::fishloc()
+        .arg("plot")
+        .arg(&log)
+        .arg("-o")
+        .arg(&png)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert_eq!(common::png_size(&png), fishloc::tools::track_plot::track_png_size());
+}
+
+#[test]
+fn plot_says_how_it_tells_a_recording_from_a_results_log() {
+    let out = common::fishloc().args(["plot", "--help"]).output().unwrap();
+    let help = String::from_utf8_lossy(&out.stdout);
+    assert!(help.contains("RIFF") && help.contains("results log"), "{help}");
+}

@@ -320,14 +320,27 @@ enum Command {
         #[arg(long)]
         suggest: bool,
     },
-    /// Draw a recording's matched-filter output, threshold and detected first arrivals (PNG).
+    /// Draw a recording (its matched-filter output, threshold and detected first arrivals) or a
+    /// results log (the track in XY and against time) as a PNG.
+    ///
+    /// Which of the two INPUT is, is told by its content: a file that starts with a RIFF (or RF64)
+    /// header is a WAV recording; anything else is read as a results log (JSON lines, one per daemon
+    /// cycle, docs/RECORDS.md). A results log is drawn with its logged fixes, the tracking filter
+    /// re-run over its pseudoranges and the offline (RTS) smoothed track, with 95 % ellipses and bands
+    /// (docs/TRACKING.md); a progress bar shows on stderr while a long log is read, when stderr is a
+    /// terminal.
     #[cfg(feature = "tools")]
     Plot {
         #[arg(long)]
         config: Option<PathBuf>,
-        recording: PathBuf,
+        /// A WAV recording or a results log.
+        #[arg(value_name = "RECORDING|LOG")]
+        input: PathBuf,
         #[arg(short, long)]
         output: PathBuf,
+        /// Results log only: draw the 95 % ellipses on every Nth cycle.
+        #[arg(long, default_value_t = 10)]
+        every: usize,
     },
     /// Run the tracking filter over a results log and smooth its track offline (RTS): one JSON line
     /// per cycle with a track (class SMOOTHED, fields in docs/TRACKING.md).
@@ -657,9 +670,10 @@ fn main() -> ExitCode {
         #[cfg(feature = "tools")]
         Command::Plot {
             config,
-            recording,
+            input,
             output,
-        } => load_config(config.as_deref()).and_then(|config| tools::plot(&config, &recording, &output)),
+            every,
+        } => load_config(config.as_deref()).and_then(|config| tools::plot(&config, &input, &output, every)),
         Command::Smooth { config, log, output } => {
             load_config(config.as_deref()).and_then(|config| tools::smooth(&config, &log, output.as_deref()))
         }

@@ -180,6 +180,28 @@ pub fn gdop(
     Ok(())
 }
 
+/// `fishloc plot`: a WAV recording (told by its RIFF header) or a results log.
+#[cfg(feature = "tools")]
+pub fn plot(config: &Config, input: &Path, output: &Path, every: usize) -> anyhow::Result<()> {
+    if !is_wav(input)? {
+        let (log, tracked) = read_track(config, input)?;
+        return fishloc::tools::track_plot::plot_track(config, &log, &tracked, every, output)
+            .with_context(|| format!("cannot plot {}", input.display()));
+    }
+    plot_recording(config, input, output)
+}
+
+/// Whether `path` starts with a WAV file's RIFF (or RF64) header.
+#[cfg(feature = "tools")]
+fn is_wav(path: &Path) -> anyhow::Result<bool> {
+    use std::io::Read;
+    let mut head = Vec::with_capacity(4);
+    std::fs::File::open(path)
+        .and_then(|f| f.take(4).read_to_end(&mut head))
+        .with_context(|| format!("cannot read {}", path.display()))?;
+    Ok(head == b"RIFF" || head == b"RF64")
+}
+
 /// Reads the results log at `path` (a progress bar on a terminal) and runs the filter and the
 /// smoother over it.
 fn read_track(
@@ -219,7 +241,7 @@ pub fn smooth(config: &Config, log_path: &Path, output: Option<&Path>) -> anyhow
 }
 
 #[cfg(feature = "tools")]
-pub fn plot(config: &Config, recording: &Path, output: &Path) -> anyhow::Result<()> {
+fn plot_recording(config: &Config, recording: &Path, output: &Path) -> anyhow::Result<()> {
     let mut samples = Vec::new();
     fishloc::io::wav::RecordingReader::default().read(recording, config, &mut samples)?;
     let mut locator = fishloc::core::pipeline::Locator::new(&config.setup());
