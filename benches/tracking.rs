@@ -38,6 +38,7 @@ fn tracking(c: &mut Criterion) {
         let input = CycleInput {
             elapsed_s: 10.0,
             scheduled_bias_m: SCHEDULED_M,
+            sample_clock_ppm: 0.0,
             measurements: &m,
             depth: None,
         };
@@ -64,6 +65,7 @@ fn tracking(c: &mut Criterion) {
         let input = CycleInput {
             elapsed_s: 10.0,
             scheduled_bias_m: SCHEDULED_M,
+            sample_clock_ppm: 0.0,
             measurements,
             depth,
         };

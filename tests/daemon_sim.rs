@@ -1,17 +1,18 @@
-//! The daemon loop on the simulated clock and tank, as fast as it computes: schedule, drift
-//! tracking, localization, commands, fins and the results log together.
+//! The daemon loop on the simulated clock and tank, as fast as it computes: schedule, the
+//! tracking filter's clock, localization, commands, fins and the results log together.
 
 use std::sync::Arc;
 
 use fishloc::config::{distance, Config, DEFAULT_TOML};
 use fishloc::core::protocol::{Fin, FinCommand};
+use fishloc::core::tracking::TrackingSettings;
 use fishloc::robot::audio::{AudioError, AudioSource, CaptureReport, CaptureWindow};
 use fishloc::robot::clock::{Clock, SimClock};
 use fishloc::robot::daemon::{CycleReport, Daemon, DaemonError, DaemonParts, StopReason};
-use fishloc::robot::drift::DriftRejection;
 use fishloc::robot::fins::{FinLevels, FinStateMachine, SharedFins, SimFins};
 use fishloc::robot::notify::NullNotifier;
 use fishloc::robot::sink::JsonlFile;
+use fishloc::robot::track::ClockRejection;
 use fishloc::sim::source::{CaptureTruth, CommandPlan, SimSettings, SimSource, TruthLog};
 
 const START: f64 = 1_797_000_003.3;
@@ -68,6 +69,11 @@ fn run_daemon(
         lines,
         stop,
     }
+}
+
+/// Withheld cycles in a row after which the filter restarts from the single fix.
+fn reinit_after() -> usize {
+    TrackingSettings::new(&Config::default().setup()).reinit_after
 }
 
 fn sim_run(clock: Arc<SimClock>, cycles: u64) -> Run {
@@ -262,7 +268,7 @@ fn a_clock_step_realigns_within_one_cycle_and_never_captures_twice() {
     // that puts the clock right.
     let step_at = START + 64.0;
     let error_before_step = 0.03 + 64.0 * 50e-6;
-    let reinit_after = Config::default().drift.reinit_after;
+    let reinit_after = reinit_after();
     for delta in [100.0, -100.0, 1e5, -1e5, -error_before_step] {
         let clock = drifting_clock(50.0);
         clock.step_at_true_s(step_at, delta);
@@ -278,7 +284,7 @@ fn a_clock_step_realigns_within_one_cycle_and_never_captures_twice() {
             "the step happened"
         );
 
-        // The daemon saw the step against the monotonic clock, and the tracker never learns
+        // The daemon saw the step against the monotonic clock, and the filter never learns
         // it as drift: its rate stays on the crystal's 50 ppm from the third fix on.
         let first_after = run.truths.iter().position(|t| t.window_true_s > step_at).unwrap();
         assert!((4..12).contains(&first_after), "{label}: {first_after}");
@@ -307,14 +313,15 @@ fn a_clock_step_realigns_within_one_cycle_and_never_captures_twice() {
             // offset does not move, nothing to reject.
             assert!(rejected.is_empty(), "{label}: rejected {rejected:?}");
         } else {
-            // A real change of the offset: rejected as a jump until `reinit_after` fixes agree.
+            // A real change of the offset: the filter withholds the cycles (`jump`) until it
+            // restarts from the fix after `reinit_after` of them.
             let expected: Vec<u64> = (first_after..first_after + reinit_after - 1)
                 .map(|c| c as u64)
                 .collect();
             assert_eq!(rejected, expected, "{label}");
             for r in &run.reports[first_after..first_after + reinit_after - 1] {
                 match r.record.clock.rejected {
-                    Some(DriftRejection::Jump { residual_s, .. }) => {
+                    Some(ClockRejection::Jump { residual_s, .. }) => {
                         assert!((residual_s - delta).abs() < 1e-3, "{label}: {residual_s}")
                     }
                     other => panic!("{label}: {other:?}"),
@@ -339,11 +346,18 @@ fn a_receiver_drifting_500_ppm_keeps_every_window_on_the_sequence() {
     let run = sim_run(Arc::clone(&clock), cycles);
     assert_eq!(*run.stop.as_ref().unwrap(), StopReason::CyclesDone);
     assert_one_capture_per_period(&run, "500 ppm");
-    // Until the tracker has the drift (three accepted fixes), the sequence's last chirp sits
-    // 14 samples (43 cm of range) off its nominal stagger, and the first fixes are off by as
-    // much: their accuracy is not asserted; their commands are.
-    assert_fixes_from_cycle(&run, "500 ppm", Config::default().drift.reinit_after);
-    assert!(run.reports.iter().all(|r| r.record.clock.rejected.is_none()));
+    // Until the filter has the drift (two cycles), the sequence's last chirp sits 14 samples
+    // (43 cm of range) off its nominal stagger, and the first fixes are off by as much: their
+    // accuracy is not asserted; their commands are. The filter models the wrong hint, so it
+    // withholds none of those cycles.
+    assert_fixes_from_cycle(&run, "500 ppm", 2);
+    let rejected: Vec<u64> = run
+        .reports
+        .iter()
+        .filter(|r| r.record.clock.rejected.is_some())
+        .map(|r| r.record.cycle)
+        .collect();
+    assert!(rejected.is_empty(), "clock rejected in cycles {rejected:?}");
     let last = &run.reports.last().unwrap().record.clock;
     assert!((last.drift_ppm - 500.0).abs() < 5.0, "{last:?}");
     let true_error = run.truths.last().unwrap().clock_error_s;
@@ -366,7 +380,7 @@ fn a_leap_second_is_neither_a_lost_nor_a_double_capture() {
         commands: CommandPlan::EveryKth { k: 1 },
         ..settings()
     };
-    let reinit_after = Config::default().drift.reinit_after;
+    let reinit_after = reinit_after();
     for receiver_on_ntp in [true, false] {
         let label = if receiver_on_ntp {
             "leap second, receiver on NTP too"
@@ -401,7 +415,7 @@ fn a_leap_second_is_neither_a_lost_nor_a_double_capture() {
             // Both clocks repeated the second: nothing moved between them, except in the
             // capture the receiver's step fell into (the leap is at a period's start, so one
             // always does): it holds its transmission a second late (and not its command chirp),
-            // a sample the tracker rejects once.
+            // a cycle the filter withholds once.
             let window_s = Config::default().capture.window_s;
             let spanning: Vec<usize> = (0..run.truths.len())
                 .filter(|&c| (0.0..window_s).contains(&(leap_utc_s - run.truths[c].window_true_s)))
@@ -414,7 +428,7 @@ fn a_leap_second_is_neither_a_lost_nor_a_double_capture() {
                 .iter()
                 .all(|r| r.record.fix.command.is_some()));
         } else {
-            // The transmissions come a second late: rejected as a jump until `reinit_after`
+            // The transmissions come a second late: withheld (`jump`) until `reinit_after`
             // fixes agree, then the window follows them and the command chirps are back.
             let expected: Vec<usize> = (first_after..first_after + reinit_after - 1).collect();
             assert_eq!(rejected, expected, "{label}");

@@ -9,7 +9,7 @@
 //!
 //! One file per section, or per few small sections that belong together: `signal` (sound speed,
 //! sample rate, chirp, sequence), `speakers`, `tank`, `processing` (capture, detection, solver),
-//! `audio`, `timing` (schedule, drift, acquisition), `fins`, `commands`, `depth`, `output`, `nmea`,
+//! `audio`, `timing` (schedule, acquisition), `fins`, `commands`, `depth`, `output`, `nmea`,
 //! `transmit` and `chrony`. Each holds its section's checks as free functions (`validate*`) taking the
 //! section: the robot's sections and the core's are checked alike, and a core type keeps its one
 //! definition, in the core, with no impl or trait added to it from here. A check that reads more than one section is one of
@@ -49,7 +49,7 @@ pub use fins::{FinOutputKind, FinPatternConfig, FinsConfig};
 pub use nmea::NmeaConfig;
 pub use output::OutputConfig;
 pub use processing::{MAX_REFINE_PASSES, MAX_SOLVER_ITERATIONS};
-pub use timing::{AcquisitionConfig, DriftConfig, ScheduleConfig};
+pub use timing::{AcquisitionConfig, ScheduleConfig};
 pub use transmit::TransmitConfig;
 
 pub use crate::core::capture::{AutoKeyword, ChannelChoice};
@@ -92,7 +92,9 @@ pub struct Config {
     pub solver: SolverLimits,
     pub audio: AudioConfig,
     pub schedule: ScheduleConfig,
-    pub drift: DriftConfig,
+    /// The tracking filter's predecessor's section, refused when present.
+    #[serde(default, skip_serializing, rename = "drift")]
+    retired_drift: Option<toml::Value>,
     pub acquisition: AcquisitionConfig,
     pub fins: FinsConfig,
     pub commands: CommandSettings,
@@ -208,7 +210,7 @@ impl Config {
         self.check_capture_channel()?;
         timing::validate_schedule(&self.schedule)?;
         self.check_period_against_window()?;
-        timing::validate_drift(&self.drift)?;
+        timing::refuse_drift(self.retired_drift.as_ref())?;
         timing::validate_acquisition(&self.acquisition)?;
         self.check_search_window()?;
         fins::validate(&self.fins)?;

@@ -1,14 +1,12 @@
-//! When the daemon works and how it keeps time: the transmitter's schedule (`[schedule]`), the
-//! tracking of the receiver clock's drift (`[drift]`) and the search for the transmission when
-//! the clock is wrong (`[acquisition]`). The period's room for the capture window, and the
+//! When the daemon works: the transmitter's schedule (`[schedule]`) and the search for the
+//! transmission when the clock is wrong (`[acquisition]`). The receiver clock is the tracking
+//! filter's (`crate::robot::track`); a `[drift]` section, its predecessor's, is refused by name. The period's room for the capture window, and the
 //! search window's size, are cross-section checks in `super`.
 
 use serde::{Deserialize, Serialize};
 
 use super::check::{non_negative, positive, Invalid};
 
-/// Largest drift-fit window, so the ring stays small on the Pi Zero.
-const MAX_DRIFT_WINDOW: usize = 10_000;
 /// Most cycles without a fix before the daemon searches (a day of 10 s periods).
 const MAX_LOST_AFTER_CYCLES: u32 = 8640;
 
@@ -19,18 +17,6 @@ const MAX_LOST_AFTER_CYCLES: u32 = 8640;
 pub struct ScheduleConfig {
     pub period_s: f64,
     pub offset_s: f64,
-}
-
-/// Tracking of the receiver clock's offset and drift from accepted fixes.
-#[derive(Debug, Clone, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct DriftConfig {
-    /// Accepted fixes in the fit.
-    pub window: usize,
-    pub max_jump_s: f64,
-    pub max_drift_ppm: f64,
-    /// Consecutive mutually consistent jumps that count as a real clock step.
-    pub reinit_after: usize,
 }
 
 /// When the daemon gives up on its windows and searches a whole period for the transmission.
@@ -56,25 +42,17 @@ pub(super) fn validate_schedule(schedule: &ScheduleConfig) -> Result<(), Invalid
     Ok(())
 }
 
-pub(super) fn validate_drift(drift: &DriftConfig) -> Result<(), Invalid> {
-    if !(2..=MAX_DRIFT_WINDOW).contains(&drift.window) {
-        return Err(Invalid::new(
-            "drift.window",
-            format!("{} must be between 2 and {MAX_DRIFT_WINDOW} fixes", drift.window),
-        ));
+/// A `[drift]` section (schema before the tracking filter): refused, so that its tuned limits are
+/// not silently ignored.
+pub(super) fn refuse_drift(drift: Option<&toml::Value>) -> Result<(), Invalid> {
+    match drift {
+        None => Ok(()),
+        Some(_) => Err(Invalid::new(
+            "drift",
+            "the [drift] section is gone: the receiver clock is now kept by the tracking filter \
+             (docs/TRACKING.md); delete the section",
+        )),
     }
-    positive("drift.max_jump_s", drift.max_jump_s)?;
-    positive("drift.max_drift_ppm", drift.max_drift_ppm)?;
-    if !(2..=drift.window).contains(&drift.reinit_after) {
-        return Err(Invalid::new(
-            "drift.reinit_after",
-            format!(
-                "{} must be between 2 and drift.window ({})",
-                drift.reinit_after, drift.window
-            ),
-        ));
-    }
-    Ok(())
 }
 
 pub(super) fn validate_acquisition(acquisition: &AcquisitionConfig) -> Result<(), Invalid> {
@@ -96,18 +74,19 @@ mod tests {
     use super::super::Config;
 
     #[test]
-    fn schedule_and_drift_parse() {
-        let c = Config::default();
-        assert_eq!(c.schedule.period_s, 10.0);
-        assert_eq!(c.drift.max_drift_ppm, 1000.0);
+    fn the_schedule_parses_and_is_validated_by_name() {
+        assert_eq!(Config::default().schedule.period_s, 10.0);
+        let e = refused(edited(|t| t.replace("offset_s = 0.0", "offset_s = 10.0")));
+        assert!(e.contains("schedule.offset_s"), "{e}");
     }
 
     #[test]
-    fn schedule_and_drift_keys_are_validated_by_name() {
-        let e = refused(edited(|t| t.replace("offset_s = 0.0", "offset_s = 10.0")));
-        assert!(e.contains("schedule.offset_s"), "{e}");
-        let e = refused(edited(|t| t.replace("reinit_after = 3", "reinit_after = 1")));
-        assert!(e.contains("drift.reinit_after"), "{e}");
+    fn an_old_drift_section_is_refused_naming_its_replacement() {
+        let old = "[drift]\nwindow = 30\nmax_jump_s = 0.002\nmax_drift_ppm = 1000.0\nreinit_after = 3\n";
+        let e = refused(edited(|t| {
+            t.replace("[acquisition]\n", &format!("{old}\n[acquisition]\n"))
+        }));
+        assert!(e.contains("key `drift`") && e.contains("tracking filter"), "{e}");
     }
 
     #[test]

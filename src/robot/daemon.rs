@@ -7,9 +7,9 @@
 //! [`CycleReport`]; fin levels on the output; to the service manager: ready at start, a watchdog
 //! ping and a one-line status after every completed cycle, stopping at the end.
 //!
-//! One cycle: wait for the window ([`Schedule::wait_for_window`], moved by the drift
-//! tracker's predicted offset) → capture → [`to_mono`] → [`Locator::locate`] → an accepted
-//! fix's clock offset to the [`DriftTracker`] → classify the command chirp from the fix's
+//! One cycle: wait for the window ([`Schedule::wait_for_window`], moved by the tracking
+//! filter's predicted offset) → capture → [`to_mono`] → [`Locator::locate`] → the heard
+//! speakers' pseudoranges to the filter ([`DaemonTracker`]) → classify the command chirp from the fix's
 //! transmission start ([`CommandBank::hear`]: none without a fix) → drive the fins →
 //! write the record → feed the watchdog. Fins are ticked at every on/off edge while the loop
 //! waits, and from a helper thread during a capture when the clock runs by itself (an
@@ -18,21 +18,12 @@
 //!
 //! Acquisition ([`Acquisition`]): while searching, the window is a search window (a period
 //! plus a normal window, from the normal window's opening), located by a second [`Locator`]
-//! planned for that length once; its fix sets the clock offset modulo the period
-//! ([`DriftTracker::step_to`]) and no command is heard from it. The record's `state` says which
-//! kind of window the cycle captured.
+//! planned for that length once; its fix restarts the filter with the clock offset modulo the
+//! period and no command is heard from it. The record's `state` says which kind of window the
+//! cycle captured.
 //!
-//! Clock offset: the window opens `pre_roll` before the transmission expected at
-//! `period * k + offset + correction` on the receiver clock. A receiver ahead of the
-//! transmitter by `d` sees the transmission `d - correction` late, so the fix's clock bias
-//! (the transmission's start on the recording's axis) is `expected_start + d - correction` and
-//! `d = bias - expected_start + correction`.
-//!
-//! Clock steps: the tracker's time axis is the receiver clock with its steps taken out
-//! (measured against [`Clock::monotonic_s`]), so a step is never extrapolated as drift: a step of
-//! whole periods (a manual set by 100 s, a day) leaves the measured offset as it was, and any
-//! other step shows as a jump in the offset, which the tracker rejects until `drift.reinit_after`
-//! fixes agree on it. The record's `clock.stepped_s` is the step seen since the first cycle.
+//! Clock offset and steps: see [`crate::robot::track`] (one model, the filter's). The record's
+//! `clock.stepped_s` is the step seen since the first cycle (wall-clock minus monotonic time).
 //!
 //! Faults: a capture that fails gives a `no_signal` record with reason code `capture` (the
 //! fins run out their command as usual) and the loop goes on; a capture that ran short is
@@ -57,15 +48,16 @@ use crate::core::capture::{to_mono, CaptureInfo};
 use crate::core::command::{CommandBank, DetectedCommand};
 use crate::core::pipeline::{Locator, NoSignalReason, Outcome, Verdict};
 use crate::core::report::FixRecord;
-use crate::robot::acquisition::{offset_nearest, Acquisition, AcquisitionState, WindowOutcome};
+use crate::core::tracking::{TrackingError, TrackingSettings};
+use crate::robot::acquisition::{Acquisition, AcquisitionState, WindowOutcome};
 use crate::robot::audio::{AudioError, AudioSource, CaptureWindow};
 use crate::robot::clock::Clock;
-use crate::robot::drift::{ClockSample, DriftError, DriftRejection, DriftTracker};
 use crate::robot::fins::{FinDriver, FinError, FinLevels, SharedFins, Watchdog};
 use crate::robot::notify::ServiceNotifier;
 use crate::robot::outputs::FixOutput;
 use crate::robot::schedule::{Schedule, ScheduleError, Window};
 use crate::robot::sink::ResultSink;
+use crate::robot::track::{ClockRejection, CycleClock, DaemonTracker};
 
 /// The fins' watchdog runs on real time; `fins.watchdog_s` is clock time (a few cycles). A
 /// replay or simulation paced slower than real time stretches it by the pace, so a slow replay
@@ -84,7 +76,7 @@ pub enum DaemonError {
     #[error(transparent)]
     Schedule(#[from] ScheduleError),
     #[error(transparent)]
-    Drift(#[from] DriftError),
+    Tracking(#[from] TrackingError),
     #[error(transparent)]
     Fins(#[from] FinError),
     #[error("cycle {cycle} panicked: {message}; fins are off")]
@@ -109,7 +101,7 @@ pub struct DaemonParts {
 /// The receiver clock as the cycle record reports it.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct ClockRecord {
-    /// Receiver minus transmitter clock (s): the tracker's estimate after this cycle.
+    /// Receiver minus transmitter clock (s): the filter's estimate after this cycle.
     pub offset_s: f64,
     pub drift_ppm: f64,
     /// The offset this cycle's window was moved by (s).
@@ -126,9 +118,9 @@ pub struct ClockRecord {
     /// How far the receiver clock has been stepped since the first cycle (s): the change in
     /// wall-clock minus monotonic time, read at the window's opening.
     pub stepped_s: f64,
-    /// Why the tracker did not learn the measured offset.
+    /// Why the filter did not learn the measured offset.
     #[serde(skip_serializing_if = "Option::is_none")]
-    pub rejected: Option<DriftRejection>,
+    pub rejected: Option<ClockRejection>,
     /// Whether the offset came from a search, so it is known only modulo the period.
     pub period_ambiguous: bool,
 }
@@ -201,7 +193,7 @@ pub struct Daemon {
     notifier: Arc<dyn ServiceNotifier>,
     clock_runs_by_itself: bool,
     schedule: Schedule,
-    drift: DriftTracker,
+    tracker: DaemonTracker,
     acquisition: Acquisition,
     locator: Locator,
     /// Planned for search windows.
@@ -213,9 +205,6 @@ pub struct Daemon {
     previous_correction_s: f64,
     /// Wall-clock minus monotonic time at the first cycle (s).
     unstepped_gap_s: Option<f64>,
-    /// `stepped_s` when the tracker last learned an offset: the steps since then are not in
-    /// its prediction.
-    stepped_at_last_learned_s: f64,
     /// The source's overrun count at its latest successful capture.
     xruns: u64,
 }
@@ -226,7 +215,7 @@ impl Daemon {
         let most_frames = config.search_window_samples();
         Ok(Daemon {
             schedule: Schedule::from_config(&config)?,
-            drift: DriftTracker::new(&config.drift)?,
+            tracker: DaemonTracker::new(TrackingSettings::new(&config.setup()), config.schedule.period_s)?,
             acquisition: Acquisition::new(&config.acquisition),
             locator: Locator::new(&config.setup()),
             search_locator: Locator::new(&config.search_setup()),
@@ -244,7 +233,6 @@ impl Daemon {
             cycle: 0,
             previous_correction_s: 0.0,
             unstepped_gap_s: None,
-            stepped_at_last_learned_s: 0.0,
             xruns: 0,
             config,
         })
@@ -313,7 +301,7 @@ impl Daemon {
 
     fn run_cycle(&mut self, stop: &dyn Fn() -> bool) -> CycleEnd {
         let unstepped_now_s = self.clock.now_s() - self.stepped_s();
-        let correction_s = self.drift.predict_offset_s(unstepped_now_s);
+        let correction_s = self.tracker.predict_offset_s(unstepped_now_s);
         let waiting = FinTickingClock {
             clock: &*self.clock,
             fins: &self.fins,
@@ -325,7 +313,7 @@ impl Daemon {
         let stepped_s = self.stepped_s();
         let hints = LocateHints {
             expected_start_s: window.transmission_local_s - window.opens_local_s,
-            sample_clock_ppm: self.drift.state().drift_ppm,
+            sample_clock_ppm: self.tracker.drift_ppm(),
             // The microphone's I2S clocks come from the same crystal as the receiver clock
             // whose drift is tracked; the solver still fits the ratio within its prior.
             sample_clock_sigma_ppm: self.config.solver.sample_clock_sigma_ppm,
@@ -460,10 +448,7 @@ impl Daemon {
         Ok(Captured { info, short_of_window })
     }
 
-    /// Feeds an accepted fix's clock offset to the tracker and reports the clock. A search
-    /// window's offset is known modulo the period: it is taken nearest the offset expected (the
-    /// window's correction plus the clock steps since the tracker last learned one), and the
-    /// tracker steps to it.
+    /// Feeds the cycle to the filter and reports the clock.
     fn track_clock(
         &mut self,
         state: AcquisitionState,
@@ -473,65 +458,28 @@ impl Daemon {
         correction_s: f64,
         stepped_s: f64,
     ) -> ClockRecord {
-        let sound_speed = self.config.sound_speed_m_s;
-        let bias_s = outcome.verdict.fix().map(|s| s.clock_bias_m / sound_speed);
-        let measured_offset_s = bias_s.map(|bias| {
-            let offset_s = bias - hints.expected_start_s + correction_s;
-            match state {
-                AcquisitionState::Tracking => offset_s,
-                AcquisitionState::Searching => {
-                    let expected_s = correction_s + stepped_s - self.stepped_at_last_learned_s;
-                    offset_nearest(offset_s, expected_s, self.schedule.period_s())
-                }
-            }
+        let (clock, _report) = self.tracker.cycle(&CycleClock {
+            state,
+            outcome,
+            expected_start_s: hints.expected_start_s,
+            sample_clock_ppm: hints.sample_clock_ppm,
+            correction_s,
+            stepped_s,
+            opens_local_s: window.opens_local_s,
+            depth: hints.depth,
         });
-        let measured_sigma_s = outcome
-            .verdict
-            .fix()
-            .map(|solution| solution.covariance_m2[3][3].max(0.0).sqrt() / sound_speed);
-        let mut rejected = None;
-        if let (Some(offset_s), Some(solution), Some(sigma_s)) =
-            (measured_offset_s, outcome.verdict.fix(), measured_sigma_s)
-        {
-            let drift = match state {
-                AcquisitionState::Tracking => self.drift.update(ClockSample {
-                    at_local_s: window.transmission_local_s - stepped_s,
-                    offset_s,
-                    sigma_s,
-                }),
-                AcquisitionState::Searching => {
-                    log::info!(
-                        "cycle {}: the search found the transmission: clock offset {offset_s:.6} s modulo the period",
-                        self.cycle
-                    );
-                    // Stamped when the transmission was found, not when it was expected.
-                    let found_local_s = window.opens_local_s + solution.clock_bias_m / sound_speed;
-                    self.drift.step_to(ClockSample {
-                        at_local_s: found_local_s - stepped_s,
-                        offset_s,
-                        sigma_s,
-                    })
-                }
-            };
-            rejected = drift.last_update_rejected;
-            match rejected {
-                Some(r) => log::warn!("cycle {}: clock offset not learned: {r}", self.cycle),
-                None => self.stepped_at_last_learned_s = stepped_s,
-            }
-        }
         let one_sample_s = 1.0 / self.config.fs();
         let window_moved = (correction_s - self.previous_correction_s).abs() >= one_sample_s;
         self.previous_correction_s = correction_s;
-        let drift = self.drift.state();
         ClockRecord {
-            offset_s: drift.offset_s,
-            drift_ppm: drift.drift_ppm,
+            offset_s: clock.offset_s,
+            drift_ppm: clock.drift_ppm,
             correction_s,
             window_moved,
-            measured_offset_s,
-            measured_sigma_s,
+            measured_offset_s: clock.measured_offset_s,
+            measured_sigma_s: clock.measured_sigma_s,
             stepped_s,
-            rejected,
+            rejected: clock.rejected,
             period_ambiguous: self.acquisition.period_ambiguous(),
         }
     }
@@ -711,7 +659,7 @@ pub(crate) mod tests {
     }
 
     /// A cycle record with every optional field present, the clock's rejection `rejected`.
-    pub(crate) fn full_cycle_record(rejected: DriftRejection) -> CycleRecord {
+    pub(crate) fn full_cycle_record(rejected: ClockRejection) -> CycleRecord {
         CycleRecord {
             fix: FixRecord {
                 file: None,
@@ -745,18 +693,15 @@ pub(crate) mod tests {
     fn the_doc_lists_exactly_the_results_line_fields_and_clock_rejections() {
         // The match stops compiling when a rejection is added, until it is listed here.
         let lines = [
-            DriftRejection::InvalidSample,
-            DriftRejection::Jump {
+            ClockRejection::InvalidSample,
+            ClockRejection::Jump {
                 residual_s: 1.0,
                 limit_s: 0.1,
             },
-            DriftRejection::DriftTooHigh {
-                drift_ppm: 2000.0,
-                limit_ppm: 1000.0,
-            },
+            ClockRejection::Gate,
         ]
         .map(|r| match r {
-            DriftRejection::InvalidSample | DriftRejection::Jump { .. } | DriftRejection::DriftTooHigh { .. } => {
+            ClockRejection::InvalidSample | ClockRejection::Jump { .. } | ClockRejection::Gate => {
                 serde_json::to_value(full_cycle_record(r)).unwrap()
             }
         });
@@ -776,7 +721,7 @@ pub(crate) mod tests {
 
     #[test]
     fn the_status_line_says_where_the_fish_is_or_why_not() {
-        let mut record = full_cycle_record(DriftRejection::InvalidSample);
+        let mut record = full_cycle_record(ClockRejection::InvalidSample);
         record.fix.position_m = Some([0.77, -0.77, 1.87]);
         assert_eq!(
             status_line(&record),

@@ -253,10 +253,17 @@ pub fn evaluate(config: &Config, run: &TrackEval) -> Result<String, SimError> {
         };
         // The schedule follows the filter's predicted offset, as the daemon's does.
         let correction_s = tracker.predicted_offset_m(INTERVAL_S).map_or(0.0, |m| m / c);
+        // The sample-clock hint is the filter's drift, as in the daemon.
+        let hint_ppm = tracker.estimate().map_or(0.0, |e| e.drift_ppm);
         let cycle = match &mut rendered {
-            None => model_cycle(&solver, &settings, truth, c * (crystal.offset_s + jitter_s), &mut rng),
+            None => model_cycle(
+                &solver,
+                &settings,
+                truth,
+                (c * (crystal.offset_s + jitter_s), crystal.rate - hint_ppm * 1e-6),
+                &mut rng,
+            ),
             Some(r) => {
-                let hint_ppm = tracker.estimate().map_or(0.0, |e| e.drift_ppm);
                 let snr_db = run.rendered.as_ref().map_or(20.0, |(_, snr)| *snr);
                 rendered_cycle(
                     r,
@@ -272,6 +279,7 @@ pub fn evaluate(config: &Config, run: &TrackEval) -> Result<String, SimError> {
         let input = CycleInput {
             elapsed_s: INTERVAL_S,
             scheduled_bias_m,
+            sample_clock_ppm: hint_ppm,
             measurements: &cycle.measurements,
             depth: None,
         };
@@ -474,12 +482,13 @@ fn step_episode(
     }
 }
 
-/// Pseudoranges from the truth: range, clock, configured sigma; the single fix of them.
+/// Pseudoranges from the truth: range, clock `(c × offset (m), the sample clock's rate error
+/// against the hint)`, configured sigma; the single fix of them.
 fn model_cycle(
     solver: &SolverSettings,
     settings: &TrackingSettings,
     truth: [f64; 3],
-    clock_m: f64,
+    (clock_m, rate_error): (f64, f64),
     rng: &mut ChaCha8Rng,
 ) -> Cycle {
     let scheduled_bias_m = 740.0;
@@ -489,9 +498,12 @@ fn model_cycle(
         .enumerate()
         .map(|(speaker, &s)| {
             let sigma_m = 0.03;
+            let exact_m = distance(truth, s) + clock_m + scheduled_bias_m;
+            // Recorded at the true rate, computed at the hinted one.
+            let recording_s = exact_m / settings.sound_speed_m_s + settings.emission_s[speaker];
             Measurement {
                 speaker,
-                pseudorange_m: distance(truth, s) + clock_m + scheduled_bias_m + sigma_m * gauss(rng),
+                pseudorange_m: exact_m + rate_error * settings.sound_speed_m_s * recording_s + sigma_m * gauss(rng),
                 sigma_m,
             }
         })

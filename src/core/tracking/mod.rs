@@ -12,10 +12,12 @@
 //!
 //! Model (`model.rs`): position and velocity with white acceleration (a nearly constant velocity
 //! fish), the clock as offset and drift with a crystal's white and random-walk frequency noise
-//! (h0, h-2), and a capture-timing error white from cycle to cycle. The sample-clock ratio is an
-//! input, not a state: the pseudoranges arrive computed with the hinted ratio, and the filter's
-//! drift ([`Estimate::drift_ppm`]) is what the next cycle should hint, as the receiver's sample
-//! clock and its system clock share one crystal. Update and gate (`update.rs`): an iterated EKF
+//! (h0, h-2), and a capture-timing error white from cycle to cycle. The sample-clock ratio is the
+//! drift, as the receiver's sample clock and its system clock share one crystal: the
+//! pseudoranges arrive computed with the hinted ratio ([`CycleInput::sample_clock_ppm`]), each
+//! long by (drift − hint) × its time into the recording, which the model predicts, so a cycle
+//! hinted wrong (the first, before the drift is known) neither biases the track nor fails the
+//! gate; the filter's drift ([`Estimate::drift_ppm`]) is what the next cycle should hint. Update and gate (`update.rs`): an iterated EKF
 //! over the cycle's observations and a chi-square gate on their normalised innovations, which
 //! rejects one inconsistent observation when the rest identify it and otherwise withholds the
 //! cycle. [`Tracker::reset`] forgets the track (lost), keeping the crystal's drift; after
@@ -49,6 +51,9 @@ const MAX_OBSERVATIONS: usize = MAX_SPEAKERS + 1;
 /// Metres per ppm per (m/s of drift): drift_m_s = c · ppm · 1e-6.
 const PER_PPM: f64 = 1e-6;
 const NORMAL_95: f64 = 1.959_963_984_540_054;
+/// 1-sigma of the prior a track starts from (position and clock offset, m): far wider than any
+/// fix's, so the cycle's observations alone place the start.
+const START_SPREAD_M: f64 = 100.0;
 
 /// White-acceleration spectral densities (m²/s³) of the nearly-constant-velocity motion model.
 #[derive(Debug, Clone, PartialEq)]
@@ -74,6 +79,8 @@ pub struct ClockNoise {
 pub struct TrackingSettings {
     /// Speaker positions (m), indexed by [`Measurement::speaker`].
     pub speakers: Vec<[f64; 3]>,
+    /// When each speaker emits, seconds after the transmission's start (same index).
+    pub emission_s: Vec<f64>,
     pub sound_speed_m_s: f64,
     pub motion: MotionNoise,
     pub clock: ClockNoise,
@@ -93,6 +100,9 @@ impl TrackingSettings {
     pub fn new(setup: &Setup) -> TrackingSettings {
         TrackingSettings {
             speakers: setup.speaker_positions(),
+            emission_s: (0..setup.speakers.len())
+                .map(|i| crate::core::pseudorange::emission_s(setup, i))
+                .collect(),
             sound_speed_m_s: setup.sound_speed_m_s,
             motion: MotionNoise {
                 horizontal_acceleration_psd: 0.01,
@@ -125,6 +135,10 @@ pub enum TrackingError {
     Elapsed(f64),
     #[error("scheduled clock bias {0} m is not finite")]
     ScheduledBias(f64),
+    #[error("sample-clock hint {0} ppm is not finite")]
+    SampleClock(f64),
+    #[error("{emissions} emission time(s) for {speakers} speaker(s): one per speaker")]
+    EmissionCount { emissions: usize, speakers: usize },
     #[error("measurement {index} names speaker {speaker}, but only {speakers} speaker(s) are configured")]
     UnknownSpeaker {
         index: usize,
@@ -248,6 +262,8 @@ pub struct CycleInput<'a> {
     pub elapsed_s: f64,
     /// The part of every pseudorange's clock bias the schedule put there (m).
     pub scheduled_bias_m: f64,
+    /// The sample-clock error the pseudoranges were computed with (ppm: the locator's hint).
+    pub sample_clock_ppm: f64,
     pub measurements: &'a [Measurement],
     pub depth: Option<DepthMeasurement>,
 }
@@ -319,6 +335,19 @@ fn validate(settings: &TrackingSettings) -> Result<(), TrackingError> {
             name: "sound_speed_m_s",
             value: c,
             problem: "must be a positive number",
+        });
+    }
+    if settings.emission_s.len() != n {
+        return Err(TrackingError::EmissionCount {
+            emissions: settings.emission_s.len(),
+            speakers: n,
+        });
+    }
+    if let Some(bad) = settings.emission_s.iter().find(|v| !v.is_finite()) {
+        return Err(TrackingError::Setting {
+            name: "emission_s",
+            value: *bad,
+            problem: "an emission time must be finite",
         });
     }
     if let Some(bad) = settings.speakers.iter().flatten().find(|v| !v.is_finite()) {
@@ -402,7 +431,7 @@ impl Tracker {
         }
         let Some(track) = self.track else {
             return Ok(match fix {
-                Some(f) => self.start(f, input.scheduled_bias_m, Verdict::Initialised),
+                Some(f) => self.start(f, input.scheduled_bias_m, n, Verdict::Initialised),
                 None => self.report(Verdict::NoTrack, Rejections::NONE, None, 0),
             });
         };
@@ -445,7 +474,7 @@ impl Tracker {
                 self.withheld_in_a_row += 1;
                 if let (Some(f), true) = (fix, self.withheld_in_a_row >= self.settings.reinit_after) {
                     self.remember_drift();
-                    return Ok(self.start(f, input.scheduled_bias_m, Verdict::Reinitialised));
+                    return Ok(self.start(f, input.scheduled_bias_m, n, Verdict::Reinitialised));
                 }
                 for o in observations {
                     let (innovation_m, sigma_m) = update::innovation(o, &state, &covariance);
@@ -468,6 +497,11 @@ impl Tracker {
         if !input.scheduled_bias_m.is_finite() {
             return Err(TrackingError::ScheduledBias(input.scheduled_bias_m));
         }
+        if !input.sample_clock_ppm.is_finite() {
+            return Err(TrackingError::SampleClock(input.sample_clock_ppm));
+        }
+        let c = self.settings.sound_speed_m_s;
+        let hinted_drift_m_s = c * input.sample_clock_ppm * PER_PPM;
         let speakers = self.settings.speakers.len();
         let mut seen = [false; MAX_SPEAKERS];
         let mut n = 0;
@@ -496,6 +530,8 @@ impl Tracker {
                 observation: Observation::Pseudorange {
                     speaker_m: self.settings.speakers[m.speaker],
                     scheduled_bias_m: input.scheduled_bias_m,
+                    recording_s: m.pseudorange_m / c + self.settings.emission_s[m.speaker],
+                    hinted_drift_m_s,
                 },
                 value: m.pseudorange_m,
                 sigma: m.sigma_m,
@@ -521,22 +557,17 @@ impl Tracker {
         Ok(n)
     }
 
-    /// Starts the track at `fix`: its position and clock (bias less the scheduled part) with
-    /// their covariance, velocity zero, the remembered drift or none.
-    fn start(&mut self, fix: &Solution, scheduled_bias_m: f64, verdict: Verdict) -> CycleReport {
+    /// Starts the track at `fix`: its position and clock (bias less the scheduled part), velocity
+    /// zero, the remembered drift or none, given a prior of [`START_SPREAD_M`] and updated by the
+    /// cycle's `n` loaded observations, so that the start knows how the drift (through a wrong
+    /// sample-clock hint) and the capture jitter moved the pseudoranges the fix came from. Without
+    /// observations (or should the update fail) the fix's own covariance is the start's.
+    fn start(&mut self, fix: &Solution, scheduled_bias_m: f64, n: usize, verdict: Verdict) -> CycleReport {
         let s = &self.settings;
         let mut state = State::zeros();
         let mut covariance = Covariance::zeros();
-        let fix_index = [POSITION, POSITION + 1, POSITION + 2, OFFSET];
-        for (i, &row) in fix_index.iter().enumerate() {
-            for (j, &col) in fix_index.iter().enumerate() {
-                covariance[(row, col)] = fix.covariance_m2[i][j];
-            }
-        }
         state.fixed_rows_mut::<3>(POSITION).copy_from_slice(&fix.position_m);
         state[OFFSET] = fix.clock_bias_m - scheduled_bias_m;
-        // The fix's bias holds this cycle's capture-timing error too.
-        covariance[(OFFSET, OFFSET)] += (s.sound_speed_m_s * s.clock.capture_jitter_s).powi(2);
         for axis in 0..3 {
             covariance[(VELOCITY + axis, VELOCITY + axis)] = s.initial_speed_sigma_m_s.powi(2);
         }
@@ -545,7 +576,24 @@ impl Tracker {
             .unwrap_or((0.0, (s.sound_speed_m_s * s.initial_drift_sigma_ppm * PER_PPM).powi(2)));
         state[DRIFT] = drift;
         covariance[(DRIFT, DRIFT)] = variance;
-        debug_assert_eq!(covariance[(JITTER, JITTER)], 0.0);
+        let mut vague = covariance;
+        for row in [POSITION, POSITION + 1, POSITION + 2, OFFSET] {
+            vague[(row, row)] = START_SPREAD_M.powi(2);
+        }
+        vague[(JITTER, JITTER)] = (s.sound_speed_m_s * s.clock.capture_jitter_s).powi(2);
+        let posterior = update::iterated(&state, &vague, &self.observations[..n], None);
+        if n > 0 && posterior.finite {
+            (state, covariance) = (posterior.state, posterior.covariance);
+        } else {
+            let fix_index = [POSITION, POSITION + 1, POSITION + 2, OFFSET];
+            for (i, &row) in fix_index.iter().enumerate() {
+                for (j, &col) in fix_index.iter().enumerate() {
+                    covariance[(row, col)] = fix.covariance_m2[i][j];
+                }
+            }
+            // The fix's bias holds this cycle's capture-timing error too.
+            covariance[(OFFSET, OFFSET)] += vague[(JITTER, JITTER)];
+        }
         self.track = Some(Track { state, covariance });
         self.withheld_in_a_row = 0;
         self.report(verdict, Rejections::NONE, None, 0)

@@ -72,8 +72,17 @@ pub fn process_noise(settings: &TrackingSettings, t: f64) -> Covariance {
 /// One scalar observation of the state.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Observation {
-    /// |X − S| + offset + jitter + the scheduled bias (m) from the speaker at `speaker_m`.
-    Pseudorange { speaker_m: [f64; 3], scheduled_bias_m: f64 },
+    /// |X − S| + offset + jitter + the scheduled bias (m) from the speaker at `speaker_m`, plus
+    /// the sample clock's error over the `recording_s` seconds from the recording's first sample
+    /// to the arrival: the pseudorange was computed with the hinted rate (`hinted_drift_m_s`, as
+    /// c × ppm × 1e-6), the recording ran at the drift's, so it is long by
+    /// (drift − hinted) × recording_s.
+    Pseudorange {
+        speaker_m: [f64; 3],
+        scheduled_bias_m: f64,
+        recording_s: f64,
+        hinted_drift_m_s: f64,
+    },
     /// The receiver's z (m).
     Depth,
 }
@@ -86,6 +95,8 @@ impl Observation {
             Observation::Pseudorange {
                 speaker_m,
                 scheduled_bias_m,
+                recording_s,
+                hinted_drift_m_s,
             } => {
                 let d = state.fixed_rows::<3>(POSITION) - Vector3::from(speaker_m);
                 let range = d.norm();
@@ -95,7 +106,9 @@ impl Observation {
                 }
                 row[OFFSET] = 1.0;
                 row[JITTER] = 1.0;
-                (range + state[OFFSET] + state[JITTER] + scheduled_bias_m, row)
+                row[DRIFT] = recording_s;
+                let rate_m = (state[DRIFT] - hinted_drift_m_s) * recording_s;
+                (range + state[OFFSET] + state[JITTER] + scheduled_bias_m + rate_m, row)
             }
             Observation::Depth => {
                 row[POSITION + 2] = 1.0;

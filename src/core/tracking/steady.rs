@@ -39,13 +39,19 @@ pub fn steady_state(
     interval_s: f64,
 ) -> SteadyState {
     let receiver = Vector3::from(receiver_m);
-    let rows: Vec<(Vector3<f64>, f64)> = settings
+    let c = settings.sound_speed_m_s;
+    // Each row's drift column: the arrival's time after the transmission's start (the pre-roll
+    // before it is common to every row, as the offset is).
+    let rows: Vec<(Vector3<f64>, f64, f64)> = settings
         .speakers
         .iter()
+        .zip(&settings.emission_s)
         .zip(sigmas_m)
-        .map(|(&s, &sigma)| ((receiver - Vector3::from(s)).normalize(), sigma))
+        .map(|((&s, &emission_s), &sigma)| {
+            let d = receiver - Vector3::from(s);
+            (d.normalize(), d.norm() / c + emission_s, sigma)
+        })
         .collect();
-    let c = settings.sound_speed_m_s;
     let mut p = Covariance::zeros();
     for axis in 0..3 {
         p[(POSITION + axis, POSITION + axis)] = 1.0;
@@ -60,11 +66,12 @@ pub fn steady_state(
         let previous = p;
         model::predict(settings, interval_s, &mut state, &mut p);
         predicted = p;
-        for &(u, sigma) in &rows {
+        for &(u, recording_s, sigma) in &rows {
             let mut h = State::zeros();
             h.fixed_rows_mut::<3>(POSITION).copy_from(&u);
             h[OFFSET] = 1.0;
             h[JITTER] = 1.0;
+            h[DRIFT] = recording_s;
             downdate(&mut p, &h, sigma);
         }
         if let Some(sigma) = depth_sigma_m {
@@ -76,6 +83,7 @@ pub fn steady_state(
         }
     }
     let sigma = |m: &Covariance, i: usize| m[(i, i)].max(0.0).sqrt();
+    let geometry: Vec<(Vector3<f64>, f64)> = rows.iter().map(|&(u, _, sigma)| (u, sigma)).collect();
     SteadyState {
         cycles,
         filtered_sigma_m: [0, 1, 2].map(|i| sigma(&p, POSITION + i)),
@@ -83,8 +91,8 @@ pub fn steady_state(
         clock_offset_sigma_m: sigma(&p, OFFSET),
         predicted_clock_offset_sigma_m: sigma(&predicted, OFFSET),
         drift_sigma_ppm: sigma(&p, DRIFT) / (c * PER_PPM),
-        single_fix_sigma_m: single_fix_sigma(&rows, depth_sigma_m),
-        clock_known_sigma_m: clock_known_sigma(&rows, depth_sigma_m),
+        single_fix_sigma_m: single_fix_sigma(&geometry, depth_sigma_m),
+        clock_known_sigma_m: clock_known_sigma(&geometry, depth_sigma_m),
     }
 }
 

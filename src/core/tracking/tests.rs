@@ -34,14 +34,15 @@ fn pseudoranges(s: &TrackingSettings, truth: &State, rng: &mut ChaCha8Rng, silen
         .iter()
         .enumerate()
         .filter(|(i, _)| !silent.contains(i))
-        .map(|(speaker, &at)| Measurement {
-            speaker,
-            pseudorange_m: distance([truth[0], truth[1], truth[2]], at)
-                + truth[OFFSET]
-                + truth[JITTER]
-                + SCHEDULED_M
-                + SIGMA_M * gaussian(rng),
-            sigma_m: SIGMA_M,
+        .map(|(speaker, &at)| {
+            let exact_m = distance([truth[0], truth[1], truth[2]], at) + truth[OFFSET] + truth[JITTER] + SCHEDULED_M;
+            // Recorded at the drift's rate, computed with a hint of 0 ppm.
+            let recording_s = exact_m / s.sound_speed_m_s + s.emission_s[speaker];
+            Measurement {
+                speaker,
+                pseudorange_m: exact_m + truth[DRIFT] * recording_s + SIGMA_M * gaussian(rng),
+                sigma_m: SIGMA_M,
+            }
         })
         .collect()
 }
@@ -59,6 +60,7 @@ fn input(measurements: &[Measurement], depth: Option<DepthMeasurement>) -> Cycle
     CycleInput {
         elapsed_s: INTERVAL_S,
         scheduled_bias_m: SCHEDULED_M,
+        sample_clock_ppm: 0.0,
         measurements,
         depth,
     }
@@ -131,6 +133,8 @@ fn the_iterated_update_is_the_batch_least_squares_optimum() {
                 let observation = Observation::Pseudorange {
                     speaker_m,
                     scheduled_bias_m: SCHEDULED_M,
+                    recording_s: SCHEDULED_M / 1480.0 + s.emission_s[i],
+                    hinted_drift_m_s: 0.0,
                 };
                 Scalar {
                     observation,

@@ -14,8 +14,8 @@
 //!
 //! Integrity: a wrong time fed to chrony is this output's worst failure, so a sample goes out
 //! only from a cycle whose fix is verified (the residual test passed), in a normal (tracking)
-//! window, with a measured offset the drift tracker learned (not rejected as a jump or an
-//! impossible drift) whose 1-sigma is within `chrony.max_sigma_s`, and NEVER while the offset is
+//! window, with a measured offset the tracking filter learned (its gate did not withhold the
+//! cycle, [`crate::robot::track`]) whose 1-sigma is within `chrony.max_sigma_s`, and NEVER while the offset is
 //! `period_ambiguous`: after a search without a clock known right at start the offset is
 //! known only modulo the schedule's period, and it would step chrony by whole periods. Any
 //! other cycle sends nothing ([`Withheld`] says why, at debug level); chrony then sees the
@@ -88,7 +88,7 @@ pub enum Withheld {
     PeriodAmbiguous,
     #[error("no measured offset")]
     NoOffset,
-    #[error("the drift tracker rejected the offset")]
+    #[error("the tracking filter did not learn the offset")]
     Rejected,
     #[error("the offset's 1-sigma {sigma_s:.6} s is above chrony.max_sigma_s {max_sigma_s:.6} s")]
     TooUncertain { sigma_s: f64, max_sigma_s: f64 },
@@ -238,7 +238,7 @@ mod tests {
 
     use super::*;
     use crate::robot::daemon::tests::full_cycle_record;
-    use crate::robot::drift::DriftRejection;
+    use crate::robot::track::ClockRejection;
 
     /// chrony's `struct sock_sample` with glibc's `timeval` of `long`s, as this target's C
     /// compiler lays it out.
@@ -270,7 +270,7 @@ mod tests {
 
     /// A tracking cycle's verified fix, its offset learned: one chrony may have.
     fn good_cycle() -> (CycleRecord, Window) {
-        let mut record = full_cycle_record(DriftRejection::InvalidSample);
+        let mut record = full_cycle_record(ClockRejection::InvalidSample);
         record.fix.status = Status::Fix;
         record.fix.verified = Some(true);
         record.clock.rejected = None;
@@ -376,7 +376,7 @@ mod tests {
             (
                 "tracker rejected",
                 |r| {
-                    r.clock.rejected = Some(DriftRejection::Jump {
+                    r.clock.rejected = Some(ClockRejection::Jump {
                         residual_s: 0.01,
                         limit_s: 0.002,
                     })
