@@ -127,6 +127,28 @@ fn two_hundred_cycles_with_a_drifting_clock_and_a_moving_robot() {
     );
     assert!(within * 100 >= 99 * cycles as usize, "{within}/{cycles} within 10 cm");
 
+    // The filter's track, beside each fix: every cycle has one, as accurate, its gate quiet.
+    let mut filtered: Vec<f64> = run
+        .reports
+        .iter()
+        .zip(&run.truths)
+        .map(|(r, t)| {
+            let track = r.record.track.as_ref().expect("a track every cycle");
+            distance(track.position_m, t.position_m)
+        })
+        .collect();
+    filtered.sort_by(f64::total_cmp);
+    let filtered_within = filtered.iter().filter(|&&e| e <= 0.10).count();
+    eprintln!(
+        "filtered within 10 cm: {filtered_within}/{cycles}; median {:.3} m (single {:.3} m), worst {:.3} m",
+        filtered[filtered.len() / 2],
+        sorted[sorted.len() / 2],
+        filtered[filtered.len() - 1]
+    );
+    assert!(filtered_within * 100 >= 99 * cycles as usize);
+    assert_eq!(run.lines[0]["track"]["verdict"], "initialised");
+    assert!(run.lines[1..].iter().all(|l| l["track"]["reinitialised"] == false));
+
     // The clock: the tracker learns the 50 ppm drift and the offset.
     let last = &run.reports.last().unwrap().record;
     assert!((last.clock.drift_ppm - 50.0).abs() < 2.0, "{:?}", last.clock);

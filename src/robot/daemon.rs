@@ -3,7 +3,7 @@
 //! Input: [`DaemonParts`]: the config, a [`Clock`], an [`AudioSource`], a [`ResultSink`], the
 //! [`FixOutput`]s, the [`SharedFins`] and a [`ServiceNotifier`]. Output, per cycle: one [`CycleRecord`] written to
 //! the sink (the FIX record flattened, its `command` the one obeyed, plus `cycle`, `time_utc`, `clock`, `xruns`,
-//! `fins`, `timing` and, after a short capture, `frames_captured`), published to each output and handed to the caller as a
+//! `fins`, `timing`, the filter's `track` and, after a short capture, `frames_captured`), published to each output and handed to the caller as a
 //! [`CycleReport`]; fin levels on the output; to the service manager: ready at start, a watchdog
 //! ping and a one-line status after every completed cycle, stopping at the end.
 //!
@@ -57,7 +57,7 @@ use crate::robot::notify::ServiceNotifier;
 use crate::robot::outputs::FixOutput;
 use crate::robot::schedule::{Schedule, ScheduleError, Window};
 use crate::robot::sink::ResultSink;
-use crate::robot::track::{ClockRejection, CycleClock, DaemonTracker};
+use crate::robot::track::{ClockRejection, CycleClock, DaemonTracker, TrackRecord};
 
 /// The fins' watchdog runs on real time; `fins.watchdog_s` is clock time (a few cycles). A
 /// replay or simulation paced slower than real time stretches it by the pace, so a slow replay
@@ -144,6 +144,10 @@ pub struct CycleRecord {
     /// Frames the capture delivered, when fewer than the window's.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub frames_captured: Option<usize>,
+    /// The tracking filter's estimate after this cycle, when it has a track. Never published
+    /// to the outputs: they take the verified single fix only.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub track: Option<TrackRecord>,
 }
 
 /// Where a cycle's time went (real milliseconds, monotonic clock).
@@ -356,7 +360,7 @@ impl Daemon {
         if next != state {
             log::info!("cycle {}: {} from the next window on", self.cycle, next.name());
         }
-        let clock = self.track_clock(state, &outcome, &hints, &window, correction_s, stepped_s);
+        let (clock, track) = self.track_clock(state, &outcome, &hints, &window, correction_s, stepped_s);
         let fins = self.drive_fins(command);
         let record = CycleRecord {
             fix,
@@ -374,6 +378,7 @@ impl Daemon {
                 processing_ms: milliseconds(processing_started.elapsed()),
             },
             frames_captured,
+            track,
         };
         let sink_error = match serde_json::to_string(&record) {
             Ok(line) => self.sink.write_line(&line).err().map(|e| e.to_string()),
@@ -448,7 +453,7 @@ impl Daemon {
         Ok(Captured { info, short_of_window })
     }
 
-    /// Feeds the cycle to the filter and reports the clock.
+    /// Feeds the cycle to the filter; the clock and the track as the record reports them.
     fn track_clock(
         &mut self,
         state: AcquisitionState,
@@ -457,8 +462,8 @@ impl Daemon {
         window: &Window,
         correction_s: f64,
         stepped_s: f64,
-    ) -> ClockRecord {
-        let (clock, _report) = self.tracker.cycle(&CycleClock {
+    ) -> (ClockRecord, Option<TrackRecord>) {
+        let (clock, report) = self.tracker.cycle(&CycleClock {
             state,
             outcome,
             expected_start_s: hints.expected_start_s,
@@ -471,7 +476,7 @@ impl Daemon {
         let one_sample_s = 1.0 / self.config.fs();
         let window_moved = (correction_s - self.previous_correction_s).abs() >= one_sample_s;
         self.previous_correction_s = correction_s;
-        ClockRecord {
+        let record = ClockRecord {
             offset_s: clock.offset_s,
             drift_ppm: clock.drift_ppm,
             correction_s,
@@ -481,7 +486,9 @@ impl Daemon {
             stepped_s,
             rejected: clock.rejected,
             period_ambiguous: self.acquisition.period_ambiguous(),
-        }
+        };
+        let track = report.and_then(|r| TrackRecord::of(&r, self.config.sound_speed_m_s));
+        (record, track)
     }
 
     /// How far the receiver clock has been stepped since the first call (s).
@@ -638,7 +645,9 @@ pub(crate) mod tests {
 
     use super::*;
     use crate::core::report::tests::{doc_column, field_names, full_record};
+    use crate::core::tracking::Verdict;
     use crate::robot::clock::{SimClock, SystemClock};
+    use crate::robot::track::{ObservationKind, RejectedObservation};
 
     /// A replay at a quarter of real time gets four times the watchdog's clock time in real time;
     /// real time, a faster pace and an instant clock keep it as configured.
@@ -686,6 +695,32 @@ pub(crate) mod tests {
                 processing_ms: 0.0,
             },
             frames_captured: Some(1),
+            track: Some(TrackRecord {
+                verdict: Verdict::Excluded,
+                reinitialised: false,
+                position_m: [0.0; 3],
+                sigma_m: [0.01; 3],
+                horizontal_95_m: 0.03,
+                vertical_95_m: 0.02,
+                clock_offset_s: 0.0,
+                clock_offset_sigma_s: 1e-5,
+                drift_ppm: 0.0,
+                drift_sigma_ppm: 0.1,
+                rejected: vec![
+                    RejectedObservation {
+                        source: ObservationKind::Speaker,
+                        speaker: Some(2),
+                        innovation_m: 0.3,
+                        normalised: 6.0,
+                    },
+                    RejectedObservation {
+                        source: ObservationKind::Depth,
+                        speaker: None,
+                        innovation_m: 0.1,
+                        normalised: 5.0,
+                    },
+                ],
+            }),
         }
     }
 

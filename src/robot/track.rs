@@ -32,7 +32,7 @@ use serde::Serialize;
 
 use crate::core::pipeline::Outcome;
 use crate::core::solution::{chi_square_quantile_upper, DepthMeasurement, Measurement};
-use crate::core::tracking::{self, CycleInput, CycleReport, Tracker, TrackingError, TrackingSettings, Verdict};
+use crate::core::tracking::{self, CycleInput, CycleReport, Source, Tracker, TrackingError, TrackingSettings, Verdict};
 use crate::robot::acquisition::{offset_nearest, AcquisitionState};
 
 /// Why the filter did not learn this cycle's measured offset.
@@ -49,6 +49,87 @@ pub enum ClockRejection {
     /// its pseudoranges disagree among themselves (a wrong arrival no single exclusion placed).
     #[error("the cycle's pseudoranges failed the filter's gate, its offset did not")]
     Gate,
+}
+
+/// The filter's track after a cycle, as the results line reports it beside the single fix.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct TrackRecord {
+    pub verdict: Verdict,
+    /// Whether the track (re)started from this cycle's single fix.
+    pub reinitialised: bool,
+    pub position_m: [f64; 3],
+    pub sigma_m: [f64; 3],
+    pub horizontal_95_m: f64,
+    pub vertical_95_m: f64,
+    /// Receiver minus transmitter clock at the window's opening (s), and its 1-sigma.
+    pub clock_offset_s: f64,
+    pub clock_offset_sigma_s: f64,
+    pub drift_ppm: f64,
+    pub drift_sigma_ppm: f64,
+    /// The observations the gate refused this cycle.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub rejected: Vec<RejectedObservation>,
+}
+
+/// What an observation came from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ObservationKind {
+    Speaker,
+    Depth,
+}
+
+/// An observation the gate refused: its innovation (m) and the innovation over its predicted
+/// 1-sigma.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct RejectedObservation {
+    pub source: ObservationKind,
+    /// The speaker's index in play order, for a pseudorange.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub speaker: Option<usize>,
+    pub innovation_m: f64,
+    pub normalised: f64,
+}
+
+/// 0.1 mm, as the FIX record's lengths.
+fn round_m(v: f64) -> f64 {
+    (v * 1e4).round() / 1e4
+}
+
+impl TrackRecord {
+    /// The record of `report`; `None` without a track.
+    pub fn of(report: &CycleReport, sound_speed_m_s: f64) -> Option<TrackRecord> {
+        let e = report.estimate?;
+        Some(TrackRecord {
+            verdict: report.verdict,
+            reinitialised: matches!(report.verdict, Verdict::Initialised | Verdict::Reinitialised),
+            position_m: e.position_m.map(round_m),
+            sigma_m: e.error.sigma_m.map(round_m),
+            horizontal_95_m: round_m(e.error.horizontal_95_m),
+            vertical_95_m: round_m(e.error.vertical_95_m),
+            clock_offset_s: e.clock_offset_m / sound_speed_m_s,
+            clock_offset_sigma_s: e.clock_offset_sigma_m / sound_speed_m_s,
+            drift_ppm: e.drift_ppm,
+            drift_sigma_ppm: e.drift_sigma_ppm,
+            rejected: report
+                .rejected
+                .as_slice()
+                .iter()
+                .map(|r| {
+                    let (source, speaker) = match r.source {
+                        Source::Speaker(i) => (ObservationKind::Speaker, Some(i)),
+                        Source::Depth => (ObservationKind::Depth, None),
+                    };
+                    RejectedObservation {
+                        source,
+                        speaker,
+                        innovation_m: round_m(r.innovation_m),
+                        normalised: (r.normalised * 1e3).round() / 1e3,
+                    }
+                })
+                .collect(),
+        })
+    }
 }
 
 /// One cycle, as the clock sees it.
