@@ -9,10 +9,12 @@ use fishloc::core::tracking::TrackingSettings;
 use fishloc::robot::audio::{AudioError, AudioSource, CaptureReport, CaptureWindow};
 use fishloc::robot::clock::{Clock, SimClock};
 use fishloc::robot::daemon::{CycleReport, Daemon, DaemonError, DaemonParts, StopReason};
+use fishloc::robot::depth::DepthGauge;
 use fishloc::robot::fins::{FinLevels, FinStateMachine, SharedFins, SimFins};
 use fishloc::robot::notify::NullNotifier;
 use fishloc::robot::sink::JsonlFile;
 use fishloc::robot::track::ClockRejection;
+use fishloc::sim::depth::SimDepthSensor;
 use fishloc::sim::source::{CaptureTruth, CommandPlan, SimSettings, SimSource, TruthLog};
 
 const START: f64 = 1_797_000_003.3;
@@ -41,6 +43,17 @@ fn run_daemon(
     truths: TruthLog,
     cycles: u64,
 ) -> Run {
+    run_daemon_with_depth(config, clock, source, truths, cycles, None)
+}
+
+fn run_daemon_with_depth(
+    config: Config,
+    clock: Arc<SimClock>,
+    source: Box<dyn AudioSource>,
+    truths: TruthLog,
+    cycles: u64,
+    depth: Option<DepthGauge>,
+) -> Run {
     let dir = tempfile::tempdir().unwrap();
     let log = dir.path().join("results.jsonl");
     let sim_fins = SimFins::new(clock.clone());
@@ -55,6 +68,9 @@ fn run_daemon(
         clock_runs_by_itself: false,
     })
     .unwrap();
+    if let Some(gauge) = depth {
+        daemon = daemon.with_depth(gauge);
+    }
     let mut reports = Vec::new();
     let stop = daemon.run(&|| false, Some(cycles), &mut |r| reports.push(r.clone()));
     let lines = std::fs::read_to_string(&log)
@@ -473,6 +489,62 @@ fn a_leap_second_is_neither_a_lost_nor_a_double_capture() {
             run.reports.len()
         );
     }
+}
+
+#[test]
+fn one_speaker_silent_with_a_depth_sensor_gives_depth_aided_fixes_and_none_without() {
+    // The template's [depth.sim] sensor (its noise, the air's pressure), started as the binary
+    // starts it under `run --sim`.
+    let config = Config::default();
+    let depth = config.depth.clone().unwrap();
+    let silent = SimSettings {
+        silent_speakers: vec![2],
+        ..settings()
+    };
+    let cycles = 12;
+    let run_with = |gauge: Option<DepthGauge>| {
+        let clock = drifting_clock(50.0);
+        let source = SimSource::new(&config, clock.clone(), silent.clone()).unwrap();
+        let truths = source.truths();
+        run_daemon_with_depth(config.clone(), clock, Box::new(source), truths, cycles, gauge)
+    };
+    // The robot starts at the surface, where the gauge takes the surface pressure, then dives
+    // to its circle's level.
+    let (surface_z, dive_z) = (config.tank.depth_m(), silent.path.centre_m[2]);
+    let dives_at_s = f64::from(depth.surface_readings) / depth.sample_rate_hz;
+    let sensor = SimDepthSensor::new(
+        &depth,
+        &config.tank,
+        Box::new(move |t| if t < dives_at_s { surface_z } else { dive_z }),
+    )
+    .unwrap();
+    let gauge = DepthGauge::start(Box::new(sensor), &depth, &config.tank).unwrap();
+    let aided = run_with(Some(gauge));
+    assert_eq!(*aided.stop.as_ref().unwrap(), StopReason::CyclesDone);
+    let mut errors = Vec::new();
+    for (line, (r, t)) in aided.lines.iter().zip(aided.reports.iter().zip(&aided.truths)) {
+        assert_eq!(line["mode"], "depth_aided", "{line}");
+        assert_eq!(line["state"], "tracking", "{line}");
+        let p = r.record.fix.position_m.expect("a fix every cycle");
+        errors.push(distance(p, t.position_m));
+        assert!(r.record.track.is_some());
+    }
+    errors.sort_by(f64::total_cmp);
+    eprintln!(
+        "speaker 2 silent, depth aided: {} fixes, median {:.3} m, worst {:.3} m",
+        errors.len(),
+        errors[errors.len() / 2],
+        errors[errors.len() - 1]
+    );
+    assert!(errors.iter().all(|&e| e < 0.12), "{errors:?}");
+
+    // Without a depth three speakers give no fix, as before.
+    let plain = run_with(None);
+    assert!(plain.reports.iter().all(|r| r.record.fix.position_m.is_none()));
+    assert!(plain
+        .lines
+        .iter()
+        .all(|l| l["reason_code"] == "too_few_speakers" || l["state"] == "searching"));
 }
 
 /// A source that panics on its third capture: a bug inside one cycle.

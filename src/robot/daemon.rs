@@ -48,10 +48,12 @@ use crate::core::capture::{to_mono, CaptureInfo};
 use crate::core::command::{CommandBank, DetectedCommand};
 use crate::core::pipeline::{Locator, NoSignalReason, Outcome, Verdict};
 use crate::core::report::FixRecord;
+use crate::core::solution::DepthMeasurement;
 use crate::core::tracking::{TrackingError, TrackingSettings};
 use crate::robot::acquisition::{Acquisition, AcquisitionState, WindowOutcome};
 use crate::robot::audio::{AudioError, AudioSource, CaptureWindow};
 use crate::robot::clock::Clock;
+use crate::robot::depth::DepthGauge;
 use crate::robot::fins::{FinDriver, FinError, FinLevels, SharedFins, Watchdog};
 use crate::robot::notify::ServiceNotifier;
 use crate::robot::outputs::FixOutput;
@@ -211,6 +213,8 @@ pub struct Daemon {
     unstepped_gap_s: Option<f64>,
     /// The source's overrun count at its latest successful capture.
     xruns: u64,
+    /// The depth sensor, if the robot has one.
+    depth: Option<DepthGauge>,
 }
 
 impl Daemon {
@@ -238,6 +242,7 @@ impl Daemon {
             previous_correction_s: 0.0,
             unstepped_gap_s: None,
             xruns: 0,
+            depth: None,
             config,
         })
     }
@@ -246,6 +251,13 @@ impl Daemon {
     /// whole (see [`crate::robot::acquisition`]).
     pub fn with_clock_right_at_start(mut self) -> Daemon {
         self.acquisition = self.acquisition.with_clock_right_at_start();
+        self
+    }
+
+    /// Reads `gauge` once per cycle, after the capture: its z goes to the locator (so three
+    /// speakers give a `depth_aided` fix) and to the filter as a measurement.
+    pub fn with_depth(mut self, gauge: DepthGauge) -> Daemon {
+        self.depth = Some(gauge);
         self
     }
 
@@ -315,7 +327,7 @@ impl Daemon {
             return CycleEnd::Stopped;
         }
         let stepped_s = self.stepped_s();
-        let hints = LocateHints {
+        let mut hints = LocateHints {
             expected_start_s: window.transmission_local_s - window.opens_local_s,
             sample_clock_ppm: self.tracker.drift_ppm(),
             // The microphone's I2S clocks come from the same crystal as the receiver clock
@@ -331,6 +343,7 @@ impl Daemon {
         let capture_started = Instant::now();
         let captured = self.capture(&window, frames);
         let processing_started = Instant::now();
+        hints.depth = self.read_depth();
         let locator = match state {
             AcquisitionState::Tracking => &mut self.locator,
             AcquisitionState::Searching => &mut self.search_locator,
@@ -489,6 +502,21 @@ impl Daemon {
         };
         let track = report.and_then(|r| TrackRecord::of(&r, self.config.sound_speed_m_s));
         (record, track)
+    }
+
+    /// The microphone's z from the depth sensor, if there is one and it reads; a failed
+    /// reading is logged and the cycle goes on without it.
+    fn read_depth(&mut self) -> Option<DepthMeasurement> {
+        match self.depth.as_mut()?.read() {
+            Ok(fix) => Some(DepthMeasurement {
+                z_m: fix.microphone_z_m,
+                sigma_m: fix.microphone_z_sigma_m,
+            }),
+            Err(e) => {
+                log::warn!("cycle {}: no depth: {e}", self.cycle);
+                None
+            }
+        }
     }
 
     /// How far the receiver clock has been stepped since the first call (s).

@@ -92,6 +92,8 @@ pub struct SimSettings {
     /// NTP-disciplined clock inserts a leap second: it repeats the second before, so every
     /// transmission due at or after one starts a second later in true time.
     pub leap_seconds_utc_s: Vec<f64>,
+    /// Speakers (play order) that never play: a speaker out of the water, or shadowed.
+    pub silent_speakers: Vec<usize>,
 }
 
 impl Default for SimSettings {
@@ -110,6 +112,7 @@ impl Default for SimSettings {
             seed: 1,
             commands: CommandPlan::EveryKth { k: 3 },
             leap_seconds_utc_s: Vec::new(),
+            silent_speakers: Vec::new(),
         }
     }
 }
@@ -262,7 +265,7 @@ impl SimSource {
             drift_ppm,
             multipath: self.settings.multipath,
             seed: self.settings.seed ^ (k as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15),
-            silent_speakers: Vec::new(),
+            silent_speakers: self.settings.silent_speakers.clone(),
             extra: self
                 .settings
                 .commands

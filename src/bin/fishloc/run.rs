@@ -14,12 +14,13 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use anyhow::Context;
-use fishloc::config::{distance, AudioBackend, Config, FinOutputKind};
+use fishloc::config::{distance, AudioBackend, Config, DepthBackend, FinOutputKind};
 use fishloc::robot::activation::take_datagram_socket;
 use fishloc::robot::audio::wav_source::{ReplayTimeline, WavReplaySource};
 use fishloc::robot::audio::AudioSource;
 use fishloc::robot::clock::{Clock, SimClock, SystemClock};
 use fishloc::robot::daemon::{CycleReport, Daemon, DaemonParts, StopReason};
+use fishloc::robot::depth::DepthGauge;
 use fishloc::robot::fins::{install_panic_failsafe, SharedFins, SignalFailsafe, SimFins};
 use fishloc::robot::notify::ServiceNotifier;
 use fishloc::robot::outputs::chrony::ChronySock;
@@ -27,6 +28,7 @@ use fishloc::robot::outputs::nmea::NmeaOutput;
 use fishloc::robot::outputs::FixOutput;
 use fishloc::robot::sink::JsonlFile;
 use fishloc::robot::time_sync::ClockSync;
+use fishloc::sim::depth::SimDepthSensor;
 use fishloc::sim::source::{SimSettings, SimSource, TruthLog};
 
 /// A replay of recordings with start times begins this long before the first, so the window
@@ -132,6 +134,7 @@ pub fn run(config: Config, options: &RunOptions) -> anyhow::Result<()> {
         .cycles
         .or((backend == AudioBackend::Sim).then_some(DEFAULT_SIM_CYCLES));
     let outputs = outputs(&config, backend, options.chrony_from_sim, nmea_socket)?;
+    let depth = depth_gauge(&config, backend)?;
     let mut daemon = Daemon::new(DaemonParts {
         config,
         clock,
@@ -146,6 +149,9 @@ pub fn run(config: Config, options: &RunOptions) -> anyhow::Result<()> {
     if clock_right_at_start {
         daemon = daemon.with_clock_right_at_start();
     }
+    if let Some(gauge) = depth {
+        daemon = daemon.with_depth(gauge);
+    }
     if truths.is_some() {
         println!(
             "simulated tank: receiver clock {:+.1} ms, {:+.1} ppm; results to {}",
@@ -159,6 +165,24 @@ pub fn run(config: Config, options: &RunOptions) -> anyhow::Result<()> {
         log::info!("stopped on request");
     }
     Ok(())
+}
+
+/// The depth sensor `[depth]` names: the MS5837 on the robot, or the simulated one (only on the
+/// simulated tank, where it reads the simulated robot's depth: at the surface while the gauge
+/// takes the surface pressure, then on its level circle).
+fn depth_gauge(config: &Config, backend: AudioBackend) -> anyhow::Result<Option<DepthGauge>> {
+    let Some(depth) = config.depth.as_ref().filter(|d| d.backend == DepthBackend::Sim) else {
+        return DepthGauge::open(config).context("cannot start the depth sensor");
+    };
+    if backend != AudioBackend::Sim {
+        anyhow::bail!("depth.backend = \"sim\" reads the simulated tank's depth: only with `run --sim`");
+    }
+    let surface_z_m = depth.water_surface_z_m.unwrap_or_else(|| config.tank.depth_m());
+    let dive_z_m = SimSettings::default().path.centre_m[2];
+    let dives_at_s = f64::from(depth.surface_readings) / depth.sample_rate_hz;
+    let trajectory = Box::new(move |t: f64| if t < dives_at_s { surface_z_m } else { dive_z_m });
+    let sensor = SimDepthSensor::new(depth, &config.tank, trajectory)?;
+    Ok(Some(DepthGauge::start(Box::new(sensor), depth, &config.tank)?))
 }
 
 /// What other software reads besides the results log: `[nmea]` when enabled, `[chrony]` from the
