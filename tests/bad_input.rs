@@ -380,6 +380,22 @@ fn rows(dir: &Path) -> Vec<Row> {
             ),
         },
         Row {
+            input: "config with the retired [drift] section",
+            config: Some(config_file(
+                dir,
+                "drift.toml",
+                DEFAULT_TOML.replace(
+                    "[acquisition]\n",
+                    "[drift]\nwindow = 30\nreinit_after = 3\n\n[acquisition]\n",
+                ),
+            )),
+            recording: clean.clone(),
+            expect: error(
+                "drift.toml",
+                "key `drift`: the [drift] section is gone: the receiver clock is now kept by the tracking filter",
+            ),
+        },
+        Row {
             input: "config whose search window overflows the buffers (schedule.period_s = 90)",
             config: Some(config_file(
                 dir,
