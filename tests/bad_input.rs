@@ -380,6 +380,32 @@ fn rows(dir: &Path) -> Vec<Row> {
             ),
         },
         Row {
+            input: "config whose tracking gate passes everything (tracking.gate_probability = 1)",
+            config: Some(config_file(
+                dir,
+                "gate.toml",
+                DEFAULT_TOML.replace("gate_probability = 0.999", "gate_probability = 1.0"),
+            )),
+            recording: clean.clone(),
+            expect: error(
+                "gate.toml",
+                "key `tracking.gate_probability`: 1 must lie strictly between 0.5 and 1",
+            ),
+        },
+        Row {
+            input: "config that never restarts the track (tracking.reinit_after = 0)",
+            config: Some(config_file(
+                dir,
+                "reinit.toml",
+                DEFAULT_TOML.replace("reinit_after = 2", "reinit_after = 0"),
+            )),
+            recording: clean.clone(),
+            expect: error(
+                "reinit.toml",
+                "key `tracking.reinit_after`: 0 must be between 1 and 100 cycles",
+            ),
+        },
+        Row {
             input: "config with the retired [drift] section",
             config: Some(config_file(
                 dir,

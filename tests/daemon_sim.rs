@@ -5,7 +5,6 @@ use std::sync::Arc;
 
 use fishloc::config::{distance, Config, DEFAULT_TOML};
 use fishloc::core::protocol::{Fin, FinCommand};
-use fishloc::core::tracking::TrackingSettings;
 use fishloc::robot::audio::{AudioError, AudioSource, CaptureReport, CaptureWindow};
 use fishloc::robot::clock::{Clock, SimClock};
 use fishloc::robot::daemon::{CycleReport, Daemon, DaemonError, DaemonParts, StopReason};
@@ -89,7 +88,7 @@ fn run_daemon_with_depth(
 
 /// Withheld cycles in a row after which the filter restarts from the single fix.
 fn reinit_after() -> usize {
-    TrackingSettings::new(&Config::default().setup()).reinit_after
+    Config::default().tracking.reinit_after
 }
 
 fn sim_run(clock: Arc<SimClock>, cycles: u64) -> Run {

@@ -5,7 +5,8 @@
 //! too, with the same pins. An accepted `[depth]` gives an MS5837 ratio and a water column that
 //! turns a pressure into a finite z. An accepted `[nmea]` has an address and a talker, and puts
 //! any point of the tank at a finite latitude, longitude and altitude; an accepted `[chrony]` an
-//! absolute socket path that fits a `sockaddr_un` and a sigma bound within (0, 10 ms].
+//! absolute socket path that fits a `sockaddr_un` and a sigma bound within (0, 10 ms]; an
+//! accepted `[tracking]` makes a tracking filter.
 #![no_main]
 
 use fishloc::config::{Config, FinsConfig, MAX_SOLVER_ITERATIONS, MAX_WINDOW_SAMPLES};
@@ -48,6 +49,9 @@ fuzz_target!(|text: &str| {
                     assert!(p.altitude_m.is_finite(), "{p:?}");
                 }
             }
+            // An accepted [tracking] builds a filter.
+            fishloc::core::tracking::Tracker::new(config.tracking.settings(&config.setup()))
+                .expect("a valid config's [tracking] makes a filter");
             if let Some(chrony) = &config.chrony {
                 assert!(chrony.socket.starts_with('/') && chrony.socket.len() <= 107);
                 assert!(chrony.max_sigma_s > 0.0 && chrony.max_sigma_s <= 0.01);

@@ -9,7 +9,7 @@
 //!
 //! One file per section, or per few small sections that belong together: `signal` (sound speed,
 //! sample rate, chirp, sequence), `speakers`, `tank`, `processing` (capture, detection, solver),
-//! `audio`, `timing` (schedule, acquisition), `fins`, `commands`, `depth`, `output`, `nmea`,
+//! `audio`, `timing` (schedule, acquisition), `tracking`, `fins`, `commands`, `depth`, `output`, `nmea`,
 //! `transmit` and `chrony`. Each holds its section's checks as free functions (`validate*`) taking the
 //! section: the robot's sections and the core's are checked alike, and a core type keeps its one
 //! definition, in the core, with no impl or trait added to it from here. A check that reads more than one section is one of
@@ -36,6 +36,7 @@ mod tank;
 #[cfg(test)]
 mod testing;
 mod timing;
+mod tracking;
 mod transmit;
 
 pub use audio::{AudioBackend, AudioConfig, SampleFormatChoice};
@@ -50,6 +51,7 @@ pub use nmea::NmeaConfig;
 pub use output::OutputConfig;
 pub use processing::{MAX_REFINE_PASSES, MAX_SOLVER_ITERATIONS};
 pub use timing::{AcquisitionConfig, ScheduleConfig};
+pub use tracking::TrackingConfig;
 pub use transmit::TransmitConfig;
 
 pub use crate::core::capture::{AutoKeyword, ChannelChoice};
@@ -95,6 +97,7 @@ pub struct Config {
     /// The tracking filter's predecessor's section, refused when present.
     #[serde(default, skip_serializing, rename = "drift")]
     retired_drift: Option<toml::Value>,
+    pub tracking: TrackingConfig,
     pub acquisition: AcquisitionConfig,
     pub fins: FinsConfig,
     pub commands: CommandSettings,
@@ -211,6 +214,7 @@ impl Config {
         timing::validate_schedule(&self.schedule)?;
         self.check_period_against_window()?;
         timing::refuse_drift(self.retired_drift.as_ref())?;
+        tracking::validate(&self.tracking)?;
         timing::validate_acquisition(&self.acquisition)?;
         self.check_search_window()?;
         fins::validate(&self.fins)?;

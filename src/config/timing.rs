@@ -1,6 +1,6 @@
 //! When the daemon works: the transmitter's schedule (`[schedule]`) and the search for the
 //! transmission when the clock is wrong (`[acquisition]`). The receiver clock is the tracking
-//! filter's (`crate::robot::track`); a `[drift]` section, its predecessor's, is refused by name. The period's room for the capture window, and the
+//! filter's (`crate::robot::track`); `[tracking]` configures it; a `[drift]` section, its predecessor's, is refused by name. The period's room for the capture window, and the
 //! search window's size, are cross-section checks in `super`.
 
 use serde::{Deserialize, Serialize};
@@ -49,8 +49,8 @@ pub(super) fn refuse_drift(drift: Option<&toml::Value>) -> Result<(), Invalid> {
         None => Ok(()),
         Some(_) => Err(Invalid::new(
             "drift",
-            "the [drift] section is gone: the receiver clock is now kept by the tracking filter \
-             (docs/TRACKING.md); delete the section",
+            "the [drift] section is gone: the receiver clock is now kept by the tracking filter, \
+             configured in [tracking] (docs/TRACKING.md); delete the section",
         )),
     }
 }

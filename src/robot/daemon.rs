@@ -49,7 +49,7 @@ use crate::core::command::{CommandBank, DetectedCommand};
 use crate::core::pipeline::{Locator, NoSignalReason, Outcome, Verdict};
 use crate::core::report::FixRecord;
 use crate::core::solution::DepthMeasurement;
-use crate::core::tracking::{TrackingError, TrackingSettings};
+use crate::core::tracking::TrackingError;
 use crate::robot::acquisition::{Acquisition, AcquisitionState, WindowOutcome};
 use crate::robot::audio::{AudioError, AudioSource, CaptureWindow};
 use crate::robot::clock::Clock;
@@ -223,7 +223,7 @@ impl Daemon {
         let most_frames = config.search_window_samples();
         Ok(Daemon {
             schedule: Schedule::from_config(&config)?,
-            tracker: DaemonTracker::new(TrackingSettings::new(&config.setup()), config.schedule.period_s)?,
+            tracker: DaemonTracker::new(config.tracking.settings(&config.setup()), config.schedule.period_s)?,
             acquisition: Acquisition::new(&config.acquisition),
             locator: Locator::new(&config.setup()),
             search_locator: Locator::new(&config.search_setup()),
