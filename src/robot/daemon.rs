@@ -3,13 +3,13 @@
 //! Input: [`DaemonParts`]: the config, a [`Clock`], an [`AudioSource`], a [`ResultSink`], the
 //! [`FixOutput`]s, the [`SharedFins`] and a [`ServiceNotifier`]. Output, per cycle: one [`CycleRecord`] written to
 //! the sink (the FIX record flattened, its `command` the one obeyed, plus `cycle`, `time_utc`, `clock`, `xruns`,
-//! `fins`, `timing` and, after a short capture, `frames_captured`), published to each output and handed to the caller as a
+//! `fins`, `timing`, the filter's `track` and, after a short capture, `frames_captured`), published to each output and handed to the caller as a
 //! [`CycleReport`]; fin levels on the output; to the service manager: ready at start, a watchdog
 //! ping and a one-line status after every completed cycle, stopping at the end.
 //!
-//! One cycle: wait for the window ([`Schedule::wait_for_window`], moved by the drift
-//! tracker's predicted offset) → capture → [`to_mono`] → [`Locator::locate`] → an accepted
-//! fix's clock offset to the [`DriftTracker`] → classify the command chirp from the fix's
+//! One cycle: wait for the window ([`Schedule::wait_for_window`], moved by the tracking
+//! filter's predicted offset) → capture → [`to_mono`] → [`Locator::locate`] → the heard
+//! speakers' pseudoranges to the filter ([`DaemonTracker`]) → classify the command chirp from the fix's
 //! transmission start ([`CommandBank::hear`]: none without a fix) → drive the fins →
 //! write the record → feed the watchdog. Fins are ticked at every on/off edge while the loop
 //! waits, and from a helper thread during a capture when the clock runs by itself (an
@@ -18,21 +18,12 @@
 //!
 //! Acquisition ([`Acquisition`]): while searching, the window is a search window (a period
 //! plus a normal window, from the normal window's opening), located by a second [`Locator`]
-//! planned for that length once; its fix sets the clock offset modulo the period
-//! ([`DriftTracker::step_to`]) and no command is heard from it. The record's `state` says which
-//! kind of window the cycle captured.
+//! planned for that length once; its fix restarts the filter with the clock offset modulo the
+//! period and no command is heard from it. The record's `state` says which kind of window the
+//! cycle captured.
 //!
-//! Clock offset: the window opens `pre_roll` before the transmission expected at
-//! `period * k + offset + correction` on the receiver clock. A receiver ahead of the
-//! transmitter by `d` sees the transmission `d - correction` late, so the fix's clock bias
-//! (the transmission's start on the recording's axis) is `expected_start + d - correction` and
-//! `d = bias - expected_start + correction`.
-//!
-//! Clock steps: the tracker's time axis is the receiver clock with its steps taken out
-//! (measured against [`Clock::monotonic_s`]), so a step is never extrapolated as drift: a step of
-//! whole periods (a manual set by 100 s, a day) leaves the measured offset as it was, and any
-//! other step shows as a jump in the offset, which the tracker rejects until `drift.reinit_after`
-//! fixes agree on it. The record's `clock.stepped_s` is the step seen since the first cycle.
+//! Clock offset and steps: see [`crate::robot::track`] (one model, the filter's). The record's
+//! `clock.stepped_s` is the step seen since the first cycle (wall-clock minus monotonic time).
 //!
 //! Faults: a capture that fails gives a `no_signal` record with reason code `capture` (the
 //! fins run out their command as usual) and the loop goes on; a capture that ran short is
@@ -57,15 +48,18 @@ use crate::core::capture::{to_mono, CaptureInfo};
 use crate::core::command::{CommandBank, DetectedCommand};
 use crate::core::pipeline::{Locator, NoSignalReason, Outcome, Verdict};
 use crate::core::report::FixRecord;
-use crate::robot::acquisition::{offset_nearest, Acquisition, AcquisitionState, WindowOutcome};
+use crate::core::solution::DepthMeasurement;
+use crate::core::tracking::TrackingError;
+use crate::robot::acquisition::{Acquisition, AcquisitionState, WindowOutcome};
 use crate::robot::audio::{AudioError, AudioSource, CaptureWindow};
 use crate::robot::clock::Clock;
-use crate::robot::drift::{ClockSample, DriftError, DriftRejection, DriftTracker};
+use crate::robot::depth::DepthGauge;
 use crate::robot::fins::{FinDriver, FinError, FinLevels, SharedFins, Watchdog};
 use crate::robot::notify::ServiceNotifier;
 use crate::robot::outputs::FixOutput;
 use crate::robot::schedule::{Schedule, ScheduleError, Window};
 use crate::robot::sink::ResultSink;
+use crate::robot::track::{ClockRejection, CycleClock, DaemonTracker, TrackRecord};
 
 /// The fins' watchdog runs on real time; `fins.watchdog_s` is clock time (a few cycles). A
 /// replay or simulation paced slower than real time stretches it by the pace, so a slow replay
@@ -84,7 +78,7 @@ pub enum DaemonError {
     #[error(transparent)]
     Schedule(#[from] ScheduleError),
     #[error(transparent)]
-    Drift(#[from] DriftError),
+    Tracking(#[from] TrackingError),
     #[error(transparent)]
     Fins(#[from] FinError),
     #[error("cycle {cycle} panicked: {message}; fins are off")]
@@ -109,7 +103,7 @@ pub struct DaemonParts {
 /// The receiver clock as the cycle record reports it.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct ClockRecord {
-    /// Receiver minus transmitter clock (s): the tracker's estimate after this cycle.
+    /// Receiver minus transmitter clock (s): the filter's estimate after this cycle.
     pub offset_s: f64,
     pub drift_ppm: f64,
     /// The offset this cycle's window was moved by (s).
@@ -126,9 +120,9 @@ pub struct ClockRecord {
     /// How far the receiver clock has been stepped since the first cycle (s): the change in
     /// wall-clock minus monotonic time, read at the window's opening.
     pub stepped_s: f64,
-    /// Why the tracker did not learn the measured offset.
+    /// Why the filter did not learn the measured offset.
     #[serde(skip_serializing_if = "Option::is_none")]
-    pub rejected: Option<DriftRejection>,
+    pub rejected: Option<ClockRejection>,
     /// Whether the offset came from a search, so it is known only modulo the period.
     pub period_ambiguous: bool,
 }
@@ -152,6 +146,10 @@ pub struct CycleRecord {
     /// Frames the capture delivered, when fewer than the window's.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub frames_captured: Option<usize>,
+    /// The tracking filter's estimate after this cycle, when it has a track. Never published
+    /// to the outputs: they take the verified single fix only.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub track: Option<TrackRecord>,
 }
 
 /// Where a cycle's time went (real milliseconds, monotonic clock).
@@ -201,7 +199,7 @@ pub struct Daemon {
     notifier: Arc<dyn ServiceNotifier>,
     clock_runs_by_itself: bool,
     schedule: Schedule,
-    drift: DriftTracker,
+    tracker: DaemonTracker,
     acquisition: Acquisition,
     locator: Locator,
     /// Planned for search windows.
@@ -213,11 +211,10 @@ pub struct Daemon {
     previous_correction_s: f64,
     /// Wall-clock minus monotonic time at the first cycle (s).
     unstepped_gap_s: Option<f64>,
-    /// `stepped_s` when the tracker last learned an offset: the steps since then are not in
-    /// its prediction.
-    stepped_at_last_learned_s: f64,
     /// The source's overrun count at its latest successful capture.
     xruns: u64,
+    /// The depth sensor, if the robot has one.
+    depth: Option<DepthGauge>,
 }
 
 impl Daemon {
@@ -226,7 +223,7 @@ impl Daemon {
         let most_frames = config.search_window_samples();
         Ok(Daemon {
             schedule: Schedule::from_config(&config)?,
-            drift: DriftTracker::new(&config.drift)?,
+            tracker: DaemonTracker::new(config.tracking.settings(&config.setup()), config.schedule.period_s)?,
             acquisition: Acquisition::new(&config.acquisition),
             locator: Locator::new(&config.setup()),
             search_locator: Locator::new(&config.search_setup()),
@@ -244,8 +241,8 @@ impl Daemon {
             cycle: 0,
             previous_correction_s: 0.0,
             unstepped_gap_s: None,
-            stepped_at_last_learned_s: 0.0,
             xruns: 0,
+            depth: None,
             config,
         })
     }
@@ -254,6 +251,13 @@ impl Daemon {
     /// whole (see [`crate::robot::acquisition`]).
     pub fn with_clock_right_at_start(mut self) -> Daemon {
         self.acquisition = self.acquisition.with_clock_right_at_start();
+        self
+    }
+
+    /// Reads `gauge` once per cycle, after the capture: its z goes to the locator (so three
+    /// speakers give a `depth_aided` fix) and to the filter as a measurement.
+    pub fn with_depth(mut self, gauge: DepthGauge) -> Daemon {
+        self.depth = Some(gauge);
         self
     }
 
@@ -313,7 +317,7 @@ impl Daemon {
 
     fn run_cycle(&mut self, stop: &dyn Fn() -> bool) -> CycleEnd {
         let unstepped_now_s = self.clock.now_s() - self.stepped_s();
-        let correction_s = self.drift.predict_offset_s(unstepped_now_s);
+        let correction_s = self.tracker.predict_offset_s(unstepped_now_s);
         let waiting = FinTickingClock {
             clock: &*self.clock,
             fins: &self.fins,
@@ -323,9 +327,9 @@ impl Daemon {
             return CycleEnd::Stopped;
         }
         let stepped_s = self.stepped_s();
-        let hints = LocateHints {
+        let mut hints = LocateHints {
             expected_start_s: window.transmission_local_s - window.opens_local_s,
-            sample_clock_ppm: self.drift.state().drift_ppm,
+            sample_clock_ppm: self.tracker.drift_ppm(),
             // The microphone's I2S clocks come from the same crystal as the receiver clock
             // whose drift is tracked; the solver still fits the ratio within its prior.
             sample_clock_sigma_ppm: self.config.solver.sample_clock_sigma_ppm,
@@ -339,6 +343,7 @@ impl Daemon {
         let capture_started = Instant::now();
         let captured = self.capture(&window, frames);
         let processing_started = Instant::now();
+        hints.depth = self.read_depth();
         let locator = match state {
             AcquisitionState::Tracking => &mut self.locator,
             AcquisitionState::Searching => &mut self.search_locator,
@@ -368,7 +373,7 @@ impl Daemon {
         if next != state {
             log::info!("cycle {}: {} from the next window on", self.cycle, next.name());
         }
-        let clock = self.track_clock(state, &outcome, &hints, &window, correction_s, stepped_s);
+        let (clock, track) = self.track_clock(state, &outcome, &hints, &window, correction_s, stepped_s);
         let fins = self.drive_fins(command);
         let record = CycleRecord {
             fix,
@@ -386,6 +391,7 @@ impl Daemon {
                 processing_ms: milliseconds(processing_started.elapsed()),
             },
             frames_captured,
+            track,
         };
         let sink_error = match serde_json::to_string(&record) {
             Ok(line) => self.sink.write_line(&line).err().map(|e| e.to_string()),
@@ -460,10 +466,7 @@ impl Daemon {
         Ok(Captured { info, short_of_window })
     }
 
-    /// Feeds an accepted fix's clock offset to the tracker and reports the clock. A search
-    /// window's offset is known modulo the period: it is taken nearest the offset expected (the
-    /// window's correction plus the clock steps since the tracker last learned one), and the
-    /// tracker steps to it.
+    /// Feeds the cycle to the filter; the clock and the track as the record reports them.
     fn track_clock(
         &mut self,
         state: AcquisitionState,
@@ -472,67 +475,47 @@ impl Daemon {
         window: &Window,
         correction_s: f64,
         stepped_s: f64,
-    ) -> ClockRecord {
-        let sound_speed = self.config.sound_speed_m_s;
-        let bias_s = outcome.verdict.fix().map(|s| s.clock_bias_m / sound_speed);
-        let measured_offset_s = bias_s.map(|bias| {
-            let offset_s = bias - hints.expected_start_s + correction_s;
-            match state {
-                AcquisitionState::Tracking => offset_s,
-                AcquisitionState::Searching => {
-                    let expected_s = correction_s + stepped_s - self.stepped_at_last_learned_s;
-                    offset_nearest(offset_s, expected_s, self.schedule.period_s())
-                }
-            }
+    ) -> (ClockRecord, Option<TrackRecord>) {
+        let (clock, report) = self.tracker.cycle(&CycleClock {
+            state,
+            outcome,
+            expected_start_s: hints.expected_start_s,
+            sample_clock_ppm: hints.sample_clock_ppm,
+            correction_s,
+            stepped_s,
+            opens_local_s: window.opens_local_s,
+            depth: hints.depth,
         });
-        let measured_sigma_s = outcome
-            .verdict
-            .fix()
-            .map(|solution| solution.covariance_m2[3][3].max(0.0).sqrt() / sound_speed);
-        let mut rejected = None;
-        if let (Some(offset_s), Some(solution), Some(sigma_s)) =
-            (measured_offset_s, outcome.verdict.fix(), measured_sigma_s)
-        {
-            let drift = match state {
-                AcquisitionState::Tracking => self.drift.update(ClockSample {
-                    at_local_s: window.transmission_local_s - stepped_s,
-                    offset_s,
-                    sigma_s,
-                }),
-                AcquisitionState::Searching => {
-                    log::info!(
-                        "cycle {}: the search found the transmission: clock offset {offset_s:.6} s modulo the period",
-                        self.cycle
-                    );
-                    // Stamped when the transmission was found, not when it was expected.
-                    let found_local_s = window.opens_local_s + solution.clock_bias_m / sound_speed;
-                    self.drift.step_to(ClockSample {
-                        at_local_s: found_local_s - stepped_s,
-                        offset_s,
-                        sigma_s,
-                    })
-                }
-            };
-            rejected = drift.last_update_rejected;
-            match rejected {
-                Some(r) => log::warn!("cycle {}: clock offset not learned: {r}", self.cycle),
-                None => self.stepped_at_last_learned_s = stepped_s,
-            }
-        }
         let one_sample_s = 1.0 / self.config.fs();
         let window_moved = (correction_s - self.previous_correction_s).abs() >= one_sample_s;
         self.previous_correction_s = correction_s;
-        let drift = self.drift.state();
-        ClockRecord {
-            offset_s: drift.offset_s,
-            drift_ppm: drift.drift_ppm,
+        let record = ClockRecord {
+            offset_s: clock.offset_s,
+            drift_ppm: clock.drift_ppm,
             correction_s,
             window_moved,
-            measured_offset_s,
-            measured_sigma_s,
+            measured_offset_s: clock.measured_offset_s,
+            measured_sigma_s: clock.measured_sigma_s,
             stepped_s,
-            rejected,
+            rejected: clock.rejected,
             period_ambiguous: self.acquisition.period_ambiguous(),
+        };
+        let track = report.and_then(|r| TrackRecord::of(&r, self.config.sound_speed_m_s));
+        (record, track)
+    }
+
+    /// The microphone's z from the depth sensor, if there is one and it reads; a failed
+    /// reading is logged and the cycle goes on without it.
+    fn read_depth(&mut self) -> Option<DepthMeasurement> {
+        match self.depth.as_mut()?.read() {
+            Ok(fix) => Some(DepthMeasurement {
+                z_m: fix.microphone_z_m,
+                sigma_m: fix.microphone_z_sigma_m,
+            }),
+            Err(e) => {
+                log::warn!("cycle {}: no depth: {e}", self.cycle);
+                None
+            }
         }
     }
 
@@ -690,7 +673,9 @@ pub(crate) mod tests {
 
     use super::*;
     use crate::core::report::tests::{doc_column, field_names, full_record};
+    use crate::core::tracking::Verdict;
     use crate::robot::clock::{SimClock, SystemClock};
+    use crate::robot::track::{ObservationKind, RejectedObservation};
 
     /// A replay at a quarter of real time gets four times the watchdog's clock time in real time;
     /// real time, a faster pace and an instant clock keep it as configured.
@@ -711,7 +696,7 @@ pub(crate) mod tests {
     }
 
     /// A cycle record with every optional field present, the clock's rejection `rejected`.
-    pub(crate) fn full_cycle_record(rejected: DriftRejection) -> CycleRecord {
+    pub(crate) fn full_cycle_record(rejected: ClockRejection) -> CycleRecord {
         CycleRecord {
             fix: FixRecord {
                 file: None,
@@ -738,6 +723,32 @@ pub(crate) mod tests {
                 processing_ms: 0.0,
             },
             frames_captured: Some(1),
+            track: Some(TrackRecord {
+                verdict: Verdict::Excluded,
+                reinitialised: false,
+                position_m: [0.0; 3],
+                sigma_m: [0.01; 3],
+                horizontal_95_m: 0.03,
+                vertical_95_m: 0.02,
+                clock_offset_s: 0.0,
+                clock_offset_sigma_s: 1e-5,
+                drift_ppm: 0.0,
+                drift_sigma_ppm: 0.1,
+                rejected: vec![
+                    RejectedObservation {
+                        source: ObservationKind::Speaker,
+                        speaker: Some(2),
+                        innovation_m: 0.3,
+                        normalised: 6.0,
+                    },
+                    RejectedObservation {
+                        source: ObservationKind::Depth,
+                        speaker: None,
+                        innovation_m: 0.1,
+                        normalised: 5.0,
+                    },
+                ],
+            }),
         }
     }
 
@@ -745,18 +756,15 @@ pub(crate) mod tests {
     fn the_doc_lists_exactly_the_results_line_fields_and_clock_rejections() {
         // The match stops compiling when a rejection is added, until it is listed here.
         let lines = [
-            DriftRejection::InvalidSample,
-            DriftRejection::Jump {
+            ClockRejection::InvalidSample,
+            ClockRejection::Jump {
                 residual_s: 1.0,
                 limit_s: 0.1,
             },
-            DriftRejection::DriftTooHigh {
-                drift_ppm: 2000.0,
-                limit_ppm: 1000.0,
-            },
+            ClockRejection::Gate,
         ]
         .map(|r| match r {
-            DriftRejection::InvalidSample | DriftRejection::Jump { .. } | DriftRejection::DriftTooHigh { .. } => {
+            ClockRejection::InvalidSample | ClockRejection::Jump { .. } | ClockRejection::Gate => {
                 serde_json::to_value(full_cycle_record(r)).unwrap()
             }
         });
@@ -776,7 +784,7 @@ pub(crate) mod tests {
 
     #[test]
     fn the_status_line_says_where_the_fish_is_or_why_not() {
-        let mut record = full_cycle_record(DriftRejection::InvalidSample);
+        let mut record = full_cycle_record(ClockRejection::InvalidSample);
         record.fix.position_m = Some([0.77, -0.77, 1.87]);
         assert_eq!(
             status_line(&record),
