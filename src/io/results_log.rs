@@ -14,7 +14,9 @@
 //! (src/robot/daemon.rs), so the part the schedule put there is
 //! `scheduled_bias_m` = c × (pre-roll − `clock.correction_s`), and the filter's clock offset is
 //! the receiver's. The time of a cycle on the transmitter's schedule is `time_utc` less the
-//! correction and the clock steps (`clock.stepped_s`).
+//! correction and the clock steps (`clock.stepped_s`). Each cycle was located with the drift the
+//! line before it logged (`clock.drift_ppm`) as its sample-clock hint, which the filter needs to
+//! know (0 before the first line).
 
 use std::path::{Path, PathBuf};
 
@@ -100,6 +102,9 @@ pub struct LoggedCycle {
     pub time_s: f64,
     /// c × (pre-roll − correction) (m): see the module's note on the clock.
     pub scheduled_bias_m: f64,
+    /// The daemon's receiver clock drift after this cycle (`clock.drift_ppm`): the sample-clock hint
+    /// the next cycle's pseudoranges were computed with.
+    pub drift_ppm: f64,
     /// The heard speakers' pseudoranges and sigmas.
     pub measurements: Vec<Measurement>,
     /// Per measurement: whether the fix used it.
@@ -275,6 +280,7 @@ pub fn parse_line(line: usize, text: &str, setup: &Setup) -> Result<LoggedCycle,
     let clock = fields.object("clock")?;
     let correction_s = clock.number("correction_s")?;
     let stepped_s = clock.number("stepped_s")?;
+    let drift_ppm = clock.number("drift_ppm")?;
     let utc_s = utc.timestamp() as f64 + f64::from(utc.timestamp_subsec_nanos()) * 1e-9;
     let time_s = utc_s - correction_s - stepped_s;
     let scheduled_bias_m = setup.sound_speed_m_s * (setup.capture.pre_roll_s - correction_s);
@@ -355,6 +361,7 @@ pub fn parse_line(line: usize, text: &str, setup: &Setup) -> Result<LoggedCycle,
         time_utc,
         time_s,
         scheduled_bias_m,
+        drift_ppm,
         measurements,
         used,
         fix,

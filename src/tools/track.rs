@@ -43,7 +43,10 @@ pub fn track(log: &ResultsLog, setup: &Setup) -> Result<Vec<TrackedCycle>, Track
     let mut smoother = Smoother::new(settings).map_err(|source| TrackError { line: 0, source })?;
     let mut fed = Vec::with_capacity(log.cycles.len());
     let mut previous: Option<&LoggedCycle> = None;
+    // The sample-clock hint each cycle was located with: the daemon's drift after the line before.
+    let mut hint_ppm = 0.0;
     for cycle in &log.cycles {
+        let sample_clock_ppm = std::mem::replace(&mut hint_ppm, cycle.drift_ppm);
         let follows = previous.is_some_and(|p| p.cycle + 1 == cycle.cycle);
         if cycle.searching || !follows {
             smoother.reset();
@@ -64,6 +67,7 @@ pub fn track(log: &ResultsLog, setup: &Setup) -> Result<Vec<TrackedCycle>, Track
         let input = CycleInput {
             elapsed_s: previous.map_or(0.0, |p| cycle.time_s - p.time_s),
             scheduled_bias_m: cycle.scheduled_bias_m,
+            sample_clock_ppm,
             measurements: &cycle.measurements,
             depth: None,
         };

@@ -142,7 +142,7 @@ mod tests {
     use rand_chacha::ChaCha8Rng;
     use rand_distr::{Distribution, StandardNormal};
 
-    use super::super::model::{Observation, DRIFT, JITTER, OFFSET, POSITION, STATES};
+    use super::super::model::{Observation, DRIFT, OFFSET, POSITION, STATES};
     use super::*;
     use crate::core::solution::{solve, DepthMeasurement, Measurement, SolverSettings};
 
@@ -282,6 +282,8 @@ mod tests {
                     let (_, h) = Observation::Pseudorange {
                         speaker_m,
                         scheduled_bias_m: 0.0,
+                        recording_s: 0.5 + 0.2 * i as f64,
+                        hinted_drift_m_s: 0.0,
                     }
                     .predict(&at);
                     let sigma = 0.03 * (1.0 + i as f64 * 0.2);
@@ -344,6 +346,7 @@ mod tests {
         let start = CycleInput {
             elapsed_s: 0.0,
             scheduled_bias_m: 0.0,
+            sample_clock_ppm: 0.0,
             measurements: &measurements,
             depth: None,
         };
@@ -378,12 +381,13 @@ mod tests {
                 vec![(Observation::Depth.predict(&truth).1, d.z_m, d.sigma_m)]
             }));
         }
-        let mut prior = smoother.steps[0].unwrap().filtered;
-        // A fresh track knows its capture-timing error is zero; it is coupled to nothing (the
-        // transition forgets it, depth does not see it), so any variance gives the same solution.
-        assert_eq!(prior.covariance[(JITTER, JITTER)], 0.0);
-        prior.covariance[(JITTER, JITTER)] = 1.0;
+        // The first cycle's filtered track (started from the fix and updated by its own
+        // pseudoranges, so every state has a variance) is the batch solution's prior.
+        let prior = smoother.steps[0].unwrap().filtered;
         let want = batch(&s, &prior, &vec![INTERVAL_S; cycles - 1], &rows);
+        // Looser than the linear case's 1e-9: the Tracker starts from a vague velocity, and the
+        // batch's information matrix, so conditioned, agrees to ~1e-7 of a sigma (measured).
+        const TOLERANCE: f64 = 1e-6;
         let result = smoother.finish();
         assert_eq!(result.len(), cycles);
         for (k, (cycle, want)) in result.iter().zip(&want).enumerate() {
@@ -391,12 +395,14 @@ mod tests {
             for i in 0..3 {
                 let sigma = want.1[(i, i)].sqrt();
                 assert!(
-                    (e.position_m[i] - want.0[i]).abs() <= 1e-9 * sigma,
-                    "cycle {k} axis {i}"
+                    (e.position_m[i] - want.0[i]).abs() <= TOLERANCE * sigma,
+                    "cycle {k} axis {i}: {} against {} (sigma {sigma})",
+                    e.position_m[i],
+                    want.0[i]
                 );
-                assert!((e.position_covariance_m2[i][i] - want.1[(i, i)]).abs() <= 1e-9 * want.1[(i, i)]);
+                assert!((e.position_covariance_m2[i][i] - want.1[(i, i)]).abs() <= TOLERANCE * want.1[(i, i)]);
             }
-            assert!((e.clock_offset_m - want.0[OFFSET]).abs() <= 1e-9 * want.1[(OFFSET, OFFSET)].sqrt());
+            assert!((e.clock_offset_m - want.0[OFFSET]).abs() <= TOLERANCE * want.1[(OFFSET, OFFSET)].sqrt());
         }
     }
 
