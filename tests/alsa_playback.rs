@@ -71,7 +71,9 @@ fn config(speaker: usize) -> Config {
     let text = DEFAULT_TOML
         .replace("period_s = 10.0", &format!("period_s = {PERIOD_S}"))
         .replace("channel_map = [0, 1, 2, 3]", &format!("channel_map = {map}"))
-        .replace("speaker = 0", &format!("speaker = {speaker}"));
+        .replace("speaker = 0", &format!("speaker = {speaker}"))
+        // The single chirps alone: the recording is checked against them (bursts: src/tools/transmit).
+        .replace("scheme = \"both\"", "scheme = \"chirps\"");
     let config = Config::from_toml_str(&text, "alsa_playback").unwrap();
     assert_eq!(config.schedule.period_s, PERIOD_S);
     assert_eq!(config.commands.speaker, speaker);
@@ -123,19 +125,7 @@ fn play_one_cycle(config: &Config, commands: &CommandSource) -> (Vec<Vec<f32>>, 
     // drain sees end-of-file only once this is dropped after the cycle.
     let mut keep_alive = std::fs::OpenOptions::new().write(true).open(&fixture.fifo).unwrap();
     keep_alive.flush().unwrap();
-    let chirp_for = |c: Command| {
-        let fin = match c {
-            Command::Forward => FinCommand::Forward,
-            Command::Left => FinCommand::Left,
-            Command::Right => FinCommand::Right,
-        };
-        Some(ExtraChirp {
-            chirp: command_chirp(&config.setup(), fin),
-            channel: config.commands.speaker,
-            at_s: config.commands.at_s,
-        })
-    };
-    run_transmitter(config, commands, &chirp_for, Some(1)).unwrap();
+    run_transmitter(config, commands, Some(1)).unwrap();
     drop(keep_alive);
     let recording = drain.join().unwrap();
     assert_eq!(recording.bytes.len() % BYTES_PER_FRAME, 0);

@@ -452,6 +452,42 @@ fn rows(dir: &Path) -> Vec<Row> {
             expect: error("audio-pcm-string.toml", "audio.device"),
         },
         Row {
+            input: "config with a robot id that is the broadcast address (commands.burst.robot_id = 63)",
+            config: Some(config_file(
+                dir,
+                "robot-id.toml",
+                DEFAULT_TOML.replace("robot_id = 0", "robot_id = 63"),
+            )),
+            recording: clean.clone(),
+            expect: error(
+                "robot-id.toml",
+                "key `commands.burst.robot_id`: 63 is not a robot id: 0-62 (63 is the address of every robot)",
+            ),
+        },
+        Row {
+            input: "config whose burst starts before the single chirp ends (commands.burst.at_s = 1.21)",
+            config: Some(config_file(
+                dir,
+                "burst-at.toml",
+                DEFAULT_TOML.replace("at_s = 1.3", "at_s = 1.21"),
+            )),
+            recording: clean.clone(),
+            expect: error("burst-at.toml", "falls before the single command chirp ends"),
+        },
+        Row {
+            input: "config with an unknown command scheme (commands.scheme = \"morse\")",
+            config: Some(config_file(
+                dir,
+                "scheme.toml",
+                DEFAULT_TOML.replace("scheme = \"both\"", "scheme = \"morse\""),
+            )),
+            recording: clean.clone(),
+            expect: error(
+                "scheme.toml",
+                "unknown variant `morse`, expected one of `chirps`, `bursts`, `both`",
+            ),
+        },
+        Row {
             input: "config naming the transmitter's card by an ALSA PCM string (transmit.device = \"hw:1,0\")",
             config: Some(config_file(
                 dir,

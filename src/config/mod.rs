@@ -55,9 +55,15 @@ pub use transmit::TransmitConfig;
 pub use crate::core::capture::{AutoKeyword, ChannelChoice};
 pub use crate::core::geometry::{distance, Tank};
 pub use crate::core::setup::{
-    CaptureSettings, ChirpSpec, CommandChirpSpec, CommandSettings, DetectionSettings, SequenceTiming, Setup,
-    SolverLimits, Speaker,
+    BurstSettings, CaptureSettings, ChirpSpec, CommandChirpSpec, CommandScheme, CommandSettings, DetectionSettings,
+    SequenceTiming, Setup, SolverLimits, Speaker,
 };
+
+use crate::core::burst::BURST_S;
+
+/// The capture window must hold this much after the burst's latest end (s): the
+/// demodulator's late lags and its filter.
+const BURST_END_MARGIN_S: f64 = 0.05;
 
 /// The default configuration shipped in `config/fishloc.toml`: the authors' tank.
 pub const DEFAULT_TOML: &str = include_str!("../../config/fishloc.toml");
@@ -424,6 +430,73 @@ impl Config {
                 ));
             }
         }
+        if c.scheme.bursts() {
+            self.check_burst()?;
+        }
+        Ok(())
+    }
+
+    /// How far into the capture window the burst can end (s): with the largest flight time and
+    /// [`BURST_END_MARGIN_S`].
+    pub fn burst_end_s(&self) -> f64 {
+        let max_flight_s = self.detection.max_range_m / self.sound_speed_m_s;
+        self.capture.pre_roll_s + self.commands.burst.at_s + BURST_S + max_flight_s + BURST_END_MARGIN_S
+    }
+
+    /// The burst against the sequence, the single chirps, the band and the capture window.
+    fn check_burst(&self) -> Result<(), Invalid> {
+        let (c, b) = (&self.commands, &self.commands.burst);
+        let sequence_end = self.sequence_end_s(0.0);
+        if b.at_s < sequence_end {
+            return Err(Invalid::new(
+                "commands.burst.at_s",
+                format!(
+                    "{} s falls inside the localization sequence, which ends {sequence_end:.3} s after the start",
+                    b.at_s
+                ),
+            ));
+        }
+        let chirps_end = c.at_s
+            + commands::bands(c)
+                .iter()
+                .map(|(_, chirp)| chirp.duration_s)
+                .fold(0.0, f64::max);
+        if c.scheme == CommandScheme::Both && b.at_s < chirps_end {
+            return Err(Invalid::new(
+                "commands.burst.at_s",
+                format!(
+                    "{} s falls before the single command chirp ends ({chirps_end:.3} s): with scheme \"both\" the burst follows it",
+                    b.at_s
+                ),
+            ));
+        }
+        let nyquist = self.fs() / 2.0;
+        if b.end_hz >= nyquist {
+            return Err(Invalid::new(
+                "commands.burst.end_hz",
+                format!("{} must lie below the Nyquist frequency {nyquist} Hz", b.end_hz),
+            ));
+        }
+        if b.start_hz < self.chirp.end_hz && self.chirp.start_hz < b.end_hz {
+            return Err(Invalid::new(
+                "commands.burst.start_hz",
+                format!(
+                    "the band {}-{} Hz overlaps the localization chirp's {}-{} Hz",
+                    b.start_hz, b.end_hz, self.chirp.start_hz, self.chirp.end_hz
+                ),
+            ));
+        }
+        let burst_end = self.burst_end_s();
+        if burst_end > self.capture.window_s {
+            return Err(Invalid::new(
+                "commands.burst.at_s",
+                format!(
+                    "the burst ends {burst_end:.3} s into the window (with the largest flight time and a \
+                     {BURST_END_MARGIN_S} s margin), beyond capture.window_s {} s",
+                    self.capture.window_s
+                ),
+            ));
+        }
         Ok(())
     }
 
@@ -502,5 +575,27 @@ mod tests {
         assert!(e.contains("commands.speaker"), "{e}");
         let e = refused(edited(|t| t.replace("end_hz = 13000.0", "end_hz = 25000.0")));
         assert!(e.contains("commands.right.end_hz"), "{e}");
+        for (at_s, problem) in [
+            ("0.5", "sequence"),
+            ("1.21", "single command chirp"),
+            ("1.6", "capture.window_s"),
+        ] {
+            let e = refused(edited(|t| t.replace("at_s = 1.3", &format!("at_s = {at_s}"))));
+            assert!(e.contains("commands.burst.at_s") && e.contains(problem), "{e}");
+        }
+        // Without the single chirps the burst may follow the sequence at once.
+        edited(|t| {
+            t.replace("at_s = 1.3", "at_s = 1.0")
+                .replace("scheme = \"both\"", "scheme = \"bursts\"")
+        })
+        .unwrap();
+        let burst_band = |band: &'static str| move |t: &str| t.replace("start_hz = 9500.0\nend_hz = 13000.0", band);
+        let e = refused(edited(burst_band("start_hz = 3000.0\nend_hz = 5000.0")));
+        assert!(
+            e.contains("commands.burst.start_hz") && e.contains("localization"),
+            "{e}"
+        );
+        let e = refused(edited(burst_band("start_hz = 20000.0\nend_hz = 24000.0")));
+        assert!(e.contains("commands.burst.end_hz") && e.contains("Nyquist"), "{e}");
     }
 }

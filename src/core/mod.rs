@@ -17,6 +17,7 @@
 //! default configuration and the simulator as fixtures.
 
 pub mod arrivals;
+pub mod burst;
 pub mod capture;
 pub mod check;
 pub mod command;

@@ -57,7 +57,7 @@ pub struct SpeakerRecord {
 
 /// The version of docs/RECORDS.md the records follow; each addition bumps it and is noted in
 /// its changelog.
-pub const SCHEMA_VERSION: u32 = 5;
+pub const SCHEMA_VERSION: u32 = 6;
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct FixRecord {

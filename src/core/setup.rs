@@ -127,6 +127,64 @@ pub struct CommandSettings {
     pub forward: CommandChirpSpec,
     pub left: CommandChirpSpec,
     pub right: CommandChirpSpec,
+    /// Which commands are sent and heard; absent from older configurations: the single chirps
+    /// alone, as before bursts.
+    #[serde(default)]
+    pub scheme: CommandScheme,
+    /// The addressed command burst; absent from older configurations: [`BurstSettings::default`].
+    #[serde(default)]
+    pub burst: BurstSettings,
+}
+
+/// Which command scheme a transmitter sends and a robot obeys.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum CommandScheme {
+    /// The three unaddressed single chirps only.
+    #[default]
+    Chirps,
+    /// The addressed bursts only.
+    Bursts,
+    /// Both, side by side: a single chirp after the sequence, then the burst.
+    Both,
+}
+
+impl CommandScheme {
+    pub fn chirps(self) -> bool {
+        self != CommandScheme::Bursts
+    }
+
+    pub fn bursts(self) -> bool {
+        self != CommandScheme::Chirps
+    }
+}
+
+/// The addressed command burst (docs/COMMANDS.md): where it sits, its band, who this robot is.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BurstSettings {
+    /// This robot's address, 0-62 (63 addresses every robot).
+    pub robot_id: u8,
+    /// When the burst's first symbol starts, seconds after the start of the transmission.
+    pub at_s: f64,
+    /// The band its eight sub-bands share (Hz).
+    pub start_hz: f64,
+    pub end_hz: f64,
+    /// A burst is heard when the median of its symbols' margins (the chosen sub-band's peak
+    /// power over the mean of the other candidates') reaches this (dB).
+    pub threshold_db: f64,
+}
+
+impl Default for BurstSettings {
+    fn default() -> BurstSettings {
+        BurstSettings {
+            robot_id: 0,
+            at_s: 1.3,
+            start_hz: 9500.0,
+            end_hz: 13000.0,
+            threshold_db: 8.0,
+        }
+    }
 }
 
 /// One command chirp's waveform.

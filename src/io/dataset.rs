@@ -438,6 +438,11 @@ pub fn geometry_config(text: &str, label: &str, base: &Config) -> Result<Config,
     let grown_s = sequence_s(&config) - sequence_s(base);
     if grown_s > 0.0 {
         config.commands.at_s += grown_s;
+        config.commands.burst.at_s += grown_s;
+        // A dataset's recordings carry no bursts; one the window cannot hold is not listened for.
+        if config.burst_end_s() > config.capture.window_s {
+            config.commands.scheme = crate::config::CommandScheme::Chirps;
+        }
     }
     if config.commands.speaker >= config.speakers.len() {
         config.commands.speaker = 0;

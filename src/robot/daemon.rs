@@ -53,9 +53,12 @@ use serde::Serialize;
 
 use crate::config::Config;
 use crate::core::arrivals::LocateHints;
+use crate::core::burst::demodulator::{BurstReceiver, HeardBurst};
+use crate::core::burst::frame::{Address, BurstCommand, Frame};
 use crate::core::capture::{to_mono, CaptureInfo};
 use crate::core::command::{CommandBank, DetectedCommand};
 use crate::core::pipeline::{Locator, NoSignalReason, Outcome, Verdict};
+use crate::core::protocol::FinCommand;
 use crate::core::report::FixRecord;
 use crate::robot::acquisition::{offset_nearest, Acquisition, AcquisitionState, WindowOutcome};
 use crate::robot::audio::{AudioError, AudioSource, CaptureWindow};
@@ -152,6 +155,42 @@ pub struct CycleRecord {
     /// Frames the capture delivered, when fewer than the window's.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub frames_captured: Option<usize>,
+    /// The command burst heard from this cycle's fix, for whomever it was.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub burst: Option<BurstRecord>,
+}
+
+/// A command burst as the results line logs it.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct BurstRecord {
+    /// Whom the word names (a robot id or `"all"`), whether or not its CRC holds.
+    pub address: Address,
+    pub crc_ok: bool,
+    /// The median symbol margin (dB, 0.01).
+    pub snr_db: f64,
+    /// Whether this robot acted on it: CRC good, addressed to it or all, a command it can do.
+    pub obeyed: bool,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub command: Option<BurstCommand>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub parameter: Option<u8>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub period: Option<u8>,
+}
+
+impl BurstRecord {
+    fn new(heard: &HeardBurst, obeyed: bool) -> BurstRecord {
+        let frame = heard.frame.ok();
+        BurstRecord {
+            address: heard.address,
+            crc_ok: frame.is_some(),
+            snr_db: (heard.snr_db * 100.0).round() / 100.0,
+            obeyed,
+            command: frame.map(|f| f.command),
+            parameter: frame.map(|f| f.parameter),
+            period: frame.map(|f| f.period),
+        }
+    }
 }
 
 /// Where a cycle's time went (real milliseconds, monotonic clock).
@@ -207,6 +246,8 @@ pub struct Daemon {
     /// Planned for search windows.
     search_locator: Locator,
     commands: CommandBank,
+    /// When `commands.scheme` includes bursts.
+    bursts: Option<BurstReceiver>,
     frames: Vec<f32>,
     mono: Vec<f32>,
     cycle: u64,
@@ -231,6 +272,11 @@ impl Daemon {
             locator: Locator::new(&config.setup()),
             search_locator: Locator::new(&config.search_setup()),
             commands: CommandBank::new(&config.setup()),
+            bursts: config
+                .commands
+                .scheme
+                .bursts()
+                .then(|| BurstReceiver::new(&config.setup())),
             fins: Mutex::new(FinDriver::new(&config.fins, Arc::clone(&parts.fins))),
             shared_fins: parts.fins,
             clock: parts.clock,
@@ -356,20 +402,49 @@ impl Daemon {
             }
         };
         // A search window's fix only sets the clock: a command acts from a normal window alone.
-        let command = match state {
-            AcquisitionState::Tracking => self
-                .commands
-                .hear(&self.mono, &outcome, hints.sample_clock_ppm)
-                .detected(),
-            AcquisitionState::Searching => None,
+        let (chirp, burst) = match state {
+            AcquisitionState::Tracking => (
+                self.config
+                    .commands
+                    .scheme
+                    .chirps()
+                    .then(|| {
+                        self.commands
+                            .hear(&self.mono, &outcome, hints.sample_clock_ppm)
+                            .detected()
+                    })
+                    .flatten(),
+                self.bursts
+                    .as_mut()
+                    .and_then(|b| b.hear(&self.mono, &outcome, hints.sample_clock_ppm).heard()),
+            ),
+            AcquisitionState::Searching => (None, None),
         };
-        let fix = FixRecord::new(&outcome, None, self.config.sound_speed_m_s, clipped).with_command(command);
+        let obeyed_burst = burst.and_then(|b| b.for_robot(self.config.commands.burst.robot_id));
+        let fix = FixRecord::new(&outcome, None, self.config.sound_speed_m_s, clipped).with_command(chirp);
         let next = self.acquisition.after_window(window_outcome(&outcome));
         if next != state {
             log::info!("cycle {}: {} from the next window on", self.cycle, next.name());
         }
         let clock = self.track_clock(state, &outcome, &hints, &window, correction_s, stepped_s);
-        let fins = self.drive_fins(command);
+        let acted = obeyed_burst.is_some_and(|frame| self.can_obey(&frame));
+        // A burst for this robot wins over a single chirp of the same cycle (a transmitter with
+        // scheme "both" sends an old schedule line as both: the same command).
+        let fins = self.drive_fins(chirp.filter(|_| !acted), obeyed_burst.filter(|_| acted));
+        if let Some(b) = &burst {
+            log::info!(
+                "cycle {}: burst for {} ({:.1} dB): {}",
+                self.cycle,
+                b.address,
+                b.snr_db,
+                match (b.frame, acted) {
+                    (Ok(f), true) => format!("{} {} s, obeyed", f.command, f.parameter),
+                    (Ok(f), false) if obeyed_burst.is_some() => format!("{}: no actuator for it", f.command),
+                    (Ok(_), false) => "for another robot".to_string(),
+                    (Err(e), _) => e.to_string(),
+                }
+            );
+        }
         let record = CycleRecord {
             fix,
             cycle: self.cycle,
@@ -386,6 +461,7 @@ impl Daemon {
                 processing_ms: milliseconds(processing_started.elapsed()),
             },
             frames_captured,
+            burst: burst.map(|b| BurstRecord::new(&b, acted)),
         };
         let sink_error = match serde_json::to_string(&record) {
             Ok(line) => self.sink.write_line(&line).err().map(|e| e.to_string()),
@@ -542,8 +618,17 @@ impl Daemon {
         gap_s - *self.unstepped_gap_s.get_or_insert(gap_s)
     }
 
-    /// Gives the fins this cycle's command, if any; returns their levels now.
-    fn drive_fins(&mut self, command: Option<DetectedCommand>) -> FinLevels {
+    /// Whether the fins can carry out a burst's command (they have no depth actuator).
+    fn can_obey(&self, frame: &Frame) -> bool {
+        !matches!(
+            frame.command,
+            BurstCommand::Dive | BurstCommand::Surface | BurstCommand::Hold
+        )
+    }
+
+    /// Gives the fins this cycle's single-chirp command or burst (at most one), if any;
+    /// returns their levels now.
+    fn drive_fins(&mut self, command: Option<DetectedCommand>, burst: Option<Frame>) -> FinLevels {
         let now = self.clock.now_s();
         let mut driver = lock(&self.fins);
         if let Some(c) = command {
@@ -555,6 +640,16 @@ impl Daemon {
                 c.margin_db
             );
             driver.command(c.command, now);
+        }
+        if let Some(frame) = burst {
+            let run_s = (frame.parameter > 0).then_some(f64::from(frame.parameter));
+            match frame.command {
+                BurstCommand::Forward => driver.command_lasting(FinCommand::Forward, now, run_s),
+                BurstCommand::Left => driver.command_lasting(FinCommand::Left, now, run_s),
+                BurstCommand::Right => driver.command_lasting(FinCommand::Right, now, run_s),
+                BurstCommand::Stop => driver.cancel(),
+                BurstCommand::Dive | BurstCommand::Surface | BurstCommand::Hold => {}
+            }
         }
         tick(&mut driver, now)
     }
@@ -738,6 +833,15 @@ pub(crate) mod tests {
                 processing_ms: 0.0,
             },
             frames_captured: Some(1),
+            burst: Some(BurstRecord {
+                address: Address::Robot(3),
+                crc_ok: true,
+                snr_db: 25.0,
+                obeyed: true,
+                command: Some(BurstCommand::Left),
+                parameter: Some(4),
+                period: Some(1),
+            }),
         }
     }
 

@@ -13,6 +13,7 @@
 //! May import: [`crate::core`], [`crate::config`], [`crate::io`], [`crate::robot`]. Never: the
 //! other bench tools.
 
+pub mod burst_eval;
 pub mod dataset_eval;
 pub mod depth;
 pub mod depth_eval;

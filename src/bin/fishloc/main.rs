@@ -259,6 +259,12 @@ enum Command {
         /// disturbances on top, beside clean.
         #[arg(long)]
         negatives: Option<usize>,
+        /// Instead: the command burst (docs/COMMANDS.md): its packet error rate at 0-30 dB
+        /// (`--seeds` rigs with every effect, per paper position), then this many windows each
+        /// of noise, clicks and periodic interference, and a hundredth as many bursts for other
+        /// robots: how many robot 0 would obey.
+        #[arg(long, value_name = "WINDOWS")]
+        commands: Option<usize>,
         /// Instead: every position with every speaker heard, then with each silent in turn,
         /// located without a depth and with the true z plus --depth-bias-m plus Gaussian noise of
         /// this 1-sigma (m): the depth-aided fixes' errors and 95 % coverage. Takes --seeds,
@@ -292,7 +298,8 @@ enum Command {
         /// Command chirp after every sequence: forward, left or right.
         #[arg(long, conflicts_with = "commands")]
         command: Option<fishloc::tools::transmit::Command>,
-        /// Command schedule file: lines `<period index or RFC 3339 UTC time> <forward|left|right|none>`.
+        /// Command schedule file: lines `<period index or RFC 3339 UTC time> <forward|left|right|none>`,
+        /// or `<period index or RFC 3339 UTC time> <robot id|all> <command> [seconds]` for a burst.
         #[arg(long)]
         commands: Option<PathBuf>,
         /// Stop after this many periods (default: run until stopped).
@@ -590,11 +597,21 @@ fn main() -> ExitCode {
             seed_set,
             sample_clock_ppm,
             negatives,
+            commands,
             depth_aided,
             depth_bias_m,
             track,
             list,
         } => load_config(config.as_deref()).and_then(|config| {
+            if let Some(windows) = commands {
+                use fishloc::sim::burst_eval;
+                let packets = burst_eval::packet_errors(&config, &burst_eval::SNRS_DB, seeds)
+                    .context("cannot evaluate command bursts")?;
+                let false_commands = burst_eval::false_commands(&config, windows, windows.div_ceil(100))
+                    .context("cannot evaluate false commands")?;
+                print!("{}", burst_eval::format_tables(&packets, &false_commands));
+                return Ok(());
+            }
             if let Some(cycles) = track {
                 return eval_track(&config, cycles, &snr_db, effects.map(|c| c.0), seed_set);
             }

@@ -6,30 +6,13 @@ use std::path::Path;
 use anyhow::Context;
 
 use fishloc::config::Config;
-use fishloc::core::command;
-use fishloc::core::protocol::FinCommand;
 use fishloc::core::solution::SolverSettings;
 use fishloc::tools::planner;
-use fishloc::tools::transmit::{self, Command, CommandSchedule, CommandSource, ExtraChirp};
+use fishloc::tools::transmit::{self, Command, CommandSchedule, CommandSource};
 
 /// Candidate spacing (m) of `gdop --suggest`, and the coarsest evaluation grid it uses.
 const SUGGEST_CANDIDATE_SPACING_M: f64 = 0.6;
 const SUGGEST_MIN_RESOLUTION_M: f64 = 0.3;
-
-/// The command chirp appended after the sequence for `command`: its `[commands]` waveform on
-/// `commands.speaker` at `commands.at_s`.
-fn command_chirp(config: &Config, command: Command) -> ExtraChirp {
-    let fin_command = match command {
-        Command::Forward => FinCommand::Forward,
-        Command::Left => FinCommand::Left,
-        Command::Right => FinCommand::Right,
-    };
-    ExtraChirp {
-        chirp: command::command_chirp(&config.setup(), fin_command),
-        channel: config.commands.speaker,
-        at_s: config.commands.at_s,
-    }
-}
 
 pub fn transmit(
     config: &Config,
@@ -45,8 +28,12 @@ pub fn transmit(
         (None, None) => CommandSource::Nothing,
     };
     if let Some(path) = write {
-        let extra = command.map(|c| command_chirp(config, c));
-        let file = transmit::build(config, extra.as_ref()).context("cannot build the transmitter file")?;
+        // `--command` writes its single chirp, as before bursts (a schedule's bursts are played).
+        let extras: Vec<_> = command
+            .map(|c| transmit::command_chirp(config, c))
+            .into_iter()
+            .collect();
+        let file = transmit::build(config, &extras).context("cannot build the transmitter file")?;
         file.write_wav(path)?;
         eprintln!(
             "wrote {}: {} channels, {} frames at {} Hz",
@@ -64,9 +51,8 @@ pub fn transmit(
 
 #[cfg(feature = "alsa")]
 fn play_transmitter(config: &Config, source: &CommandSource, cycles: Option<u64>) -> anyhow::Result<()> {
-    let chirp_for = |c: Command| Some(command_chirp(config, c));
     Ok(fishloc::tools::transmit::playback::run_transmitter(
-        config, source, &chirp_for, cycles,
+        config, source, cycles,
     )?)
 }
 

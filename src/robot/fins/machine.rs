@@ -15,6 +15,8 @@ use super::FinLevels;
 struct Timing {
     /// How long a command runs after its latest fresh arrival: command_duration_s capped by timeout_s.
     run_s: f64,
+    /// The fail-safe cap on any command's run (a burst's parameter included).
+    timeout_s: f64,
     tail: FinPatternConfig,
     left: FinPatternConfig,
     right: FinPatternConfig,
@@ -37,6 +39,8 @@ struct Active {
     started_s: f64,
     /// The latest fresh arrival of the command.
     refreshed_s: f64,
+    /// How long it runs after that arrival.
+    run_s: f64,
 }
 
 /// The fin state machine: which fins are on at a given time.
@@ -52,6 +56,7 @@ impl FinStateMachine {
         FinStateMachine {
             timing: Timing {
                 run_s: config.command_duration_s.min(config.timeout_s),
+                timeout_s: config.timeout_s,
                 tail: config.tail,
                 left: config.left,
                 right: config.right,
@@ -64,10 +69,18 @@ impl FinStateMachine {
     /// A fresh command at `now_s`. Repeating the running command extends it without restarting
     /// the oscillation; another command replaces it.
     pub fn command(&mut self, command: FinCommand, now_s: f64) {
+        self.command_lasting(command, now_s, None);
+    }
+
+    /// [`command`](Self::command) running `run_s` (a burst's parameter) instead of the
+    /// configured duration, never beyond `fins.timeout_s`.
+    pub fn command_lasting(&mut self, command: FinCommand, now_s: f64, run_s: Option<f64>) {
+        let run_s = run_s.map_or(self.timing.run_s, |r| r.min(self.timing.timeout_s));
         self.active = match self.active {
             Some(active) if active.command == command && self.ends_s(&active) > now_s && now_s >= active.started_s => {
                 Some(Active {
                     refreshed_s: now_s,
+                    run_s,
                     ..active
                 })
             }
@@ -75,6 +88,7 @@ impl FinStateMachine {
                 command,
                 started_s: now_s,
                 refreshed_s: now_s,
+                run_s,
             }),
         };
         self.last_tick_s = Some(now_s);
@@ -132,7 +146,7 @@ impl FinStateMachine {
     }
 
     fn ends_s(&self, active: &Active) -> f64 {
-        active.refreshed_s + self.timing.run_s
+        active.refreshed_s + active.run_s
     }
 }
 
@@ -159,6 +173,19 @@ fn next_edge_s(pattern: FinPatternConfig, started_s: f64, now_s: f64) -> Option<
 mod tests {
     use super::*;
     use crate::robot::fins::test_support::{config, START};
+
+    #[test]
+    fn a_command_may_last_its_own_time_within_the_timeout() {
+        let c = config();
+        let mut m = FinStateMachine::new(&c);
+        m.command_lasting(FinCommand::Forward, START, Some(1.0));
+        assert!(m.levels(START + 0.1).tail);
+        assert_eq!(m.levels(START + 1.0), FinLevels::OFF);
+        m.command_lasting(FinCommand::Left, START + 2.0, Some(c.timeout_s + 100.0));
+        m.levels(START + 2.0 + c.timeout_s - 0.01);
+        assert_eq!(m.active_command(), Some(FinCommand::Left));
+        assert_eq!(m.levels(START + 2.0 + c.timeout_s), FinLevels::OFF);
+    }
 
     #[test]
     fn commands_drive_the_right_fins() {

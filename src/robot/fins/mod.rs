@@ -189,6 +189,16 @@ impl FinDriver {
         self.machine.command(command, now_s);
     }
 
+    /// A command running `run_s` instead of the configured duration (capped by the timeout).
+    pub fn command_lasting(&mut self, command: FinCommand, now_s: f64, run_s: Option<f64>) {
+        self.machine.command_lasting(command, now_s, run_s);
+    }
+
+    /// Ends any command at once (a `stop` burst); the next tick drives the fins off.
+    pub fn cancel(&mut self) {
+        self.machine.cancel();
+    }
+
     /// Computes the levels at `now_s` and writes them; returns what reached the pins.
     pub fn tick(&mut self, now_s: f64) -> Result<FinLevels, FinError> {
         let levels = self.machine.levels(now_s);

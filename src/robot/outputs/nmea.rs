@@ -157,6 +157,7 @@ mod tests {
                 processing_ms: 0.0,
             },
             frames_captured: None,
+            burst: None,
         }
     }
 

@@ -1,8 +1,8 @@
 //! The transmitter file and the transmitter's command schedule.
 //!
 //! Input: the configuration (localization chirp, `sequence.first_chirp_s`, `sequence.stagger_s`,
-//! speakers in play order) and optionally one extra chirp (a command chirp: waveform, speaker
-//! channel, start time).
+//! speakers in play order) and extra chirps (a command chirp, a command burst: waveform, speaker
+//! channel, start time; [`extras_for`] makes them for a scheduled command).
 //! Output: a [`TransmitFile`]: one channel per speaker, channel i holding the chirp at
 //! `first_chirp_s + i * stagger_s`, silence elsewhere, ending [`TAIL_MARGIN_S`] after the last
 //! chirp -- with the default configuration the layout of the authors' `10ms_chirp_seq.wav`
@@ -10,7 +10,8 @@
 //! played by [`crate::tools::transmit::playback`] (feature `alsa`).
 //!
 //! Also here: the command schedule file `fishloc transmit --play --commands FILE` reads, which
-//! says which command follows the sequence in which period (see [`CommandSchedule::parse`]).
+//! says which command follows the sequence in which period, and for which robot (see
+//! [`CommandSchedule::parse`]).
 
 #[cfg(feature = "alsa")]
 pub mod playback;
@@ -21,6 +22,10 @@ use std::path::{Path, PathBuf};
 use chrono::DateTime;
 
 use crate::config::Config;
+use crate::core::burst::frame::{period_code, Address, BurstCommand, Frame, MAX_PARAMETER};
+use crate::core::burst::{modulation, BurstLayout};
+use crate::core::command;
+use crate::core::protocol::FinCommand;
 use crate::core::signal::chirp::Chirp;
 
 /// Silence after the last chirp: the reference files end 20 ms (960 samples) after it.
@@ -110,15 +115,15 @@ pub fn chirp_start_sample(config: &Config, index: usize) -> usize {
     ((config.sequence.first_chirp_s + index as f64 * config.sequence.stagger_s) * config.fs()).round() as usize
 }
 
-/// Builds the transmitter file for `config`, with `extra` (a command chirp) if given.
-pub fn build(config: &Config, extra: Option<&ExtraChirp>) -> Result<TransmitFile, TransmitError> {
+/// Builds the transmitter file for `config`, with `extras` (a command chirp, a burst).
+pub fn build(config: &Config, extras: &[ExtraChirp]) -> Result<TransmitFile, TransmitError> {
     let channels = config.speakers.len();
     let fs = config.fs();
     let chirp = Chirp::localization(&config.setup());
     let mut placements: Vec<(usize, usize, &[f32])> = (0..channels)
         .map(|i| (i, chirp_start_sample(config, i), chirp.samples()))
         .collect();
-    if let Some(extra) = extra {
+    for extra in extras {
         if extra.channel >= channels {
             return Err(TransmitError::ExtraChannel {
                 channel: extra.channel,
@@ -164,6 +169,24 @@ pub enum Command {
     Right,
 }
 
+impl Command {
+    pub fn fin_command(self) -> FinCommand {
+        match self {
+            Command::Forward => FinCommand::Forward,
+            Command::Left => FinCommand::Left,
+            Command::Right => FinCommand::Right,
+        }
+    }
+
+    pub fn burst_command(self) -> BurstCommand {
+        match self {
+            Command::Forward => BurstCommand::Forward,
+            Command::Left => BurstCommand::Left,
+            Command::Right => BurstCommand::Right,
+        }
+    }
+}
+
 impl std::str::FromStr for Command {
     type Err = String;
     fn from_str(s: &str) -> Result<Command, String> {
@@ -186,6 +209,92 @@ impl std::fmt::Display for Command {
     }
 }
 
+/// A burst's content as a schedule names it; the period index is the transmission's.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct BurstOrder {
+    pub address: Address,
+    pub command: BurstCommand,
+    /// How long the command runs (s, 0-15; 0 for the robot's configured duration).
+    pub parameter: u8,
+}
+
+impl BurstOrder {
+    pub fn frame(&self, period_index: i64) -> Frame {
+        Frame {
+            address: self.address,
+            command: self.command,
+            parameter: self.parameter,
+            period: period_code(period_index),
+        }
+    }
+}
+
+/// What a schedule line asks for.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Scheduled {
+    /// `<when> <command>`: the single chirp (with the bursts scheme, also a burst to all).
+    Chirp(Command),
+    /// `<when> <robot id | all> <command> [parameter]`: a burst.
+    Burst(BurstOrder),
+}
+
+impl std::fmt::Display for Scheduled {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Scheduled::Chirp(c) => write!(f, "{c}"),
+            Scheduled::Burst(b) => write!(f, "burst {} to {} ({} s)", b.command, b.address, b.parameter),
+        }
+    }
+}
+
+/// The chirps that follow the sequence for `scheduled` in period `period_index`, as
+/// `commands.scheme` says: a single chirp (schemes `chirps`, `both`), a burst (`bursts`, `both`;
+/// a single-chirp line is then also a burst to every robot). A burst line under the `chirps`
+/// scheme gives nothing (the schedule's loading refuses it).
+pub fn extras_for(config: &Config, scheduled: Scheduled, period_index: i64) -> Vec<ExtraChirp> {
+    let scheme = config.commands.scheme;
+    let mut extras = Vec::new();
+    let order = match scheduled {
+        Scheduled::Chirp(c) => {
+            if scheme.chirps() {
+                extras.push(command_chirp(config, c));
+            }
+            BurstOrder {
+                address: Address::All,
+                command: c.burst_command(),
+                parameter: 0,
+            }
+        }
+        Scheduled::Burst(order) => order,
+    };
+    if scheme.bursts() {
+        extras.push(burst(config, &order.frame(period_index)));
+    }
+    extras
+}
+
+/// The single command chirp for `command`: its `[commands]` waveform on `commands.speaker` at
+/// `commands.at_s`.
+pub fn command_chirp(config: &Config, command: Command) -> ExtraChirp {
+    ExtraChirp {
+        chirp: command::command_chirp(&config.setup(), command.fin_command()),
+        channel: config.commands.speaker,
+        at_s: config.commands.at_s,
+    }
+}
+
+/// The burst carrying `frame`, on `commands.speaker` at `commands.burst.at_s`.
+pub fn burst(config: &Config, frame: &Frame) -> ExtraChirp {
+    let layout = BurstLayout::new(&config.setup());
+    let samples = modulation::waveform(&layout, frame.encode());
+    ExtraChirp {
+        chirp: Chirp::from_samples(&samples, layout.fs, layout.start_hz, layout.end_hz)
+            .expect("a burst's waveform has chirps in it"),
+        channel: config.commands.speaker,
+        at_s: layout.at_s,
+    }
+}
+
 /// Which command follows the sequence in which period.
 ///
 /// File format (UTF-8 text, one entry per line; `#` starts a comment; blank lines are ignored):
@@ -196,13 +305,18 @@ impl std::fmt::Display for Command {
 /// # or the UTC time of any instant inside the period (RFC 3339)
 /// 2026-12-12T14:00:05Z  left
 /// 179700002  none
+/// # a burst: a robot id (0-62) or `all`, a command, and how long it runs (s, 0-15; 0 or
+/// # absent: the robot's configured duration)
+/// 179700003  3    left  4
+/// 179700004  all  stop
 /// ```
 ///
-/// A command is `forward`, `left`, `right` or `none`. A period not listed carries no command;
-/// a period listed twice is an error.
+/// A single-chirp command is `forward`, `left`, `right` or `none`; a burst's also `stop`,
+/// `dive`, `surface` or `hold`. A burst line needs `commands.scheme` `bursts` or `both`. A
+/// period not listed carries no command; a period listed twice is an error.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct CommandSchedule {
-    by_period: BTreeMap<i64, Option<Command>>,
+    by_period: BTreeMap<i64, Option<Scheduled>>,
 }
 
 impl CommandSchedule {
@@ -229,11 +343,15 @@ impl CommandSchedule {
             if line.is_empty() {
                 continue;
             }
-            let mut fields = line.split_whitespace();
-            let (Some(when), Some(what), None) = (fields.next(), fields.next(), fields.next()) else {
-                return Err(line_error(format!(
-                    "expected `<period index or UTC time> <command>`, got `{line}`"
-                )));
+            let fields: Vec<&str> = line.split_whitespace().collect();
+            let (when, rest) = match fields.as_slice() {
+                [when, rest @ ..] if (1..=3).contains(&rest.len()) => (*when, rest),
+                _ => {
+                    return Err(line_error(format!(
+                        "expected `<period index or UTC time> <command>` or `<period index or UTC time> \
+                         <robot id or all> <command> [parameter]`, got `{line}`"
+                    )))
+                }
             };
             let period = match when.parse::<i64>() {
                 Ok(index) => index,
@@ -247,10 +365,29 @@ impl CommandSchedule {
                     ((unix_s - offset_s) / period_s).floor() as i64
                 }
             };
-            let command = if what.eq_ignore_ascii_case("none") {
-                None
-            } else {
-                Some(what.parse::<Command>().map_err(line_error)?)
+            let command = match rest {
+                [what] if what.eq_ignore_ascii_case("none") => None,
+                [what] => Some(Scheduled::Chirp(what.parse::<Command>().map_err(line_error)?)),
+                [whom, what, parameter @ ..] => {
+                    if !config.commands.scheme.bursts() {
+                        return Err(line_error(format!(
+                            "`{line}` names a robot, but commands.scheme is \"chirps\": only bursts are addressed"
+                        )));
+                    }
+                    let parameter = match parameter {
+                        [] => 0,
+                        [p] => p.parse::<u8>().ok().filter(|&p| p <= MAX_PARAMETER).ok_or_else(|| {
+                            line_error(format!("`{p}` is not a parameter: whole seconds 0-{MAX_PARAMETER}"))
+                        })?,
+                        _ => unreachable!("at most three fields after the time"),
+                    };
+                    Some(Scheduled::Burst(BurstOrder {
+                        address: whom.parse::<Address>().map_err(line_error)?,
+                        command: what.parse::<BurstCommand>().map_err(line_error)?,
+                        parameter,
+                    }))
+                }
+                [] => unreachable!("at least one field after the time"),
             };
             if by_period.insert(period, command).is_some() {
                 return Err(line_error(format!("period {period} is already scheduled")));
@@ -260,7 +397,7 @@ impl CommandSchedule {
     }
 
     /// The command for period `index`, if any.
-    pub fn command_for(&self, index: i64) -> Option<Command> {
+    pub fn command_for(&self, index: i64) -> Option<Scheduled> {
         self.by_period.get(&index).copied().flatten()
     }
 
@@ -285,10 +422,10 @@ pub enum CommandSource {
 }
 
 impl CommandSource {
-    pub fn command_for(&self, period_index: i64) -> Option<Command> {
+    pub fn command_for(&self, period_index: i64) -> Option<Scheduled> {
         match self {
             CommandSource::Nothing => None,
-            CommandSource::Every(c) => Some(*c),
+            CommandSource::Every(c) => Some(Scheduled::Chirp(*c)),
             CommandSource::Schedule(s) => s.command_for(period_index),
         }
     }
@@ -301,7 +438,7 @@ mod tests {
     #[test]
     fn default_layout_is_the_reference_layout() {
         let config = Config::default();
-        let file = build(&config, None).unwrap();
+        let file = build(&config, &[]).unwrap();
         assert_eq!((file.channels, file.sample_rate, file.frames()), (4, 48000, 39840));
         for ch in 0..4 {
             let samples = file.channel(ch);
@@ -327,7 +464,7 @@ mod tests {
             channel: 3,
             at_s: 1.0,
         };
-        let file = build(&config, Some(&extra)).unwrap();
+        let file = build(&config, std::slice::from_ref(&extra)).unwrap();
         assert_eq!(file.frames(), 48000 + 960 + 960);
         assert_eq!(file.channel(3)[48000 + 5], command.samples()[5]);
         assert!(file.channel(2)[48000..].iter().all(|&v| v == 0.0));
@@ -336,7 +473,7 @@ mod tests {
             ..extra.clone()
         };
         assert!(matches!(
-            build(&config, Some(&bad_channel)),
+            build(&config, &[bad_channel]),
             Err(TransmitError::ExtraChannel {
                 channel: 4,
                 channels: 4
@@ -347,7 +484,7 @@ mod tests {
             ..extra.clone()
         };
         assert!(matches!(
-            build(&config, Some(&bad_start)),
+            build(&config, &[bad_start]),
             Err(TransmitError::ExtraStart { .. })
         ));
     }
@@ -358,9 +495,9 @@ mod tests {
         let text = "# test\n179700000 forward\n2026-12-12T14:00:05Z Left # a comment\n\n179700002 none\n";
         let s = CommandSchedule::parse(text, "t", &config).unwrap();
         assert_eq!(s.len(), 3);
-        assert_eq!(s.command_for(179_700_000), Some(Command::Forward));
+        assert_eq!(s.command_for(179_700_000), Some(Scheduled::Chirp(Command::Forward)));
         // 2026-12-12T14:00:05Z is Unix 1797084005: period 179708400 of 10 s.
-        assert_eq!(s.command_for(179_708_400), Some(Command::Left));
+        assert_eq!(s.command_for(179_708_400), Some(Scheduled::Chirp(Command::Left)));
         assert_eq!(s.command_for(179_700_002), None);
         assert_eq!(s.command_for(5), None);
     }
@@ -382,5 +519,74 @@ mod tests {
         assert!(e.to_string().contains("RFC 3339"), "{e}");
         let e = CommandSchedule::parse("1\n", "c", &config).unwrap_err();
         assert!(e.to_string().contains("expected"), "{e}");
+        for (line, problem) in [
+            ("1 63 left", "robot id"),
+            ("1 3 backward", "backward"),
+            ("1 3 left 16", "parameter"),
+            ("1 3 left x", "parameter"),
+            ("1 3 left 4 5", "expected"),
+        ] {
+            let e = CommandSchedule::parse(line, "c", &config).unwrap_err().to_string();
+            assert!(e.contains(problem), "{line}: {e}");
+        }
+        let mut chirps_only = config.clone();
+        chirps_only.commands.scheme = crate::config::CommandScheme::Chirps;
+        let e = CommandSchedule::parse("1 3 left", "c", &chirps_only).unwrap_err();
+        assert!(e.to_string().contains("chirps"), "{e}");
+    }
+
+    #[test]
+    fn schedule_lines_may_name_a_robot() {
+        let config = Config::default();
+        let s = CommandSchedule::parse("10 3 left 4\n11 all stop\n12 forward\n", "t", &config).unwrap();
+        let order = |address, command, parameter| {
+            Some(Scheduled::Burst(BurstOrder {
+                address,
+                command,
+                parameter,
+            }))
+        };
+        assert_eq!(s.command_for(10), order(Address::Robot(3), BurstCommand::Left, 4));
+        assert_eq!(s.command_for(11), order(Address::All, BurstCommand::Stop, 0));
+        assert_eq!(s.command_for(12), Some(Scheduled::Chirp(Command::Forward)));
+    }
+
+    #[test]
+    fn extras_follow_the_scheme() {
+        let mut config = Config::default();
+        let burst_to_3 = Scheduled::Burst(BurstOrder {
+            address: Address::Robot(3),
+            command: BurstCommand::Left,
+            parameter: 2,
+        });
+        let old = Scheduled::Chirp(Command::Right);
+        // Both: an old line gives its chirp and a burst to all; a burst line only the burst.
+        let extras = extras_for(&config, old, 9);
+        assert_eq!(extras.len(), 2);
+        assert_eq!(extras[0].at_s, config.commands.at_s);
+        assert_eq!(extras[1].at_s, config.commands.burst.at_s);
+        let layout = BurstLayout::new(&config.setup());
+        let to_all = Frame {
+            address: Address::All,
+            command: BurstCommand::Right,
+            parameter: 0,
+            period: 1,
+        };
+        assert_eq!(
+            extras[1].chirp.samples(),
+            &modulation::waveform(&layout, to_all.encode())[..]
+        );
+        assert_eq!(extras_for(&config, burst_to_3, 9).len(), 1);
+        config.commands.scheme = crate::config::CommandScheme::Chirps;
+        assert_eq!(extras_for(&config, old, 9).len(), 1);
+        assert!(extras_for(&config, burst_to_3, 9).is_empty());
+        config.commands.scheme = crate::config::CommandScheme::Bursts;
+        let extras = extras_for(&config, old, 9);
+        assert_eq!((extras.len(), extras[0].at_s), (1, config.commands.burst.at_s));
+        // The file holds the burst after the single chirp.
+        config.commands.scheme = crate::config::CommandScheme::Both;
+        let file = build(&config, &extras_for(&config, old, 9)).unwrap();
+        let burst_end = ((config.commands.burst.at_s + 0.395) * 48000.0).round() as usize;
+        assert_eq!(file.frames(), burst_end + 960);
     }
 }

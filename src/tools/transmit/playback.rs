@@ -23,7 +23,7 @@ use crate::config::Config;
 use crate::robot::audio::AudioError;
 use crate::robot::clock::SystemClock;
 use crate::robot::schedule::Schedule;
-use crate::tools::transmit::{Command, CommandSource, ExtraChirp, TransmitFile};
+use crate::tools::transmit::{extras_for, CommandSource, TransmitFile};
 
 /// How long [`Player::open`] waits for the stream's first callback.
 const FIRST_CALLBACK_TIMEOUT: Duration = Duration::from_secs(2);
@@ -211,18 +211,13 @@ impl Player {
 pub const TRANSMIT_LEAD_S: f64 = 0.5;
 
 /// Runs the transmitter: on every period of `[schedule]` (NTP wall clock, the daemon's own
-/// [`Schedule`]) plays the sequence, followed by the period's command chirp when `commands`
-/// names one and `command_chirp` supplies its waveform; logs each cycle. Runs `cycles` periods,
-/// or forever.
-pub fn run_transmitter(
-    config: &Config,
-    commands: &CommandSource,
-    command_chirp: &dyn Fn(Command) -> Option<ExtraChirp>,
-    cycles: Option<u64>,
-) -> Result<(), TransmitterError> {
+/// [`Schedule`]) plays the sequence, followed by the period's command chirp and/or burst when
+/// `commands` names one ([`extras_for`]: as `commands.scheme` says); logs each cycle. Runs
+/// `cycles` periods, or forever.
+pub fn run_transmitter(config: &Config, commands: &CommandSource, cycles: Option<u64>) -> Result<(), TransmitterError> {
     let player = Player::open(PlaybackSettings::from_config(config))?;
     let mut schedule = Schedule::new(config.schedule.period_s, config.schedule.offset_s, TRANSMIT_LEAD_S)?;
-    let sequence = crate::tools::transmit::build(config, None)?;
+    let sequence = crate::tools::transmit::build(config, &[])?;
     log::info!(
         "transmitter on `{}`: {} speakers on device channels {:?}, every {} s at +{} s",
         config.transmit.device,
@@ -235,16 +230,18 @@ pub fn run_transmitter(
     while cycles.is_none_or(|n| played < n) {
         let window = schedule.wait_for_window(&SystemClock, 0.0);
         let command = commands.command_for(window.period_index);
-        let extra = command.and_then(command_chirp);
-        if let (Some(c), None) = (command, &extra) {
+        let extras = command.map_or_else(Vec::new, |c| extras_for(config, c, window.period_index));
+        if let (Some(c), true) = (command, extras.is_empty()) {
             log::warn!(
-                "period {}: no command chirp for `{c}`; playing the sequence alone",
-                window.period_index
+                "period {}: `{c}` is not sent under commands.scheme {:?}; playing the sequence alone",
+                window.period_index,
+                config.commands.scheme
             );
         }
-        let file = match &extra {
-            Some(extra) => crate::tools::transmit::build(config, Some(extra))?,
-            None => sequence.clone(),
+        let file = if extras.is_empty() {
+            sequence.clone()
+        } else {
+            crate::tools::transmit::build(config, &extras)?
         };
         let when = window
             .transmission_utc()
@@ -255,7 +252,7 @@ pub fn run_transmitter(
                     "period {} at {when}: sequence{} queued at stream frame {frame} ({} frames)",
                     window.period_index,
                     command
-                        .filter(|_| extra.is_some())
+                        .filter(|_| !extras.is_empty())
                         .map_or(String::new(), |c| format!(" + {c}")),
                     file.frames()
                 );
