@@ -158,6 +158,7 @@ mod tests {
             },
             frames_captured: None,
             track: None,
+            burst: None,
         }
     }
 
