@@ -1153,6 +1153,7 @@ fn every_bad_results_log_is_refused_by_name() {
         assert!(lines[0].contains(from), "{from} not in {}", lines[0]);
         format!("{}\n{}\n{}\n", lines[0].replacen(from, to, 1), lines[1], lines[2])
     };
+    let this_schema = format!("\"schema\":{}", fishloc::core::report::SCHEMA_VERSION);
     let rows: [ResultsLogRow; 9] = [
         ("control: three cycles from `fishloc run --sim`", good.clone(), None),
         (
@@ -1170,12 +1171,12 @@ fn every_bad_results_log_is_refused_by_name() {
         ),
         (
             "a schema newer than this fishloc",
-            first_replaced("\"schema\":5", "\"schema\":99"),
+            first_replaced(&this_schema, "\"schema\":99"),
             Some(("line 1", "schema 99 is newer than this fishloc reads")),
         ),
         (
             "a schema older than 3 (no sigma_m)",
-            first_replaced("\"schema\":5", "\"schema\":2"),
+            first_replaced(&this_schema, "\"schema\":2"),
             Some(("line 1", "schema 2 is older than 3")),
         ),
         (
