@@ -1170,12 +1170,12 @@ fn every_bad_results_log_is_refused_by_name() {
         ),
         (
             "a schema newer than this fishloc",
-            first_replaced("\"schema\":5", "\"schema\":99"),
+            first_replaced("\"schema\":6", "\"schema\":99"),
             Some(("line 1", "schema 99 is newer than this fishloc reads")),
         ),
         (
             "a schema older than 3 (no sigma_m)",
-            first_replaced("\"schema\":5", "\"schema\":2"),
+            first_replaced("\"schema\":6", "\"schema\":2"),
             Some(("line 1", "schema 2 is older than 3")),
         ),
         (
@@ -1224,6 +1224,96 @@ fn every_bad_results_log_is_refused_by_name() {
         };
         if let Some(f) = failed {
             failures.push(format!("{input}: {f}"));
+        }
+    }
+    assert!(failures.is_empty(), "{}", failures.join("\n"));
+}
+
+/// A schedule for the simulated tank: what it is, its text, the config (default: the template),
+/// the flags besides it (`--sim` or none), and the error's text, or `None` for the control.
+type SimScheduleRow<'a> = (&'a str, &'a str, Option<&'a Path>, &'a [&'a str], Option<&'a str>);
+
+/// `fishloc run --sim --sim-schedule FILE` (the transmitter's schedule, played by the simulated
+/// tank): a bad file is refused by name and line before any cycle; the control runs. Printed as
+/// a table, as the ones above.
+#[test]
+fn every_bad_sim_schedule_is_refused_by_name() {
+    let dir = tempfile::tempdir().unwrap();
+    let chirps = config_file(
+        dir.path(),
+        "chirps.toml",
+        DEFAULT_TOML.replace("scheme = \"both\"", "scheme = \"chirps\""),
+    );
+    let rows: [SimScheduleRow; 5] = [
+        (
+            "control: a burst for robot 3 and a chirp",
+            "10 3 left 2\n11 forward\n",
+            None,
+            &["--sim"],
+            None,
+        ),
+        (
+            "a command that is none of them",
+            "10 3 jump\n",
+            None,
+            &["--sim"],
+            Some("line 1: `jump` is not"),
+        ),
+        (
+            "a period listed twice",
+            "10 left\n10 right\n",
+            None,
+            &["--sim"],
+            Some("line 2: period 10 is already scheduled"),
+        ),
+        (
+            "a burst line with commands.scheme = \"chirps\"",
+            "10 3 left\n",
+            Some(&chirps),
+            &["--sim"],
+            Some("line 1: `10 3 left` names a robot"),
+        ),
+        (
+            "the schedule without the simulated tank",
+            "10 left\n",
+            None,
+            &[],
+            Some("--sim-schedule is what the simulated tank plays"),
+        ),
+    ];
+    let mut failures = Vec::new();
+    println!("| --sim-schedule | what the user sees |\n|---|---|");
+    for (i, (input, text, config, sim, expect)) in rows.iter().enumerate() {
+        let schedule = write(dir.path(), &format!("schedule{i}.txt"), text.as_bytes());
+        let results = dir.path().join(format!("results{i}.jsonl"));
+        let mut args: Vec<&std::ffi::OsStr> = vec!["run".as_ref(), "--cycles".as_ref(), "2".as_ref()];
+        args.extend(sim.iter().map(std::ffi::OsStr::new));
+        args.extend(["--sim-schedule".as_ref(), schedule.as_os_str()]);
+        args.extend(["--results".as_ref(), results.as_os_str()]);
+        if let Some(c) = config {
+            args.extend(["--config".as_ref(), c.as_os_str()]);
+        }
+        let r = run(&args);
+        let first = r.stderr.lines().find(|l| !l.trim().is_empty()).unwrap_or("");
+        println!(
+            "| {input} | exit {}: `{}` |",
+            r.code.unwrap_or(-1),
+            first.replace(&format!("{}/", dir.path().display()), "")
+        );
+        let ok = match expect {
+            None => r.code == Some(0),
+            Some(says) => {
+                r.code.is_some_and(|c| c != 0)
+                    && !r.stderr.contains("panicked")
+                    && (!says.starts_with("line") || first.contains(&format!("schedule{i}.txt")))
+                    && r.stderr.contains(says)
+            }
+        };
+        if !ok {
+            failures.push(format!(
+                "{input}: expected {expect:?}, got exit {:?}: {}",
+                r.code, r.stderr
+            ));
         }
     }
     assert!(failures.is_empty(), "{}", failures.join("\n"));

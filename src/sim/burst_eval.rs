@@ -18,7 +18,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
 
-use crate::config::Config;
+use crate::config::{Config, Setup};
 use crate::core::arrivals::LocateHints;
 use crate::core::burst::demodulator::{BurstReceiver, HeardBurst};
 use crate::core::burst::frame::{Address, BurstCommand, Frame, MAX_ROBOT_ID};
@@ -96,14 +96,15 @@ fn scenario_snr_db(config: &Config, receiver: [f64; 3], farthest_db: f64) -> f64
     farthest_db - 10.0 * (weakest / mean).log10()
 }
 
-fn burst_emission(config: &Config, frame: &Frame) -> Emission {
-    let layout = BurstLayout::new(&config.setup());
+/// The burst carrying `frame`, played by `commands.speaker` at `commands.burst.at_s`.
+pub fn burst_emission(setup: &Setup, frame: &Frame) -> Emission {
+    let layout = BurstLayout::new(setup);
     let samples = modulation::waveform(&layout, frame.encode());
     Emission {
         chirp: Arc::new(
             Chirp::from_samples(&samples, layout.fs, layout.start_hz, layout.end_hz).expect("a burst is not silent"),
         ),
-        speaker: config.commands.speaker,
+        speaker: setup.commands.speaker,
         at_s: layout.at_s,
         amplitude: 1.0,
     }
@@ -133,7 +134,7 @@ pub fn packet_errors(config: &Config, snrs_db: &[f64], seeds: u64) -> Result<Vec
                     snr_db: scenario_snr_db(config, at, snr_db),
                     seed: seed * 100 + i as u64,
                     clock_offset_s: rng.gen_range(-0.02..0.02),
-                    extra: vec![burst_emission(config, &sent)],
+                    extra: vec![burst_emission(&setup, &sent)],
                     ..Scenario::at(at)
                 };
                 simulator.render(&scenario, &mut samples)?;
@@ -240,7 +241,7 @@ pub fn false_commands(config: &Config, windows: usize, other_bursts: usize) -> R
         let scenario = Scenario {
             snr_db: scenario_snr_db(config, at, rng.gen_range(0.0..30.0)),
             seed,
-            extra: vec![burst_emission(config, &sent)],
+            extra: vec![burst_emission(&setup, &sent)],
             ..Scenario::at(at)
         };
         TankSimulator::with_rig(&setup, rig).render(&scenario, &mut rendered)?;

@@ -3,13 +3,13 @@
 //!
 //! Input: the [`Config`], an `Arc<SimClock>` shared with the daemon (true time is the
 //! transmitter's clock, the clock's local reading the receiver's), and [`SimSettings`] (the
-//! robot's path, SNR, multipath, noise seed, which periods carry which command chirp).
+//! robot's path, SNR, multipath, noise seed, which periods carry which command chirp or burst).
 //! Output: per [`AudioSource::capture`], the window whose first sample is taken when the
 //! receiver clock reads `window.start_local_s`, rendered by [`TankSimulator`] with
 //! `config.audio.channels` channels (the microphone in the slot `capture.channel` names, the
 //! others silent, as the ICS43434 fills a stereo frame), after which the clock has advanced to
 //! the window's end, as a live capture would. The [`CaptureTruth`] of every capture (true
-//! position, command, where the sequence landed) is kept in a shared [`TruthLog`].
+//! position, command, burst, where the sequence landed) is kept in a shared [`TruthLog`].
 //!
 //! Timing: true time is the transmitter's clock until a leap second (see
 //! [`SimSettings::leap_seconds_utc_s`]). The simulator puts the first sample at true time 0 and the transmission at
@@ -22,15 +22,18 @@
 //! recorded, rendered with the noise, and the others (cut at the window's edges) added
 //! without noise at the same level.
 
-use std::collections::VecDeque;
+use std::collections::{BTreeMap, VecDeque};
 use std::sync::{Arc, Mutex, MutexGuard};
 
 use crate::config::{ChannelChoice, Config, Setup};
+use crate::core::burst::frame::Frame;
+use crate::core::burst::BURST_S;
 use crate::core::command::{command_chirps, COMMANDS};
 use crate::core::protocol::FinCommand;
 use crate::core::signal::chirp::Chirp;
 use crate::robot::audio::{AudioError, AudioSource, CaptureReport, CaptureWindow};
 use crate::robot::clock::{Clock, SimClock};
+use crate::sim::burst_eval::burst_emission;
 use crate::sim::tank::{Emission, Scenario, TankSimulator, Truth};
 
 /// The robot's path: a horizontal circle, one turn every `period_s` of true time (a radius of
@@ -54,7 +57,16 @@ impl RobotCircle {
     }
 }
 
-/// Which transmissions carry a command chirp, by the transmitter's period index.
+/// What the command speaker plays after one transmission's sequence.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct PeriodCommands {
+    /// A single command chirp at `commands.at_s`.
+    pub chirp: Option<FinCommand>,
+    /// An addressed burst at `commands.burst.at_s`.
+    pub burst: Option<Frame>,
+}
+
+/// Which transmissions carry a command chirp or burst, by the transmitter's period index.
 #[derive(Debug, Clone, PartialEq)]
 pub enum CommandPlan {
     Never,
@@ -62,19 +74,30 @@ pub enum CommandPlan {
     EveryKth {
         k: i64,
     },
-    /// These periods, these commands.
+    /// These periods, these command chirps.
     At(Vec<(i64, FinCommand)>),
+    /// A transmitter's command schedule: these periods, these chirps and bursts (`fishloc run
+    /// --sim --sim-schedule`, built by what reads the schedule file).
+    Schedule(BTreeMap<i64, PeriodCommands>),
 }
 
 impl CommandPlan {
+    /// The single command chirp of period `period_index`, if any.
     pub fn command_for(&self, period_index: i64) -> Option<FinCommand> {
+        self.played(period_index).chirp
+    }
+
+    /// Everything the command speaker plays in period `period_index`.
+    pub fn played(&self, period_index: i64) -> PeriodCommands {
+        let chirp = |chirp| PeriodCommands { chirp, burst: None };
         match self {
-            CommandPlan::Never => None,
+            CommandPlan::Never => PeriodCommands::default(),
             CommandPlan::EveryKth { k } if *k > 0 && period_index.rem_euclid(*k) == 0 => {
-                Some(COMMANDS[period_index.div_euclid(*k).rem_euclid(3) as usize])
+                chirp(Some(COMMANDS[period_index.div_euclid(*k).rem_euclid(3) as usize]))
             }
-            CommandPlan::EveryKth { .. } => None,
-            CommandPlan::At(list) => list.iter().find(|(p, _)| *p == period_index).map(|(_, c)| *c),
+            CommandPlan::EveryKth { .. } => PeriodCommands::default(),
+            CommandPlan::At(list) => chirp(list.iter().find(|(p, _)| *p == period_index).map(|(_, c)| *c)),
+            CommandPlan::Schedule(by_period) => by_period.get(&period_index).copied().unwrap_or_default(),
         }
     }
 }
@@ -130,6 +153,8 @@ pub struct CaptureTruth {
     pub position_m: [f64; 3],
     /// The command chirp played after the sequence, if any.
     pub command: Option<FinCommand>,
+    /// The command burst played after the sequence, if any.
+    pub burst: Option<Frame>,
     /// Receiver clock minus true time at the window's opening (s).
     pub clock_error_s: f64,
     /// Whether every speaker's direct-path chirp lies wholly inside the window.
@@ -266,19 +291,21 @@ impl SimSource {
             multipath: self.settings.multipath,
             seed: self.settings.seed ^ (k as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15),
             silent_speakers: self.settings.silent_speakers.clone(),
-            extra: self
-                .settings
-                .commands
-                .command_for(k)
-                .map(|c| Emission {
-                    chirp: self.chirp_of(c),
-                    speaker: self.command_speaker,
-                    at_s: self.command_at_s,
-                    amplitude: 1.0,
-                })
-                .into_iter()
-                .collect(),
+            extra: self.command_emissions(k),
         }
+    }
+
+    /// The command chirp and burst of period `k`, as the command speaker plays them.
+    fn command_emissions(&self, k: i64) -> Vec<Emission> {
+        let played = self.settings.commands.played(k);
+        let chirp = played.chirp.map(|c| Emission {
+            chirp: self.chirp_of(c),
+            speaker: self.command_speaker,
+            at_s: self.command_at_s,
+            amplitude: 1.0,
+        });
+        let burst = played.burst.map(|frame| burst_emission(&self.setup, &frame));
+        chirp.into_iter().chain(burst).collect()
     }
 
     /// Renders a window of `frames` (more than the configured window) into `self.mono`:
@@ -300,8 +327,8 @@ impl SimSource {
         let simulator = self.long_simulator.as_ref().expect("planned above");
         let sim_error = |e| AudioError::Capture(format!("simulated tank: {e}"));
         let truth = simulator.render(&scenario, &mut self.mono).map_err(sim_error)?;
-        // The transmission before can still be arriving (its command chirp included).
-        let reach_back_s = self.command_at_s + 1.0;
+        // The transmission before can still be arriving (its command chirp and burst included).
+        let reach_back_s = self.command_at_s.max(self.setup.commands.burst.at_s + BURST_S) + 1.0;
         let others = (first - 2..first + 3)
             .filter(|&k| k != first)
             .filter(|&k| {
@@ -357,7 +384,7 @@ impl AudioSource for SimSource {
             .settings
             .path
             .position_at(transmission_true_s + self.sequence_middle_s);
-        let command = self.settings.commands.command_for(period_index);
+        let played = self.settings.commands.played(period_index);
         self.mono.resize(window.frames, 0.0);
 
         out.clear();
@@ -375,7 +402,8 @@ impl AudioSource for SimSource {
             window_true_s,
             transmission_true_s,
             position_m,
-            command,
+            command: played.chirp,
+            burst: played.burst,
             clock_error_s: window.start_local_s - window_true_s,
             sequence_inside,
         });
@@ -513,6 +541,52 @@ mod tests {
         assert_eq!(list.command_for(5), Some(FinCommand::Right));
         assert_eq!(list.command_for(6), None);
         assert_eq!(CommandPlan::Never.command_for(0), None);
+    }
+
+    #[test]
+    fn a_scheduled_burst_is_played_and_heard_from_the_fix() {
+        use crate::core::burst::demodulator::BurstReceiver;
+        use crate::core::burst::frame::{Address, BurstCommand};
+        let config = Config::default();
+        let period = (START / 10.0) as i64 + 1;
+        let frame = Frame {
+            address: Address::Robot(2),
+            command: BurstCommand::Left,
+            parameter: 3,
+            period: 5,
+        };
+        let both = PeriodCommands {
+            chirp: Some(FinCommand::Right),
+            burst: Some(frame),
+        };
+        let plan = CommandPlan::Schedule(BTreeMap::from([(period, both)]));
+        assert_eq!(plan.played(period), both);
+        assert_eq!(plan.command_for(period), Some(FinCommand::Right));
+        assert_eq!(plan.played(period + 1), PeriodCommands::default());
+
+        let clock = Arc::new(SimClock::new(START + 3.0, 0.0).unwrap());
+        let settings = SimSettings {
+            commands: plan,
+            ..SimSettings::default()
+        };
+        let mut source = SimSource::new(&config, clock, settings).unwrap();
+        let window = CaptureWindow {
+            start_local_s: START + 10.0 - config.capture.pre_roll_s,
+            frames: config.window_samples(),
+            sample_rate: config.sample_rate_hz,
+        };
+        let mut frames = Vec::new();
+        source.capture(&window, &mut frames).unwrap();
+        let truth = source.truths().last().unwrap();
+        assert_eq!(
+            (truth.period_index, truth.command, truth.burst),
+            (period, Some(FinCommand::Right), Some(frame))
+        );
+        let mut mono = Vec::new();
+        to_mono(&frames, 2, config.capture.channel, &mut mono).unwrap();
+        let outcome = Locator::new(&config.setup()).locate(&mono, &LocateHints::from_setup(&config.setup()));
+        let heard = BurstReceiver::new(&config.setup()).hear(&mono, &outcome, 0.0).heard();
+        assert_eq!(heard.map(|h| h.frame), Some(Ok(frame)));
     }
 
     #[test]

@@ -158,6 +158,11 @@ enum Command {
         /// the system clock's, so without this a simulated run or a replay sends chrony nothing.
         #[arg(long)]
         chrony_from_sim: bool,
+        /// With --sim: the simulated transmitter plays this command schedule (the file of
+        /// `transmit --commands`: single chirps and bursts for a robot or all, as
+        /// commands.scheme says) instead of a single chirp every third period.
+        #[arg(long, value_name = "FILE")]
+        sim_schedule: Option<PathBuf>,
     },
     /// Drive every fin pin off on the GPIO (for systemd's ExecStopPost).
     ///
@@ -563,6 +568,7 @@ fn main() -> ExitCode {
             sim_drift_ppm,
             sim_clock_offset_s,
             chrony_from_sim,
+            sim_schedule,
         } => load_config(config.as_deref()).and_then(|config| {
             let options = run::RunOptions {
                 sim,
@@ -573,6 +579,7 @@ fn main() -> ExitCode {
                 sim_drift_ppm,
                 sim_clock_offset_s,
                 chrony_from_sim,
+                sim_schedule,
             };
             run::run(config, &options)
         }),

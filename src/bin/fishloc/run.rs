@@ -9,7 +9,7 @@
 //! The fins are those `fins.output` / `--fins` name.
 
 use std::net::UdpSocket;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::Duration;
 
@@ -29,7 +29,8 @@ use fishloc::robot::outputs::FixOutput;
 use fishloc::robot::sink::JsonlFile;
 use fishloc::robot::time_sync::ClockSync;
 use fishloc::sim::depth::SimDepthSensor;
-use fishloc::sim::source::{SimSettings, SimSource, TruthLog};
+use fishloc::sim::source::{CommandPlan, PeriodCommands, SimSettings, SimSource, TruthLog};
+use fishloc::tools::transmit::{played, CommandSchedule};
 
 /// A replay of recordings with start times begins this long before the first, so the window
 /// opening as it began is the first one waited for.
@@ -63,6 +64,8 @@ pub struct RunOptions {
     pub sim_clock_offset_s: f64,
     /// `--chrony-from-sim`: [chrony] also on a simulated or replay clock.
     pub chrony_from_sim: bool,
+    /// `--sim-schedule`: the transmitter's command schedule the simulated tank plays.
+    pub sim_schedule: Option<PathBuf>,
 }
 
 pub fn run(config: Config, options: &RunOptions) -> anyhow::Result<()> {
@@ -84,6 +87,12 @@ pub fn run(config: Config, options: &RunOptions) -> anyhow::Result<()> {
         AudioBackend::Sim => FinOutputKind::Simulated,
         _ => config.fins.output,
     });
+    if options.sim_schedule.is_some() && backend != AudioBackend::Sim {
+        anyhow::bail!(
+            "--sim-schedule is what the simulated tank plays: only with `run --sim` (or audio.backend = \"sim\")"
+        );
+    }
+    let sim_settings = sim_settings(&config, options.sim_schedule.as_deref())?;
     let sink = JsonlFile::open(&results)?;
 
     let mut clock_right_at_start = false;
@@ -94,7 +103,7 @@ pub fn run(config: Config, options: &RunOptions) -> anyhow::Result<()> {
                     .with_drift_ppm(options.sim_drift_ppm)
                     .with_offset_s(options.sim_clock_offset_s),
             );
-            let source = SimSource::new(&config, Arc::clone(&clock), SimSettings::default())
+            let source = SimSource::new(&config, Arc::clone(&clock), sim_settings)
                 .context("cannot set up the simulated tank")?;
             let truths = source.truths();
             let fins = fins(&config, fin_output, clock.clone())?;
@@ -134,6 +143,7 @@ pub fn run(config: Config, options: &RunOptions) -> anyhow::Result<()> {
         .cycles
         .or((backend == AudioBackend::Sim).then_some(DEFAULT_SIM_CYCLES));
     let outputs = outputs(&config, backend, options.chrony_from_sim, nmea_socket)?;
+    let period_now = ((clock.now_s() - config.schedule.offset_s) / config.schedule.period_s).floor() as i64;
     let depth = depth_gauge(&config, backend)?;
     let mut daemon = Daemon::new(DaemonParts {
         config,
@@ -154,9 +164,10 @@ pub fn run(config: Config, options: &RunOptions) -> anyhow::Result<()> {
     }
     if truths.is_some() {
         println!(
-            "simulated tank: receiver clock {:+.1} ms, {:+.1} ppm; results to {}",
+            "simulated tank: receiver clock {:+.1} ms, {:+.1} ppm; now in period {}; results to {}",
             options.sim_clock_offset_s * 1e3,
             options.sim_drift_ppm,
+            period_now,
             results.display()
         );
     }
@@ -165,6 +176,28 @@ pub fn run(config: Config, options: &RunOptions) -> anyhow::Result<()> {
         log::info!("stopped on request");
     }
     Ok(())
+}
+
+/// The simulated tank's robot and what its transmitter plays: with `schedule`, that command
+/// schedule file's chirps and bursts, as `fishloc transmit` would play them under
+/// `commands.scheme`; without, a single chirp every third period.
+fn sim_settings(config: &Config, schedule: Option<&Path>) -> anyhow::Result<SimSettings> {
+    let Some(path) = schedule else {
+        return Ok(SimSettings::default());
+    };
+    let schedule = CommandSchedule::load(path, config)?;
+    let by_period = schedule
+        .commands()
+        .map(|(k, scheduled)| {
+            let (chirp, burst) = played(config, scheduled, k);
+            let chirp = chirp.map(|c| c.fin_command());
+            (k, PeriodCommands { chirp, burst })
+        })
+        .collect();
+    Ok(SimSettings {
+        commands: CommandPlan::Schedule(by_period),
+        ..SimSettings::default()
+    })
 }
 
 /// The depth sensor `[depth]` names: the MS5837 on the robot, or the simulated one (only on the
@@ -369,9 +402,20 @@ fn describe(report: &CycleReport, truths: Option<&TruthLog>) -> String {
         (None, Some(sent)) => format!("none (missed {sent:?})").to_lowercase(),
         (None, None) => "none".into(),
     };
+    let burst = match &r.burst {
+        Some(b) if !b.crc_ok => format!("  burst for {}: CRC bad", b.address),
+        Some(b) => format!(
+            "  burst for {}: {} {} s, {}",
+            b.address,
+            b.command.map_or("?", |c| c.name()),
+            b.parameter.unwrap_or(0),
+            if b.obeyed { "obeyed" } else { "not obeyed" }
+        ),
+        None => String::new(),
+    };
     let on = |b: bool| if b { "on " } else { "off" };
     let mut line = format!(
-        "#{:<4} {}  {:<9}  {position}  clock {:+.3} ms {:+.1} ppm{}  command {command}  fins tail {} left {} right {}",
+        "#{:<4} {}  {:<9}  {position}  clock {:+.3} ms {:+.1} ppm{}  command {command}{burst}  fins tail {} left {} right {}",
         r.cycle,
         r.time_utc,
         r.state.name(),

@@ -247,30 +247,32 @@ impl std::fmt::Display for Scheduled {
     }
 }
 
-/// The chirps that follow the sequence for `scheduled` in period `period_index`, as
+/// What the command speaker plays for `scheduled` in period `period_index`, as
 /// `commands.scheme` says: a single chirp (schemes `chirps`, `both`), a burst (`bursts`, `both`;
 /// a single-chirp line is then also a burst to every robot). A burst line under the `chirps`
 /// scheme gives nothing (the schedule's loading refuses it).
-pub fn extras_for(config: &Config, scheduled: Scheduled, period_index: i64) -> Vec<ExtraChirp> {
+pub fn played(config: &Config, scheduled: Scheduled, period_index: i64) -> (Option<Command>, Option<Frame>) {
     let scheme = config.commands.scheme;
-    let mut extras = Vec::new();
-    let order = match scheduled {
-        Scheduled::Chirp(c) => {
-            if scheme.chirps() {
-                extras.push(command_chirp(config, c));
-            }
+    let (chirp, order) = match scheduled {
+        Scheduled::Chirp(c) => (
+            scheme.chirps().then_some(c),
             BurstOrder {
                 address: Address::All,
                 command: c.burst_command(),
                 parameter: 0,
-            }
-        }
-        Scheduled::Burst(order) => order,
+            },
+        ),
+        Scheduled::Burst(order) => (None, order),
     };
-    if scheme.bursts() {
-        extras.push(burst(config, &order.frame(period_index)));
-    }
-    extras
+    (chirp, scheme.bursts().then(|| order.frame(period_index)))
+}
+
+/// The chirps that follow the sequence for `scheduled` in period `period_index`: those
+/// [`played`] names.
+pub fn extras_for(config: &Config, scheduled: Scheduled, period_index: i64) -> Vec<ExtraChirp> {
+    let (chirp, frame) = played(config, scheduled, period_index);
+    let chirp = chirp.map(|c| command_chirp(config, c));
+    chirp.into_iter().chain(frame.map(|f| burst(config, &f))).collect()
 }
 
 /// The single command chirp for `command`: its `[commands]` waveform on `commands.speaker` at
@@ -399,6 +401,11 @@ impl CommandSchedule {
     /// The command for period `index`, if any.
     pub fn command_for(&self, index: i64) -> Option<Scheduled> {
         self.by_period.get(&index).copied().flatten()
+    }
+
+    /// Every period that carries a command, ascending, with its command.
+    pub fn commands(&self) -> impl Iterator<Item = (i64, Scheduled)> + '_ {
+        self.by_period.iter().filter_map(|(&k, c)| c.map(|c| (k, c)))
     }
 
     pub fn len(&self) -> usize {
@@ -538,7 +545,7 @@ mod tests {
     #[test]
     fn schedule_lines_may_name_a_robot() {
         let config = Config::default();
-        let s = CommandSchedule::parse("10 3 left 4\n11 all stop\n12 forward\n", "t", &config).unwrap();
+        let s = CommandSchedule::parse("10 3 left 4\n11 all stop\n13 none\n12 forward\n", "t", &config).unwrap();
         let order = |address, command, parameter| {
             Some(Scheduled::Burst(BurstOrder {
                 address,
@@ -549,6 +556,8 @@ mod tests {
         assert_eq!(s.command_for(10), order(Address::Robot(3), BurstCommand::Left, 4));
         assert_eq!(s.command_for(11), order(Address::All, BurstCommand::Stop, 0));
         assert_eq!(s.command_for(12), Some(Scheduled::Chirp(Command::Forward)));
+        let listed: Vec<i64> = s.commands().map(|(k, _)| k).collect();
+        assert_eq!(listed, [10, 11, 12], "ascending, `none` left out");
     }
 
     #[test]
