@@ -24,7 +24,7 @@ use crate::core::pipeline::Outcome;
 use crate::core::protocol::FinCommand;
 use crate::core::setup::{CommandChirpSpec, Setup};
 use crate::core::signal::chirp::Chirp;
-use crate::core::signal::matched_filter::MatchedFilter;
+use crate::core::signal::matched_filter::{tamed, MatchedFilter};
 
 /// Search starts this long before the chirp is due (s): the start estimate's error.
 pub const SEARCH_BEFORE_S: f64 = 0.05;
@@ -32,10 +32,6 @@ pub const SEARCH_BEFORE_S: f64 = 0.05;
 pub const SEARCH_AFTER_S: f64 = 0.05;
 /// Rayleigh noise: rms / median of the envelope.
 const RAYLEIGH_RMS_PER_MEDIAN: f64 = 1.201_122_4;
-/// A segment louder than this (2^64) is scaled down before filtering, so that the filters' f32
-/// sums (gain at most FFT size squared times template length, far below 3.4e38 / 2^64 = 1.8e19)
-/// cannot overflow to infinity.
-const MAX_SEGMENT_PEAK: f32 = 18_446_744_073_709_551_616.0;
 
 /// The three commands in bank order.
 pub const COMMANDS: [FinCommand; 3] = [FinCommand::Forward, FinCommand::Left, FinCommand::Right];
@@ -233,19 +229,6 @@ pub struct CommandTrace {
     /// The envelope's noise floor (Rayleigh rms from its median) that [`CommandBank::classify`]
     /// scores against; `None` when the segment is silent.
     pub noise: Option<f64>,
-}
-
-/// `segment`, or when it is louder than [`MAX_SEGMENT_PEAK`] (but finite) a copy scaled by a
-/// power of two into `scaled`: exact, and the SNR does not depend on the scale.
-fn tamed<'a>(segment: &'a [f32], scaled: &'a mut Vec<f32>) -> &'a [f32] {
-    let peak = segment.iter().fold(0.0f32, |m, v| m.max(v.abs()));
-    if !(peak > MAX_SEGMENT_PEAK && peak.is_finite()) {
-        return segment;
-    }
-    let scale = 0.5f64.powi(f64::from(peak).log2().ceil() as i32);
-    scaled.clear();
-    scaled.extend(segment.iter().map(|&v| (f64::from(v) * scale) as f32));
-    scaled
 }
 
 /// The largest envelope sample of `segment` through `filter` over the envelope's noise floor (dB).

@@ -21,6 +21,7 @@ use super::{BurstLayout, BURST_S, CANDIDATES, CHIRP_S, SLOT_S, SUB_BANDS, SYMBOL
 use crate::core::geometry::distance;
 use crate::core::pipeline::Outcome;
 use crate::core::setup::Setup;
+use crate::core::signal::matched_filter::tamed;
 
 /// Lags scored before a symbol's direct path is due (s): the timing's error, with room.
 pub const EARLY_S: f64 = 0.001;
@@ -30,9 +31,6 @@ pub const LATE_S: f64 = 0.005;
 const LAG_STEP: usize = 3;
 /// A margin with silent runners-up (dB).
 const MAX_MARGIN_DB: f64 = 99.0;
-/// A segment louder than this is scaled down by a power of two first, so that the f32 filter
-/// sums cannot overflow (as the command chirps' bank does).
-const MAX_SEGMENT_PEAK: f32 = 18_446_744_073_709_551_616.0;
 
 /// What the demodulator made of one burst's place in a recording.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -221,20 +219,6 @@ impl BurstReceiver {
             snr_db: 0.5 * (sorted[SYMBOLS / 2 - 1] + sorted[SYMBOLS / 2]),
         })
     }
-}
-
-/// `segment`, or when it is louder than [`MAX_SEGMENT_PEAK`] (but finite) a copy scaled by a
-/// power of two into `scaled` (planned to hold the longest segment): the margins do not
-/// depend on the scale.
-fn tamed<'a>(segment: &'a [f32], scaled: &'a mut Vec<f32>) -> &'a [f32] {
-    let peak = segment.iter().fold(0.0f32, |m, v| m.max(v.abs()));
-    if !(peak > MAX_SEGMENT_PEAK && peak.is_finite()) {
-        return segment;
-    }
-    let scale = 0.5f64.powi(f64::from(peak).log2().ceil() as i32);
-    scaled.clear();
-    scaled.extend(segment.iter().map(|&v| (f64::from(v) * scale) as f32));
-    scaled
 }
 
 #[cfg(test)]

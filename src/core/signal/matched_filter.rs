@@ -550,6 +550,25 @@ fn coarse_noise_rms(re: &[f32], im: &[f32], decimation: usize, decimated_templat
     variance.max(f32::MIN_POSITIVE).sqrt()
 }
 
+/// A segment louder than this (2^64) is scaled down before filtering, so that a filter's f32
+/// sums (gain at most FFT size squared times template length, far below 3.4e38 / 2^64 = 1.8e19)
+/// cannot overflow to infinity.
+pub const MAX_SEGMENT_PEAK: f32 = 18_446_744_073_709_551_616.0;
+
+/// `segment`, or when it is louder than [`MAX_SEGMENT_PEAK`] (but finite) a copy scaled by a
+/// power of two into `scaled` (planned by the caller to hold its longest segment): exact, so
+/// SNRs and margins do not depend on the scale.
+pub fn tamed<'a>(segment: &'a [f32], scaled: &'a mut Vec<f32>) -> &'a [f32] {
+    let peak = segment.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+    if !(peak > MAX_SEGMENT_PEAK && peak.is_finite()) {
+        return segment;
+    }
+    let scale = 0.5f64.powi(f64::from(peak).log2().ceil() as i32);
+    scaled.clear();
+    scaled.extend(segment.iter().map(|&v| (f64::from(v) * scale) as f32));
+    scaled
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
