@@ -283,6 +283,15 @@ fn assert_fixes_and_no_wrong_command(run: &Run, label: &str) {
     assert_fixes_from_cycle(run, label, 0);
 }
 
+/// The cycles whose clock sample the filter rejected.
+fn clock_rejected_cycles(run: &Run) -> Vec<u64> {
+    run.reports
+        .iter()
+        .filter(|r| r.record.clock.rejected.is_some())
+        .map(|r| r.record.cycle)
+        .collect()
+}
+
 /// The same, the fixes' accuracy from cycle index `first` on.
 fn assert_fixes_from_cycle(run: &Run, label: &str, first: usize) {
     for (i, (r, t)) in run.reports.iter().zip(&run.truths).enumerate() {
@@ -339,12 +348,7 @@ fn a_clock_step_realigns_within_one_cycle_and_never_captures_twice() {
                 r.record.clock
             );
         }
-        let rejected: Vec<u64> = run
-            .reports
-            .iter()
-            .filter(|r| r.record.clock.rejected.is_some())
-            .map(|r| r.record.cycle)
-            .collect();
+        let rejected = clock_rejected_cycles(&run);
         if delta.abs() >= 100.0 {
             // Whole periods: the transmission sits where it was in the window, the measured
             // offset does not move, nothing to reject.
@@ -388,12 +392,7 @@ fn a_receiver_drifting_500_ppm_keeps_every_window_on_the_sequence() {
     // accuracy is not asserted; their commands are. The filter models the wrong hint, so it
     // withholds none of those cycles.
     assert_fixes_from_cycle(&run, "500 ppm", 2);
-    let rejected: Vec<u64> = run
-        .reports
-        .iter()
-        .filter(|r| r.record.clock.rejected.is_some())
-        .map(|r| r.record.cycle)
-        .collect();
+    let rejected = clock_rejected_cycles(&run);
     assert!(rejected.is_empty(), "clock rejected in cycles {rejected:?}");
     let last = &run.reports.last().unwrap().record.clock;
     assert!((last.drift_ppm - 500.0).abs() < 5.0, "{last:?}");
