@@ -9,7 +9,7 @@ reference=${FISHLOC_REFERENCE_DIR:-$root/../shared/reference}
 corpus=$here/corpus
 mkdir -p "$corpus/wav_locate" "$corpus/config" "$corpus/samples_locate" "$corpus/solver" "$corpus/command" \
     "$corpus/dataset" "$corpus/depth_decode" "$corpus/results_log" "$corpus/results_track" \
-    "$corpus/replay_start_time"
+    "$corpus/replay_start_time" "$corpus/burst"
 
 if [ -f "$reference/10ms_chirp_seq.wav" ]; then
     cp -f "$reference"/*.wav "$corpus/wav_locate/"
@@ -62,11 +62,12 @@ printf '{"start_utc": "2026-12-18T01:30:00.000Z"}' >"$corpus/replay_start_time/s
 printf 'rec-20261218T013000.250Z.wav' >"$corpus/replay_start_time/basic-name"
 printf '2026-12-18T03:30:00+02:00.wav' >"$corpus/replay_start_time/rfc3339-name"
 
-# samples_locate, solver, command and depth_decode take structured input (the arbitrary crate): a few random seeds.
+# samples_locate, solver, command, burst and depth_decode take structured input (the arbitrary crate): a few random seeds.
 for i in 1 2 3 4; do
     head -c 256 /dev/urandom >"$corpus/samples_locate/random-$i"
     head -c 256 /dev/urandom >"$corpus/solver/random-$i"
     head -c 256 /dev/urandom >"$corpus/command/random-$i"
+    head -c 256 /dev/urandom >"$corpus/burst/random-$i"
     head -c 26 /dev/urandom >"$corpus/depth_decode/random-$i"
 done
 echo "seed.sh: corpora in $corpus"

@@ -1319,3 +1319,76 @@ fn every_bad_sim_schedule_is_refused_by_name() {
     }
     assert!(failures.is_empty(), "{}", failures.join("\n"));
 }
+
+/// `fishloc simulate --command ORDER` (a schedule line without its time): a bad order is refused
+/// by name before anything is written; the control's recording carries the burst `locate`
+/// then reports.
+#[test]
+fn every_bad_simulated_command_is_refused_by_name() {
+    let dir = tempfile::tempdir().unwrap();
+    let chirps = config_file(
+        dir.path(),
+        "chirps.toml",
+        DEFAULT_TOML.replace("scheme = \"both\"", "scheme = \"chirps\""),
+    );
+    let rows: [(&str, &str, Option<&Path>, Option<&str>); 5] = [
+        ("control: a burst for robot 5", "5 right 3", None, None),
+        (
+            "a command that is none of them",
+            "5 wiggle",
+            None,
+            Some("`wiggle` is not a command"),
+        ),
+        (
+            "a parameter beyond 15 s",
+            "all left 16",
+            None,
+            Some("`16` is not a parameter: whole seconds 0-15"),
+        ),
+        ("a robot id beyond 62", "64 left", None, Some("64")),
+        (
+            "a burst with commands.scheme = \"chirps\"",
+            "3 left",
+            Some(&chirps),
+            Some("names a robot, but commands.scheme is \"chirps\""),
+        ),
+    ];
+    let mut failures = Vec::new();
+    println!("| simulate --command | what the user sees |\n|---|---|");
+    for (i, (input, order, config, expect)) in rows.iter().enumerate() {
+        let output = dir.path().join(format!("command{i}.wav"));
+        let mut args: Vec<&std::ffi::OsStr> = vec!["simulate".as_ref(), "--position".as_ref(), "0.5,-0.3,1.2".as_ref()];
+        args.extend(["--command".as_ref(), std::ffi::OsStr::new(order)]);
+        args.extend(["--output".as_ref(), output.as_os_str()]);
+        if let Some(c) = config {
+            args.extend(["--config".as_ref(), c.as_os_str()]);
+        }
+        let r = run(&args);
+        let first = r.stderr.lines().find(|l| !l.trim().is_empty()).unwrap_or("");
+        println!("| {input} | exit {}: `{first}` |", r.code.unwrap_or(-1));
+        let ok = match expect {
+            None => {
+                let located = run(&["locate".as_ref(), output.as_os_str()]);
+                let record: serde_json::Value = serde_json::from_str(located.stdout.trim()).unwrap_or_default();
+                r.code == Some(0)
+                    && record["burst"]["address"] == 5
+                    && record["burst"]["crc_ok"] == true
+                    && record["burst"]["command"] == "right"
+                    && record["burst"]["parameter"] == 3
+            }
+            Some(says) => {
+                r.code.is_some_and(|c| c != 0)
+                    && !r.stderr.contains("panicked")
+                    && r.stderr.contains(says)
+                    && !output.exists()
+            }
+        };
+        if !ok {
+            failures.push(format!(
+                "{input}: expected {expect:?}, got exit {:?}: {}",
+                r.code, r.stderr
+            ));
+        }
+    }
+    assert!(failures.is_empty(), "{}", failures.join("\n"));
+}

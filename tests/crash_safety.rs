@@ -68,3 +68,24 @@ fn sigkill_never_tears_or_loses_a_line() {
     let total = snapshots.last().map_or(0, Vec::len);
     assert!(total >= 20, "the daemon wrote only {total} lines in 20 runs");
 }
+
+/// A one-shot command whose reader has gone (`fishloc locate REC | head`) ends on SIGPIPE as Unix
+/// tools do: no panic, nothing on stderr about a failed print.
+#[test]
+fn a_closed_pipe_ends_a_one_shot_command_quietly() {
+    use std::os::unix::process::ExitStatusExt;
+    let golden = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/golden/fix_s16.wav");
+    let mut child = common::fishloc()
+        .arg("locate")
+        .arg(&golden)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    // Closed before the locator can have printed anything: its one write meets no reader.
+    drop(child.stdout.take());
+    let out = child.wait_with_output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.signal(), Some(libc::SIGPIPE), "{:?}: {stderr}", out.status);
+    assert!(!stderr.contains("panicked"), "{stderr}");
+}

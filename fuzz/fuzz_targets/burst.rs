@@ -1,5 +1,6 @@
 //! Fuzz target: the command burst's inputs. (1) Arbitrary text as a transmitter command
-//! schedule (`CommandSchedule::parse`, old and robot-naming lines) under each command scheme:
+//! schedule (`CommandSchedule::parse`, old and robot-naming lines, as `transmit --commands`,
+//! `run --sim-schedule` and, after a time of 0, `simulate --command` read it) under each scheme:
 //! it must return, and every period it lists gives extras the transmitter file accepts.
 //! (2) Arbitrary audio, timing and `[commands.burst]` / `commands.scheme` knobs →
 //! `BurstReceiver::demodulate` and `heard`: they must return; margins are finite and within

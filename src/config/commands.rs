@@ -99,8 +99,8 @@ mod tests {
             ("robot_id = 0", "robot_id = 63", "commands.burst.robot_id"),
             ("scheme = \"both\"", "scheme = \"morse\"", "scheme"),
             (
-                "start_hz = 9500.0\nend_hz = 13000.0",
-                "start_hz = 9500.0\nend_hz = 10000.0",
+                "start_hz = 8700.0\nend_hz = 11700.0",
+                "start_hz = 8700.0\nend_hz = 9200.0",
                 "commands.burst.end_hz",
             ),
             (

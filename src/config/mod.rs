@@ -595,7 +595,7 @@ mod tests {
                 .replace("scheme = \"both\"", "scheme = \"bursts\"")
         })
         .unwrap();
-        let burst_band = |band: &'static str| move |t: &str| t.replace("start_hz = 9500.0\nend_hz = 13000.0", band);
+        let burst_band = |band: &'static str| move |t: &str| t.replace("start_hz = 8700.0\nend_hz = 11700.0", band);
         let e = refused(edited(burst_band("start_hz = 3000.0\nend_hz = 5000.0")));
         assert!(
             e.contains("commands.burst.start_hz") && e.contains("localization"),

@@ -9,6 +9,8 @@
 
 use serde::{Deserialize, Serialize};
 
+use crate::core::burst::demodulator::HeardBurst;
+use crate::core::burst::frame::{Address, BurstCommand};
 use crate::core::command::DetectedCommand;
 use crate::core::pipeline::{Outcome, Status};
 use crate::core::solution::Solution;
@@ -55,9 +57,44 @@ pub struct SpeakerRecord {
     pub sigma_m: Option<f64>,
 }
 
+/// A command burst heard from a fix's transmission start (docs/COMMANDS.md), for whomever it
+/// was: in the FIX record (`locate`) and the daemon's results line.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct BurstReport {
+    /// Whom the word names (a robot id or `"all"`), whether or not its CRC holds.
+    pub address: Address,
+    pub crc_ok: bool,
+    /// The median symbol margin (dB, 0.01).
+    pub snr_db: f64,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub command: Option<BurstCommand>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub parameter: Option<u8>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub period: Option<u8>,
+    /// The symbol (0-15) whose runner-up candidate made the CRC hold.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub corrected_symbol: Option<usize>,
+}
+
+impl BurstReport {
+    pub fn of(heard: &HeardBurst) -> BurstReport {
+        let frame = heard.frame.ok();
+        BurstReport {
+            address: heard.address,
+            crc_ok: frame.is_some(),
+            snr_db: round(heard.snr_db, 2),
+            command: frame.map(|f| f.command),
+            parameter: frame.map(|f| f.parameter),
+            period: frame.map(|f| f.period),
+            corrected_symbol: heard.corrected_symbol,
+        }
+    }
+}
+
 /// The version of docs/RECORDS.md the records follow; each addition bumps it and is noted in
 /// its changelog.
-pub const SCHEMA_VERSION: u32 = 6;
+pub const SCHEMA_VERSION: u32 = 7;
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct FixRecord {
@@ -107,6 +144,9 @@ pub struct FixRecord {
     /// The command chirp heard from the fix's transmission start ([`FixRecord::with_command`]).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub command: Option<DetectedCommand>,
+    /// The command burst heard from the fix's transmission start ([`FixRecord::with_burst`]).
+    #[serde(default, skip_deserializing, skip_serializing_if = "Option::is_none")]
+    pub burst: Option<BurstReport>,
     pub speakers: Vec<SpeakerRecord>,
 }
 
@@ -165,6 +205,7 @@ impl FixRecord {
             sample_clock_ppm: solution.and_then(|s| s.sample_clock).map(|c| round(c.ppm, 2)),
             sample_clock_sigma_ppm: solution.and_then(|s| s.sample_clock).map(|c| round(c.sigma_ppm, 2)),
             command: None,
+            burst: None,
             speakers: outcome
                 .speakers
                 .iter()
@@ -193,6 +234,15 @@ impl FixRecord {
             ..c
         });
         FixRecord { command, ..self }
+    }
+
+    /// The record with the command burst heard in its recording
+    /// ([`BurstReceiver::hear`](crate::core::burst::demodulator::BurstReceiver::hear)).
+    pub fn with_burst(self, burst: Option<HeardBurst>) -> FixRecord {
+        FixRecord {
+            burst: burst.as_ref().map(BurstReport::of),
+            ..self
+        }
     }
 
     /// One JSON line (no trailing newline).
@@ -299,6 +349,15 @@ pub(crate) mod tests {
                 command: crate::core::protocol::FinCommand::Left,
                 snr_db: 30.0,
                 margin_db: 20.0,
+            }),
+            burst: Some(BurstReport {
+                address: Address::All,
+                crc_ok: true,
+                snr_db: 20.0,
+                command: Some(BurstCommand::Stop),
+                parameter: Some(0),
+                period: Some(3),
+                corrected_symbol: Some(2),
             }),
             speakers: vec![speaker],
         }

@@ -44,13 +44,13 @@ use serde::Serialize;
 
 use crate::config::Config;
 use crate::core::arrivals::LocateHints;
-use crate::core::burst::demodulator::{BurstReceiver, HeardBurst};
-use crate::core::burst::frame::{Address, BurstCommand, Frame};
+use crate::core::burst::demodulator::BurstReceiver;
+use crate::core::burst::frame::{BurstCommand, Frame};
 use crate::core::capture::{to_mono, CaptureInfo};
 use crate::core::command::{CommandBank, DetectedCommand};
 use crate::core::pipeline::{Locator, NoSignalReason, Outcome, Verdict};
 use crate::core::protocol::FinCommand;
-use crate::core::report::FixRecord;
+use crate::core::report::{BurstReport, FixRecord};
 use crate::core::solution::DepthMeasurement;
 use crate::core::tracking::TrackingError;
 use crate::robot::acquisition::{Acquisition, AcquisitionState, WindowOutcome};
@@ -158,37 +158,14 @@ pub struct CycleRecord {
     pub burst: Option<BurstRecord>,
 }
 
-/// A command burst as the results line logs it.
+/// A command burst as the results line logs it: as the FIX record would, and whether this
+/// robot acted on it.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct BurstRecord {
-    /// Whom the word names (a robot id or `"all"`), whether or not its CRC holds.
-    pub address: Address,
-    pub crc_ok: bool,
-    /// The median symbol margin (dB, 0.01).
-    pub snr_db: f64,
+    #[serde(flatten)]
+    pub heard: BurstReport,
     /// Whether this robot acted on it: CRC good, addressed to it or all, a command it can do.
     pub obeyed: bool,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub command: Option<BurstCommand>,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub parameter: Option<u8>,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub period: Option<u8>,
-}
-
-impl BurstRecord {
-    fn new(heard: &HeardBurst, obeyed: bool) -> BurstRecord {
-        let frame = heard.frame.ok();
-        BurstRecord {
-            address: heard.address,
-            crc_ok: frame.is_some(),
-            snr_db: (heard.snr_db * 100.0).round() / 100.0,
-            obeyed,
-            command: frame.map(|f| f.command),
-            parameter: frame.map(|f| f.parameter),
-            period: frame.map(|f| f.period),
-        }
-    }
 }
 
 /// Where a cycle's time went (real milliseconds, monotonic clock).
@@ -438,10 +415,12 @@ impl Daemon {
         let fins = self.drive_fins(chirp.filter(|_| !acted), obeyed_burst.filter(|_| acted));
         if let Some(b) = &burst {
             log::info!(
-                "cycle {}: burst for {} ({:.1} dB): {}",
+                "cycle {}: burst for {} ({:.1} dB{}): {}",
                 self.cycle,
                 b.address,
                 b.snr_db,
+                b.corrected_symbol
+                    .map_or(String::new(), |n| format!(", symbol {n} corrected")),
                 match (b.frame, acted) {
                     (Ok(f), true) => format!("{} {} s, obeyed", f.command, f.parameter),
                     (Ok(f), false) if obeyed_burst.is_some() => format!("{}: no actuator for it", f.command),
@@ -467,7 +446,10 @@ impl Daemon {
             },
             frames_captured,
             track,
-            burst: burst.map(|b| BurstRecord::new(&b, acted)),
+            burst: burst.map(|b| BurstRecord {
+                heard: BurstReport::of(&b),
+                obeyed: acted,
+            }),
         };
         let sink_error = match serde_json::to_string(&record) {
             Ok(line) => self.sink.write_line(&line).err().map(|e| e.to_string()),
@@ -767,6 +749,7 @@ pub(crate) mod tests {
     use std::collections::BTreeSet;
 
     use super::*;
+    use crate::core::burst::frame::Address;
     use crate::core::report::tests::{doc_column, field_names, full_record};
     use crate::core::tracking::Verdict;
     use crate::robot::clock::{SimClock, SystemClock};
@@ -845,13 +828,16 @@ pub(crate) mod tests {
                 ],
             }),
             burst: Some(BurstRecord {
-                address: Address::Robot(3),
-                crc_ok: true,
-                snr_db: 25.0,
+                heard: BurstReport {
+                    address: Address::Robot(3),
+                    crc_ok: true,
+                    snr_db: 25.0,
+                    command: Some(BurstCommand::Left),
+                    parameter: Some(4),
+                    period: Some(1),
+                    corrected_symbol: Some(9),
+                },
                 obeyed: true,
-                command: Some(BurstCommand::Left),
-                parameter: Some(4),
-                period: Some(1),
             }),
         }
     }

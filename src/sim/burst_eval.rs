@@ -26,14 +26,22 @@ use crate::core::burst::{modulation, BurstLayout, BURST_S};
 use crate::core::geometry::distance;
 use crate::core::pipeline::Locator;
 use crate::core::signal::chirp::Chirp;
-use crate::sim::eval::paper_positions;
+use crate::sim::eval::{paper_positions, SeedSet};
 use crate::sim::rig::{Effect, RigEffects};
 use crate::sim::tank::{Emission, Scenario, SimError, TankSimulator};
 
 /// The SNRs of the packet-error table (dB, eval-dev's definition).
 pub const SNRS_DB: [f64; 9] = [0.0, 1.0, 2.0, 3.0, 4.0, 6.0, 10.0, 20.0, 30.0];
-/// Seeds of the reported runs start here (the unit tests use seeds below 1000).
-const REPORT_SEED_BASE: u64 = 50_000;
+/// Where a seed set's rigs, frames and noise start (the unit tests use seeds below 1000). The
+/// first measurement reported 50 000 on; its losses were then examined to design the symbol
+/// correction, so those seeds became the tuning set and the report set moved to fresh ones.
+pub fn seed_base(set: SeedSet) -> Result<u64, String> {
+    match set {
+        SeedSet::Tuning => Ok(50_000),
+        SeedSet::Report => Ok(60_000),
+        SeedSet::Paper => Err("eval --commands draws its own rigs and frames: --seed-set tuning or report".into()),
+    }
+}
 /// The robot whose false commands are counted.
 const LISTENER: u8 = 0;
 
@@ -46,6 +54,8 @@ pub struct PacketErrors {
     pub no_fix: usize,
     /// Decoded with the CRC good and the frame as sent.
     pub received: usize,
+    /// ... of them, with one symbol corrected.
+    pub corrected: usize,
     /// Not heard (median margin below the threshold).
     pub missed: usize,
     /// Heard, CRC bad.
@@ -110,8 +120,9 @@ pub fn burst_emission(setup: &Setup, frame: &Frame) -> Emission {
     }
 }
 
-/// Bursts to random robots at each SNR: `seeds` per paper position, each seed its own rig.
-pub fn packet_errors(config: &Config, snrs_db: &[f64], seeds: u64) -> Result<Vec<PacketErrors>, SimError> {
+/// Bursts to random robots at each SNR: `seeds` per paper position, each seed (from `base`,
+/// [`seed_base`]) its own rig.
+pub fn packet_errors(config: &Config, snrs_db: &[f64], seeds: u64, base: u64) -> Result<Vec<PacketErrors>, SimError> {
     let setup = config.setup();
     let mut locator = Locator::new(&setup);
     let mut receiver = BurstReceiver::new(&setup);
@@ -123,7 +134,7 @@ pub fn packet_errors(config: &Config, snrs_db: &[f64], seeds: u64) -> Result<Vec
             snr_db,
             ..PacketErrors::default()
         };
-        for seed in REPORT_SEED_BASE..REPORT_SEED_BASE + seeds {
+        for seed in base..base + seeds {
             let rig = RigEffects::draw(&Effect::ALL, seed, config.speakers.len(), &setup.tank);
             let simulator = TankSimulator::with_rig(&setup, rig);
             for (i, &at) in paper_positions().iter().enumerate() {
@@ -147,7 +158,10 @@ pub fn packet_errors(config: &Config, snrs_db: &[f64], seeds: u64) -> Result<Vec
                 match receiver.hear(&samples, &outcome, 0.0).heard() {
                     None => row.missed += 1,
                     Some(h) => match h.frame {
-                        Ok(frame) if frame == sent => row.received += 1,
+                        Ok(frame) if frame == sent => {
+                            row.received += 1;
+                            row.corrected += usize::from(h.corrected_symbol.is_some());
+                        }
                         Ok(_) => row.wrong += 1,
                         Err(_) => row.crc_bad += 1,
                     },
@@ -160,8 +174,13 @@ pub fn packet_errors(config: &Config, snrs_db: &[f64], seeds: u64) -> Result<Vec
 }
 
 /// `windows` windows of each synthetic kind (noise, clicks, periodic interference) and
-/// `other_bursts` tank windows with bursts for robots other than [`LISTENER`].
-pub fn false_commands(config: &Config, windows: usize, other_bursts: usize) -> Result<Vec<FalseCommands>, SimError> {
+/// `other_bursts` tank windows with bursts for robots other than [`LISTENER`], seeded from `base`.
+pub fn false_commands(
+    config: &Config,
+    windows: usize,
+    other_bursts: usize,
+    base: u64,
+) -> Result<Vec<FalseCommands>, SimError> {
     let setup = config.setup();
     let mut receiver = BurstReceiver::new(&setup);
     let fs = setup.fs();
@@ -184,7 +203,7 @@ pub fn false_commands(config: &Config, windows: usize, other_bursts: usize) -> R
     };
     for kind in ["white noise", "clicks", "periodic interference"] {
         let mut row = None;
-        let mut rng = ChaCha8Rng::seed_from_u64(REPORT_SEED_BASE + rows.len() as u64);
+        let mut rng = ChaCha8Rng::seed_from_u64(base + rows.len() as u64);
         for _ in 0..windows {
             for v in &mut samples[first..last] {
                 *v = StandardNormal.sample(&mut rng);
@@ -232,7 +251,7 @@ pub fn false_commands(config: &Config, windows: usize, other_bursts: usize) -> R
     let mut rendered = Vec::new();
     let positions = paper_positions();
     for k in 0..other_bursts as u64 {
-        let seed = REPORT_SEED_BASE + 10_000 + k;
+        let seed = base + 10_000 + k;
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let rig = RigEffects::draw(&Effect::ALL, seed, config.speakers.len(), &setup.tank);
         let at = positions[k as usize % positions.len()];
@@ -259,15 +278,16 @@ pub fn false_commands(config: &Config, windows: usize, other_bursts: usize) -> R
 /// The two tables as docs/COMMANDS.md records them.
 pub fn format_tables(packets: &[PacketErrors], false_commands: &[FalseCommands]) -> String {
     let mut out = String::from(
-        "| SNR (dB) | bursts | no fix | received | missed | CRC bad | wrong | packet error rate |\n|---|---|---|---|---|---|---|---|\n",
+        "| SNR (dB) | bursts | no fix | received | of them corrected | missed | CRC bad | wrong | packet error rate |\n|---|---|---|---|---|---|---|---|---|\n",
     );
     for r in packets {
         out += &format!(
-            "| {:.0} | {} | {} | {} | {} | {} | {} | {:.2} % |\n",
+            "| {:.0} | {} | {} | {} | {} | {} | {} | {} | {:.2} % |\n",
             r.snr_db,
             r.bursts,
             r.no_fix,
             r.received,
+            r.corrected,
             r.missed,
             r.crc_bad,
             r.wrong,
@@ -291,7 +311,8 @@ mod tests {
     #[test]
     fn a_small_run_receives_its_bursts_and_obeys_no_false_one() {
         let config = Config::default();
-        let rows = packet_errors(&config, &[10.0], 1).unwrap();
+        let base = seed_base(SeedSet::Tuning).unwrap();
+        let rows = packet_errors(&config, &[10.0], 1, base).unwrap();
         let r = rows[0];
         assert_eq!(r.bursts, paper_positions().len());
         assert_eq!(r.wrong, 0, "{r:?}");
@@ -299,7 +320,7 @@ mod tests {
             r.received >= r.bursts - r.no_fix - 1 && r.no_fix < r.bursts / 2,
             "{r:?}"
         );
-        let false_rows = false_commands(&config, 20, 3).unwrap();
+        let false_rows = false_commands(&config, 20, 3, base).unwrap();
         assert_eq!(false_rows.len(), 4);
         assert!(false_rows.iter().all(|r| r.acted == 0), "{false_rows:?}");
         assert_eq!(false_rows[3].windows, 3);

@@ -11,6 +11,7 @@ mod tools;
 
 use fishloc::config::Config;
 use fishloc::core::arrivals::LocateHints;
+use fishloc::core::burst::demodulator::BurstReceiver;
 use fishloc::core::command::{CommandBank, CommandHearing};
 use fishloc::core::pipeline::{Locator, Verdict};
 use fishloc::core::report::FixRecord;
@@ -100,6 +101,11 @@ enum Command {
         /// The seed the rig's effects are drawn from.
         #[arg(long, default_value_t = 0)]
         rig_seed: u64,
+        /// What the command speaker plays after the sequence, as a schedule line without its
+        /// time: `left`, or a burst `<robot id|all> <command> [seconds]` (period index 0), under
+        /// commands.scheme as `fishloc transmit` would play it.
+        #[arg(long, value_name = "ORDER")]
+        command: Option<String>,
         /// Sample layout of the output file.
         #[arg(long, default_value = "s32-stereo", value_parser = format_parser())]
         format: OutputFormat,
@@ -253,7 +259,8 @@ enum Command {
         #[arg(long, value_parser = parse_effects)]
         effects: Option<Cases>,
         /// Seeds and positions: paper (the paper's positions exactly; the default without
-        /// --effects), tuning (tune on these), report (the default with --effects).
+        /// --effects), tuning (tune on these), report (the default with --effects and with
+        /// --commands, which takes tuning or report).
         #[arg(long, value_parser = parse_seed_set)]
         seed_set: Option<fishloc::sim::eval::SeedSet>,
         /// Simulate a receiver sample clock this much fast (ppm; negative: slow), not hinted.
@@ -300,9 +307,11 @@ enum Command {
         /// Play the sequence on [transmit].device at every period of [schedule] (needs `--features alsa`).
         #[arg(long)]
         play: bool,
-        /// Command chirp after every sequence: forward, left or right.
-        #[arg(long, conflicts_with = "commands")]
-        command: Option<fishloc::tools::transmit::Command>,
+        /// What follows every sequence: a single chirp `forward`, `left` or `right`, or a burst
+        /// `"<robot id|all> <command> [seconds]"` (commands.scheme bursts or both; --write gives
+        /// it period index 0).
+        #[arg(long, value_name = "ORDER", conflicts_with = "commands")]
+        command: Option<String>,
         /// Command schedule file: lines `<period index or RFC 3339 UTC time> <forward|left|right|none>`,
         /// or `<period index or RFC 3339 UTC time> <robot id|all> <command> [seconds]` for a burst.
         #[arg(long)]
@@ -502,9 +511,20 @@ fn journal_panic_lines(message: &str, backtrace: Option<String>) -> String {
     prefixed_lines("<2>", text.trim_end())
 }
 
+/// One-shot commands end quietly when their reader goes away (`fishloc smooth LOG | head`), as
+/// Unix tools do, instead of panicking on the failed write. The daemon and the transmitter keep
+/// SIGPIPE ignored: a vanished socket peer is an error they report, not their end.
+fn end_quietly_on_closed_pipe(command: &Command) {
+    if !matches!(command, Command::Run { .. } | Command::Transmit { .. }) {
+        // SAFETY: called before any thread starts; SIG_DFL is a valid disposition.
+        unsafe { libc::signal(libc::SIGPIPE, libc::SIG_DFL) };
+    }
+}
+
 fn main() -> ExitCode {
     let journal = init_logging();
     let cli = Cli::parse();
+    end_quietly_on_closed_pipe(&cli.command);
     let result = match cli.command {
         Command::Locate {
             config,
@@ -533,6 +553,7 @@ fn main() -> ExitCode {
             silent,
             effects,
             rig_seed,
+            command,
             format,
             output,
         } => load_config(config.as_deref()).and_then(|config| {
@@ -548,6 +569,10 @@ fn main() -> ExitCode {
                 multipath: multipath == OnOff::On,
                 seed,
                 silent_speakers: silent,
+                extra: command
+                    .map(|order| command_emissions(&config, &order))
+                    .transpose()?
+                    .unwrap_or_default(),
                 ..Scenario::at(position)
             };
             simulate(&config, rig, &scenario, format, &output)
@@ -636,10 +661,13 @@ fn main() -> ExitCode {
         } => load_config(config.as_deref()).and_then(|config| {
             if let Some(windows) = commands {
                 use fishloc::sim::burst_eval;
-                let packets = burst_eval::packet_errors(&config, &burst_eval::SNRS_DB, seeds)
+                let set = seed_set.unwrap_or(fishloc::sim::eval::SeedSet::Report);
+                let base = burst_eval::seed_base(set).map_err(anyhow::Error::msg)?;
+                let packets = burst_eval::packet_errors(&config, &burst_eval::SNRS_DB, seeds, base)
                     .context("cannot evaluate command bursts")?;
-                let false_commands = burst_eval::false_commands(&config, windows, windows.div_ceil(100))
+                let false_commands = burst_eval::false_commands(&config, windows, windows.div_ceil(100), base)
                     .context("cannot evaluate false commands")?;
+                println!("seed set {} (from {base})", set.name());
                 print!("{}", burst_eval::format_tables(&packets, &false_commands));
                 return Ok(());
             }
@@ -680,8 +708,16 @@ fn main() -> ExitCode {
             command,
             commands,
             cycles,
-        } => load_config(config.as_deref())
-            .and_then(|config| tools::transmit(&config, write.as_deref(), play, command, commands.as_deref(), cycles)),
+        } => load_config(config.as_deref()).and_then(|config| {
+            tools::transmit(
+                &config,
+                write.as_deref(),
+                play,
+                command.as_deref(),
+                commands.as_deref(),
+                cycles,
+            )
+        }),
         Command::Gdop {
             config,
             resolution,
@@ -733,6 +769,11 @@ fn locate(
     }
     let mut locator = Locator::new(&config.setup());
     let mut commands = CommandBank::new(&config.setup());
+    let mut bursts = config
+        .commands
+        .scheme
+        .bursts()
+        .then(|| BurstReceiver::new(&config.setup()));
     let mut hints = LocateHints::from_setup(&config.setup());
     hints.sample_clock_ppm = drift_ppm;
     if let Some(s) = expect_start_s {
@@ -760,7 +801,12 @@ fn locate(
                     config.sound_speed_m_s,
                     info.clipped_samples,
                 )
-                .with_command(command.detected());
+                .with_command(command.detected())
+                .with_burst(
+                    bursts
+                        .as_mut()
+                        .and_then(|b| b.hear(&samples, &outcome, hints.sample_clock_ppm).heard()),
+                );
                 println!("{}", record.to_json_line());
                 #[cfg(feature = "tools")]
                 if let Some(dir) = plot_dir {
@@ -849,6 +895,25 @@ fn simulate(
         .render(scenario, &mut samples)
         .context("cannot simulate the recording")?;
     Ok(wav::write_mono(output, &samples, config.sample_rate_hz, format)?)
+}
+
+/// `simulate --command ORDER`: what the command speaker plays for a schedule line without its
+/// time, in period 0.
+fn command_emissions(config: &Config, order: &str) -> anyhow::Result<Vec<fishloc::sim::tank::Emission>> {
+    use fishloc::tools::transmit::{parse_order, played};
+    let Some(scheduled) = parse_order(order, config)? else {
+        return Ok(Vec::new());
+    };
+    let (chirp, burst) = played(config, scheduled, 0);
+    let setup = config.setup();
+    let chirp = chirp.map(|c| fishloc::sim::tank::Emission {
+        chirp: std::sync::Arc::new(fishloc::core::command::command_chirp(&setup, c.fin_command())),
+        speaker: config.commands.speaker,
+        at_s: config.commands.at_s,
+        amplitude: 1.0,
+    });
+    let burst = burst.map(|frame| fishloc::sim::burst_eval::burst_emission(&setup, &frame));
+    Ok(chirp.into_iter().chain(burst).collect())
 }
 
 /// What `eval` without `--dataset` simulates.

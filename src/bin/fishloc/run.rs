@@ -403,12 +403,12 @@ fn describe(report: &CycleReport, truths: Option<&TruthLog>) -> String {
         (None, None) => "none".into(),
     };
     let burst = match &r.burst {
-        Some(b) if !b.crc_ok => format!("  burst for {}: CRC bad", b.address),
+        Some(b) if !b.heard.crc_ok => format!("  burst for {}: CRC bad", b.heard.address),
         Some(b) => format!(
             "  burst for {}: {} {} s, {}",
-            b.address,
-            b.command.map_or("?", |c| c.name()),
-            b.parameter.unwrap_or(0),
+            b.heard.address,
+            b.heard.command.map_or("?", |c| c.name()),
+            b.heard.parameter.unwrap_or(0),
             if b.obeyed { "obeyed" } else { "not obeyed" }
         ),
         None => String::new(),

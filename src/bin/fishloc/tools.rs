@@ -8,7 +8,7 @@ use anyhow::Context;
 use fishloc::config::Config;
 use fishloc::core::solution::SolverSettings;
 use fishloc::tools::planner;
-use fishloc::tools::transmit::{self, Command, CommandSchedule, CommandSource};
+use fishloc::tools::transmit::{self, CommandSchedule, CommandSource, Scheduled};
 
 /// Candidate spacing (m) of `gdop --suggest`, and the coarsest evaluation grid it uses.
 const SUGGEST_CANDIDATE_SPACING_M: f64 = 0.6;
@@ -18,21 +18,27 @@ pub fn transmit(
     config: &Config,
     write: Option<&Path>,
     play: bool,
-    command: Option<Command>,
+    command: Option<&str>,
     commands: Option<&Path>,
     cycles: Option<u64>,
 ) -> anyhow::Result<()> {
-    let source = match (command, commands) {
-        (Some(c), _) => CommandSource::Every(c),
+    let order = command
+        .map(|text| transmit::parse_order(text, config))
+        .transpose()?
+        .flatten();
+    let source = match (order, commands) {
+        (Some(order), _) => CommandSource::Every(order),
         (None, Some(path)) => CommandSource::Schedule(CommandSchedule::load(path, config)?),
         (None, None) => CommandSource::Nothing,
     };
     if let Some(path) = write {
-        // `--command` writes its single chirp, as before bursts (a schedule's bursts are played).
-        let extras: Vec<_> = command
-            .map(|c| transmit::command_chirp(config, c))
-            .into_iter()
-            .collect();
+        // A single-chirp command writes its chirp alone, as before bursts (a transmitter file
+        // built for single chirps stays one); a burst order writes what period 0 plays.
+        let extras = match order {
+            Some(Scheduled::Chirp(c)) => vec![transmit::command_chirp(config, c)],
+            Some(burst) => transmit::extras_for(config, burst, 0),
+            None => Vec::new(),
+        };
         let file = transmit::build(config, &extras).context("cannot build the transmitter file")?;
         file.write_wav(path)?;
         eprintln!(

@@ -162,7 +162,8 @@ mod tests {
         let setup = crate::config::Config::default().setup();
         let layout = BurstLayout::new(&setup);
         let mut bb = Baseband::new(&layout, 400);
-        assert_eq!((bb.decimation(), bb.taps()), (8, 64));
+        // 3 kHz band: 48 kHz / 9 = 5.33 kHz out, 3.3 x 48 kHz / 2.33 kHz = 68 taps, padded to 72.
+        assert_eq!((bb.decimation(), bb.taps()), (9, 72));
         let mut rng = ChaCha8Rng::seed_from_u64(11);
         let samples: Vec<f32> = (0..4000).map(|_| rng.gen_range(-1.0..1.0)).collect();
         for first in [0, 1, 777] {
@@ -176,7 +177,7 @@ mod tests {
         }
         // Outputs stop where the samples do.
         bb.convert(&samples, 3900, 300);
-        assert_eq!(bb.re.len(), (4000 - 3900 - 64) / 8 + 1);
+        assert_eq!(bb.re.len(), (4000 - 3900 - bb.taps()) / bb.decimation() + 1);
         bb.convert(&samples, 3990, 300);
         assert!(bb.re.is_empty());
     }
@@ -194,11 +195,11 @@ mod tests {
             let power: f64 = bb.re.iter().zip(&bb.im).map(|(r, i)| f64::from(r * r + i * i)).sum();
             10.0 * (power / bb.re.len() as f64 / 0.25).log10()
         };
-        for hz in [9500.0, 11250.0, 13000.0] {
+        for hz in [8700.0, 10200.0, 11700.0] {
             assert!(level(&mut bb, hz).abs() < 0.5, "{hz}: {}", level(&mut bb, hz));
         }
-        // 6 kHz above the centre lands on the centre after decimating to 6 kHz.
-        for hz in [5250.0, 17250.0, 7000.0] {
+        // The decimated rate (48 kHz / 9) off the centre lands on the centre; 5 kHz on the band.
+        for hz in [10200.0 - 48000.0 / 9.0, 10200.0 + 48000.0 / 9.0, 5000.0] {
             assert!(level(&mut bb, hz) < -45.0, "{hz}: {}", level(&mut bb, hz));
         }
     }

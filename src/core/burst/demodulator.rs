@@ -9,6 +9,14 @@
 //! `hear` a [`BurstHearing`]: heard when the median margin reaches
 //! `commands.burst.threshold_db`, with the frame its word carries if the CRC holds.
 //!
+//! A word whose CRC fails, and whose symbols all stand at least `threshold_db` out except its
+//! [`DOUBTED_SYMBOLS`] least certain ones (the lowest margins), is tried once more with each of
+//! those given its runner-up candidate, one at a time (Chase decoding with one flip): a burst
+//! heard clearly but for a faded symbol. CRC-16/CCITT's codewords differ in at least 4 of the
+//! 16 symbols, so one flip never turns a burst with at most two wrong symbols into another
+//! valid frame; for a window that passes the same test without a burst it multiplies the
+//! false-accept bound by 1 + [`DOUBTED_SYMBOLS`] (docs/COMMANDS.md).
+//!
 //! Each candidate is scored by the largest power of its matched filter (at complex baseband)
 //! from [`EARLY_S`] before to [`LATE_S`] after its direct path is due: reflections within that
 //! count for it; those of earlier symbols lie in other sub-bands or, for the same group, 50 ms
@@ -29,6 +37,8 @@ pub const EARLY_S: f64 = 0.001;
 pub const LATE_S: f64 = 0.005;
 /// Lags are scored every this many baseband samples (0.5 ms: the filter's peak is ~2.3 ms wide).
 const LAG_STEP: usize = 3;
+/// How many of the least certain symbols a failed CRC may blame, one at a time.
+pub const DOUBTED_SYMBOLS: usize = 3;
 /// A margin with silent runners-up (dB).
 const MAX_MARGIN_DB: f64 = 99.0;
 
@@ -37,12 +47,37 @@ const MAX_MARGIN_DB: f64 = 99.0;
 pub struct Demodulated {
     /// Each symbol's chosen candidate (0-3).
     pub candidates: [u8; SYMBOLS],
+    /// Each symbol's second-best candidate.
+    pub runners_up: [u8; SYMBOLS],
     /// Each symbol's margin (dB).
     pub margins_db: [f64; SYMBOLS],
     /// The word the candidates carry.
     pub word: u32,
     /// The median symbol margin (dB): the burst's SNR as heard.
     pub snr_db: f64,
+}
+
+impl Demodulated {
+    /// The word, or when its CRC fails and every other symbol stands `threshold_db` out, the
+    /// first of the [`DOUBTED_SYMBOLS`] least certain symbols whose runner-up makes a valid
+    /// frame: that word and the symbol's index.
+    pub fn corrected(&self, threshold_db: f64) -> (u32, Option<usize>) {
+        let mut by_margin: [usize; SYMBOLS] = std::array::from_fn(|n| n);
+        by_margin.sort_by(|&a, &b| self.margins_db[a].total_cmp(&self.margins_db[b]));
+        let (doubted, clear) = by_margin.split_at(DOUBTED_SYMBOLS);
+        if Frame::decode(self.word).is_ok() || self.margins_db[clear[0]] < threshold_db {
+            return (self.word, None);
+        }
+        doubted
+            .iter()
+            .find_map(|&n| {
+                let mut candidates = self.candidates;
+                candidates[n] = self.runners_up[n];
+                let flipped = word(&candidates);
+                Frame::decode(flipped).is_ok().then_some((flipped, Some(n)))
+            })
+            .unwrap_or((self.word, None))
+    }
 }
 
 /// A burst that stood out of the noise.
@@ -54,6 +89,9 @@ pub struct HeardBurst {
     /// The frame, when the CRC holds and the command is defined.
     pub frame: Result<Frame, FrameError>,
     pub snr_db: f64,
+    /// The symbol whose runner-up candidate made the CRC hold, when the word as demodulated
+    /// failed it.
+    pub corrected_symbol: Option<usize>,
 }
 
 impl HeardBurst {
@@ -139,11 +177,15 @@ impl BurstReceiver {
         sample_clock_ppm: f64,
     ) -> Option<HeardBurst> {
         let d = self.demodulate(samples, transmission_start_s, flight_s, sample_clock_ppm)?;
-        (d.snr_db >= self.threshold_db).then(|| HeardBurst {
-            word: d.word,
-            address: Frame::address_of(d.word),
-            frame: Frame::decode(d.word),
-            snr_db: d.snr_db,
+        (d.snr_db >= self.threshold_db).then(|| {
+            let (word, corrected_symbol) = d.corrected(self.threshold_db);
+            HeardBurst {
+                word,
+                address: Frame::address_of(word),
+                frame: Frame::decode(word),
+                snr_db: d.snr_db,
+                corrected_symbol,
+            }
         })
     }
 
@@ -180,6 +222,7 @@ impl BurstReceiver {
             (LATE_S * fs_baseband).ceil() as usize,
         );
         let mut candidates = [0u8; SYMBOLS];
+        let mut runners_up = [0u8; SYMBOLS];
         let mut margins_db = [0.0f64; SYMBOLS];
         for n in 0..SYMBOLS {
             // Baseband index of the template's start when the direct path is due.
@@ -200,8 +243,12 @@ impl BurstReceiver {
                 }
             }
             let best = (0..CANDIDATES).fold(0, |b, k| if scores[k] > scores[b] { k } else { b });
+            let second = (0..CANDIDATES)
+                .filter(|&k| k != best)
+                .fold(usize::from(best == 0), |b, k| if scores[k] > scores[b] { k } else { b });
             let others = (scores.iter().sum::<f64>() - scores[best]) / (CANDIDATES - 1) as f64;
             candidates[n] = best as u8;
+            runners_up[n] = second as u8;
             margins_db[n] = if scores[best] <= 0.0 {
                 0.0
             } else if others <= 0.0 {
@@ -214,6 +261,7 @@ impl BurstReceiver {
         sorted.sort_by(f64::total_cmp);
         Some(Demodulated {
             candidates,
+            runners_up,
             margins_db,
             word: word(&candidates),
             snr_db: 0.5 * (sorted[SYMBOLS / 2 - 1] + sorted[SYMBOLS / 2]),
@@ -227,7 +275,7 @@ mod tests {
 
     use super::*;
     use crate::core::burst::frame::BurstCommand;
-    use crate::core::burst::modulation::waveform;
+    use crate::core::burst::modulation::{self, waveform};
     use crate::core::signal::chirp::Chirp;
     use crate::sim::tank::{Emission, Scenario, TankSimulator};
 
@@ -244,10 +292,14 @@ mod tests {
 
     fn render(setup: &Setup, receiver: [f64; 3], seed: u64, snr_db: f64, word: Option<u32>) -> Vec<f32> {
         let layout = BurstLayout::new(setup);
-        let extra = word.map(|w| Emission {
-            chirp: Arc::new(
-                Chirp::from_samples(&waveform(&layout, w), layout.fs, layout.start_hz, layout.end_hz).unwrap(),
-            ),
+        render_played(setup, receiver, seed, snr_db, word.map(|w| waveform(&layout, w)))
+    }
+
+    /// The tank's recording with `played` (a burst's samples) from the command speaker.
+    fn render_played(setup: &Setup, receiver: [f64; 3], seed: u64, snr_db: f64, played: Option<Vec<f32>>) -> Vec<f32> {
+        let layout = BurstLayout::new(setup);
+        let extra = played.map(|samples| Emission {
+            chirp: Arc::new(Chirp::from_samples(&samples, layout.fs, layout.start_hz, layout.end_hz).unwrap()),
             speaker: setup.commands.speaker,
             at_s: layout.at_s,
             amplitude: 1.0,
@@ -283,6 +335,95 @@ mod tests {
             assert_eq!(heard.for_robot(k as u8 + 1), Some(sent));
             assert_eq!(heard.for_robot(k as u8 + 2), None);
         }
+    }
+
+    #[test]
+    fn one_doubtful_symbol_is_corrected_by_its_runner_up() {
+        let setup = crate::config::Config::default().setup();
+        let layout = BurstLayout::new(&setup);
+        let mut receiver = BurstReceiver::new(&setup);
+        let start = setup.capture.pre_roll_s + 0.013;
+        let at = RECEIVERS[1];
+        let sent = frame(7);
+        let mut wrong = modulation::candidates(sent.encode());
+        wrong[5] ^= 1;
+        let wrong_word = word(&wrong);
+        assert!(
+            Frame::decode(wrong_word).is_err(),
+            "one symbol never makes another frame"
+        );
+        // Symbol 5 plays the wrong candidate louder than the right one.
+        let (mut played, blur) = (waveform(&layout, sent.encode()), waveform(&layout, wrong_word));
+        let slot = (SLOT_S * layout.fs).round() as usize;
+        for i in 5 * slot..6 * slot {
+            played[i] = 0.3 * played[i] + blur[i];
+        }
+        let samples = render_played(&setup, at, 11, 20.0, Some(played));
+        let d = receiver
+            .demodulate(&samples, start, flight_s(&setup, at), 50.0)
+            .unwrap();
+        assert_eq!(
+            (d.word, d.runners_up[5]),
+            (wrong_word, sent_candidate(sent, 5)),
+            "{d:?}"
+        );
+        assert_eq!(d.corrected(setup.commands.burst.threshold_db), (sent.encode(), Some(5)));
+        // Not when another symbol is as doubtful: too little stands out to repair.
+        let mut faded = d;
+        faded.margins_db[(5 + 4) % SYMBOLS] = 1.0;
+        faded.margins_db[(5 + 8) % SYMBOLS] = 1.0;
+        faded.margins_db[(5 + 12) % SYMBOLS] = 1.0;
+        assert_eq!(faded.corrected(setup.commands.burst.threshold_db), (wrong_word, None));
+        let heard = receiver.heard(&samples, start, flight_s(&setup, at), 50.0).unwrap();
+        assert_eq!((heard.frame, heard.corrected_symbol), (Ok(sent), Some(5)));
+    }
+
+    fn sent_candidate(sent: Frame, n: usize) -> u8 {
+        modulation::candidates(sent.encode())[n]
+    }
+
+    #[test]
+    fn a_correction_never_makes_another_frame_of_two_wrong_symbols() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(20);
+        let (mut corrected, mut trials) = (0, 0);
+        while trials < 20_000 {
+            let sent = Frame {
+                address: Address::Robot(rng.gen_range(0..63)),
+                command: BurstCommand::ALL[rng.gen_range(0..BurstCommand::ALL.len())],
+                parameter: rng.gen_range(0..16),
+                period: rng.gen_range(0..8),
+            };
+            let truth = modulation::candidates(sent.encode());
+            let mut candidates = truth;
+            let errors = rng.gen_range(1..=2);
+            for _ in 0..errors {
+                let n = rng.gen_range(0..SYMBOLS);
+                candidates[n] = (candidates[n] + rng.gen_range(1..CANDIDATES as u8)) % CANDIDATES as u8;
+            }
+            let d = Demodulated {
+                candidates,
+                // The right candidate as runner-up wherever a symbol is wrong: the case a
+                // flip can repair, and the one where a second error must stop it.
+                runners_up: std::array::from_fn(|n| {
+                    if candidates[n] == truth[n] {
+                        rng.gen_range(0..CANDIDATES as u8)
+                    } else {
+                        truth[n]
+                    }
+                }),
+                margins_db: std::array::from_fn(|_| rng.gen_range(0.0..30.0)),
+                word: word(&candidates),
+                snr_db: 20.0,
+            };
+            let (w, symbol) = d.corrected(0.0);
+            if let Ok(f) = Frame::decode(w) {
+                assert_eq!(f, sent, "{d:?}");
+                corrected += usize::from(symbol.is_some());
+            }
+            trials += 1;
+        }
+        assert!(corrected > 1000, "{corrected} corrections");
     }
 
     #[test]

@@ -262,6 +262,19 @@ mod tests {
     }
 
     #[test]
+    fn codewords_differ_in_at_least_four_symbols() {
+        // The demodulator's one-flip correction rests on this (2-bit symbols, CRC linear).
+        let base = u32::from(crc16(0));
+        let fewest = (1..=u16::MAX)
+            .map(|fields| {
+                let difference = ((u32::from(fields) << 16) | u32::from(crc16(fields))) ^ base;
+                (0..16).filter(|n| (difference >> (2 * n)) & 0b11 != 0).count()
+            })
+            .min();
+        assert_eq!(fewest, Some(4));
+    }
+
+    #[test]
     fn every_error_of_up_to_three_bits_is_caught() {
         let word = Frame {
             address: Address::Robot(5),

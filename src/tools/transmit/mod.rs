@@ -417,13 +417,19 @@ impl CommandSchedule {
     }
 }
 
+/// One order as a schedule line names it without its time (`transmit --command`, `simulate
+/// --command`): `left`, or a burst `<robot id | all> <command> [parameter]`; `none` is none.
+pub fn parse_order(text: &str, config: &Config) -> Result<Option<Scheduled>, TransmitError> {
+    Ok(CommandSchedule::parse(&format!("0 {text}"), "--command", config)?.command_for(0))
+}
+
 /// Where the transmitter takes each period's command from.
 #[derive(Debug, Clone, PartialEq)]
 pub enum CommandSource {
     /// The sequence alone, every period.
     Nothing,
-    /// The same command every period (`--command`).
-    Every(Command),
+    /// The same order every period (`--command`).
+    Every(Scheduled),
     /// A command schedule file (`--commands`).
     Schedule(CommandSchedule),
 }
@@ -432,7 +438,7 @@ impl CommandSource {
     pub fn command_for(&self, period_index: i64) -> Option<Scheduled> {
         match self {
             CommandSource::Nothing => None,
-            CommandSource::Every(c) => Some(Scheduled::Chirp(*c)),
+            CommandSource::Every(order) => Some(*order),
             CommandSource::Schedule(s) => s.command_for(period_index),
         }
     }
