@@ -27,7 +27,9 @@ use crate::core::pipeline::Locator;
 use crate::core::solution::{
     chi_square_quantile_upper, solve_with_depth, DepthMeasurement, Measurement, Solution, SolverSettings,
 };
-use crate::core::tracking::{self, steady_state, CycleInput, Smoother, Source, Tracker, TrackingSettings, Verdict};
+use crate::core::tracking::{
+    self, steady_state, CycleInput, Smoother, Source, Tracker, TrackingSettings, Verdict, Withheld,
+};
 use crate::sim::eval::{paper_positions, ErrorStats, RigCase, SeedSet};
 use crate::sim::rig::Effect;
 use crate::sim::tank::{Scenario, SimError, TankSimulator};
@@ -390,7 +392,11 @@ fn simulate(config: &Config, run: &TrackEval) -> Result<Measured, SimError> {
         let report = smoother.cycle(&input, cycle.fix.as_ref()).expect("valid input");
         truths.push(truth);
         scores.cycles += 1;
-        *scores.verdicts.entry(verdict_name(report.verdict)).or_insert(0) += 1;
+        let name = match report.withheld {
+            Some(Withheld::Unconverged) => "withheld (unconverged)",
+            _ => verdict_name(report.verdict),
+        };
+        *scores.verdicts.entry(name).or_insert(0) += 1;
         if let Some(fix) = &cycle.fix {
             scores.single_fixes += 1;
             scores.single_3d.push(distance(fix.position_m, truth));

@@ -48,7 +48,7 @@ use update::{Gated, Scalar};
 
 pub use smoother::{SmoothedCycle, Smoother};
 pub use steady::{steady_state, SteadyState};
-pub use update::Source;
+pub use update::{Source, Withheld};
 
 /// Speakers the filter takes at most (its observation buffers are fixed arrays).
 pub const MAX_SPEAKERS: usize = 16;
@@ -178,7 +178,8 @@ pub enum Verdict {
     Updated,
     /// One observation failed the gate and was left out; the rest were used.
     Excluded,
-    /// The observations disagree with the track and no single one explains it: prediction only.
+    /// The observations disagree with the track and no single one explains it, or the update did
+    /// not converge ([`CycleReport::withheld`] says which): prediction only.
     Withheld,
     /// Nothing was observed: prediction only.
     Coasted,
@@ -257,6 +258,8 @@ pub struct CycleReport {
     pub nis: Option<f64>,
     /// Observations used.
     pub used: usize,
+    /// Why the cycle was withheld, when it was.
+    pub withheld: Option<Withheld>,
     pub estimate: Option<Estimate>,
 }
 
@@ -475,7 +478,7 @@ impl Tracker {
                 });
                 Ok(self.report(Verdict::Excluded, rejected, Some(posterior.nis), n - 1))
             }
-            Gated::Withheld => {
+            Gated::Withheld(why) => {
                 self.withheld_in_a_row += 1;
                 if let (Some(f), true) = (fix, self.withheld_in_a_row >= self.settings.reinit_after) {
                     self.remember_drift();
@@ -489,7 +492,10 @@ impl Tracker {
                         normalised: innovation_m / sigma_m,
                     });
                 }
-                Ok(self.report(Verdict::Withheld, rejected, None, 0))
+                Ok(CycleReport {
+                    withheld: Some(why),
+                    ..self.report(Verdict::Withheld, rejected, None, 0)
+                })
             }
         }
     }
@@ -587,7 +593,7 @@ impl Tracker {
         }
         vague[(JITTER, JITTER)] = (s.sound_speed_m_s * s.clock.capture_jitter_s).powi(2);
         let posterior = update::iterated(&state, &vague, &self.observations[..n], None);
-        if n > 0 && posterior.finite {
+        if n > 0 && posterior.finite && posterior.converged {
             (state, covariance) = (posterior.state, posterior.covariance);
         } else {
             let fix_index = [POSITION, POSITION + 1, POSITION + 2, OFFSET];
@@ -610,6 +616,7 @@ impl Tracker {
             rejected,
             nis,
             used,
+            withheld: None,
             estimate: self.estimate(),
         }
     }

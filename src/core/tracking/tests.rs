@@ -115,6 +115,40 @@ fn random_prior(rng: &mut ChaCha8Rng) -> (State, Covariance) {
     (state, l * l.transpose())
 }
 
+/// Plain Gauss-Newton on the information form of the MAP cost, dynamic matrices, one inversion
+/// per pass, `passes` passes from the prior: the state, the information at the last
+/// linearisation and the cost there. With 8 passes it is the update before the line search.
+fn gauss_newton_oracle(
+    prior: &State,
+    p: &Covariance,
+    observations: &[Scalar],
+    passes: usize,
+) -> (DVector<f64>, DMatrix<f64>, f64) {
+    let n = STATES;
+    let prior_information = DMatrix::from_fn(n, n, |i, j| p[(i, j)]).try_inverse().unwrap();
+    let x0 = DVector::from_fn(n, |i, _| prior[i]);
+    let mut x = x0.clone();
+    let mut information = prior_information.clone();
+    let mut cost = 0.0;
+    for _ in 0..passes {
+        let state = State::from_fn(|i, _| x[i]);
+        let mut normal = prior_information.clone();
+        let mut gradient = &prior_information * (&x0 - &x);
+        cost = (&x - &x0).dot(&(&prior_information * (&x - &x0)));
+        for o in observations {
+            let (h, row) = o.observation.predict(&state);
+            let row = DVector::from_fn(n, |i, _| row[i]);
+            let w = 1.0 / (o.sigma * o.sigma);
+            normal += &row * row.transpose() * w;
+            gradient += &row * ((o.value - h) * w);
+            cost += (o.value - h).powi(2) * w;
+        }
+        x += normal.clone().try_inverse().unwrap() * gradient;
+        information = normal;
+    }
+    (x, information, cost)
+}
+
 #[test]
 fn the_iterated_update_is_the_batch_least_squares_optimum() {
     let s = settings();
@@ -152,30 +186,8 @@ fn the_iterated_update_is_the_batch_least_squares_optimum() {
         });
         let posterior = update::iterated(&prior, &p, &observations, None);
 
-        // Oracle: Gauss-Newton on the information form of the MAP cost, dynamic matrices, one
-        // inversion per step.
+        let (x, information, cost) = gauss_newton_oracle(&prior, &p, &observations, 50);
         let n = STATES;
-        let prior_information = DMatrix::from_fn(n, n, |i, j| p[(i, j)]).try_inverse().unwrap();
-        let x0 = DVector::from_fn(n, |i, _| prior[i]);
-        let mut x = x0.clone();
-        let mut information = prior_information.clone();
-        let mut cost = 0.0;
-        for _ in 0..50 {
-            let state = State::from_fn(|i, _| x[i]);
-            let mut normal = prior_information.clone();
-            let mut gradient = &prior_information * (&x0 - &x);
-            cost = (&x - &x0).dot(&(&prior_information * (&x - &x0)));
-            for o in &observations {
-                let (h, row) = o.observation.predict(&state);
-                let row = DVector::from_fn(n, |i, _| row[i]);
-                let w = 1.0 / (o.sigma * o.sigma);
-                normal += &row * row.transpose() * w;
-                gradient += &row * ((o.value - h) * w);
-                cost += (o.value - h).powi(2) * w;
-            }
-            x += normal.clone().try_inverse().unwrap() * gradient;
-            information = normal;
-        }
         let covariance = information.try_inverse().unwrap();
         for i in 0..n {
             assert!((posterior.state[i] - x[i]).abs() < 1e-7, "trial {trial} state {i}");
@@ -353,6 +365,240 @@ fn two_speakers_still_inform_the_track() {
     assert_eq!(report.verdict, Verdict::Updated);
     assert_eq!(report.used, 2);
     assert!(trace(report.estimate.unwrap()) < 0.8 * trace(coasted.estimate.unwrap()));
+}
+
+/// The prediction (`state`, `covariance`) of `tracker` one interval on and the observations it
+/// loads from `measurements`.
+fn prediction_and_observations(
+    tracker: &Tracker,
+    measurements: &[Measurement],
+    depth: Option<DepthMeasurement>,
+) -> (State, Covariance, Vec<Scalar>) {
+    let track = tracker.track.unwrap();
+    let (mut state, mut covariance) = (track.state, track.covariance);
+    model::predict(tracker.settings(), INTERVAL_S, &mut state, &mut covariance);
+    let mut probe = tracker.clone();
+    let n = probe.load(&input(measurements, depth)).unwrap();
+    (state, covariance, probe.observations[..n].to_vec())
+}
+
+/// docs/TRACKING.md §5's rendered cycle 84 (`fishloc eval --track 300 --effects
+/// speaker,mic,reverb,scatter,pink,tank --snr-db 20`, report seeds), its prediction and
+/// observations as the filter had them: the prediction 1.8 m off (cycle 83's update had moved the
+/// track and its velocity), speaker 1 late by ~0.7 m with the 0.5 m sigma the locator gave it, so
+/// that three good speakers and the clock place the receiver: two points do, mirrored through
+/// the plane of those speakers, the truth's 0.10 m off (MAP cost 2.77) and its mirror's 0.59 m
+/// off at z 1.46 (cost 3.38). Plain Gauss-Newton from the prediction swings between points 20 m
+/// apart and, stopped after its 8 passes, lands 5 m from the truth, above the water, with a NIS
+/// inside the gate (it was accepted as `updated`). The line-searched update converges, to the
+/// mirror (the nearer basin from the prediction): within a metre, but not the right point, and
+/// the gate passes it; telling the two apart is left (docs/TRACKING.md §5).
+#[test]
+fn a_prediction_far_off_with_a_late_speaker_no_longer_swings() {
+    let truth = [2.657454321865433, 0.49864211600812636, 0.9266940510199122];
+    let prior = State::from_column_slice(&[
+        3.4795738378787133,
+        -0.6235760176610382,
+        1.9413127088201039,
+        0.13757129800985282,
+        -0.05310534471511521,
+        0.06295742811538303,
+        -216.63588341636964,
+        -0.2696265854150189,
+        0.0,
+    ]);
+    let p = Covariance::from_column_slice(&[
+        6.237061244055363,
+        -0.03776710136388807,
+        -0.06850134005640134,
+        0.789700221644128,
+        -0.002046973726695375,
+        -0.0035862893772497947,
+        -0.0006888143639221397,
+        -5.232953660587208e-06,
+        0.0,
+        -0.03776710136388349,
+        6.334094533043343,
+        0.2088436664108462,
+        -0.0021577845553354008,
+        0.79503341970582,
+        0.011376545455675843,
+        0.0017891910528731172,
+        1.3912598724088442e-05,
+        0.0,
+        -0.06850134005639041,
+        0.20884366641084223,
+        1.0368745601796887,
+        -0.0038568018640002862,
+        0.01156539261480643,
+        0.10185865876870348,
+        0.003136353628093458,
+        2.4533743617386435e-05,
+        0.0,
+        0.7897002216441282,
+        -0.0021577845553359034,
+        -0.003856801864001378,
+        0.12893160208606214,
+        -0.00011645287728370895,
+        -0.00019819969292126082,
+        -4.166902917090838e-05,
+        -3.142969697519141e-07,
+        0.0,
+        -0.002046973726695136,
+        0.7950334197058201,
+        0.011565392614806812,
+        -0.00011645287728368065,
+        0.12922868200657328,
+        0.0006388074458616838,
+        9.071024988974741e-05,
+        7.125514187312573e-07,
+        0.0,
+        -0.0035862893772491957,
+        0.01137654545567561,
+        0.10185865876870348,
+        -0.00019819969292120092,
+        0.0006388074458616616,
+        0.014194115330144242,
+        0.00014817283187693763,
+        1.1809275915186324e-06,
+        0.0,
+        -0.0006888143639221397,
+        0.001789191052873169,
+        0.003136353628093467,
+        -4.166902917090842e-05,
+        9.071024988975268e-05,
+        0.00014817283187693874,
+        0.00014471496666682961,
+        1.217226273910919e-06,
+        0.0,
+        -5.232953660587225e-06,
+        1.3912598724088808e-05,
+        2.453374361738649e-05,
+        -3.1429696975191593e-07,
+        7.125514187312946e-07,
+        1.1809275915186394e-06,
+        1.2172262739109194e-06,
+        2.0981070374160784e-08,
+        0.0,
+        0.0,
+        0.0,
+        0.0,
+        0.0,
+        0.0,
+        0.0,
+        0.0,
+        0.0,
+        7.922453703703705e-05,
+    ]);
+    let speakers = settings().speakers;
+    let recorded = [
+        (745.9870338523465, 0.030310837444379318, 0.7040452931434773),
+        (746.1419185484834, 0.5008994289985621, 0.9041499449651915),
+        (742.091724907978, 0.030024397094703677, 1.1014133276405258),
+        (741.1159084630851, 0.030013750729738158, 1.3007539922047873),
+    ];
+    let observations: Vec<Scalar> = recorded
+        .iter()
+        .enumerate()
+        .map(|(i, &(value, sigma, recording_s))| Scalar {
+            observation: Observation::Pseudorange {
+                speaker_m: speakers[i],
+                scheduled_bias_m: 956.6358834163697,
+                recording_s,
+                hinted_drift_m_s: -0.2696265854150189,
+            },
+            value,
+            sigma,
+            source: Source::Speaker(i),
+        })
+        .collect();
+    let position = |x: &State| [x[0], x[1], x[2]];
+
+    let (plain, _, _) = gauss_newton_oracle(&prior, &p, &observations, 8);
+    let plain_error = distance([plain[0], plain[1], plain[2]], truth);
+    assert!(plain_error > 3.0, "plain Gauss-Newton landed {plain_error} m off");
+
+    let posterior = update::iterated(&prior, &p, &observations, None);
+    assert!(posterior.converged, "{posterior:?}");
+    let error = distance(position(&posterior.state), truth);
+    assert!(error < 1.0, "{error} m off");
+    // A minimum of the MAP cost: a hundredth of a prior sigma either way along any state raises it.
+    let at = posterior.state;
+    let information = p.try_inverse().unwrap();
+    let cost_there = |x: &State| {
+        let d = x - prior;
+        d.dot(&(information * d))
+            + observations
+                .iter()
+                .map(|o| ((o.value - o.observation.predict(x).0) / o.sigma).powi(2))
+                .sum::<f64>()
+    };
+    let here = cost_there(&at);
+    for state in 0..STATES {
+        for sign in [-1.0, 1.0] {
+            let mut nudged = at;
+            nudged[state] += sign * 0.01 * p[(state, state)].sqrt();
+            assert!(cost_there(&nudged) > here, "state {state}");
+        }
+    }
+    assert!(
+        (posterior.nis - here).abs() < 1e-6 * here.max(1.0),
+        "{} vs {here}",
+        posterior.nis
+    );
+}
+
+/// On consistent cycles the line search changes nothing: from predictions up to ~2 m off, with
+/// and without a depth, the update is plain Gauss-Newton's minimum to within a millimetre wherever
+/// plain Gauss-Newton converges (50 passes, the last step below a micrometre), and elsewhere (z
+/// swinging where a speaker is at the receiver's height) it converges to a cost no higher.
+#[test]
+fn on_consistent_cycles_the_update_is_plain_gauss_newtons_minimum() {
+    let s = settings();
+    let mut rng = ChaCha8Rng::seed_from_u64(8018);
+    let (mut compared, trials) = (0, 60);
+    for trial in 0..trials {
+        let at = [
+            rng.gen_range(-2.0..2.0),
+            rng.gen_range(-2.0..2.0),
+            rng.gen_range(0.5..2.3),
+        ];
+        let (mut tracker, truth) = converged(&s, at, 3, &mut rng);
+        if let Some(t) = &mut tracker.track {
+            for axis in 0..3 {
+                t.state[VELOCITY + axis] += 0.07 * gaussian(&mut rng);
+            }
+        }
+        let m = pseudoranges(&s, &truth, &mut rng, &[]);
+        let depth = (trial % 2 == 0).then_some(DepthMeasurement {
+            z_m: at[2] + 0.02 * gaussian(&mut rng),
+            sigma_m: 0.02,
+        });
+        let (prior, p, observations) = prediction_and_observations(&tracker, &m, depth);
+        let posterior = update::iterated(&prior, &p, &observations, None);
+        assert!(posterior.converged, "trial {trial}: {posterior:?}");
+        let (x, _, cost) = gauss_newton_oracle(&prior, &p, &observations, 50);
+        let (last, _, _) = gauss_newton_oracle(&prior, &p, &observations, 49);
+        if (&x - &last).norm() < 1e-6 {
+            compared += 1;
+            let apart = distance(
+                [posterior.state[0], posterior.state[1], posterior.state[2]],
+                [x[0], x[1], x[2]],
+            );
+            assert!(apart < 1e-3, "trial {trial}: {apart} m from plain Gauss-Newton");
+            assert!((posterior.state[OFFSET] - x[OFFSET]).abs() < 1e-3, "trial {trial}");
+        } else {
+            assert!(
+                posterior.nis <= cost + 1e-6,
+                "trial {trial}: {} vs {cost}",
+                posterior.nis
+            );
+        }
+    }
+    assert!(
+        compared >= trials * 3 / 4,
+        "plain Gauss-Newton converged in {compared} of {trials}"
+    );
 }
 
 #[test]
