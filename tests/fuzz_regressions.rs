@@ -11,7 +11,7 @@ use fishloc::config::{Config, DEFAULT_TOML};
 use fishloc::core::arrivals::LocateHints;
 use fishloc::core::command::{self, CommandBank};
 use fishloc::core::pipeline::{Locator, RejectReason, Verdict};
-use fishloc::core::solution::{self, DepthMeasurement, Measurement, Rejection, SolverSettings};
+use fishloc::core::solution::{self, DepthMeasurement, Measurement, PreviousFix, Rejection, SolverSettings};
 use fishloc::io::wav;
 use fishloc::sim::tank::{Emission, Scenario, TankSimulator};
 
@@ -90,21 +90,26 @@ fn absurd_hints_are_refused_not_overflowed() {
     recording.iter_mut().for_each(|v| *v *= -2.931_973_5e19);
     let mut locator = Locator::new(&config.setup());
     let depth = |z_m, sigma_m| Some(DepthMeasurement { z_m, sigma_m });
-    for (expected_start_s, sample_clock_ppm, sample_clock_sigma_ppm, depth) in [
-        (-7.591_661_382_143_598e286, 4.319_052_852_743_774e203, 0.0, None),
-        (0.5, f64::NAN, 0.0, None),
-        (f64::INFINITY, 0.0, 0.0, None),
-        (0.5, 0.0, -1.0, None),
-        (0.5, 0.0, f64::NAN, None),
-        (0.5, 0.0, 0.0, depth(f64::NAN, 0.02)),
-        (0.5, 0.0, 0.0, depth(1.0, 0.0)),
-        (0.5, 0.0, 0.0, depth(1.0, f64::INFINITY)),
+    let previous = |position_m, within_m| Some(PreviousFix { position_m, within_m });
+    for (expected_start_s, sample_clock_ppm, sample_clock_sigma_ppm, depth, previous_fix) in [
+        (-7.591_661_382_143_598e286, 4.319_052_852_743_774e203, 0.0, None, None),
+        (0.5, f64::NAN, 0.0, None, None),
+        (f64::INFINITY, 0.0, 0.0, None, None),
+        (0.5, 0.0, -1.0, None, None),
+        (0.5, 0.0, f64::NAN, None, None),
+        (0.5, 0.0, 0.0, depth(f64::NAN, 0.02), None),
+        (0.5, 0.0, 0.0, depth(1.0, 0.0), None),
+        (0.5, 0.0, 0.0, depth(1.0, f64::INFINITY), None),
+        (0.5, 0.0, 0.0, None, previous([f64::NAN, 0.0, 1.0], 0.5)),
+        (0.5, 0.0, 0.0, None, previous([0.0, 0.0, 1.0], -0.5)),
+        (0.5, 0.0, 0.0, None, previous([0.0, 0.0, 1.0], f64::INFINITY)),
     ] {
         let hints = LocateHints {
             expected_start_s,
             sample_clock_ppm,
             sample_clock_sigma_ppm,
             depth,
+            previous_fix,
         };
         let outcome = locator.locate(&recording, &hints);
         assert!(

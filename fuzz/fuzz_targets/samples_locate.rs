@@ -1,9 +1,10 @@
 //! Fuzz target: arbitrary samples (NaN, infinities, huge values included) and hints straight
 //! into `Locator::locate`, bypassing the capture stage's checks, so the matched filter, arrival
 //! detector and solver see whatever a buggy or hostile source could hand them (a depth among the
-//! hints: three speakers then suffice). The samples are either raw f32 or a simulated recording
-//! of the default tank (in the short window of `common::short_config`) with fuzzer-chosen
-//! samples overwritten, which drives the detector and solver deep.
+//! hints: three speakers then suffice; a previous fix, which may settle two roots). The samples
+//! are either raw f32 or a simulated recording of the default tank (in the short window of
+//! `common::short_config`) with fuzzer-chosen samples overwritten, which drives the detector and
+//! solver deep.
 #![no_main]
 
 mod common;
@@ -14,7 +15,7 @@ use arbitrary::Arbitrary;
 use fishloc::core::arrivals::LocateHints;
 use fishloc::config::Config;
 use fishloc::core::pipeline::Locator;
-use fishloc::core::solution::DepthMeasurement;
+use fishloc::core::solution::{DepthMeasurement, PreviousFix};
 use fishloc::sim::tank::{Scenario, TankSimulator};
 use libfuzzer_sys::fuzz_target;
 
@@ -36,6 +37,8 @@ struct Input {
     sample_clock_sigma_ppm: f64,
     /// A depth hint (z, sigma), NaN and non-positive sigmas included.
     depth: Option<(f64, f64)>,
+    /// A previous-fix hint (position, reach), non-finite and negative values included.
+    previous_fix: Option<([f64; 3], f64)>,
 }
 
 struct State {
@@ -84,6 +87,9 @@ fuzz_target!(|input: Input| {
             sample_clock_ppm: input.sample_clock_ppm,
             sample_clock_sigma_ppm: input.sample_clock_sigma_ppm,
             depth: input.depth.map(|(z_m, sigma_m)| DepthMeasurement { z_m, sigma_m }),
+            previous_fix: input
+                .previous_fix
+                .map(|(position_m, within_m)| PreviousFix { position_m, within_m }),
         };
         let outcome = s.locator.locate(&s.samples, &hints);
         common::check_outcome(&outcome, &s.config);

@@ -31,7 +31,7 @@ use crate::core::setup::Setup;
 use crate::core::signal::fine_block::FineBlock;
 use crate::core::signal::matched_filter::MatchedFilter;
 use crate::core::signal::split::SplitComplex;
-use crate::core::solution::DepthMeasurement;
+use crate::core::solution::{DepthMeasurement, PreviousFix};
 
 /// Full-rate samples searched before the coarse peak for an earlier (direct) path.
 const LOOKBACK_SAMPLES: i64 = 56;
@@ -80,6 +80,9 @@ pub struct LocateHints {
     /// The receiver's z (m above the floor) from a depth gauge, with its 1-sigma: the solver
     /// takes it as one more observation, so three speakers give a fix (`depth_aided`).
     pub depth: Option<DepthMeasurement>,
+    /// Where the receiver was last fixed and how far from there it can be now: settles which of
+    /// two solutions that both fit (four speakers, both inside the tank) is the fix.
+    pub previous_fix: Option<PreviousFix>,
 }
 
 impl LocateHints {
@@ -90,6 +93,7 @@ impl LocateHints {
             sample_clock_ppm: 0.0,
             sample_clock_sigma_ppm: setup.solver.sample_clock_sigma_ppm,
             depth: None,
+            previous_fix: None,
         }
     }
 }

@@ -104,6 +104,14 @@ pub enum InvalidHints {
     ExpectedStartS(f64),
     #[error("depth measurement z = {z_m} m with sigma {sigma_m} m: z must be finite and sigma positive")]
     Depth { z_m: f64, sigma_m: f64 },
+    #[error(
+        "previous fix ({}, {}, {}) m within {within_m} m: the position must be finite and the reach \
+         finite and not negative",
+        position_m[0],
+        position_m[1],
+        position_m[2]
+    )]
+    PreviousFix { position_m: [f64; 3], within_m: f64 },
 }
 
 /// The pipeline's answer for one recording.
@@ -376,6 +384,14 @@ impl Locator {
                 });
             }
         }
+        if let Some(p) = hints.previous_fix {
+            if !(p.position_m.iter().all(|v| v.is_finite()) && p.within_m.is_finite() && p.within_m >= 0.0) {
+                return invalid(InvalidHints::PreviousFix {
+                    position_m: p.position_m,
+                    within_m: p.within_m,
+                });
+            }
+        }
         let arrivals = match self.detector.detect(&mut self.filter, samples, hints) {
             Ok(a) => a,
             Err(why) => return Outcome::no_signal(setup, why.into()),
@@ -461,7 +477,7 @@ impl Locator {
         if let Some(model) = &mut self.settings.sample_clock {
             pseudorange::apply_hints(model, hints);
         }
-        solution::solve_with_depth(&self.settings, &self.measurements, hints.depth)
+        solution::solve_with_hints(&self.settings, &self.measurements, hints.depth, hints.previous_fix)
     }
 
     /// Refits every heard chirp with the paths the tank predicts for a receiver at `position`

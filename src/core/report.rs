@@ -344,7 +344,10 @@ pub(crate) mod tests {
             },
             Rejection::NonPositiveSigma { index: 0, sigma_m: 0.0 },
             Rejection::NonPositiveDepthSigma { sigma_m: 0.0 },
-            Rejection::Ambiguous { separation_m: 1.0 },
+            Rejection::Ambiguous {
+                separation_m: 1.0,
+                roots_m: [[0.0; 3], [1.0, 0.0, 0.0]],
+            },
         ];
         let mut rejected: Vec<RejectReason> = solver.into_iter().map(RejectReason::from).collect();
         rejected.extend([
@@ -358,6 +361,10 @@ pub(crate) mod tests {
             RejectReason::InvalidHints(InvalidHints::Depth {
                 z_m: f64::NAN,
                 sigma_m: 0.02,
+            }),
+            RejectReason::InvalidHints(InvalidHints::PreviousFix {
+                position_m: [0.0; 3],
+                within_m: f64::NAN,
             }),
             RejectReason::AmbiguousSequence { alignments: 2 },
         ]);
@@ -382,7 +389,8 @@ pub(crate) mod tests {
                     InvalidHints::SampleClockPpm(_)
                     | InvalidHints::SampleClockSigmaPpm(_)
                     | InvalidHints::ExpectedStartS(_)
-                    | InvalidHints::Depth { .. },
+                    | InvalidHints::Depth { .. }
+                    | InvalidHints::PreviousFix { .. },
                 ) => {}
             }
         }

@@ -380,6 +380,7 @@ impl Daemon {
             // whose drift is tracked; the solver still fits the ratio within its prior.
             sample_clock_sigma_ppm: self.config.solver.sample_clock_sigma_ppm,
             depth: None,
+            previous_fix: None,
         };
         let state = self.acquisition.state();
         let frames = match state {

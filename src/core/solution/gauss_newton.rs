@@ -3,7 +3,8 @@
 //! Input: validated measurements, which of them are used, and a start (x, y, z, b) (m), e.g. a
 //! Bancroft candidate.
 //! Output: a [`LeastSquaresFix`]: the converged state, its covariance (A^T W A)^-1 and the weighted
-//! residual sum of squares; or why not (a singular normal matrix, no convergence).
+//! residual sum of squares; or why not: no convergence (a singular normal matrix on the way is one),
+//! or convergence where the normal matrix is singular (unbounded GDOP at the fix).
 
 use nalgebra::{Matrix4, SMatrix, SVector, Vector4};
 
@@ -33,7 +34,7 @@ pub fn gauss_newton(
     measurements: &[Measurement],
     start: [f64; 4],
 ) -> Result<LeastSquaresFix, Rejection> {
-    validate(settings, measurements, None)?;
+    validate(settings, measurements, None, None)?;
     if !start.iter().all(|v| v.is_finite()) {
         return Err(Rejection::NonFinite);
     }
@@ -95,8 +96,10 @@ pub(super) fn converge<const D: usize>(
     let mut state = start;
     for iteration in 1..=settings.max_iterations {
         let (normal, gradient, _) = linearize(&state);
+        // The speakers were checked to span 3D: a singular matrix on the way is where the
+        // iteration went (a fold of the equations, a speaker), not the geometry.
         let step = normal_equations::factor(&normal)
-            .ok_or(Rejection::Degenerate)?
+            .ok_or(Rejection::Diverged { iterations: iteration })?
             .solve(&gradient);
         state += step;
         if !state.iter().all(|v| v.is_finite()) {
@@ -104,7 +107,12 @@ pub(super) fn converge<const D: usize>(
         }
         if step_m(&step) < settings.convergence_m {
             let (normal, _, chi_square) = linearize(&state);
-            let cholesky = normal_equations::factor(&normal).ok_or(Rejection::Degenerate)?;
+            // Converged where the normal matrix is singular: data no position fits exactly (four
+            // speakers, beyond the fold where two solutions meet) end there, at unbounded GDOP.
+            let cholesky = normal_equations::factor(&normal).ok_or(Rejection::GdopExceeded {
+                gdop: f64::INFINITY,
+                limit: settings.gdop_limit,
+            })?;
             return Ok(Converged {
                 state,
                 inverse: normal_equations::symmetric_inverse(&cholesky),

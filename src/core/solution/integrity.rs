@@ -7,7 +7,7 @@
 
 use serde::Serialize;
 
-use super::{assemble, fit, Measurement, Solution, SolverSettings, MIN_MEASUREMENTS};
+use super::{assemble, fit, Measurement, PreviousFix, Solution, SolverSettings, MIN_MEASUREMENTS};
 
 /// Chi-square test of sum((r_i / sigma_i)^2) (the depth's included) with dof = observations - 4.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
@@ -41,12 +41,16 @@ pub(super) fn residual_test(
 /// Refits without each measurement in turn; the subset with the smallest statistic wins if it
 /// passes its own test. Pseudoranges alone: see `super::solve_with_depth` for why not with a
 /// depth.
-pub(super) fn exclude_one(settings: &SolverSettings, measurements: &[Measurement]) -> Option<Solution> {
+pub(super) fn exclude_one(
+    settings: &SolverSettings,
+    measurements: &[Measurement],
+    previous: Option<&PreviousFix>,
+) -> Option<Solution> {
     let mut best: Option<Solution> = None;
     for excluded in 0..measurements.len() {
         let mut used = vec![true; measurements.len()];
         used[excluded] = false;
-        let Ok(fix) = fit(settings, measurements, &used, None) else {
+        let Ok(fix) = fit(settings, measurements, &used, None, previous) else {
             continue;
         };
         let Ok(candidate) = assemble(settings, measurements, used, Some(excluded), None, &fix) else {

@@ -11,9 +11,11 @@
 //!
 //! Method: Bancroft's weighted closed form gives up to two start points; Gauss-Newton (iterative
 //! weighted least squares on 4x4 normal equations, Cholesky, all on the stack) refines each, and the
-//! candidate inside the tank with the smaller weighted residual wins. With a depth the start points
-//! come from the closed form with z known (`depth.rs`), and two distinct candidates that both lie
-//! inside the tank and both fit are refused as ambiguous. With five or more observations
+//! candidate inside the tank wins (the tank settles the ambiguity of two exact roots). With a depth
+//! the start points come from the closed form with z known (`depth.rs`). Two distinct candidates
+//! that both lie inside the tank and both fit (four speakers fit either root exactly) are settled by
+//! a [`PreviousFix`] when the caller gives one and exactly one of them lies within its reach;
+//! otherwise the fix is refused as ambiguous. With five or more observations
 //! (pseudoranges, and the depth when given) a chi-square test on the normalised residuals guards
 //! integrity; with six or more speakers and no depth a failed test tries excluding each speaker
 //! in turn (RAIM-style fault exclusion).
@@ -56,6 +58,22 @@ const AMBIGUITY_SIGMAS: f64 = 3.0;
 /// the same bound `config` applies to the configured speakers.
 const MIN_OUT_OF_PLANE_M: f64 = 0.05;
 
+/// Where the receiver was last known to be, when the caller knows (the previous fix): it settles
+/// which of two candidates that both fit is the fix, never moves one.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PreviousFix {
+    pub position_m: [f64; 3],
+    /// How far from `position_m` the receiver can be now (m): the previous fix's error and the
+    /// distance it can have moved since.
+    pub within_m: f64,
+}
+
+impl PreviousFix {
+    fn reaches(&self, p: [f64; 3]) -> bool {
+        geometry::distance(self.position_m, p) <= self.within_m
+    }
+}
+
 /// One heard speaker's pseudorange.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct Measurement {
@@ -72,7 +90,7 @@ pub struct SolverSettings {
     /// Speaker positions (m), indexed by [`Measurement::speaker`].
     pub speakers: Vec<[f64; 3]>,
     pub tank: Tank,
-    /// A fix with a larger GDOP is rejected.
+    /// A fix with a larger GDOP at the fix is rejected.
     pub gdop_limit: f64,
     /// Gauss-Newton iterations at most.
     pub max_iterations: usize,
@@ -142,15 +160,14 @@ pub enum Rejection {
     #[error("only {heard} speaker(s) heard: a 3D fix with clock bias needs at least {needed}")]
     TooFewSpeakers { heard: usize, needed: usize },
     #[error(
-        "degenerate geometry: the speakers are coplanar, collinear or coincident (or the normal matrix is \
-         singular at the fix), so the position is not determined"
+        "degenerate geometry: the speakers are coplanar, collinear or coincident, so the position is not determined"
     )]
     Degenerate,
     #[error("a speaker position, pseudorange, sigma or setting is NaN or infinite")]
     NonFinite,
     #[error("the least-squares iteration did not converge within {iterations} iteration(s)")]
     Diverged { iterations: usize },
-    #[error("GDOP {gdop:.2} exceeds the limit {limit}")]
+    #[error("GDOP {gdop:.2} at the fix exceeds the limit {limit}")]
     GdopExceeded { gdop: f64, limit: f64 },
     #[error(
         "fix ({:.3}, {:.3}, {:.3}) m lies outside the tank",
@@ -175,10 +192,11 @@ pub enum Rejection {
     #[error("the depth measurement has sigma {sigma_m} m: it must be positive")]
     NonPositiveDepthSigma { sigma_m: f64 },
     #[error(
-        "ambiguous fix: two solutions {separation_m:.3} m apart both lie inside the tank and both fit the \
-         pseudoranges and the depth, and nothing tells which is true"
+        "ambiguous fix: two solutions, ({:.3}, {:.3}, {:.3}) and ({:.3}, {:.3}, {:.3}) m, {separation_m:.3} m \
+         apart, both lie inside the tank and both fit, and no previous fix tells which is true",
+        roots_m[0][0], roots_m[0][1], roots_m[0][2], roots_m[1][0], roots_m[1][1], roots_m[1][2]
     )]
-    Ambiguous { separation_m: f64 },
+    Ambiguous { separation_m: f64, roots_m: [[f64; 3]; 2] },
 }
 
 impl Rejection {
@@ -232,10 +250,23 @@ pub fn solve_with_depth(
     measurements: &[Measurement],
     depth: Option<DepthMeasurement>,
 ) -> Result<Solution, Rejected> {
+    solve_with_hints(settings, measurements, depth, None)
+}
+
+/// [`solve_with_depth`], with the previous fix (when there is one) to settle two candidates that
+/// both fit.
+#[allow(clippy::result_large_err)] // as `solve`
+pub fn solve_with_hints(
+    settings: &SolverSettings,
+    measurements: &[Measurement],
+    depth: Option<DepthMeasurement>,
+    previous: Option<PreviousFix>,
+) -> Result<Solution, Rejected> {
     let depth = depth.as_ref();
-    validate(settings, measurements, depth)?;
+    let previous = previous.as_ref();
+    validate(settings, measurements, depth, previous)?;
     let all = vec![true; measurements.len()];
-    let full_fit = fit(settings, measurements, &all, depth)?;
+    let full_fit = fit(settings, measurements, &all, depth, previous)?;
     let full = assemble(settings, measurements, all, None, depth, &full_fit)?;
 
     let chosen = match full.residual_test {
@@ -244,7 +275,7 @@ pub fn solve_with_depth(
             // determined (five speakers and a depth 0.5 m off: without one speaker the fit passed,
             // 0.5 m off in z with a 95 % bound of 4 cm), so a failed test rejects the fix.
             let fallback = if depth.is_none() && measurements.len() > MIN_MEASUREMENTS + 1 {
-                integrity::exclude_one(settings, measurements)
+                integrity::exclude_one(settings, measurements, previous)
             } else {
                 None
             };
@@ -307,6 +338,7 @@ fn validate(
     settings: &SolverSettings,
     measurements: &[Measurement],
     depth: Option<&DepthMeasurement>,
+    previous: Option<&PreviousFix>,
 ) -> Result<(), Rejection> {
     if measurements.len() < speakers_needed(depth) {
         return Err(Rejection::TooFewSpeakers {
@@ -321,6 +353,10 @@ fn validate(
         if d.sigma_m <= 0.0 {
             return Err(Rejection::NonPositiveDepthSigma { sigma_m: d.sigma_m });
         }
+    }
+    // A reach of zero or less settles nothing; NaN would.
+    if previous.is_some_and(|p| !(p.position_m.iter().all(|v| v.is_finite()) && p.within_m.is_finite())) {
+        return Err(Rejection::NonFinite);
     }
     // An infinite GDOP limit means no limit; NaN would silently disable it.
     if !(settings.convergence_m.is_finite() && settings.false_alarm_probability.is_finite())
@@ -351,13 +387,15 @@ fn validate(
 
 /// Best converged fit over the `used` measurements (and the depth): Gauss-Newton from each start
 /// point (Bancroft's, or with a depth the closed form at that z), the one inside the tank
-/// preferred, then the smaller weighted residual. With a depth, another candidate inside the tank
-/// that also fits and lies apart from the chosen one makes the fix [`Rejection::Ambiguous`].
+/// preferred, then the smaller weighted residual. Another candidate inside the tank that also fits
+/// and lies apart from the chosen one is settled by `previous` ([`settle`]), or makes the fix
+/// [`Rejection::Ambiguous`].
 fn fit(
     settings: &SolverSettings,
     measurements: &[Measurement],
     used: &[bool],
     depth: Option<&DepthMeasurement>,
+    previous: Option<&PreviousFix>,
 ) -> Result<LeastSquaresFix, Rejection> {
     let rows: Vec<Row> = used_rows(settings, measurements, used).collect();
     if rows.len() < speakers_needed(depth) {
@@ -405,43 +443,61 @@ fn fit(
         }
     }
     match (best, first_failure) {
-        (Some((inside, fix)), _) => {
-            if let (Some(_), true, Some((true, other))) = (depth, inside, runner_up) {
-                check_unambiguous(settings, rows.len(), depth, &fix, &other)?;
-            }
-            Ok(fix)
-        }
+        (Some((true, fix)), _) => match runner_up {
+            Some((true, other)) => settle(settings, rows.len(), depth, previous, fix, other),
+            _ => Ok(fix),
+        },
+        (Some((false, fix)), _) => Ok(fix),
         (None, Some(e)) => Err(e),
         (None, None) => Err(Rejection::Degenerate),
     }
 }
 
-/// `fix` and `other`, both inside the tank: ambiguous when `other` passes its residual test (or,
-/// with no redundancy, fits exactly as any converged candidate does) and lies more than
-/// [`AMBIGUITY_SIGMAS`] from `fix`.
-fn check_unambiguous(
+/// `fix` and `other`, both inside the tank. When `other` does not pass its residual test (with no
+/// redundancy any converged candidate fits exactly), `fix` it is. When it does and lies within
+/// [`AMBIGUITY_SIGMAS`] of the more precise one's error, that one is the fix: its error covers
+/// both (by residual alone the choice between two exact roots is a coin toss, and near the fold
+/// where they meet their GDOPs differ most). Otherwise the one alone within the previous fix's
+/// reach is the fix; with no previous fix, both or neither within it, [`Rejection::Ambiguous`].
+fn settle(
     settings: &SolverSettings,
     speakers: usize,
     depth: Option<&DepthMeasurement>,
-    fix: &LeastSquaresFix,
-    other: &LeastSquaresFix,
-) -> Result<(), Rejection> {
-    let c = &fix.covariance_m2;
-    let sigma_3d = (c[0][0] + c[1][1] + c[2][2]).sqrt();
-    let separation_m = geometry::distance(
-        [fix.state[0], fix.state[1], fix.state[2]],
-        [other.state[0], other.state[1], other.state[2]],
-    );
+    previous: Option<&PreviousFix>,
+    fix: LeastSquaresFix,
+    other: LeastSquaresFix,
+) -> Result<LeastSquaresFix, Rejection> {
     let other_fits = integrity::residual_test(
         other.chi_square,
         observations(speakers, depth),
         settings.false_alarm_probability,
     )
     .is_none_or(|t| t.passed);
-    if other_fits && separation_m > AMBIGUITY_SIGMAS * sigma_3d {
-        return Err(Rejection::Ambiguous { separation_m });
+    if !other_fits {
+        return Ok(fix);
     }
-    Ok(())
+    let position = |f: &LeastSquaresFix| [f.state[0], f.state[1], f.state[2]];
+    let sigma_3d = |f: &LeastSquaresFix| {
+        let c = &f.covariance_m2;
+        (c[0][0] + c[1][1] + c[2][2]).sqrt()
+    };
+    let separation_m = geometry::distance(position(&fix), position(&other));
+    let precise = if sigma_3d(&other) < sigma_3d(&fix) {
+        &other
+    } else {
+        &fix
+    };
+    if separation_m <= AMBIGUITY_SIGMAS * sigma_3d(precise) {
+        return Ok(*precise);
+    }
+    match previous.map(|p| (p.reaches(position(&fix)), p.reaches(position(&other)))) {
+        Some((true, false)) => Ok(fix),
+        Some((false, true)) => Ok(other),
+        _ => Err(Rejection::Ambiguous {
+            separation_m,
+            roots_m: [position(&fix), position(&other)],
+        }),
+    }
 }
 
 fn used_rows<'a>(
@@ -478,7 +534,12 @@ fn assemble(
             dop::dop_with_depth(&used_speakers, position_m, weight)
         }
     }
-    .ok_or(Rejection::Degenerate)?;
+    // The speakers span 3D (checked before the fit): no DOPs at the fix means it sits on a speaker
+    // or where the directions to the speakers are dependent, at unbounded GDOP.
+    .ok_or(Rejection::GdopExceeded {
+        gdop: f64::INFINITY,
+        limit: settings.gdop_limit,
+    })?;
     let residuals_m = measurements
         .iter()
         .map(|m| match settings.speakers.get(m.speaker) {

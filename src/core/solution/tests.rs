@@ -491,3 +491,128 @@ fn gauss_newton_converges_from_a_rough_start_and_reports_divergence_at_the_cap()
         Err(Rejection::NonFinite)
     );
 }
+
+/// In the authors' tank, by the wall beside S4: the pseudoranges of `TWIN_ROOTS_TRUTH` have a
+/// second exact solution about 0.6 m away, just inside the walls less their margin.
+const TWIN_ROOTS_TRUTH: [f64; 3] = [3.3, -0.3, 1.65];
+
+/// The other root of `TWIN_ROOTS_TRUTH`'s pseudoranges, from the ambiguous rejection.
+fn twin_of_truth(settings: &SolverSettings) -> [f64; 3] {
+    let rejected = solve(settings, &exact(settings, TWIN_ROOTS_TRUTH, 2.0)).unwrap_err();
+    let Rejection::Ambiguous { roots_m, .. } = rejected.reason else {
+        panic!("{:?}", rejected.reason)
+    };
+    let near_truth = |p: [f64; 3]| distance(p, TWIN_ROOTS_TRUTH) < 1e-6;
+    assert!(roots_m.iter().filter(|&&p| near_truth(p)).count() == 1, "{roots_m:?}");
+    *roots_m.iter().find(|&&p| !near_truth(p)).unwrap()
+}
+
+#[test]
+fn two_roots_inside_the_tank_are_ambiguous_and_both_named() {
+    let settings = authors();
+    let measurements = exact(&settings, TWIN_ROOTS_TRUTH, 2.0);
+    let rejected = solve(&settings, &measurements).unwrap_err();
+    assert_eq!(rejected.reason.code(), "ambiguous");
+    let twin = twin_of_truth(&settings);
+    let Rejection::Ambiguous { separation_m, .. } = rejected.reason else {
+        unreachable!()
+    };
+    assert!((separation_m - distance(twin, TWIN_ROOTS_TRUTH)).abs() < 1e-9);
+    assert!(separation_m > 0.3, "{separation_m}");
+    assert!(settings.tank.admits_fix(twin), "{twin:?}");
+    // The twin is a genuine solution: its ranges differ from the truth's by one common bias.
+    let offsets: Vec<f64> = settings
+        .speakers
+        .iter()
+        .zip(&measurements)
+        .map(|(&s, m)| m.pseudorange_m - distance(twin, s))
+        .collect();
+    assert!(offsets.iter().all(|o| (o - offsets[0]).abs() < 1e-6), "{offsets:?}");
+    let text = rejected.reason.to_string();
+    assert!(text.contains("(3.300, -0.300, 1.650)"), "{text}");
+    assert!(
+        text.contains(&format!("({:.3}, {:.3}, {:.3})", twin[0], twin[1], twin[2])),
+        "{text}"
+    );
+}
+
+#[test]
+fn the_tank_settles_two_roots_when_one_lies_outside() {
+    let mut settings = authors();
+    let twin = twin_of_truth(&settings);
+    // Without the walls' margin of slack the twin lies outside the water; the truth stays inside.
+    settings.tank = match settings.tank {
+        Tank::Cylinder { radius_m, depth_m, .. } => Tank::Cylinder {
+            radius_m,
+            depth_m,
+            margin_m: 0.0,
+        },
+        Tank::Box { .. } => unreachable!("the authors' tank is a cylinder"),
+    };
+    assert!(!settings.tank.admits_fix(twin) && settings.tank.admits_fix(TWIN_ROOTS_TRUTH));
+    let fix = solve(&settings, &exact(&settings, TWIN_ROOTS_TRUTH, 2.0)).unwrap();
+    assert!(
+        distance(fix.position_m, TWIN_ROOTS_TRUTH) < 1e-6,
+        "{:?}",
+        fix.position_m
+    );
+}
+
+#[test]
+fn the_previous_fix_settles_two_roots_when_it_reaches_one() {
+    let settings = authors();
+    let twin = twin_of_truth(&settings);
+    let measurements = exact(&settings, TWIN_ROOTS_TRUTH, 2.0);
+    let half = distance(twin, TWIN_ROOTS_TRUTH) / 2.0;
+    // The fix's position, or why not.
+    let with = |position_m: [f64; 3], within_m: f64| {
+        let previous = Some(PreviousFix { position_m, within_m });
+        solve_with_hints(&settings, &measurements, None, previous)
+            .map(|fix| fix.position_m)
+            .map_err(|rejected| rejected.reason)
+    };
+    let near_truth = [3.25, -0.25, 1.6];
+    let fix = with(near_truth, half).unwrap();
+    assert!(distance(fix, TWIN_ROOTS_TRUTH) < 1e-6, "{fix:?}");
+    // The hint only chooses: near the twin, the twin is the fix.
+    let fix = with(twin, half).unwrap();
+    assert!(distance(fix, twin) < 1e-6, "{fix:?}");
+    // Reaching both, or neither, settles nothing.
+    let midpoint = [0, 1, 2].map(|k| (twin[k] + TWIN_ROOTS_TRUTH[k]) / 2.0);
+    assert_eq!(with(midpoint, 2.0 * half).unwrap_err().code(), "ambiguous");
+    assert_eq!(with([-2.0, 0.0, 1.0], 1.0).unwrap_err().code(), "ambiguous");
+    assert_eq!(with(near_truth, -1.0).unwrap_err().code(), "ambiguous");
+    assert_eq!(with([f64::NAN, 0.0, 1.0], 1.0).unwrap_err(), Rejection::NonFinite);
+}
+
+#[test]
+fn of_two_roots_within_each_others_error_the_more_precise_is_the_fix() {
+    // Beside S2 at GDOP 17: the other root, 0.5 m away at GDOP 27, lies within 3 sigma of it.
+    let settings = authors();
+    let truth = [-2.1, 2.4, 2.25];
+    let fix = solve(&settings, &exact(&settings, truth, 2.0)).unwrap();
+    assert!(distance(fix.position_m, truth) < 1e-6, "{:?}", fix.position_m);
+    assert!((fix.dop.gdop - 16.98).abs() < 0.01, "{}", fix.dop.gdop);
+}
+
+#[test]
+fn pseudoranges_no_position_fits_are_refused_for_their_gdop_not_as_degenerate() {
+    // Simulated (`fishloc demo --position 3.2,0.3,2.0 --seed 3`, true GDOP 16.3): every arrival
+    // within a sample, yet no position fits these four pseudoranges exactly; the best fit lies on
+    // the fold where the two roots meet.
+    let settings = authors();
+    let measurements: Vec<Measurement> = [764.467, 764.1949, 761.1033, 758.7886]
+        .iter()
+        .enumerate()
+        .map(|(speaker, &pseudorange_m)| Measurement {
+            speaker,
+            pseudorange_m,
+            sigma_m: SIGMA,
+        })
+        .collect();
+    let why = reason(solve(&settings, &measurements));
+    assert!(
+        matches!(why, Rejection::GdopExceeded { .. } | Rejection::Diverged { .. }),
+        "{why:?}"
+    );
+}
