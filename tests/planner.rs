@@ -175,12 +175,16 @@ fn gdop_command_prints_the_shares_and_writes_csv_and_png() {
         "GDOP >= 20",
         "unsolvable",
         "mean GDOP",
+        "unique fix",
+        "ambiguous",
+        "GDOP over",
+        "missed",
     ] {
         assert!(stdout.contains(label), "{label} missing in {stdout}");
     }
     let cells = planner::grid(&Config::default().tank, 0.5).unwrap().len();
     let text = std::fs::read_to_string(&csv).unwrap();
-    assert_eq!(text.lines().next(), Some("x_m,y_m,z_m,gdop,converged"));
+    assert_eq!(text.lines().next(), Some("x_m,y_m,z_m,gdop,converged,own"));
     assert_eq!(text.lines().count(), cells + 1);
     assert_eq!(common::png_size(&png), planner::png_size());
 }

@@ -3,9 +3,11 @@
 //! Input: speaker positions, the tank, the solver settings, a grid resolution and the solver's
 //! start guess (the paper used (0, 0, 1)).
 //! Output: an [`Analysis`]: for each grid cell inside the tank (cell centres on a cubic lattice of
-//! `resolution_m`, each standing for the same volume) its GDOP ([`solution::dop_at`]) and whether
+//! `resolution_m`, each standing for the same volume) its GDOP ([`solution::dop_at`]), whether
 //! Gauss-Newton from the start guess, on noiseless pseudoranges with zero clock bias, converges to
-//! it within [`CONVERGED_WITHIN_M`]; and a [`Summary`] of the volume shares by GDOP class. Also the
+//! it within [`CONVERGED_WITHIN_M`] (the paper's method), and what fishloc's own solver
+//! ([`solution::solve`]: Bancroft's two roots, the tank, the GDOP limit at the fix) makes of the
+//! same pseudoranges ([`OwnFix`]); and a [`Summary`] of the volume shares of both. Also the
 //! CSV and, with the `tools` feature, the PNG (horizontal slices coloured by GDOP, speakers marked,
 //! like the paper's Fig. 5), and [`suggest`]: the single speaker move that most enlarges the usable volume.
 
@@ -27,7 +29,7 @@ pub const GDOP_CLASS_EDGES: [f64; 3] = [5.0, 10.0, 20.0];
 const PNG_SLICES: usize = 4;
 /// Pixels per slice panel side.
 #[cfg(feature = "tools")]
-const PANEL_PX: u32 = 520;
+const PANEL_PX: u32 = 440;
 
 #[derive(Debug, thiserror::Error)]
 pub enum PlannerError {
@@ -58,6 +60,35 @@ pub struct Cell {
     pub gdop: Option<f64>,
     /// Whether the solver from the start guess converged to this cell.
     pub converged: bool,
+    /// What fishloc's own solver gives here (`None` when not asked, as [`suggest`] does not).
+    pub own: Option<OwnFix>,
+}
+
+/// fishloc's own solver on a cell's noiseless pseudoranges, with no previous fix.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum OwnFix {
+    /// A fix at the cell within the GDOP limit: Bancroft's other root lies outside the tank, is
+    /// no solution, or lies within the fix's error.
+    Unique,
+    /// Both roots lie inside the tank, apart: refused as `ambiguous` unless a previous fix within
+    /// half their separation reaches only the true one.
+    Ambiguous { separation_m: f64 },
+    /// A fix at the cell, refused for its GDOP.
+    GdopExceeded,
+    /// No fix at the cell (another root, or no convergence).
+    Missed,
+}
+
+impl OwnFix {
+    /// The CSV's `own` column.
+    pub fn code(self) -> &'static str {
+        match self {
+            OwnFix::Unique => "fix",
+            OwnFix::Ambiguous { .. } => "ambiguous",
+            OwnFix::GdopExceeded => "gdop",
+            OwnFix::Missed => "missed",
+        }
+    }
 }
 
 impl Cell {
@@ -81,6 +112,21 @@ pub struct Summary {
     pub mean_gdop_usable: f64,
     /// Mean GDOP over all solvable cells.
     pub mean_gdop_solvable: f64,
+    /// fishloc's own solver ([`OwnFix`]), as shares of the cells it was asked about.
+    pub own: OwnSummary,
+}
+
+/// Volume shares of fishloc's own solver's answers.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct OwnSummary {
+    pub unique: f64,
+    pub ambiguous: f64,
+    pub gdop_exceeded: f64,
+    pub missed: f64,
+    /// Mean GDOP over the unique cells.
+    pub mean_gdop_unique: f64,
+    /// Median separation of the two roots over the ambiguous cells (m).
+    pub median_separation_m: f64,
 }
 
 #[derive(Debug, Clone)]
@@ -88,6 +134,8 @@ pub struct Analysis {
     pub resolution_m: f64,
     pub start_m: [f64; 3],
     pub speakers: Vec<[f64; 3]>,
+    /// The solver's GDOP limit the own view applied.
+    pub gdop_limit: f64,
     pub cells: Vec<Cell>,
     pub summary: Summary,
 }
@@ -143,6 +191,19 @@ pub fn analyse(
     start_m: [f64; 3],
     progress: &mut dyn FnMut(usize),
 ) -> Result<Analysis, PlannerError> {
+    analyse_views(settings, sigmas_m, grid, resolution_m, start_m, true, progress)
+}
+
+/// [`analyse`], fishloc's own solver's view only when `with_own`.
+fn analyse_views(
+    settings: &SolverSettings,
+    sigmas_m: &[f64],
+    grid: &[[f64; 3]],
+    resolution_m: f64,
+    start_m: [f64; 3],
+    with_own: bool,
+    progress: &mut dyn FnMut(usize),
+) -> Result<Analysis, PlannerError> {
     if !start_m.iter().all(|v| v.is_finite()) {
         return Err(PlannerError::Start(start_m));
     }
@@ -158,7 +219,11 @@ pub fn analyse(
     let start = [start_m[0], start_m[1], start_m[2], 0.0];
     let mut cells = Vec::with_capacity(grid.len());
     for (n, &p) in grid.iter().enumerate() {
-        cells.push(analyse_cell(settings, &mut measurements, p, start));
+        let mut cell = analyse_cell(settings, &mut measurements, p, start);
+        if with_own {
+            cell.own = Some(own_fix(settings, &measurements, p));
+        }
+        cells.push(cell);
         if n % 4096 == 4095 {
             progress(n + 1);
         }
@@ -169,6 +234,7 @@ pub fn analyse(
         resolution_m,
         start_m,
         speakers: settings.speakers.clone(),
+        gdop_limit: settings.gdop_limit,
         cells,
         summary,
     })
@@ -186,6 +252,24 @@ fn analyse_cell(settings: &SolverSettings, measurements: &mut [Measurement], p: 
         position_m: p,
         gdop,
         converged,
+        own: None,
+    }
+}
+
+/// [`solution::solve`] on the cell's noiseless pseudoranges (`measurements`, as
+/// [`analyse_cell`] left them).
+fn own_fix(settings: &SolverSettings, measurements: &[Measurement], p: [f64; 3]) -> OwnFix {
+    let at_cell = |s: &solution::Solution| distance(s.position_m, p) <= CONVERGED_WITHIN_M;
+    match solution::solve(settings, measurements) {
+        Ok(fix) if at_cell(&fix) => OwnFix::Unique,
+        Err(rejected) => match rejected.reason {
+            solution::Rejection::Ambiguous { separation_m, .. } => OwnFix::Ambiguous { separation_m },
+            solution::Rejection::GdopExceeded { .. } if rejected.attempt.as_ref().is_some_and(at_cell) => {
+                OwnFix::GdopExceeded
+            }
+            _ => OwnFix::Missed,
+        },
+        Ok(_) => OwnFix::Missed,
     }
 }
 
@@ -218,6 +302,38 @@ pub fn summarise(cells: &[Cell]) -> Summary {
         usable: usable as f64 / n,
         mean_gdop_usable: mean(sum_usable, usable),
         mean_gdop_solvable: mean(sum_solvable, solvable),
+        own: summarise_own(cells),
+    }
+}
+
+fn summarise_own(cells: &[Cell]) -> OwnSummary {
+    let asked: Vec<(OwnFix, Option<f64>)> = cells.iter().filter_map(|c| c.own.map(|o| (o, c.gdop))).collect();
+    let n = asked.len().max(1) as f64;
+    let share = |code: &str| asked.iter().filter(|(o, _)| o.code() == code).count() as f64 / n;
+    let unique_gdops: Vec<f64> = asked
+        .iter()
+        .filter(|(o, _)| *o == OwnFix::Unique)
+        .filter_map(|(_, g)| *g)
+        .collect();
+    let mut separations: Vec<f64> = asked
+        .iter()
+        .filter_map(|(o, _)| match o {
+            OwnFix::Ambiguous { separation_m } => Some(*separation_m),
+            _ => None,
+        })
+        .collect();
+    separations.sort_by(f64::total_cmp);
+    OwnSummary {
+        unique: share("fix"),
+        ambiguous: share("ambiguous"),
+        gdop_exceeded: share("gdop"),
+        missed: share("missed"),
+        mean_gdop_unique: if unique_gdops.is_empty() {
+            f64::NAN
+        } else {
+            unique_gdops.iter().sum::<f64>() / unique_gdops.len() as f64
+        },
+        median_separation_m: separations.get(separations.len() / 2).copied().unwrap_or(f64::NAN),
     }
 }
 
@@ -225,6 +341,8 @@ pub fn summarise(cells: &[Cell]) -> Summary {
 pub fn format_summary(analysis: &Analysis) -> String {
     let s = &analysis.summary;
     let pct = |v: f64| format!("{:5.1} %", 100.0 * v);
+    // The own view's exceptions are small volumes: two decimals.
+    let pct2 = |v: f64| format!("{:6.2} %", 100.0 * v);
     format!(
         "{} cells of {:.3} m, start ({}, {}, {})\n\
          GDOP  0-5   {}\n\
@@ -232,7 +350,12 @@ pub fn format_summary(analysis: &Analysis) -> String {
          GDOP 10-20  {}\n\
          GDOP >= 20  {}\n\
          unsolvable  {}\n\
-         solvable with GDOP < 20: {}, mean GDOP there {:.2} (all solvable: {:.2})\n",
+         solvable with GDOP < 20: {}, mean GDOP there {:.2} (all solvable: {:.2})\n\
+         fishloc's solver (Bancroft's roots, no previous fix, GDOP limit {} at the fix):\n\
+         unique fix  {}, mean GDOP there {:.2}\n\
+         ambiguous   {} (both roots inside the tank, median {:.2} m apart)\n\
+         GDOP over   {}\n\
+         missed      {}\n",
         s.cells,
         analysis.resolution_m,
         analysis.start_m[0],
@@ -245,22 +368,31 @@ pub fn format_summary(analysis: &Analysis) -> String {
         pct(s.unsolvable),
         pct(s.usable),
         s.mean_gdop_usable,
-        s.mean_gdop_solvable
+        s.mean_gdop_solvable,
+        analysis.gdop_limit,
+        pct2(s.own.unique),
+        s.own.mean_gdop_unique,
+        pct2(s.own.ambiguous),
+        s.own.median_separation_m,
+        pct2(s.own.gdop_exceeded),
+        pct2(s.own.missed),
     )
 }
 
-/// Writes one line per cell: x, y, z, GDOP (empty when singular), converged (0/1).
+/// Writes one line per cell: x, y, z, GDOP (empty when singular), converged (0/1), fishloc's own
+/// solver ([`OwnFix::code`], empty when not asked).
 pub fn write_csv(analysis: &Analysis, path: &Path) -> Result<(), PlannerError> {
     let write_err = |e: std::io::Error| PlannerError::Write {
         path: path.into(),
         reason: e.to_string(),
     };
     let mut out = std::io::BufWriter::new(std::fs::File::create(path).map_err(write_err)?);
-    writeln!(out, "x_m,y_m,z_m,gdop,converged").map_err(write_err)?;
+    writeln!(out, "x_m,y_m,z_m,gdop,converged,own").map_err(write_err)?;
     for c in &analysis.cells {
         let [x, y, z] = c.position_m;
         let gdop = c.gdop.map_or(String::new(), |g| format!("{g:.4}"));
-        writeln!(out, "{x:.4},{y:.4},{z:.4},{gdop},{}", u8::from(c.converged)).map_err(write_err)?;
+        let own = c.own.map_or("", OwnFix::code);
+        writeln!(out, "{x:.4},{y:.4},{z:.4},{gdop},{},{own}", u8::from(c.converged)).map_err(write_err)?;
     }
     out.flush().map_err(write_err)
 }
@@ -295,12 +427,13 @@ pub fn suggest(
         .filter(|&p| settings.tank.contains_with_margin(p, -inset))
         .collect();
     let usable = |s: &SolverSettings| -> Result<f64, PlannerError> {
-        Ok(analyse(
+        Ok(analyse_views(
             s,
             sigmas_m,
             evaluation_grid,
             evaluation_resolution_m,
             start_m,
+            false,
             &mut |_| {},
         )?
         .summary
@@ -377,14 +510,32 @@ pub fn gdop_colour(gdop: Option<f64>) -> RGBColor {
     RGBColor(mix(0), mix(1), mix(2))
 }
 
+/// Colour of a cell in fishloc's own solver's view: a unique fix by its GDOP ([`gdop_colour`]),
+/// one refused for its GDOP dark red, an ambiguous cell magenta, a missed one light grey.
+#[cfg(feature = "tools")]
+pub fn own_colour(cell: &Cell) -> RGBColor {
+    match cell.own {
+        Some(OwnFix::Unique) => gdop_colour(cell.gdop),
+        Some(OwnFix::GdopExceeded) => gdop_colour(Some(f64::INFINITY)),
+        Some(OwnFix::Ambiguous { .. }) => RGBColor(210, 40, 200),
+        Some(OwnFix::Missed) | None => gdop_colour(None),
+    }
+}
+
+/// How a view colours a cell.
+#[cfg(feature = "tools")]
+type CellColour = dyn Fn(&Cell) -> RGBColor;
+
 /// Pixel size of the PNG [`write_png`] draws.
 #[cfg(feature = "tools")]
 pub fn png_size() -> (u32, u32) {
-    (2 * PANEL_PX, 2 * PANEL_PX + 90)
+    (PNG_SLICES as u32 * PANEL_PX, 2 * PANEL_PX + 110)
 }
 
-/// Draws up to four horizontal slices (grid levels spread over the depth) coloured by GDOP of
-/// the solvable cells (grey: unsolvable), the speakers marked with their heights, and a legend.
+/// Draws up to four horizontal slices (grid levels spread over the depth) twice: above, the
+/// paper's view (GDOP of the cells Gauss-Newton from the start guess converges to; grey: it does
+/// not), below, fishloc's own solver's ([`own_colour`]); the speakers marked with their heights,
+/// and a legend.
 #[cfg(feature = "tools")]
 pub fn write_png(analysis: &Analysis, tank: &Tank, path: &Path) -> Result<(), PlannerError> {
     let draw_err = |e: String| PlannerError::Write {
@@ -406,73 +557,85 @@ pub fn write_png(analysis: &Analysis, tank: &Tank, path: &Path) -> Result<(), Pl
     let e = |e: DrawingAreaErrorKind<_>| draw_err(e.to_string());
     root.fill(&WHITE).map_err(e)?;
     let (panels, legend) = root.split_vertically(2 * PANEL_PX);
-    for (area, &z) in panels.split_evenly((2, 2)).iter().zip(&slices) {
-        let mut chart = ChartBuilder::on(area)
-            .caption(format!("z = {z:.2} m"), ("sans-serif", 20))
-            .margin(8)
-            .x_label_area_size(30)
-            .y_label_area_size(40)
-            .build_cartesian_2d(-half_x..half_x, -half_y..half_y)
-            .map_err(e)?;
-        chart
-            .configure_mesh()
-            .disable_mesh()
-            .x_desc("x (m)")
-            .y_desc("y (m)")
-            .draw()
-            .map_err(e)?;
-        chart
-            .draw_series(
-                analysis
-                    .cells
-                    .iter()
-                    .filter(|c| (c.position_m[2] - z).abs() < 1e-9)
-                    .map(|c| {
-                        let [x, y, _] = c.position_m;
-                        Rectangle::new(
-                            [(x - r, y - r), (x + r, y + r)],
-                            gdop_colour(c.solvable_gdop()).filled(),
-                        )
-                    }),
-            )
-            .map_err(e)?;
-        for (i, s) in analysis.speakers.iter().enumerate() {
-            let above = s[2] >= z;
-            let marker = if above { BLACK.filled() } else { BLACK.stroke_width(2) };
-            chart.draw_series([Circle::new((s[0], s[1]), 7, marker)]).map_err(e)?;
-            chart
-                .draw_series([Text::new(
-                    format!("S{} z={:.2}", i + 1, s[2]),
-                    ((s[0] - 0.6).min(half_x - 1.4), s[1] + 0.35),
-                    ("sans-serif", 15),
-                )])
+    let areas = panels.split_evenly((2, PNG_SLICES));
+    let paper_colour = |c: &Cell| gdop_colour(c.solvable_gdop());
+    let views: [(&str, &CellColour); 2] = [("paper", &paper_colour), ("fishloc", &own_colour)];
+    for (row, (view, colour)) in views.iter().enumerate() {
+        for (area, &z) in areas[row * PNG_SLICES..].iter().zip(&slices) {
+            let mut chart = ChartBuilder::on(area)
+                .caption(format!("{view}: z = {z:.2} m"), ("sans-serif", 18))
+                .margin(6)
+                .x_label_area_size(26)
+                .y_label_area_size(34)
+                .build_cartesian_2d(-half_x..half_x, -half_y..half_y)
                 .map_err(e)?;
+            chart
+                .configure_mesh()
+                .disable_mesh()
+                .x_desc("x (m)")
+                .y_desc("y (m)")
+                .draw()
+                .map_err(e)?;
+            chart
+                .draw_series(
+                    analysis
+                        .cells
+                        .iter()
+                        .filter(|c| (c.position_m[2] - z).abs() < 1e-9)
+                        .map(|c| {
+                            let [x, y, _] = c.position_m;
+                            Rectangle::new([(x - r, y - r), (x + r, y + r)], colour(c).filled())
+                        }),
+                )
+                .map_err(e)?;
+            for (i, s) in analysis.speakers.iter().enumerate() {
+                let above = s[2] >= z;
+                let marker = if above { BLACK.filled() } else { BLACK.stroke_width(2) };
+                chart.draw_series([Circle::new((s[0], s[1]), 6, marker)]).map_err(e)?;
+                chart
+                    .draw_series([Text::new(
+                        format!("S{} z={:.2}", i + 1, s[2]),
+                        ((s[0] - 0.6).min(half_x - 1.6), s[1] + 0.35),
+                        ("sans-serif", 13),
+                    )])
+                    .map_err(e)?;
+            }
         }
     }
     let s = &analysis.summary;
-    legend
-        .draw(&Text::new(
-            format!(
-                "GDOP of the solvable cells (solver from ({}, {}, {})); grey: unsolvable; speakers: filled above the \
-                 slice, ring below. Usable (GDOP < 20) {:.1} %, mean GDOP {:.2}",
-                analysis.start_m[0],
-                analysis.start_m[1],
-                analysis.start_m[2],
-                100.0 * s.usable,
-                s.mean_gdop_usable
-            ),
-            (10, 8),
-            ("sans-serif", 15),
-        ))
-        .map_err(e)?;
+    let lines = [
+        format!(
+            "paper (above): GDOP where Gauss-Newton from ({}, {}, {}) converges, grey where not; usable (GDOP < 20) \
+             {:.1} %, mean GDOP {:.2}",
+            analysis.start_m[0],
+            analysis.start_m[1],
+            analysis.start_m[2],
+            100.0 * s.usable,
+            s.mean_gdop_usable
+        ),
+        format!(
+            "fishloc (below): GDOP of a unique fix ({:.2} %), magenta ambiguous ({:.2} %), dark red over the GDOP \
+             limit {} ({:.2} %), grey missed ({:.2} %); speakers filled above the slice, ring below",
+            100.0 * s.own.unique,
+            100.0 * s.own.ambiguous,
+            analysis.gdop_limit,
+            100.0 * s.own.gdop_exceeded,
+            100.0 * s.own.missed
+        ),
+    ];
+    for (k, line) in lines.into_iter().enumerate() {
+        legend
+            .draw(&Text::new(line, (10, 6 + 20 * k as i32), ("sans-serif", 15)))
+            .map_err(e)?;
+    }
     let bar_left = 60;
-    let bar_width = 2 * PANEL_PX as i32 - 2 * bar_left;
+    let bar_width = (PNG_SLICES as u32 * PANEL_PX) as i32 - 2 * bar_left;
     for px in 0..bar_width {
         let g = 25.0 * f64::from(px) / f64::from(bar_width);
         let colour = gdop_colour(Some(g));
         legend
             .draw(&Rectangle::new(
-                [(bar_left + px, 34), (bar_left + px + 1, 56)],
+                [(bar_left + px, 52), (bar_left + px + 1, 74)],
                 colour.filled(),
             ))
             .map_err(e)?;
@@ -485,7 +648,7 @@ pub fn write_png(analysis: &Analysis, tank: &Tank, path: &Path) -> Result<(), Pl
             tick.to_string()
         };
         legend
-            .draw(&Text::new(label, (x - 8, 62), ("sans-serif", 14)))
+            .draw(&Text::new(label, (x - 8, 80), ("sans-serif", 14)))
             .map_err(e)?;
     }
     root.present().map_err(e)?;
@@ -528,6 +691,7 @@ mod tests {
             position_m: [0.0; 3],
             gdop,
             converged,
+            own: None,
         };
         let cells = [
             cell(Some(2.0), true),
@@ -542,5 +706,58 @@ mod tests {
         assert!((s.usable - 0.6).abs() < 1e-12);
         assert!((s.mean_gdop_usable - 7.0).abs() < 1e-12);
         assert!((s.mean_gdop_solvable - 51.0 / 4.0).abs() < 1e-12);
+    }
+
+    /// fishloc's own view at cells whose answer the solver's tests establish: beside S4 two
+    /// roots 0.6 m apart, both in the tank; mid-tank a unique fix; GDOP 1 is no limit to meet.
+    #[test]
+    fn the_own_view_names_unique_ambiguous_and_gdop_cells() {
+        let settings = SolverSettings::new(&Config::default().setup());
+        let sigmas = [0.03; 4];
+        let cells = [[0.0, 0.0, 1.0], [3.3, -0.3, 1.65]];
+        let a = analyse(&settings, &sigmas, &cells, 0.1, [0.0, 0.0, 1.0], &mut |_| {}).unwrap();
+        assert_eq!(a.cells[0].own, Some(OwnFix::Unique));
+        let Some(OwnFix::Ambiguous { separation_m }) = a.cells[1].own else {
+            panic!("{:?}", a.cells[1].own)
+        };
+        assert!((separation_m - 0.615).abs() < 0.005, "{separation_m}");
+        assert_eq!(a.summary.own.unique, 0.5);
+        assert_eq!(a.summary.own.ambiguous, 0.5);
+        assert_eq!(a.summary.own.median_separation_m, separation_m);
+        assert_eq!(a.summary.own.mean_gdop_unique, a.cells[0].gdop.unwrap());
+
+        let mut strict = settings.clone();
+        strict.gdop_limit = 1.0;
+        let a = analyse(&strict, &sigmas, &cells[..1], 0.1, [0.0, 0.0, 1.0], &mut |_| {}).unwrap();
+        assert_eq!(a.cells[0].own, Some(OwnFix::GdopExceeded));
+        assert_eq!(a.summary.own.gdop_exceeded, 1.0);
+        assert!(a.summary.own.mean_gdop_unique.is_nan());
+    }
+
+    #[test]
+    fn the_own_view_over_the_authors_tank_adds_up_and_differs_from_the_papers() {
+        let settings = SolverSettings::new(&Config::default().setup());
+        let g = grid(&settings.tank, 0.3).unwrap();
+        let a = analyse(&settings, &[0.03; 4], &g, 0.3, [0.0, 0.0, 1.0], &mut |_| {}).unwrap();
+        let o = a.summary.own;
+        assert!((o.unique + o.ambiguous + o.gdop_exceeded + o.missed - 1.0).abs() < 1e-12);
+        // Bancroft's start finds the cells the start guess misses around the speakers.
+        assert!(o.unique > a.summary.usable, "{o:?} vs {:?}", a.summary);
+        let paper_missed_own_fixed = a
+            .cells
+            .iter()
+            .filter(|c| !c.converged && c.own == Some(OwnFix::Unique))
+            .count();
+        assert!(paper_missed_own_fixed > 0);
+        // The CSV carries the own view.
+        let path = std::env::temp_dir().join(format!("fishloc-planner-own-{}.csv", std::process::id()));
+        write_csv(&a, &path).unwrap();
+        let text = std::fs::read_to_string(&path).unwrap();
+        std::fs::remove_file(&path).ok();
+        assert!(text.starts_with("x_m,y_m,z_m,gdop,converged,own\n"));
+        assert_eq!(
+            text.lines().skip(1).filter(|l| l.ends_with(",fix")).count() as f64 / a.cells.len() as f64,
+            o.unique
+        );
     }
 }

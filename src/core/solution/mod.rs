@@ -51,9 +51,6 @@ pub use integrity::{chi_square_quantile_upper, ResidualTest};
 /// Unknowns x, y, z and b: a fix needs at least this many observations (pseudoranges, and a
 /// depth when given).
 const MIN_MEASUREMENTS: usize = 4;
-/// With a depth, another converged candidate farther than this many 3D sigmas (sqrt of the
-/// position covariance's trace) from the chosen fix is a distinct answer, not the same root.
-const AMBIGUITY_SIGMAS: f64 = 3.0;
 /// Speakers closer than this (rms, m) to their best-fit plane leave the fix mirror-ambiguous;
 /// the same bound `config` applies to the configured speakers.
 const MIN_OUT_OF_PLANE_M: f64 = 0.05;
@@ -455,9 +452,9 @@ fn fit(
 
 /// `fix` and `other`, both inside the tank. When `other` does not pass its residual test (with no
 /// redundancy any converged candidate fits exactly), `fix` it is. When it does and lies within
-/// [`AMBIGUITY_SIGMAS`] of the more precise one's error, that one is the fix: its error covers
-/// both (by residual alone the choice between two exact roots is a coin toss, and near the fold
-/// where they meet their GDOPs differ most). Otherwise the one alone within the previous fix's
+/// the 95 % radii of the more precise one, that one is the fix: its error covers both (by residual
+/// alone the choice between two exact roots is a coin toss, and near the fold where they meet
+/// their GDOPs differ most). Otherwise the one alone within the previous fix's
 /// reach is the fix; with no previous fix, both or neither within it, [`Rejection::Ambiguous`].
 fn settle(
     settings: &SolverSettings,
@@ -477,17 +474,19 @@ fn settle(
         return Ok(fix);
     }
     let position = |f: &LeastSquaresFix| [f.state[0], f.state[1], f.state[2]];
-    let sigma_3d = |f: &LeastSquaresFix| {
+    let spread = |f: &LeastSquaresFix| {
         let c = &f.covariance_m2;
-        (c[0][0] + c[1][1] + c[2][2]).sqrt()
+        c[0][0] + c[1][1] + c[2][2]
     };
     let separation_m = geometry::distance(position(&fix), position(&other));
-    let precise = if sigma_3d(&other) < sigma_3d(&fix) {
-        &other
+    let (precise, wide) = if spread(&other) < spread(&fix) {
+        (&other, &fix)
     } else {
-        &fix
+        (&fix, &other)
     };
-    if separation_m <= AMBIGUITY_SIGMAS * sigma_3d(precise) {
+    let error = ErrorEstimate::from_covariance(&precise.covariance_m2);
+    let [dx, dy, dz] = [0, 1, 2].map(|k| position(wide)[k] - position(precise)[k]);
+    if dx.hypot(dy) <= error.horizontal_95_m && dz.abs() <= error.vertical_95_m {
         return Ok(*precise);
     }
     match previous.map(|p| (p.reaches(position(&fix)), p.reaches(position(&other)))) {
