@@ -3,12 +3,13 @@
 
 use std::sync::Arc;
 
-use fishloc::config::{distance, Config, DEFAULT_TOML};
+use fishloc::config::{distance, Config, DepthBackend, DEFAULT_TOML};
+use fishloc::core::depth::sound_speed_m_s;
 use fishloc::core::protocol::{Fin, FinCommand};
 use fishloc::robot::audio::{AudioError, AudioSource, CaptureReport, CaptureWindow};
 use fishloc::robot::clock::{Clock, SimClock};
 use fishloc::robot::daemon::{CycleReport, Daemon, DaemonError, DaemonParts, StopReason};
-use fishloc::robot::depth::DepthGauge;
+use fishloc::robot::depth::{DepthError, DepthGauge, DepthReading, DepthSensor};
 use fishloc::robot::fins::{FinLevels, FinStateMachine, SharedFins, SimFins};
 use fishloc::robot::notify::NullNotifier;
 use fishloc::robot::sink::JsonlFile;
@@ -543,6 +544,107 @@ fn one_speaker_silent_with_a_depth_sensor_gives_depth_aided_fixes_and_none_witho
         .lines
         .iter()
         .all(|l| l["reason_code"] == "too_few_speakers" || l["state"] == "searching"));
+}
+
+/// The simulated sensor with every temperature reading replaced by `temperature_c`.
+struct TemperatureOverride {
+    inner: SimDepthSensor,
+    temperature_c: f64,
+}
+
+impl DepthSensor for TemperatureOverride {
+    fn read(&mut self) -> Result<DepthReading, DepthError> {
+        let reading = self.inner.read()?;
+        Ok(DepthReading {
+            temperature_c: self.temperature_c,
+            ..reading
+        })
+    }
+}
+
+#[test]
+fn the_sensors_temperature_sets_the_sound_speed_each_cycle() {
+    // The simulated tank's water at 10 °C (1447.3 m/s), the configuration assuming 1480.
+    let mut config = Config::default();
+    let depth = config.depth.as_mut().unwrap();
+    depth.backend = DepthBackend::Sim;
+    depth.sim.as_mut().unwrap().water_temperature_c = 10.0;
+    let depth = depth.clone();
+    let water_m_s = sound_speed_m_s(10.0, 0.0, 0.0);
+    let cycles = 12;
+    let run_with = |temperature_c: Option<f64>, with_gauge: bool| {
+        let (surface_z, dive_z) = (config.tank.depth_m(), settings().path.centre_m[2]);
+        let dives_at_s = f64::from(depth.surface_readings) / depth.sample_rate_hz;
+        let trajectory = Box::new(move |t| if t < dives_at_s { surface_z } else { dive_z });
+        let sensor = SimDepthSensor::new(&depth, &config.tank, trajectory).unwrap();
+        let sensor: Box<dyn DepthSensor> = match temperature_c {
+            Some(temperature_c) => Box::new(TemperatureOverride {
+                inner: sensor,
+                temperature_c,
+            }),
+            None => Box::new(sensor),
+        };
+        let gauge = with_gauge.then(|| DepthGauge::start(sensor, &depth, &config.tank).unwrap());
+        let clock = drifting_clock(50.0);
+        let source = SimSource::new(&config, clock.clone(), settings()).unwrap();
+        let truths = source.truths();
+        run_daemon_with_depth(config.clone(), clock, Box::new(source), truths, cycles, gauge)
+    };
+    let errors = |run: &Run| {
+        let mut e: Vec<f64> = run
+            .reports
+            .iter()
+            .zip(&run.truths)
+            .filter_map(|(r, t)| r.record.fix.position_m.map(|p| distance(p, t.position_m)))
+            .collect();
+        e.sort_by(f64::total_cmp);
+        e
+    };
+
+    let sensed = run_with(None, true);
+    assert_eq!(*sensed.stop.as_ref().unwrap(), StopReason::CyclesDone);
+    for line in &sensed.lines {
+        let speed = &line["sound_speed"];
+        assert_eq!(speed["source"], "water_temperature", "{line}");
+        let m_s = speed["m_s"].as_f64().unwrap();
+        // The sensor's 1.1 m of water add 0.02 m/s, its 0.01 °C of noise 0.04.
+        assert!((m_s - water_m_s).abs() < 0.15, "{m_s} vs {water_m_s}");
+        assert!((speed["temperature_c"].as_f64().unwrap() - 10.0).abs() < 0.05, "{line}");
+    }
+    let sensed_errors = errors(&sensed);
+    // Without the gauge the configured 1480 m/s locates the 1447 m/s tank, 2.2 % off.
+    let configured = run_with(None, false);
+    assert!(configured
+        .lines
+        .iter()
+        .all(|l| l["sound_speed"]["source"] == "configured"));
+    let configured_errors = errors(&configured);
+    // A temperature that is not a number: the configured speed, and the record says why.
+    let rejected = run_with(Some(f64::NAN), true);
+    for line in &rejected.lines {
+        let speed = &line["sound_speed"];
+        assert_eq!(speed["source"], "temperature_rejected", "{line}");
+        assert_eq!(speed["m_s"], 1480.0, "{line}");
+        assert!(speed.get("temperature_c").is_none(), "NaN is not written: {line}");
+    }
+    let median = |e: &[f64]| e[e.len() / 2];
+    eprintln!(
+        "tank at 10 °C: {} fixes at the sensor's {water_m_s:.1} m/s, median {:.4} m, worst {:.4} m; \
+         {} at the configured 1480 m/s without the sensor, median {:.4} m, worst {:.4} m",
+        sensed_errors.len(),
+        median(&sensed_errors),
+        sensed_errors[sensed_errors.len() - 1],
+        configured_errors.len(),
+        median(&configured_errors),
+        configured_errors[configured_errors.len() - 1],
+    );
+    assert!(sensed_errors.len() >= cycles as usize - 1, "{sensed_errors:?}");
+    assert!(sensed_errors.iter().all(|&e| e < 0.03), "{sensed_errors:?}");
+    assert!(median(&configured_errors) > median(&sensed_errors) + 0.01);
+    // The filter's track follows the sensed speed's fixes.
+    let last = sensed.reports.last().unwrap();
+    let track = last.record.track.as_ref().expect("a track");
+    assert!(distance(track.position_m, sensed.truths.last().unwrap().position_m) < 0.05);
 }
 
 /// A source that panics on its third capture: a bug inside one cycle.

@@ -42,6 +42,13 @@ const ROWS: &[(&str, &str, &str, &[&str], Expect)] = &[
     ),
     (
         "locate",
+        "--water-temp-c",
+        "-1",
+        &["REC"],
+        Expect::Refuses("--water-temp-c -1: outside the sound speed equation's 0 to 40 °C"),
+    ),
+    (
+        "locate",
         "--expect-start-s",
         "-0.1",
         &["REC"],

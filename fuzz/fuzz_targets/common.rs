@@ -31,7 +31,7 @@ pub fn check_outcome(outcome: &Outcome, config: &Config) {
         assert!(solution.clock_bias_m.is_finite(), "non-finite clock bias");
         assert!(solution.dop.gdop <= config.solver.gdop_limit, "gdop {}", solution.dop.gdop);
     }
-    let record = FixRecord::new(outcome, Some("fuzz.wav".into()), config.sound_speed_m_s, 0);
+    let record = FixRecord::new(outcome, Some("fuzz.wav".into()), 0);
     assert_eq!(record.position_m.is_some(), fix.is_some(), "{outcome:?}");
     assert_eq!(record.reason.is_some(), fix.is_none(), "{outcome:?}");
     assert_eq!(record.reason_code.is_some(), fix.is_none(), "{outcome:?}");

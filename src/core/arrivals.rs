@@ -192,11 +192,12 @@ pub struct ArrivalDetector {
     threshold_db: f64,
     first_path_fraction: f32,
     max_paths: usize,
-    /// Per speaker, the earliest and latest its chirp can arrive after it was played (s): the
-    /// nearest and farthest point of the tank (with its margin), the latest widened by
+    /// Per speaker, the nearest and farthest its chirp can have travelled when it arrives (m):
+    /// the nearest and farthest point of the tank (with its margin), the farthest widened by
     /// `REFLECTION_SLACK_M` for a reflection that must stand in for a faint direct path and
-    /// capped by `detection.max_range_m`.
-    flight_s: Vec<(f64, f64)>,
+    /// capped by `detection.max_range_m`; over `sound_speed_m_s`, the flight-time slots.
+    flight_m: Vec<(f64, f64)>,
+    sound_speed_m_s: f64,
     sorted: Vec<f32>,
     /// Running sum of the squared envelope: `energy[i]` = Σ envelope[..i]².
     energy: Vec<f64>,
@@ -241,16 +242,13 @@ impl ArrivalDetector {
         let coarse = mf.max_samples().div_ceil(mf.decimation());
         let fine = (LOOKBACK_SAMPLES + LOOKAHEAD_SAMPLES) as usize + 1;
         let n = setup.speakers.len();
-        let flight_s = setup
+        let flight_m = setup
             .speakers
             .iter()
             .map(|s| {
                 let (nearest, farthest) = range_to_tank(&setup.tank, s.position_m);
                 let latest = (farthest + REFLECTION_SLACK_M).min(setup.detection.max_range_m);
-                (
-                    nearest.min(latest) / setup.sound_speed_m_s,
-                    latest / setup.sound_speed_m_s,
-                )
+                (nearest.min(latest), latest)
             })
             .collect();
         ArrivalDetector {
@@ -261,7 +259,8 @@ impl ArrivalDetector {
             threshold_db: setup.detection.threshold_db,
             first_path_fraction: setup.detection.first_path_fraction as f32,
             max_paths: setup.detection.max_paths,
-            flight_s,
+            flight_m,
+            sound_speed_m_s: setup.sound_speed_m_s,
             sorted: Vec::with_capacity(coarse),
             energy: Vec::with_capacity(coarse + 1),
             peaks: Vec::with_capacity(coarse / 8),
@@ -278,6 +277,11 @@ impl ArrivalDetector {
                 alignments: 0,
             },
         }
+    }
+
+    /// The speed the flight-time slots are reckoned at from now on (m/s, positive).
+    pub fn set_sound_speed_m_s(&mut self, sound_speed_m_s: f64) {
+        self.sound_speed_m_s = sound_speed_m_s;
     }
 
     /// Finds every speaker's arrival in `x`.
@@ -314,8 +318,9 @@ impl ArrivalDetector {
         }
         self.slots.clear();
         self.slots
-            .extend(self.flight_s.iter().enumerate().map(|(k, &(earliest, latest))| {
+            .extend(self.flight_m.iter().enumerate().map(|(k, &(nearest, farthest))| {
                 let played = self.first_chirp_s + k as f64 * self.stagger_s;
+                let (earliest, latest) = (nearest / self.sound_speed_m_s, farthest / self.sound_speed_m_s);
                 (
                     ((played + earliest) * coarse_rate).floor() as i64 - SLOT_TOLERANCE as i64,
                     ((played + latest) * coarse_rate).ceil() as i64 + SLOT_TOLERANCE as i64,

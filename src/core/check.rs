@@ -146,12 +146,7 @@ impl CheckReport {
             seconds: round(mono.len() as f64 / fs, 3),
             channel: info.channel,
             channels: info.channels,
-            fix: FixRecord::new(
-                outcome,
-                Some(source.clone()),
-                setup.sound_speed_m_s,
-                info.clipped_samples,
-            ),
+            fix: FixRecord::new(outcome, Some(source.clone()), info.clipped_samples),
             source,
             level,
             threshold_db,

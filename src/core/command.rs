@@ -106,7 +106,6 @@ pub struct CommandBank {
     at_s: f64,
     segment_s: f64,
     fs: f64,
-    sound_speed_m_s: f64,
     threshold_db: f64,
     margin_db: f64,
     sorted: Vec<f32>,
@@ -120,6 +119,8 @@ impl CommandBank {
             .iter()
             .map(|&c| chirp_config(setup, c).duration_s)
             .fold(0.0, f64::max);
+        // At the configured speed; water 5 % slower (0 °C against 1480 m/s) moves the chirp
+        // by 0.05 × max flight, within the segment's SEARCH_AFTER_S.
         let max_flight_s = setup.detection.max_range_m / setup.sound_speed_m_s;
         let segment_s = SEARCH_BEFORE_S + longest_s + max_flight_s + SEARCH_AFTER_S;
         // A little slack for the sample clock running fast.
@@ -130,7 +131,6 @@ impl CommandBank {
             at_s: setup.commands.at_s,
             segment_s,
             fs: setup.fs(),
-            sound_speed_m_s: setup.sound_speed_m_s,
             threshold_db: setup.commands.threshold_db,
             margin_db: setup.commands.margin_db,
             sorted: Vec::new(),
@@ -148,9 +148,12 @@ impl CommandBank {
     }
 
     /// Where [`hear`](Self::hear) takes the transmission to start (s after the first sample):
-    /// the fix's clock bias; `None` without a fix.
+    /// the fix's clock bias at the speed it was located at; `None` without a fix.
     pub fn transmission_start_s(&self, outcome: &Outcome) -> Option<f64> {
-        outcome.verdict.fix().map(|fix| fix.clock_bias_m / self.sound_speed_m_s)
+        outcome
+            .verdict
+            .fix()
+            .map(|fix| fix.clock_bias_m / outcome.sound_speed.m_s)
     }
 
     /// Classifies the command chirp of a recording whose transmission starts

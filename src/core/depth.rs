@@ -48,7 +48,9 @@ pub struct DepthFix {
     /// 1-sigma error of `microphone_z_m` (m).
     pub microphone_z_sigma_m: f64,
     pub temperature_c: f64,
-    pub sound_speed_m_s: f64,
+    /// The sound speed there; `None` when the temperature is outside the equation's range (or
+    /// not a number): a sensor in air on a hot dock, a fault.
+    pub sound_speed_m_s: Option<f64>,
 }
 
 impl WaterColumn {
@@ -85,7 +87,7 @@ impl WaterColumn {
             microphone_z_m: self.microphone_z_m(pressure_pa),
             microphone_z_sigma_m,
             temperature_c,
-            sound_speed_m_s: sound_speed_m_s(temperature_c, self.salinity_ppt, gauge_bar),
+            sound_speed_m_s: sound_speed_in_range_m_s(temperature_c, self.salinity_ppt, gauge_bar),
         }
     }
 }
@@ -113,6 +115,20 @@ pub fn surface_estimate(readings_pa: &[f64]) -> Option<SurfaceEstimate> {
         reading_sigma_pa,
         mean_sigma_pa: reading_sigma_pa.map(|s| s / n.sqrt()),
     })
+}
+
+/// The temperatures (°C) the sound speed equation holds for.
+pub const SOUND_SPEED_TEMPERATURE_RANGE_C: std::ops::RangeInclusive<f64> = 0.0..=40.0;
+/// ... the salinities (ppt) and gauge pressures (bar).
+const SOUND_SPEED_SALINITY_RANGE_PPT: std::ops::RangeInclusive<f64> = 0.0..=40.0;
+const SOUND_SPEED_PRESSURE_RANGE_BAR: std::ops::RangeInclusive<f64> = 0.0..=1000.0;
+
+/// [`sound_speed_m_s`] where the equation holds; `None` outside its range or for NaN.
+pub fn sound_speed_in_range_m_s(temperature_c: f64, salinity_ppt: f64, gauge_pressure_bar: f64) -> Option<f64> {
+    (SOUND_SPEED_TEMPERATURE_RANGE_C.contains(&temperature_c)
+        && SOUND_SPEED_SALINITY_RANGE_PPT.contains(&salinity_ppt)
+        && SOUND_SPEED_PRESSURE_RANGE_BAR.contains(&gauge_pressure_bar))
+    .then(|| sound_speed_m_s(temperature_c, salinity_ppt, gauge_pressure_bar))
 }
 
 /// Evaluates Σ coefficients[i] · x^i (Horner).
@@ -199,7 +215,20 @@ mod tests {
         assert_eq!(fix.microphone_z_m, FRESH.microphone_z_m(p));
         // 1 m of water (0.098 bar) adds 0.016 m/s: small but counted.
         let at_surface = sound_speed_m_s(20.0, 0.0, 0.0);
-        assert!(fix.sound_speed_m_s > at_surface && fix.sound_speed_m_s < at_surface + 0.05);
+        let c = fix.sound_speed_m_s.unwrap();
+        assert!(c > at_surface && c < at_surface + 0.05);
+    }
+
+    #[test]
+    fn a_temperature_outside_the_equation_gives_no_speed() {
+        let p = FRESH.surface_pressure_pa + 5000.0;
+        for bad in [f64::NAN, -0.5, 40.5, f64::INFINITY] {
+            let fix = FRESH.fix(p, bad, 1);
+            assert_eq!(fix.sound_speed_m_s, None, "{bad}");
+            assert!(fix.microphone_z_m.is_finite(), "the depth stands: {bad}");
+        }
+        assert!(FRESH.fix(p, 0.0, 1).sound_speed_m_s.is_some());
+        assert!(FRESH.fix(p, 40.0, 1).sound_speed_m_s.is_some());
     }
 
     #[test]

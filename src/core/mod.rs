@@ -8,7 +8,8 @@
 //! them with buffers made once; [`command`] classifies the command chirp; [`check`] reports a
 //! recording's level and chirps for `fishloc check`. [`setup`] is what the
 //! core is told of a deployment, [`geometry`] the tank and distances, [`protocol`] the values a
-//! command carries, [`depth`] a pressure reading's z and sound speed; [`nmea`] turns a record
+//! command carries, [`depth`] a pressure reading's z and sound speed, [`sound_speed`] the speed a
+//! recording is located at and what its fix says of it; [`nmea`] turns a record
 //! into the NMEA 0183 sentences gpsd and chart plotters read.
 //!
 //! May import: nothing else of this crate. Never: files (`std::fs`), threads, processes, the
@@ -33,4 +34,5 @@ pub mod report;
 pub mod setup;
 pub mod signal;
 pub mod solution;
+pub mod sound_speed;
 pub mod tracking;

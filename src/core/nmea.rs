@@ -400,6 +400,7 @@ mod tests {
             sample_clock_ppm: None,
             sample_clock_sigma_ppm: None,
             command: None,
+            sound_speed: None,
             speakers: vec![
                 speaker("s1", true),
                 speaker("s2", true),

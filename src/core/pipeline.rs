@@ -22,6 +22,7 @@ use crate::core::setup::Setup;
 use crate::core::signal::chirp::Chirp;
 use crate::core::signal::matched_filter::MatchedFilter;
 use crate::core::solution::{self, Measurement, Rejection, Solution, SolverSettings};
+use crate::core::sound_speed::{self, InvalidSoundSpeed, SoundSpeed, SoundSpeedCheck};
 
 /// The kind of a [`Verdict`], as the FIX record's `status` names it.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -218,6 +219,10 @@ pub struct Outcome {
     pub speakers: Vec<SpeakerObservation>,
     /// Coarse transmission start, seconds after the first sample, when a sequence was found.
     pub sequence_start_s: Option<f64>,
+    /// The sound speed the pseudoranges were computed with.
+    pub sound_speed: SoundSpeed,
+    /// What a fix of five or more observations says of that speed.
+    pub sound_speed_check: Option<SoundSpeedCheck>,
 }
 
 impl Outcome {
@@ -246,6 +251,8 @@ impl Outcome {
                 })
                 .collect(),
             sequence_start_s: None,
+            sound_speed: SoundSpeed::configured(setup.sound_speed_m_s),
+            sound_speed_check: None,
         }
     }
 }
@@ -266,6 +273,8 @@ pub struct Locator {
     relative: Vec<f64>,
     /// Per speaker, the modelled delays its chirp was last fitted with in this recording.
     fitted_patterns: Vec<Vec<f64>>,
+    /// The speed `setup.sound_speed_m_s` now holds, and where it came from.
+    sound_speed: SoundSpeed,
 }
 
 impl Locator {
@@ -296,11 +305,32 @@ impl Locator {
             paths: Vec::with_capacity(2 * refine::MAX_PATHS),
             relative: Vec::with_capacity(2 * refine::MAX_PATHS),
             fitted_patterns: vec![Vec::with_capacity(refine::MAX_PATHS); setup.speakers.len()],
+            sound_speed: SoundSpeed::configured(setup.sound_speed_m_s),
         }
     }
 
     pub fn setup(&self) -> &Setup {
         &self.setup
+    }
+
+    /// Locates the recordings from now on at `speed` (the water's, this cycle): the
+    /// pseudoranges, their Cramér–Rao sigmas, the flight-time slots, the refit's metres per
+    /// sample and the sample-clock model's emission terms all follow it. Nothing is reallocated.
+    /// The speakers' configured sigmas stay as they are (metres of model error).
+    pub fn set_sound_speed(&mut self, speed: SoundSpeed) -> Result<(), InvalidSoundSpeed> {
+        speed.validate()?;
+        self.sound_speed = speed;
+        self.setup.sound_speed_m_s = speed.m_s;
+        self.detector.set_sound_speed_m_s(speed.m_s);
+        if let Some(model) = &mut self.settings.sample_clock {
+            pseudorange::set_emission_m(model, &self.setup);
+        }
+        Ok(())
+    }
+
+    /// The speed recordings are located at now.
+    pub fn sound_speed(&self) -> SoundSpeed {
+        self.sound_speed
     }
 
     /// [`Locator::locate`] for a recording from [`crate::core::capture::to_mono`]: a result is rejected
@@ -344,8 +374,15 @@ impl Locator {
         outcome
     }
 
-    /// Locates one recording. A recording longer than any before re-plans the buffers once.
+    /// Locates one recording at the speed set last. A recording longer than any before
+    /// re-plans the buffers once.
     pub fn locate(&mut self, samples: &[f32], hints: &LocateHints) -> Outcome {
+        let mut outcome = self.located(samples, hints);
+        outcome.sound_speed = self.sound_speed;
+        outcome
+    }
+
+    fn located(&mut self, samples: &[f32], hints: &LocateHints) -> Outcome {
         if samples.len() > self.filter.max_samples() {
             log::info!("re-planning the matched filter for {} samples", samples.len());
             self.filter = MatchedFilter::new(&self.chirp, samples.len());
@@ -447,10 +484,21 @@ impl Locator {
                 speakers[m.speaker].used = fix && s.used.get(k).copied().unwrap_or(false);
             }
         }
+        let sound_speed_check = verdict.fix().and_then(|fix| {
+            sound_speed::check(
+                &self.settings,
+                &self.measurements,
+                hints.depth.as_ref(),
+                fix,
+                self.setup.sound_speed_m_s,
+            )
+        });
         Outcome {
             verdict,
             speakers,
             sequence_start_s,
+            sound_speed: self.sound_speed,
+            sound_speed_check,
         }
     }
 

@@ -27,12 +27,19 @@ pub fn pseudorange_m(setup: &Setup, hints: &LocateHints, index: usize, sample: f
 /// The solver's sample-clock model for `setup`'s speakers, exact at 0 ppm until
 /// [`apply_hints`] sets it.
 pub fn sample_clock_model(setup: &Setup) -> SampleClockModel {
-    SampleClockModel {
-        emission_m: (0..setup.speakers.len())
-            .map(|i| setup.sound_speed_m_s * emission_s(setup, i))
-            .collect(),
+    let mut model = SampleClockModel {
+        emission_m: vec![0.0; setup.speakers.len()],
         assumed_ppm: 0.0,
         prior_sigma_ppm: 0.0,
+    };
+    set_emission_m(&mut model, setup);
+    model
+}
+
+/// Sets `model`'s emission terms at `setup`'s sound speed, in place (its speakers' count).
+pub fn set_emission_m(model: &mut SampleClockModel, setup: &Setup) {
+    for (i, e) in model.emission_m.iter_mut().enumerate() {
+        *e = setup.sound_speed_m_s * emission_s(setup, i);
     }
 }
 

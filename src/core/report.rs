@@ -12,6 +12,7 @@ use serde::{Deserialize, Serialize};
 use crate::core::command::DetectedCommand;
 use crate::core::pipeline::{Outcome, Status};
 use crate::core::solution::Solution;
+use crate::core::sound_speed::SoundSpeedSource;
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ErrorRecord {
@@ -55,9 +56,28 @@ pub struct SpeakerRecord {
     pub sigma_m: Option<f64>,
 }
 
+/// The sound speed the pseudoranges were computed with, and what the fix says of it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SoundSpeedRecord {
+    /// m/s, 0.01.
+    pub m_s: f64,
+    pub source: SoundSpeedSource,
+    /// The depth sensor's temperature (°C, 0.01), when one was read and is a number.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub temperature_c: Option<f64>,
+    /// With five or more observations: the speed the fit implies with the range scale free
+    /// (m/s, 0.1), its 1-sigma, and whether `m_s` lies within the solver's bound of it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub fit_m_s: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub fit_sigma_m_s: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub fit_agrees: Option<bool>,
+}
+
 /// The version of docs/RECORDS.md the records follow; each addition bumps it and is noted in
 /// its changelog.
-pub const SCHEMA_VERSION: u32 = 6;
+pub const SCHEMA_VERSION: u32 = 7;
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct FixRecord {
@@ -107,6 +127,9 @@ pub struct FixRecord {
     /// The command chirp heard from the fix's transmission start ([`FixRecord::with_command`]).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub command: Option<DetectedCommand>,
+    /// Always written since schema 7; absent from older records.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sound_speed: Option<SoundSpeedRecord>,
     pub speakers: Vec<SpeakerRecord>,
 }
 
@@ -122,9 +145,11 @@ fn finite(v: f64) -> Option<f64> {
 }
 
 impl FixRecord {
-    /// The record of `outcome`; `sound_speed` turns the bias from metres into seconds.
-    pub fn new(outcome: &Outcome, file: Option<String>, sound_speed_m_s: f64, clipped_samples: usize) -> FixRecord {
+    /// The record of `outcome`; its sound speed turns the bias from metres into seconds.
+    pub fn new(outcome: &Outcome, file: Option<String>, clipped_samples: usize) -> FixRecord {
         let verdict = &outcome.verdict;
+        let sound_speed_m_s = outcome.sound_speed.m_s;
+        let check = outcome.sound_speed_check;
         let solution = verdict.fix();
         let mm = |v: f64| round(v, 4);
         FixRecord {
@@ -165,6 +190,14 @@ impl FixRecord {
             sample_clock_ppm: solution.and_then(|s| s.sample_clock).map(|c| round(c.ppm, 2)),
             sample_clock_sigma_ppm: solution.and_then(|s| s.sample_clock).map(|c| round(c.sigma_ppm, 2)),
             command: None,
+            sound_speed: Some(SoundSpeedRecord {
+                m_s: round(sound_speed_m_s, 2),
+                source: outcome.sound_speed.source,
+                temperature_c: outcome.sound_speed.temperature_c.and_then(finite).map(|t| round(t, 2)),
+                fit_m_s: check.map(|c| round(c.implied_m_s, 1)),
+                fit_sigma_m_s: check.map(|c| round(c.sigma_m_s, 1)),
+                fit_agrees: check.map(|c| c.agrees),
+            }),
             speakers: outcome
                 .speakers
                 .iter()
@@ -299,6 +332,14 @@ pub(crate) mod tests {
                 command: crate::core::protocol::FinCommand::Left,
                 snr_db: 30.0,
                 margin_db: 20.0,
+            }),
+            sound_speed: Some(SoundSpeedRecord {
+                m_s: 1482.3,
+                source: SoundSpeedSource::WaterTemperature,
+                temperature_c: Some(20.0),
+                fit_m_s: Some(1480.0),
+                fit_sigma_m_s: Some(10.0),
+                fit_agrees: Some(true),
             }),
             speakers: vec![speaker],
         }

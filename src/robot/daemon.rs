@@ -48,10 +48,12 @@ use crate::core::burst::demodulator::{BurstReceiver, HeardBurst};
 use crate::core::burst::frame::{Address, BurstCommand, Frame};
 use crate::core::capture::{to_mono, CaptureInfo};
 use crate::core::command::{CommandBank, DetectedCommand};
+use crate::core::depth::DepthFix;
 use crate::core::pipeline::{Locator, NoSignalReason, Outcome, Verdict};
 use crate::core::protocol::FinCommand;
 use crate::core::report::FixRecord;
 use crate::core::solution::DepthMeasurement;
+use crate::core::sound_speed::{SoundSpeed, SoundSpeedSource};
 use crate::core::tracking::TrackingError;
 use crate::robot::acquisition::{Acquisition, AcquisitionState, WindowOutcome};
 use crate::robot::audio::{AudioError, AudioSource, CaptureWindow};
@@ -389,7 +391,16 @@ impl Daemon {
         let capture_started = Instant::now();
         let captured = self.capture(&window, frames);
         let processing_started = Instant::now();
-        hints.depth = self.read_depth();
+        let depth = self.read_depth();
+        hints.depth = depth.map(|fix| DepthMeasurement {
+            z_m: fix.microphone_z_m,
+            sigma_m: fix.microphone_z_sigma_m,
+        });
+        let configured_m_s = self.config.sound_speed_m_s;
+        let sound_speed = depth.map_or(SoundSpeed::configured(configured_m_s), |fix| {
+            SoundSpeed::from_depth(configured_m_s, &fix)
+        });
+        self.set_sound_speed(sound_speed);
         let locator = match state {
             AcquisitionState::Tracking => &mut self.locator,
             AcquisitionState::Searching => &mut self.search_locator,
@@ -403,7 +414,7 @@ impl Daemon {
             Err(CaptureFailure::Exhausted) => return CycleEnd::SourceExhausted,
             Err(CaptureFailure::Failed(reason)) => {
                 log::error!("cycle {}: capture failed: {reason}", self.cycle);
-                (capture_failed(&self.config, reason), 0, None)
+                (capture_failed(&self.config, reason, sound_speed), 0, None)
             }
         };
         // A search window's fix only sets the clock: a command acts from a normal window alone.
@@ -426,7 +437,7 @@ impl Daemon {
             AcquisitionState::Searching => (None, None),
         };
         let obeyed_burst = burst.and_then(|b| b.for_robot(self.config.commands.burst.robot_id));
-        let fix = FixRecord::new(&outcome, None, self.config.sound_speed_m_s, clipped).with_command(chirp);
+        let fix = FixRecord::new(&outcome, None, clipped).with_command(chirp);
         let next = self.acquisition.after_window(window_outcome(&outcome));
         if next != state {
             log::info!("cycle {}: {} from the next window on", self.cycle, next.name());
@@ -576,18 +587,52 @@ impl Daemon {
             rejected: clock.rejected,
             period_ambiguous: self.acquisition.period_ambiguous(),
         };
-        let track = report.and_then(|r| TrackRecord::of(&r, self.config.sound_speed_m_s));
+        let track = report.and_then(|r| TrackRecord::of(&r, self.tracker.sound_speed_m_s()));
         (record, track)
     }
 
-    /// The microphone's z from the depth sensor, if there is one and it reads; a failed
-    /// reading is logged and the cycle goes on without it.
-    fn read_depth(&mut self) -> Option<DepthMeasurement> {
+    /// Locates and tracks at `speed` from this cycle on (both locators and the filter, whose
+    /// clock states are rescaled); a change of where it comes from is logged.
+    fn set_sound_speed(&mut self, speed: SoundSpeed) {
+        let previous = self.locator.sound_speed();
+        if speed == previous {
+            return;
+        }
+        if speed.source != previous.source {
+            match speed.source {
+                SoundSpeedSource::TemperatureRejected => log::warn!(
+                    "cycle {}: the depth sensor reads {:?} °C, outside the sound speed equation's 0-40 °C: \
+                     locating at the configured {} m/s",
+                    self.cycle,
+                    speed.temperature_c,
+                    speed.m_s
+                ),
+                _ => log::info!(
+                    "cycle {}: sound speed {:.2} m/s ({:?})",
+                    self.cycle,
+                    speed.m_s,
+                    speed.source
+                ),
+            }
+        }
+        let set = self
+            .locator
+            .set_sound_speed(speed)
+            .and_then(|()| self.search_locator.set_sound_speed(speed));
+        if let Err(e) = set {
+            log::error!("cycle {}: {e}; the speed stays as it was", self.cycle);
+            return;
+        }
+        if let Err(e) = self.tracker.set_sound_speed_m_s(speed.m_s) {
+            log::error!("cycle {}: {e}", self.cycle);
+        }
+    }
+
+    /// The depth sensor's reading (z, temperature, sound speed), if there is one and it reads;
+    /// a failed reading is logged and the cycle goes on without it.
+    fn read_depth(&mut self) -> Option<DepthFix> {
         match self.depth.as_mut()?.read() {
-            Ok(fix) => Some(DepthMeasurement {
-                z_m: fix.microphone_z_m,
-                sigma_m: fix.microphone_z_sigma_m,
-            }),
+            Ok(fix) => Some(fix),
             Err(e) => {
                 log::warn!("cycle {}: no depth: {e}", self.cycle);
                 None
@@ -654,8 +699,10 @@ fn milliseconds(d: Duration) -> f64 {
 }
 
 /// The outcome of a cycle whose capture failed.
-fn capture_failed(config: &Config, reason: String) -> Outcome {
-    Outcome::no_signal(&config.setup(), NoSignalReason::Capture(reason))
+fn capture_failed(config: &Config, reason: String, sound_speed: SoundSpeed) -> Outcome {
+    let mut outcome = Outcome::no_signal(&config.setup(), NoSignalReason::Capture(reason));
+    outcome.sound_speed = sound_speed;
+    outcome
 }
 
 /// What a cycle's window gave, for the acquisition.

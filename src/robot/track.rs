@@ -205,6 +205,19 @@ impl DaemonTracker {
             .map_or(self.offset_s, |m| m / self.sound_speed_m_s)
     }
 
+    /// Takes the pseudoranges at `sound_speed_m_s` from now on: the filter's clock, held in
+    /// metres, is rescaled so that it stays the same in seconds.
+    pub fn set_sound_speed_m_s(&mut self, sound_speed_m_s: f64) -> Result<(), TrackingError> {
+        self.tracker.set_sound_speed_m_s(sound_speed_m_s)?;
+        self.sound_speed_m_s = sound_speed_m_s;
+        Ok(())
+    }
+
+    /// The speed the filter's metres are reckoned at (m/s).
+    pub fn sound_speed_m_s(&self) -> f64 {
+        self.sound_speed_m_s
+    }
+
     /// The receiver clock's rate error (ppm): the next recording's sample-clock hint, as the
     /// microphone's I2S clock comes from the same crystal.
     pub fn drift_ppm(&self) -> f64 {

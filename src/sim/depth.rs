@@ -8,9 +8,26 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
 
-use crate::config::{DepthConfig, SimDepthConfig, Tank};
-use crate::core::depth::WaterColumn;
+use crate::config::{Config, DepthBackend, DepthConfig, SimDepthConfig, Tank};
+use crate::core::depth::{sound_speed_m_s, WaterColumn};
 use crate::robot::depth::{DepthError, DepthReading, DepthSensor};
+
+/// The speed of sound the simulated tank renders at: its water's, from `[depth.sim]`'s
+/// temperature and `depth.salinity_ppt` (at the surface: the tank's 2.7 m of water add
+/// 0.04 m/s), when the simulated sensor is configured, so that `run --sim` locates at the speed
+/// it renders at (1482.3 m/s at 20 °C in fresh water); else the configured `sound_speed_m_s`.
+pub fn water_sound_speed_m_s(config: &Config) -> f64 {
+    match &config.depth {
+        Some(
+            depth @ DepthConfig {
+                backend: DepthBackend::Sim,
+                sim: Some(sim),
+                ..
+            },
+        ) => sound_speed_m_s(sim.water_temperature_c, depth.salinity_ppt, 0.0),
+        _ => config.sound_speed_m_s,
+    }
+}
 
 /// The microphone's true z (m) at a time (s) since the sensor started.
 pub type Trajectory = Box<dyn FnMut(f64) -> f64 + Send>;
@@ -74,8 +91,7 @@ impl DepthSensor for SimDepthSensor {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::config::Config;
-    use crate::core::depth::{sound_speed_m_s, STANDARD_GRAVITY_M_S2};
+    use crate::core::depth::STANDARD_GRAVITY_M_S2;
     use crate::robot::depth::DepthGauge;
 
     fn config() -> (DepthConfig, Tank) {
@@ -110,7 +126,10 @@ mod tests {
             assert!((rms / sigma - 1.0).abs() < 0.15, "z {z}: rms {rms} vs sigma {sigma}");
             assert!(errors.iter().all(|e| e.abs() < 5.0 * sigma), "z {z}");
             let c = sound_speed_m_s(20.0, 0.0, 0.0);
-            assert!(fixes.iter().all(|f| (f.sound_speed_m_s - c).abs() < 1.0), "z {z}");
+            assert!(
+                fixes.iter().all(|f| (f.sound_speed_m_s.unwrap() - c).abs() < 1.0),
+                "z {z}"
+            );
         }
     }
 

@@ -34,6 +34,7 @@ use crate::core::signal::chirp::Chirp;
 use crate::robot::audio::{AudioError, AudioSource, CaptureReport, CaptureWindow};
 use crate::robot::clock::{Clock, SimClock};
 use crate::sim::burst_eval::burst_emission;
+use crate::sim::depth::water_sound_speed_m_s;
 use crate::sim::tank::{Emission, Scenario, TankSimulator, Truth};
 
 /// The robot's path: a horizontal circle, one turn every `period_s` of true time (a radius of
@@ -230,9 +231,12 @@ impl SimSource {
             )));
         }
         let speakers = config.speakers.len() as f64;
+        // The tank's water, whatever the configuration assumes of it.
+        let mut setup = config.setup();
+        setup.sound_speed_m_s = water_sound_speed_m_s(config);
         Ok(SimSource {
-            simulator: TankSimulator::new(&config.setup()),
-            setup: config.setup(),
+            simulator: TankSimulator::new(&setup),
+            setup,
             long_simulator: None,
             clock,
             settings,

@@ -9,12 +9,14 @@ use clap::{Parser, Subcommand, ValueEnum};
 mod check;
 mod tools;
 
-use fishloc::config::Config;
+use fishloc::config::{Config, FRESH_WATER_KG_M3};
 use fishloc::core::arrivals::LocateHints;
 use fishloc::core::command::{CommandBank, CommandHearing};
+use fishloc::core::depth::{sound_speed_in_range_m_s, STANDARD_GRAVITY_M_S2};
 use fishloc::core::pipeline::{Locator, Verdict};
 use fishloc::core::report::FixRecord;
 use fishloc::core::solution::DepthMeasurement;
+use fishloc::core::sound_speed::{SoundSpeed, SoundSpeedSource};
 use fishloc::io::wav::{self, OutputFormat};
 use fishloc::sim::tank::{Scenario, TankSimulator};
 
@@ -61,6 +63,12 @@ enum Command {
             allow_hyphen_values = true
         )]
         depth_sigma_m: f64,
+        /// The water's temperature (°C, 0-40), e.g. from the pressure sensor: the recordings are
+        /// located at the speed of sound there (UNESCO / Chen–Millero, with `depth.salinity_ppt`,
+        /// fresh water without a [depth] section, at --depth-m's pressure) instead of
+        /// `sound_speed_m_s`.
+        #[arg(long, value_name = "T", allow_hyphen_values = true)]
+        water_temp_c: Option<f64>,
         /// Also draw each recording's matched-filter output to DIR/<name>.png.
         #[arg(long, value_name = "DIR")]
         #[cfg_attr(not(feature = "tools"), arg(hide = true))]
@@ -512,6 +520,7 @@ fn main() -> ExitCode {
             drift_ppm,
             depth_m,
             depth_sigma_m,
+            water_temp_c,
             plot,
             recordings,
         } => locate(
@@ -519,6 +528,7 @@ fn main() -> ExitCode {
             expect_start_s,
             drift_ppm,
             depth_m.map(|d| (d, depth_sigma_m)),
+            water_temp_c,
             plot.as_deref(),
             &recordings,
         ),
@@ -720,11 +730,15 @@ fn locate(
     expect_start_s: Option<f64>,
     drift_ppm: f64,
     depth: Option<(f64, f64)>,
+    water_temp_c: Option<f64>,
     plot_dir: Option<&Path>,
     recordings: &[PathBuf],
 ) -> anyhow::Result<()> {
     tools::refuse_png_without_tools("locate --plot", plot_dir.is_some())?;
     let config = load_config(config)?;
+    let sound_speed = water_temp_c
+        .map(|t| water_sound_speed(&config, t, depth.map_or(0.0, |(d, _)| d)))
+        .transpose()?;
     let depth = depth
         .map(|(d, sigma)| depth_measurement(&config, d, sigma))
         .transpose()?;
@@ -732,6 +746,9 @@ fn locate(
         std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
     }
     let mut locator = Locator::new(&config.setup());
+    if let Some(speed) = sound_speed {
+        locator.set_sound_speed(speed)?;
+    }
     let mut commands = CommandBank::new(&config.setup());
     let mut hints = LocateHints::from_setup(&config.setup());
     hints.sample_clock_ppm = drift_ppm;
@@ -754,13 +771,8 @@ fn locate(
                         CommandHearing::NO_FIX
                     );
                 }
-                let record = FixRecord::new(
-                    &outcome,
-                    Some(path.display().to_string()),
-                    config.sound_speed_m_s,
-                    info.clipped_samples,
-                )
-                .with_command(command.detected());
+                let record = FixRecord::new(&outcome, Some(path.display().to_string()), info.clipped_samples)
+                    .with_command(command.detected());
                 println!("{}", record.to_json_line());
                 #[cfg(feature = "tools")]
                 if let Some(dir) = plot_dir {
@@ -785,6 +797,25 @@ fn locate(
         );
     }
     Ok(())
+}
+
+/// The speed of sound in water at `temperature_c`, `depth_m` below the surface, of
+/// `depth.salinity_ppt` (fresh without a [depth] section).
+fn water_sound_speed(config: &Config, temperature_c: f64, depth_m: f64) -> anyhow::Result<SoundSpeed> {
+    let salinity_ppt = config.depth.as_ref().map_or(0.0, |d| d.salinity_ppt);
+    let density_kg_m3 = config
+        .depth
+        .as_ref()
+        .map_or(FRESH_WATER_KG_M3, |d| d.water.density_kg_m3());
+    let gauge_bar = depth_m.max(0.0) * density_kg_m3 * STANDARD_GRAVITY_M_S2 / 1e5;
+    let Some(m_s) = sound_speed_in_range_m_s(temperature_c, salinity_ppt, gauge_bar) else {
+        bail!("--water-temp-c {temperature_c}: outside the sound speed equation's 0 to 40 °C");
+    };
+    Ok(SoundSpeed {
+        m_s,
+        source: SoundSpeedSource::WaterTemperature,
+        temperature_c: Some(temperature_c),
+    })
 }
 
 /// The z of a receiver `depth_m` below the surface of the configured tank, full to its rim.
@@ -996,10 +1027,7 @@ fn demo(config: &Config, position: [f64; 3], snr_db: f64, seed: u64) -> anyhow::
         Verdict::NoSignal(why) => println!("no fix: {why}"),
         Verdict::Rejected { reason, .. } => println!("no fix: {reason}"),
     }
-    println!(
-        "{}",
-        FixRecord::new(&outcome, None, config.sound_speed_m_s, 0).to_json_line()
-    );
+    println!("{}", FixRecord::new(&outcome, None, 0).to_json_line());
     Ok(())
 }
 

@@ -88,7 +88,6 @@ pub struct BurstReceiver {
     /// Per sub-band: its chirp at baseband, conjugated (re, im).
     templates: Vec<(Vec<f32>, Vec<f32>)>,
     speaker_m: [f64; 3],
-    sound_speed_m_s: f64,
     threshold_db: f64,
     scaled: Vec<f32>,
 }
@@ -111,7 +110,6 @@ impl BurstReceiver {
                 .speakers
                 .get(setup.commands.speaker)
                 .map_or([0.0; 3], |s| s.position_m),
-            sound_speed_m_s: setup.sound_speed_m_s,
             threshold_db: setup.commands.burst.threshold_db,
             scaled: Vec::with_capacity(max_input),
         }
@@ -124,8 +122,10 @@ impl BurstReceiver {
             return BurstHearing::NoFix;
         };
         let ppm = fix.sample_clock.map_or(sample_clock_ppm, |c| c.ppm);
-        let flight_s = distance(fix.position_m, self.speaker_m) / self.sound_speed_m_s;
-        let start_s = fix.clock_bias_m / self.sound_speed_m_s;
+        // At the speed the fix was located at (the water's this cycle).
+        let c = outcome.sound_speed.m_s;
+        let flight_s = distance(fix.position_m, self.speaker_m) / c;
+        let start_s = fix.clock_bias_m / c;
         BurstHearing::Searched(self.heard(samples, start_s, flight_s, ppm))
     }
 

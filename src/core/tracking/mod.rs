@@ -412,6 +412,35 @@ impl Tracker {
             .map(|t| estimate(&t.state, &t.covariance, self.settings.sound_speed_m_s))
     }
 
+    /// Takes the pseudoranges at `sound_speed_m_s` from now on: the metre-valued clock states
+    /// (offset, drift, capture-timing error; their covariance rows and columns, and the drift
+    /// kept for a restart) are scaled by new / old, so the clock in seconds is unchanged, and
+    /// the process noise follows the new speed. The position and velocity are geometry: they
+    /// stay.
+    pub fn set_sound_speed_m_s(&mut self, sound_speed_m_s: f64) -> Result<(), TrackingError> {
+        if !(sound_speed_m_s.is_finite() && sound_speed_m_s > 0.0) {
+            return Err(TrackingError::Setting {
+                name: "sound_speed_m_s",
+                value: sound_speed_m_s,
+                problem: "must be a positive number",
+            });
+        }
+        let k = sound_speed_m_s / self.settings.sound_speed_m_s;
+        self.settings.sound_speed_m_s = sound_speed_m_s;
+        if let Some(t) = &mut self.track {
+            for clock in [OFFSET, DRIFT, JITTER] {
+                t.state[clock] *= k;
+                t.covariance.row_mut(clock).scale_mut(k);
+                t.covariance.column_mut(clock).scale_mut(k);
+            }
+        }
+        if let Some((drift, variance)) = &mut self.drift {
+            *drift *= k;
+            *variance *= k * k;
+        }
+        Ok(())
+    }
+
     /// The track's predicted clock offset `elapsed_s` from now (m), for the next window.
     pub fn predicted_offset_m(&self, elapsed_s: f64) -> Option<f64> {
         self.track

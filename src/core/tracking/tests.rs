@@ -356,6 +356,47 @@ fn two_speakers_still_inform_the_track() {
 }
 
 #[test]
+fn a_new_sound_speed_keeps_the_clock_in_seconds_and_the_track() {
+    let s = settings();
+    let mut rng = ChaCha8Rng::seed_from_u64(6018);
+    let (mut tracker, mut truth) = converged(&s, [-0.8, 0.6, 1.4], 12, &mut rng);
+    let before = tracker.estimate().unwrap();
+    // The water warms by 3.3 °C: 1480 -> 1490 m/s.
+    let k = 1490.0 / s.sound_speed_m_s;
+    tracker.set_sound_speed_m_s(1490.0).unwrap();
+    let after = tracker.estimate().unwrap();
+    let seconds = |m: f64, c: f64| m / c;
+    assert!((seconds(after.clock_offset_m, 1490.0) - seconds(before.clock_offset_m, 1480.0)).abs() < 1e-15);
+    assert!((after.clock_offset_sigma_m / before.clock_offset_sigma_m - k).abs() < 1e-12);
+    assert!(
+        (after.drift_ppm - before.drift_ppm).abs() < 1e-9,
+        "{before:?} -> {after:?}"
+    );
+    assert!((after.drift_sigma_ppm - before.drift_sigma_ppm).abs() < 1e-9);
+    assert_eq!(after.position_m, before.position_m);
+    assert_eq!(after.position_covariance_m2, before.position_covariance_m2);
+    // The next cycles' pseudoranges at 1490 m/s (the truth's clock in metres of the new speed)
+    // update the track as before.
+    let s1490 = tracker.settings().clone();
+    truth[OFFSET] *= k;
+    truth[DRIFT] *= k;
+    for _ in 0..3 {
+        let m = pseudoranges(&s1490, &truth, &mut rng, &[]);
+        let report = tracker.cycle(&input(&m, None), Some(&single_fix(&m))).unwrap();
+        assert_eq!(report.verdict, Verdict::Updated);
+        truth[OFFSET] += truth[DRIFT] * INTERVAL_S;
+    }
+    let e = tracker.estimate().unwrap();
+    let offset_m = truth[OFFSET] - truth[DRIFT] * INTERVAL_S;
+    assert!(
+        (e.clock_offset_m - offset_m).abs() < 3.0 * e.clock_offset_sigma_m,
+        "{e:?} vs {offset_m}"
+    );
+    assert!(tracker.set_sound_speed_m_s(f64::NAN).is_err());
+    assert!(tracker.set_sound_speed_m_s(0.0).is_err());
+}
+
+#[test]
 fn bad_input_is_a_typed_error() {
     let s = settings();
     let mut rng = ChaCha8Rng::seed_from_u64(6018);

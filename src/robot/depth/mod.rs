@@ -50,11 +50,6 @@ pub enum DepthError {
     Calibration(#[from] ms5837::CalibrationError),
     #[error("the depth sensor's conversion: {0}")]
     Conversion(#[from] ms5837::ConversionError),
-    #[error(
-        "the depth sensor reads {temperature_c:.2} °C, outside the sound speed formula's 0 to \
-         40 °C"
-    )]
-    TemperatureOutOfRange { temperature_c: f64 },
     #[error("backend {backend} was not built into this binary (cargo feature `{feature}`)")]
     NotBuilt {
         backend: &'static str,
@@ -136,7 +131,8 @@ impl DepthGauge {
             .transpose()
     }
 
-    /// One reading as the microphone's z (with its 1-sigma) and the sound speed there.
+    /// One reading as the microphone's z (with its 1-sigma) and the sound speed there (none at
+    /// a temperature outside the equation's range: the depth stands without it).
     pub fn read(&mut self) -> Result<DepthFix, DepthError> {
         self.read_mean(1)
     }
@@ -148,11 +144,6 @@ impl DepthGauge {
         let (mut pressure_pa, mut temperature_c) = (0.0, 0.0);
         for _ in 0..count {
             let reading = self.sensor.read()?;
-            if !(0.0..=40.0).contains(&reading.temperature_c) {
-                return Err(DepthError::TemperatureOutOfRange {
-                    temperature_c: reading.temperature_c,
-                });
-            }
             pressure_pa += reading.pressure_pa / count as f64;
             temperature_c += reading.temperature_c / count as f64;
         }
@@ -251,7 +242,7 @@ mod tests {
         let fix = gauge.read().unwrap();
         assert!((fix.sensor_depth_m - 1.0).abs() < 1e-9, "{fix:?}");
         assert!((fix.microphone_z_m - 1.7).abs() < 1e-9, "{fix:?}");
-        assert!((fix.sound_speed_m_s - 1482.4).abs() < 0.1, "{fix:?}");
+        assert!((fix.sound_speed_m_s.unwrap() - 1482.4).abs() < 0.1, "{fix:?}");
         assert!((0.003..0.005).contains(&fix.microphone_z_sigma_m), "{fix:?}");
         assert_eq!(gauge.sample_period(), Duration::from_millis(100));
 
@@ -281,7 +272,7 @@ mod tests {
     }
 
     #[test]
-    fn a_failing_sensor_or_a_temperature_beyond_the_formula_is_an_error() {
+    fn a_failing_sensor_is_an_error_a_temperature_beyond_the_formula_only_loses_the_speed() {
         let config = Config::default();
         let depth = config.depth.clone().unwrap();
         let e = DepthGauge::start(replay(&[101_000.0], 20.0), &depth, &config.tank)
@@ -291,8 +282,9 @@ mod tests {
         let mut fixed = depth.clone();
         fixed.surface_pressure_pa = Some(101_000.0);
         let mut gauge = DepthGauge::start(replay(&[105_000.0], 45.0), &fixed, &config.tank).unwrap();
-        let e = gauge.read().unwrap_err();
-        assert!(matches!(e, DepthError::TemperatureOutOfRange { .. }), "{e}");
+        let fix = gauge.read().unwrap();
+        assert_eq!((fix.temperature_c, fix.sound_speed_m_s), (45.0, None));
+        assert!((fix.sensor_depth_m - 4000.0 / (998.0 * depth::STANDARD_GRAVITY_M_S2)).abs() < 1e-9);
     }
 
     #[test]
