@@ -10,9 +10,10 @@
 //!
 //! Why the check is weak: a wrong speed scales every range by the same factor, and the common
 //! part of that goes into the clock bias; only the ranges' spread (a few metres in the tank)
-//! shows it. With 3 cm pseudorange sigmas the implied speed is known to ~1 %, 15 m/s, 5 °C of
-//! water (docs/TRACKING.md §5 measures it): it catches a gross error (a sensor in air, a wrong
-//! salinity), never the 0.2 % per °C the temperature corrects. A disagreement is reported, never
+//! shows it, and with the speakers ringing the receiver that spread is nearly what the position
+//! explains. With six speakers on the wall at 3 cm sigmas the implied speed's 1-sigma is
+//! ~280 m/s (docs/TRACKING.md §6): the record says so, and the check flags only what lies beyond
+//! it, never the 0.2 % per °C the temperature corrects. A disagreement is reported, never
 //! applied.
 
 use nalgebra::{SMatrix, SVector, Vector3};
