@@ -401,6 +401,7 @@ mod tests {
             sample_clock_sigma_ppm: None,
             command: None,
             burst: None,
+            sound_speed: None,
             speakers: vec![
                 speaker("s1", true),
                 speaker("s2", true),

@@ -14,6 +14,7 @@ use crate::core::burst::frame::{Address, BurstCommand};
 use crate::core::command::DetectedCommand;
 use crate::core::pipeline::{Outcome, Status};
 use crate::core::solution::Solution;
+use crate::core::sound_speed::SoundSpeedSource;
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ErrorRecord {
@@ -92,6 +93,25 @@ impl BurstReport {
     }
 }
 
+/// The sound speed the pseudoranges were computed with, and what the fix says of it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SoundSpeedRecord {
+    /// m/s, 0.01.
+    pub m_s: f64,
+    pub source: SoundSpeedSource,
+    /// The depth sensor's temperature (°C, 0.01), when one was read and is a number.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub temperature_c: Option<f64>,
+    /// With five or more observations: the speed the fit implies with the range scale free
+    /// (m/s, 0.1), its 1-sigma, and whether `m_s` lies within the solver's bound of it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub fit_m_s: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub fit_sigma_m_s: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub fit_agrees: Option<bool>,
+}
+
 /// The version of docs/RECORDS.md the records follow; each addition bumps it and is noted in
 /// its changelog.
 pub const SCHEMA_VERSION: u32 = 7;
@@ -147,6 +167,9 @@ pub struct FixRecord {
     /// The command burst heard from the fix's transmission start ([`FixRecord::with_burst`]).
     #[serde(default, skip_deserializing, skip_serializing_if = "Option::is_none")]
     pub burst: Option<BurstReport>,
+    /// Always written since schema 7; absent from older records.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sound_speed: Option<SoundSpeedRecord>,
     pub speakers: Vec<SpeakerRecord>,
 }
 
@@ -162,9 +185,11 @@ fn finite(v: f64) -> Option<f64> {
 }
 
 impl FixRecord {
-    /// The record of `outcome`; `sound_speed` turns the bias from metres into seconds.
-    pub fn new(outcome: &Outcome, file: Option<String>, sound_speed_m_s: f64, clipped_samples: usize) -> FixRecord {
+    /// The record of `outcome`; its sound speed turns the bias from metres into seconds.
+    pub fn new(outcome: &Outcome, file: Option<String>, clipped_samples: usize) -> FixRecord {
         let verdict = &outcome.verdict;
+        let sound_speed_m_s = outcome.sound_speed.m_s;
+        let check = outcome.sound_speed_check;
         let solution = verdict.fix();
         let mm = |v: f64| round(v, 4);
         FixRecord {
@@ -206,6 +231,14 @@ impl FixRecord {
             sample_clock_sigma_ppm: solution.and_then(|s| s.sample_clock).map(|c| round(c.sigma_ppm, 2)),
             command: None,
             burst: None,
+            sound_speed: Some(SoundSpeedRecord {
+                m_s: round(sound_speed_m_s, 2),
+                source: outcome.sound_speed.source,
+                temperature_c: outcome.sound_speed.temperature_c.and_then(finite).map(|t| round(t, 2)),
+                fit_m_s: check.map(|c| round(c.implied_m_s, 1)),
+                fit_sigma_m_s: check.map(|c| round(c.sigma_m_s, 1)),
+                fit_agrees: check.map(|c| c.agrees),
+            }),
             speakers: outcome
                 .speakers
                 .iter()
@@ -358,6 +391,14 @@ pub(crate) mod tests {
                 parameter: Some(0),
                 period: Some(3),
                 corrected_symbol: Some(2),
+            }),
+            sound_speed: Some(SoundSpeedRecord {
+                m_s: 1482.3,
+                source: SoundSpeedSource::WaterTemperature,
+                temperature_c: Some(20.0),
+                fit_m_s: Some(1480.0),
+                fit_sigma_m_s: Some(10.0),
+                fit_agrees: Some(true),
             }),
             speakers: vec![speaker],
         }
