@@ -24,7 +24,7 @@ use fishloc::core::command::command_chirp;
 use fishloc::core::protocol::FinCommand;
 use fishloc::core::signal::chirp::Chirp;
 use fishloc::tools::transmit::playback::run_transmitter;
-use fishloc::tools::transmit::{Command, CommandSource, ExtraChirp};
+use fishloc::tools::transmit::{Command, CommandSource, ExtraChirp, Scheduled};
 
 const FS: usize = 48_000;
 const CHANNELS: usize = 4;
@@ -231,7 +231,7 @@ fn sequence_plays_each_chirp_on_its_speakers_channel() {
 #[test]
 fn left_command_chirp_plays_on_the_command_speakers_channel() {
     let config = config(1);
-    let (channels, first_byte_s) = play_one_cycle(&config, &CommandSource::Every(Command::Left));
+    let (channels, first_byte_s) = play_one_cycle(&config, &CommandSource::Every(Scheduled::Chirp(Command::Left)));
     let extra = ExtraChirp {
         chirp: command_chirp(&config.setup(), FinCommand::Left),
         channel: 1,

@@ -21,6 +21,7 @@ pub mod fins;
 pub mod notify;
 pub mod outputs;
 pub mod schedule;
+pub mod sigpipe;
 pub mod sink;
 pub mod status;
 pub mod time_sync;

@@ -519,20 +519,13 @@ fn journal_panic_lines(message: &str, backtrace: Option<String>) -> String {
     prefixed_lines("<2>", text.trim_end())
 }
 
-/// One-shot commands end quietly when their reader goes away (`fishloc smooth LOG | head`), as
-/// Unix tools do, instead of panicking on the failed write. The daemon and the transmitter keep
-/// SIGPIPE ignored: a vanished socket peer is an error they report, not their end.
-fn end_quietly_on_closed_pipe(command: &Command) {
-    if !matches!(command, Command::Run { .. } | Command::Transmit { .. }) {
-        // SAFETY: called before any thread starts; SIG_DFL is a valid disposition.
-        unsafe { libc::signal(libc::SIGPIPE, libc::SIG_DFL) };
-    }
-}
-
 fn main() -> ExitCode {
     let journal = init_logging();
     let cli = Cli::parse();
-    end_quietly_on_closed_pipe(&cli.command);
+    // One-shot commands end quietly when their reader goes away; `run` and `transmit` do not.
+    if !matches!(cli.command, Command::Run { .. } | Command::Transmit { .. }) {
+        fishloc::robot::sigpipe::end_quietly_on_closed_pipe();
+    }
     let result = match cli.command {
         Command::Locate {
             config,
