@@ -10,7 +10,7 @@
 //! [`CommandBank::hear`] is what `locate` and the daemon trust: the search from a fix's
 //! transmission start (its clock bias), and none without a fix ([`CommandHearing::NoFix`]).
 //!
-//! Each command chirp has its own [`MatchedFilter`], planned once for the search segment: from
+//! Each command chirp has its own [`CoarseFilter`], planned once for the search segment: from
 //! [`SEARCH_BEFORE_S`] before the chirp is due to [`SEARCH_AFTER_S`] after it could end (the
 //! largest flight time included). A filter's score is the largest envelope sample in that
 //! segment over its noise floor, the Rayleigh rms estimated from the envelope's median as the
@@ -24,7 +24,7 @@ use crate::core::pipeline::Outcome;
 use crate::core::protocol::FinCommand;
 use crate::core::setup::{CommandChirpSpec, Setup};
 use crate::core::signal::chirp::Chirp;
-use crate::core::signal::matched_filter::{tamed, MatchedFilter};
+use crate::core::signal::matched_filter::{tamed, CoarseFilter};
 
 /// Search starts this long before the chirp is due (s): the start estimate's error.
 pub const SEARCH_BEFORE_S: f64 = 0.05;
@@ -102,7 +102,7 @@ fn chirp_config(setup: &Setup, command: FinCommand) -> CommandChirpSpec {
 
 /// The bank of command filters; reuse one for every recording.
 pub struct CommandBank {
-    filters: [MatchedFilter; 3],
+    filters: [CoarseFilter; 3],
     at_s: f64,
     segment_s: f64,
     fs: f64,
@@ -125,7 +125,7 @@ impl CommandBank {
         let segment_s = SEARCH_BEFORE_S + longest_s + max_flight_s + SEARCH_AFTER_S;
         // A little slack for the sample clock running fast.
         let max_samples = (segment_s * setup.fs() * 1.01).ceil() as usize + 1;
-        let filters = COMMANDS.map(|command| MatchedFilter::new(&command_chirp(setup, command), max_samples));
+        let filters = COMMANDS.map(|command| CoarseFilter::new(&command_chirp(setup, command), max_samples));
         CommandBank {
             filters,
             at_s: setup.commands.at_s,
@@ -235,7 +235,7 @@ pub struct CommandTrace {
 }
 
 /// The largest envelope sample of `segment` through `filter` over the envelope's noise floor (dB).
-fn peak_snr_db(filter: &mut MatchedFilter, segment: &[f32], sorted: &mut Vec<f32>) -> f64 {
+fn peak_snr_db(filter: &mut CoarseFilter, segment: &[f32], sorted: &mut Vec<f32>) -> f64 {
     filter.coarse(segment);
     let envelope = filter.envelope();
     let Some(noise) = noise_floor(envelope, sorted) else {

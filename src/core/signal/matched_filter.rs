@@ -37,7 +37,10 @@ const DECIMATION_STOPBAND_DB: f64 = 35.0;
 const BAND_FLAT_MARGIN_HZ: f64 = 2500.0;
 const BAND_ROLL_OFF_HZ: f64 = 3000.0;
 
-pub struct MatchedFilter {
+/// The coarse stage alone: the decimated correlation envelope of a chirp, planned once. What
+/// the command bank needs; [`MatchedFilter`] adds the fine kernels the arrivals and the
+/// refinement read (costly to plan: most of a command bank's start-up went to them unused).
+pub struct CoarseFilter {
     decimation: usize,
     max_samples: usize,
     /// The complex band-pass (baseband low-pass shifted to the chirp's centre) at every D-th sample.
@@ -49,28 +52,13 @@ pub struct MatchedFilter {
     spectrum: Vec<Complex32>,
     scratch: Vec<Complex32>,
     envelope: Vec<f32>,
-    /// The full-rate template, and its analytic signal cut to its length.
-    template: Vec<f32>,
-    analytic: Vec<Complex32>,
-    /// The plain analytic kernel at baseband (the arrivals stage's) by phase: element j of
-    /// phase q is at delay j + q/KERNEL_OVERSAMPLING − `kernel_reach`, so a row of whole-sample
-    /// steps reads two contiguous runs (phase KERNEL_OVERSAMPLING is phase 0 a sample later).
-    plain_kernel: Vec<SplitComplex>,
-    /// The band-weighted kernel at baseband with its first two derivatives (per sample; the
-    /// refinement's), on a 1/KERNEL_OVERSAMPLING grid, index 0 at delay `-kernel_reach`.
-    band_kernel: [Vec<Complex32>; 3],
-    kernel_reach: usize,
-    /// Noise rms of the fine correlation per unit noise rms of the coarse envelope (white noise).
-    fine_per_coarse_noise: f32,
-    fs: f64,
-    band_hz: (f64, f64),
-    /// The chirp band's centre (radians per sample).
-    centre_per_sample: f64,
+    /// The envelope's noise rms per unit white-noise rms at the input.
+    noise_gain: f32,
 }
 
-impl MatchedFilter {
-    /// Plans the filter for recordings of up to `max_samples` samples.
-    pub fn new(chirp: &Chirp, max_samples: usize) -> MatchedFilter {
+impl CoarseFilter {
+    /// Plans the coarse stage for recordings of up to `max_samples` samples.
+    pub fn new(chirp: &Chirp, max_samples: usize) -> CoarseFilter {
         let fs = chirp.sample_rate();
         let (start, end) = chirp.band_hz();
         let bandwidth = end - start;
@@ -97,21 +85,7 @@ impl MatchedFilter {
         forward.process_with_scratch(&mut template_spectrum, &mut scratch);
         let scale = 1.0 / fft_len as f32;
         template_spectrum.iter_mut().for_each(|v| *v = v.conj() * scale);
-
-        let weight = band_weight(fs, chirp.band_hz());
-        let centre = 2.0 * PI * chirp.centre_hz() / fs;
-        // The arrivals stage correlates with the template's analytic signal cut to the template:
-        // its paths resolve best so (`fishloc eval` with `refine_passes = 0`).
-        let analytic = analytic_signal(template);
-        let plain_kernel = plain_kernel(template, &analytic, centre);
-        let fine_noise = analytic.iter().map(|v| v.norm_sqr()).sum::<f32>().sqrt();
-        let WeightedKernel {
-            tables: band_kernel,
-            reach: kernel_reach,
-        } = weighted_kernel(template, &weight, centre);
-        let coarse_noise = coarse_noise_rms(&taps_re, &taps_im, decimation, &decimated_template);
-
-        MatchedFilter {
+        CoarseFilter {
             decimation,
             max_samples,
             decimator: Decimator::new(&taps_re, &taps_im, decimation),
@@ -121,15 +95,7 @@ impl MatchedFilter {
             spectrum: vec![Complex32::new(0.0, 0.0); fft_len],
             scratch,
             envelope: Vec::with_capacity(decimated_len),
-            template: template.to_vec(),
-            analytic,
-            plain_kernel,
-            band_kernel,
-            kernel_reach,
-            fine_per_coarse_noise: fine_noise / coarse_noise,
-            fs,
-            band_hz: chirp.band_hz(),
-            centre_per_sample: 2.0 * PI * chirp.centre_hz() / fs,
+            noise_gain: coarse_noise_rms(&taps_re, &taps_im, decimation, &decimated_template),
         }
     }
 
@@ -142,18 +108,8 @@ impl MatchedFilter {
         self.max_samples
     }
 
-    /// Template length in samples.
-    pub fn template_len(&self) -> usize {
-        self.template.len()
-    }
-
-    /// Fine-correlation noise rms that corresponds to a coarse-envelope noise rms.
-    pub fn fine_noise_from_coarse(&self, coarse_rms: f32) -> f32 {
-        coarse_rms * self.fine_per_coarse_noise
-    }
-
     /// Computes the coarse correlation envelope of `x` (at most `max_samples` long), then
-    /// available from [`MatchedFilter::envelope`].
+    /// available from [`CoarseFilter::envelope`].
     pub fn coarse(&mut self, x: &[f32]) {
         let x = &x[..x.len().min(self.max_samples)];
         let n = x.len().div_ceil(self.decimation);
@@ -175,6 +131,89 @@ impl MatchedFilter {
     /// The last coarse envelope: element m is the envelope at full-rate lag m·D.
     pub fn envelope(&self) -> &[f32] {
         &self.envelope
+    }
+}
+
+pub struct MatchedFilter {
+    coarse: CoarseFilter,
+    /// The full-rate template, and its analytic signal cut to its length.
+    template: Vec<f32>,
+    analytic: Vec<Complex32>,
+    /// The plain analytic kernel at baseband (the arrivals stage's) by phase: element j of
+    /// phase q is at delay j + q/KERNEL_OVERSAMPLING − `kernel_reach`, so a row of whole-sample
+    /// steps reads two contiguous runs (phase KERNEL_OVERSAMPLING is phase 0 a sample later).
+    plain_kernel: Vec<SplitComplex>,
+    /// The band-weighted kernel at baseband with its first two derivatives (per sample; the
+    /// refinement's), on a 1/KERNEL_OVERSAMPLING grid, index 0 at delay `-kernel_reach`.
+    band_kernel: [Vec<Complex32>; 3],
+    kernel_reach: usize,
+    /// Noise rms of the fine correlation per unit noise rms of the coarse envelope (white noise).
+    fine_per_coarse_noise: f32,
+    fs: f64,
+    band_hz: (f64, f64),
+    /// The chirp band's centre (radians per sample).
+    centre_per_sample: f64,
+}
+
+impl MatchedFilter {
+    /// Plans the filter for recordings of up to `max_samples` samples.
+    pub fn new(chirp: &Chirp, max_samples: usize) -> MatchedFilter {
+        let fs = chirp.sample_rate();
+        let coarse = CoarseFilter::new(chirp, max_samples);
+        let template = chirp.samples();
+        let weight = band_weight(fs, chirp.band_hz());
+        let centre = 2.0 * PI * chirp.centre_hz() / fs;
+        // The arrivals stage correlates with the template's analytic signal cut to the template:
+        // its paths resolve best so (`fishloc eval` with `refine_passes = 0`).
+        let analytic = analytic_signal(template);
+        let plain_kernel = plain_kernel(template, &analytic, centre);
+        let fine_noise = analytic.iter().map(|v| v.norm_sqr()).sum::<f32>().sqrt();
+        let WeightedKernel {
+            tables: band_kernel,
+            reach: kernel_reach,
+        } = weighted_kernel(template, &weight, centre);
+        MatchedFilter {
+            fine_per_coarse_noise: fine_noise / coarse.noise_gain,
+            coarse,
+            template: template.to_vec(),
+            analytic,
+            plain_kernel,
+            band_kernel,
+            kernel_reach,
+            fs,
+            band_hz: chirp.band_hz(),
+            centre_per_sample: 2.0 * PI * chirp.centre_hz() / fs,
+        }
+    }
+
+    /// Full-rate samples per coarse envelope sample.
+    pub fn decimation(&self) -> usize {
+        self.coarse.decimation()
+    }
+
+    pub fn max_samples(&self) -> usize {
+        self.coarse.max_samples()
+    }
+
+    /// Template length in samples.
+    pub fn template_len(&self) -> usize {
+        self.template.len()
+    }
+
+    /// Fine-correlation noise rms that corresponds to a coarse-envelope noise rms.
+    pub fn fine_noise_from_coarse(&self, coarse_rms: f32) -> f32 {
+        coarse_rms * self.fine_per_coarse_noise
+    }
+
+    /// Computes the coarse correlation envelope of `x` (at most `max_samples` long), then
+    /// available from [`MatchedFilter::envelope`].
+    pub fn coarse(&mut self, x: &[f32]) {
+        self.coarse.coarse(x);
+    }
+
+    /// The last coarse envelope: element m is the envelope at full-rate lag m·D.
+    pub fn envelope(&self) -> &[f32] {
+        self.coarse.envelope()
     }
 
     /// The plain analytic kernel at baseband, K̃(δ) = e^{-iω_c·δ}·K(δ), at `first_delta` + i for
@@ -581,7 +620,7 @@ mod tests {
 
     /// Naive oracle for the coarse stage: decimate directly, correlate directly.
     fn naive_coarse(mf: &MatchedFilter, chirp: &Chirp, x: &[f32]) -> Vec<f32> {
-        let d = mf.decimation;
+        let d = mf.decimation();
         let (start, end) = chirp.band_hz();
         let (taps_re, taps_im) = decimation_taps(chirp.sample_rate(), chirp.centre_hz(), end - start, d);
         let h = taps_re.len() as i64 / 2;
