@@ -2,7 +2,9 @@
 //! and a +-150 ppm clock locates as well as an exact one; with four it rests on the prior, whose
 //! uncertainty widens the reported error.
 
-use fishloc::config::{distance, Config, Speaker};
+mod common;
+
+use fishloc::config::{distance, Config};
 use fishloc::core::arrivals::LocateHints;
 use fishloc::core::pipeline::Locator;
 use fishloc::core::pseudorange::emission_s;
@@ -10,29 +12,10 @@ use fishloc::core::solution::Solution;
 use fishloc::sim::tank::{Scenario, TankSimulator};
 use nalgebra::{Matrix4, Vector3, Vector4};
 
-/// Six speakers on the authors' tank wall (eval-dev's geometry B), the command after them.
+/// Six speakers on the authors' tank wall (eval-dev's geometry B). The default 3 cm sigma (a
+/// model-error allowance) would leave the ratio at +-60 ppm.
 fn six_speakers() -> Config {
-    let mut config = Config::default();
-    let positions = [
-        [3.2841, 0.88, 0.35],
-        [0.88, 3.2841, 2.3],
-        [-2.4042, 2.4042, 1.1],
-        [-3.2841, -0.88, 2.45],
-        [-0.88, -3.2841, 0.6],
-        [2.4042, -2.4042, 1.75],
-    ];
-    config.speakers = positions
-        .iter()
-        .enumerate()
-        .map(|(i, &position_m)| Speaker {
-            name: format!("S{}", i + 1),
-            position_m,
-            // The default 3 cm (a model-error allowance) would leave the ratio at +-60 ppm.
-            sigma_m: 0.005,
-        })
-        .collect();
-    config.commands.at_s = 1.6;
-    config
+    common::six_speaker_config(0.005)
 }
 
 const RECEIVERS: [[f64; 3]; 4] = [

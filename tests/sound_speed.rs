@@ -2,7 +2,9 @@
 //! that speed as the configured tank at the configured one, and measurably worse at another;
 //! with six speakers the fix's own range scale checks the speed.
 
-use fishloc::config::{distance, Config, Speaker};
+mod common;
+
+use fishloc::config::{distance, Config};
 use fishloc::core::arrivals::LocateHints;
 use fishloc::core::pipeline::{Locator, Outcome};
 use fishloc::core::sound_speed::{SoundSpeed, SoundSpeedCheck};
@@ -20,28 +22,9 @@ const RECEIVERS: [[f64; 3]; 8] = [
     [0.3, 0.1, 1.4],
 ];
 
-/// Six speakers on the authors' tank wall (eval-dev's geometry B), the command after them.
+/// Six speakers on the authors' tank wall (eval-dev's geometry B) at the default 3 cm.
 fn six_speakers() -> Config {
-    let mut config = Config::default();
-    let positions = [
-        [3.2841, 0.88, 0.35],
-        [0.88, 3.2841, 2.3],
-        [-2.4042, 2.4042, 1.1],
-        [-3.2841, -0.88, 2.45],
-        [-0.88, -3.2841, 0.6],
-        [2.4042, -2.4042, 1.75],
-    ];
-    config.speakers = positions
-        .iter()
-        .enumerate()
-        .map(|(i, &position_m)| Speaker {
-            name: format!("S{}", i + 1),
-            position_m,
-            sigma_m: 0.03,
-        })
-        .collect();
-    config.commands.at_s = 1.6;
-    config
+    common::six_speaker_config(0.03)
 }
 
 /// Each receiver rendered in water of `tank_m_s` at 30 dB and located by `locator`.

@@ -141,6 +141,21 @@ impl Default for SimSettings {
     }
 }
 
+/// What the command speaker plays after the sequence: a single command chirp's waveform at
+/// `commands.at_s` and the burst carrying `burst` at `commands.burst.at_s`.
+pub fn command_emissions(setup: &Setup, chirp: Option<Arc<Chirp>>, burst: Option<&Frame>) -> Vec<Emission> {
+    let chirp = chirp.map(|chirp| Emission {
+        chirp,
+        speaker: setup.commands.speaker,
+        at_s: setup.commands.at_s,
+        amplitude: 1.0,
+    });
+    chirp
+        .into_iter()
+        .chain(burst.map(|frame| burst_emission(setup, frame)))
+        .collect()
+}
+
 /// What one simulated capture really held.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct CaptureTruth {
@@ -206,7 +221,6 @@ pub struct SimSource {
     period_s: f64,
     offset_s: f64,
     command_at_s: f64,
-    command_speaker: usize,
     /// Time from the transmission's start to the middle of the sequence (s).
     sequence_middle_s: f64,
     chirp_len: f64,
@@ -247,7 +261,6 @@ impl SimSource {
             period_s: config.schedule.period_s,
             offset_s: config.schedule.offset_s,
             command_at_s: config.commands.at_s,
-            command_speaker: config.commands.speaker,
             sequence_middle_s: config.sequence.first_chirp_s + 0.5 * (speakers - 1.0) * config.sequence.stagger_s,
             chirp_len: config.chirp.duration_s * config.fs(),
             channels,
@@ -302,14 +315,11 @@ impl SimSource {
     /// The command chirp and burst of period `k`, as the command speaker plays them.
     fn command_emissions(&self, k: i64) -> Vec<Emission> {
         let played = self.settings.commands.played(k);
-        let chirp = played.chirp.map(|c| Emission {
-            chirp: self.chirp_of(c),
-            speaker: self.command_speaker,
-            at_s: self.command_at_s,
-            amplitude: 1.0,
-        });
-        let burst = played.burst.map(|frame| burst_emission(&self.setup, &frame));
-        chirp.into_iter().chain(burst).collect()
+        command_emissions(
+            &self.setup,
+            played.chirp.map(|c| self.chirp_of(c)),
+            played.burst.as_ref(),
+        )
     }
 
     /// Renders a window of `frames` (more than the configured window) into `self.mono`:

@@ -104,3 +104,28 @@ pub fn hear_transmission(
     }
     out
 }
+
+/// Six speakers on the authors' tank wall (eval-dev's geometry B), each weighed with `sigma_m`,
+/// the command chirp after their sequence.
+pub fn six_speaker_config(sigma_m: f64) -> fishloc::config::Config {
+    let mut config = fishloc::config::Config::default();
+    let positions = [
+        [3.2841, 0.88, 0.35],
+        [0.88, 3.2841, 2.3],
+        [-2.4042, 2.4042, 1.1],
+        [-3.2841, -0.88, 2.45],
+        [-0.88, -3.2841, 0.6],
+        [2.4042, -2.4042, 1.75],
+    ];
+    config.speakers = positions
+        .iter()
+        .enumerate()
+        .map(|(i, &position_m)| fishloc::config::Speaker {
+            name: format!("S{}", i + 1),
+            position_m,
+            sigma_m,
+        })
+        .collect();
+    config.commands.at_s = 1.6;
+    config
+}

@@ -930,14 +930,8 @@ fn command_emissions(config: &Config, order: &str) -> anyhow::Result<Vec<fishloc
     };
     let (chirp, burst) = played(config, scheduled, 0);
     let setup = config.setup();
-    let chirp = chirp.map(|c| fishloc::sim::tank::Emission {
-        chirp: std::sync::Arc::new(fishloc::core::command::command_chirp(&setup, c.fin_command())),
-        speaker: config.commands.speaker,
-        at_s: config.commands.at_s,
-        amplitude: 1.0,
-    });
-    let burst = burst.map(|frame| fishloc::sim::burst_eval::burst_emission(&setup, &frame));
-    Ok(chirp.into_iter().chain(burst).collect())
+    let chirp = chirp.map(|c| std::sync::Arc::new(fishloc::core::command::command_chirp(&setup, c.fin_command())));
+    Ok(fishloc::sim::source::command_emissions(&setup, chirp, burst.as_ref()))
 }
 
 /// What `eval` without `--dataset` simulates.
