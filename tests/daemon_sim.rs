@@ -15,7 +15,7 @@ use fishloc::robot::notify::NullNotifier;
 use fishloc::robot::sink::JsonlFile;
 use fishloc::robot::track::ClockRejection;
 use fishloc::sim::depth::SimDepthSensor;
-use fishloc::sim::source::{CaptureTruth, CommandPlan, SimSettings, SimSource, TruthLog};
+use fishloc::sim::source::{CaptureTruth, CommandPlan, RobotCircle, SimSettings, SimSource, TruthLog};
 
 const START: f64 = 1_797_000_003.3;
 
@@ -716,4 +716,120 @@ fn a_panic_in_a_cycle_turns_the_fins_off_and_ends_the_run_with_an_error() {
         }
     }
     assert_eq!(on, FinLevels::OFF);
+}
+
+/// The daemon over `cycles` of a robot moving at 3 mm/s along x = 3.1 m, z = 1.95 m from y = -0.7 m
+/// (a circle of 2 m radius) beside S4, across the region where the four pseudoranges' two roots
+/// can both lie in the water, 0.3-1 m apart (docs/PLANNER.md: magenta). `top_speed_m_s`: the
+/// fish's top speed the config states (`tracking.initial_speed_sigma_m_s`); `step`: a clock
+/// step (true time, s) at which the receiver clock jumps back 30 ms.
+fn beside_s4(top_speed_m_s: f64, step: Option<f64>, cycles: u64) -> Run {
+    let mut config = Config::default();
+    config.tracking.initial_speed_sigma_m_s = top_speed_m_s;
+    let sim = SimSettings {
+        path: RobotCircle {
+            centre_m: [1.1, -0.7, 1.95],
+            radius_m: 2.0,
+            period_s: 4000.0,
+        },
+        commands: CommandPlan::Never,
+        ..SimSettings::default()
+    };
+    let clock = drifting_clock(20.0);
+    if let Some(at_true_s) = step {
+        clock.step_at_true_s(at_true_s, -0.03);
+    }
+    let source = SimSource::new(&config, clock.clone(), sim).unwrap();
+    let truths = source.truths();
+    run_daemon(config, clock, Box::new(source), truths, cycles)
+}
+
+/// The cycles whose results line says `ambiguous`.
+fn ambiguous_cycles(run: &Run) -> Vec<usize> {
+    (0..run.lines.len())
+        .filter(|&c| run.lines[c]["reason_code"] == "ambiguous")
+        .collect()
+}
+
+/// The fix of `cycle` is within its 95 % radii of the truth.
+fn fix_covers_truth(run: &Run, cycle: usize) -> bool {
+    let fix = &run.reports[cycle].record.fix;
+    let (Some(p), Some(e)) = (fix.position_m, fix.error_m.as_ref()) else {
+        return false;
+    };
+    let t = run.truths[cycle].position_m;
+    (p[0] - t[0]).hypot(p[1] - t[1]) <= e.horizontal_95 && (p[2] - t[2]).abs() <= e.vertical_95
+}
+
+#[test]
+fn four_speakers_two_roots_in_the_water_are_settled_by_the_track_when_it_reaches_one() {
+    let cycles = 34;
+    // The template's top speed, 0.3 m/s: over a 10 s period the fish can be 3 m from the
+    // track, which reaches both roots; the fix is refused as ambiguous.
+    let fast = beside_s4(0.3, None, cycles);
+    let ambiguous = ambiguous_cycles(&fast);
+    eprintln!("top speed 0.3 m/s: ambiguous in cycles {ambiguous:?}");
+    assert!(!ambiguous.is_empty(), "the path crosses the ambiguous region");
+    for &c in &ambiguous {
+        let reason = fast.lines[c]["reason"].as_str().unwrap();
+        assert!(reason.contains("two solutions"), "{reason}");
+        assert_eq!(
+            fast.lines[c]["track"]["verdict"], "updated",
+            "the track went on: {}",
+            fast.lines[c]
+        );
+    }
+    // A robot known to move at most 1 cm/s: the track's position, within its 95 % sphere plus
+    // 10 cm, reaches the right root alone, and those cycles are fixes covering the truth.
+    let slow = beside_s4(0.01, None, cycles);
+    assert!(ambiguous_cycles(&slow).is_empty(), "{:?}", ambiguous_cycles(&slow));
+    for &c in &ambiguous {
+        assert!(fix_covers_truth(&slow, c), "cycle {c}: {}", slow.lines[c]);
+    }
+    // Elsewhere the hint changes nothing: the same cycles are fixes, at the same place (within
+    // millimetres: the slower fish's filter hints a slightly different sample clock).
+    for c in (0..cycles as usize).filter(|c| !ambiguous.contains(c)) {
+        let (a, b) = (&fast.reports[c].record.fix, &slow.reports[c].record.fix);
+        assert_eq!(a.reason_code, b.reason_code, "cycle {c}");
+        if let (Some(p), Some(q)) = (a.position_m, b.position_m) {
+            assert!(distance(p, q) < 0.01, "cycle {c}: {p:?} vs {q:?}");
+        }
+    }
+}
+
+#[test]
+fn a_track_withheld_after_a_clock_step_settles_no_ambiguity() {
+    let cycles = 34;
+    let slow = beside_s4(0.01, None, cycles);
+    let settled = ambiguous_cycles(&beside_s4(0.3, None, cycles));
+    let first = *settled.first().expect("the path crosses the ambiguous region");
+    assert!(fix_covers_truth(&slow, first));
+    // The clock jumps 30 ms back just before the window before: that cycle's pseudoranges
+    // all move by 44 m, the filter withholds it, and its track settles nothing next cycle.
+    let step_at = slow.truths[first - 1].window_true_s - 1.0;
+    let stepped = beside_s4(0.01, Some(step_at), cycles);
+    let before = &stepped.lines[first - 1];
+    assert_eq!(before["track"]["verdict"], "withheld", "{before}");
+    assert_eq!(
+        stepped.lines[first]["reason_code"], "ambiguous",
+        "{}",
+        stepped.lines[first]
+    );
+    // The restarted track settles nothing until its gate has passed a cycle.
+    let restarted = (first..cycles as usize)
+        .find(|&c| stepped.lines[c]["track"]["verdict"] == "reinitialised")
+        .expect("the track restarts from the next fix");
+    eprintln!(
+        "clock step before cycle {}: ambiguous {:?}, restarted at {restarted}",
+        first - 1,
+        ambiguous_cycles(&stepped)
+    );
+    for &c in settled.iter().filter(|&&c| c > restarted) {
+        let updated_since = (restarted + 1..c).any(|k| stepped.lines[k]["track"]["verdict"] == "updated");
+        assert_eq!(
+            stepped.lines[c]["reason_code"] == "ambiguous",
+            !updated_since,
+            "cycle {c}"
+        );
+    }
 }

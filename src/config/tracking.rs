@@ -31,7 +31,8 @@ pub struct TrackingConfig {
     pub gate_probability: f64,
     /// Withheld cycles in a row after which the next single fix restarts the track.
     pub reinit_after: usize,
-    /// 1-sigma of each velocity component when a track starts (m/s).
+    /// 1-sigma of each velocity component when a track starts (m/s): the fish's top speed, which
+    /// also grows the daemon's previous fix's reach (`robot::previous_fix`).
     pub initial_speed_sigma_m_s: f64,
     /// 1-sigma of the clock drift when nothing is known of it (ppm).
     pub initial_drift_sigma_ppm: f64,

@@ -352,6 +352,7 @@ impl Daemon {
             return CycleEnd::Stopped;
         }
         let stepped_s = self.stepped_s();
+        let state = self.acquisition.state();
         let mut hints = LocateHints {
             expected_start_s: window.transmission_local_s - window.opens_local_s,
             sample_clock_ppm: self.tracker.drift_ppm(),
@@ -359,9 +360,12 @@ impl Daemon {
             // whose drift is tracked; the solver still fits the ratio within its prior.
             sample_clock_sigma_ppm: self.config.solver.sample_clock_sigma_ppm,
             depth: None,
-            previous_fix: None,
+            // A search window's track is lost: nothing of it may choose between two roots.
+            previous_fix: match state {
+                AcquisitionState::Tracking => self.tracker.previous_fix(window.opens_local_s - stepped_s),
+                AcquisitionState::Searching => None,
+            },
         };
-        let state = self.acquisition.state();
         let frames = match state {
             AcquisitionState::Tracking => self.config.window_samples(),
             AcquisitionState::Searching => self.config.search_window_samples(),

@@ -6,7 +6,8 @@
 //! by, the clock steps measured so far, the located [`Outcome`] and a depth if there is one.
 //! Output: [`ClockUpdate`] (the clock as the results line reports it) and the filter's
 //! [`CycleReport`]; [`DaemonTracker::predict_offset_s`], the correction that keeps the next window
-//! on the transmission; [`DaemonTracker::drift_ppm`], the next cycle's sample-clock hint.
+//! on the transmission; [`DaemonTracker::drift_ppm`], the next cycle's sample-clock hint;
+//! [`DaemonTracker::previous_fix`], the next cycle's previous fix (`previous_fix.rs`).
 //!
 //! Offsets: the window opens `pre_roll` before the transmission expected at
 //! `period * k + offset + correction` on the receiver clock, and the capture's first sample is
@@ -31,9 +32,10 @@
 use serde::Serialize;
 
 use crate::core::pipeline::Outcome;
-use crate::core::solution::{chi_square_quantile_upper, DepthMeasurement, Measurement};
+use crate::core::solution::{chi_square_quantile_upper, DepthMeasurement, Measurement, PreviousFix};
 use crate::core::tracking::{self, CycleInput, CycleReport, Source, Tracker, TrackingError, TrackingSettings, Verdict};
 use crate::robot::acquisition::{offset_nearest, AcquisitionState};
+use crate::robot::previous_fix::{self, Anchor};
 
 /// Why the filter did not learn this cycle's measured offset.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, thiserror::Error)]
@@ -176,6 +178,8 @@ pub struct DaemonTracker {
     stepped_at_last_learned_s: f64,
     /// The cycle's pseudoranges, reused.
     measurements: Vec<Measurement>,
+    /// Where the track last stood on firm ground, for the next cycles' previous fix.
+    anchor: Option<Anchor>,
 }
 
 impl DaemonTracker {
@@ -193,7 +197,16 @@ impl DaemonTracker {
             drift_ppm: 0.0,
             stepped_at_last_learned_s: 0.0,
             measurements: Vec::with_capacity(speakers),
+            anchor: None,
         })
+    }
+
+    /// The previous fix for a recording that starts at `at_local_s` (receiver clock, steps taken
+    /// out; s): the track's last position that passed its gate, within its 95 % error plus the
+    /// distance the fish can have moved since; `None` while the track is missing, withheld or
+    /// just restarted (`previous_fix.rs`).
+    pub fn previous_fix(&self, at_local_s: f64) -> Option<PreviousFix> {
+        self.anchor.and_then(|a| a.previous_fix(at_local_s))
     }
 
     /// The receiver's offset from the transmitter expected at `at_local_s` (receiver clock, steps
@@ -273,15 +286,25 @@ impl DaemonTracker {
             }
         };
         let mut rejected = None;
+        // A search window means the track was lost: what it knew of the position is stale.
+        if cycle.state == AcquisitionState::Searching {
+            self.anchor = None;
+        }
         let report = match outcome {
             Some(Ok(report)) => Some(report),
             Some(Err(e)) => {
                 log::warn!("the tracking filter refused the cycle: {e}");
                 rejected = fix.map(|_| ClockRejection::InvalidSample);
+                self.anchor = None;
                 None
             }
             None => None,
         };
+        if let Some(report) = &report {
+            let top_speed_m_s = self.tracker.settings().initial_speed_sigma_m_s;
+            let current = report.estimate.map(|e| Anchor::of(&e, at_local_s, top_speed_m_s));
+            self.anchor = previous_fix::after_cycle(self.anchor, report.verdict, current);
+        }
         if let Some(report) = &report {
             if let Some(estimate) = report.estimate {
                 self.epoch_s = Some(at_local_s);
