@@ -993,6 +993,52 @@ fn every_bad_replay_start_time_is_refused_by_name() {
     assert!(failures.is_empty(), "{}", failures.join("\n"));
 }
 
+/// `fishloc locate --previous-fix`: each malformed value is refused before any recording is
+/// read, naming the option and the problem; the control locates. Printed as a table, as the
+/// ones above.
+#[test]
+fn every_bad_previous_fix_is_refused_by_name() {
+    let tmp = tempfile::tempdir().unwrap();
+    let clean = simulate(tmp.path(), "clean.wav", None, &["--position", "0.77,-0.77,1.87"]);
+    let rows: [(&str, Option<&str>); 6] = [
+        ("0.77,-0.77,1.87,0.5", None),
+        ("0.77,-0.77,1.87", Some("expected four finite numbers X,Y,Z,REACH_M")),
+        (
+            "0.77,-0.77,1.87,0.5,1",
+            Some("expected four finite numbers X,Y,Z,REACH_M"),
+        ),
+        ("0.77,-0.77,1.87,-0.5", Some("the reach -0.5 m must not be negative")),
+        ("0.77,NaN,1.87,0.5", Some("expected four finite numbers X,Y,Z,REACH_M")),
+        ("0.77,-0.77,1.87,half", Some("`half`: invalid float literal")),
+    ];
+    let mut failures = Vec::new();
+    println!("| --previous-fix | what the user sees |\n|---|---|");
+    for (value, says) in rows {
+        let r = run(&[
+            "locate".as_ref(),
+            "--previous-fix".as_ref(),
+            value.as_ref(),
+            clean.as_os_str(),
+        ]);
+        let shown = seen(&r);
+        println!("| `{value}` | {} |", shown.replace('|', "\\|"));
+        let failed = match says {
+            _ if r.stderr.contains("panicked") || r.code.is_none() => Some(format!("crashed (exit {:?})", r.code)),
+            None if !r.stdout.contains("\"status\":\"fix\"") => Some(format!("the control gave no fix: {shown}")),
+            None => None,
+            Some(_) if r.code != Some(2) || !r.stdout.is_empty() || !r.stderr.contains("--previous-fix") => {
+                Some(format!("expected clap's refusal of --previous-fix: {shown}"))
+            }
+            Some(says) if !r.stderr.contains(says) => Some(format!("expected `{says}`: {}", r.stderr)),
+            Some(_) => None,
+        };
+        if let Some(f) = failed {
+            failures.push(format!("{value}: {f}"));
+        }
+    }
+    assert!(failures.is_empty(), "{}", failures.join("\n"));
+}
+
 /// Whether this machine has a GPIO that `fins-off` would really drive.
 #[cfg(feature = "gpio")]
 fn has_gpio() -> bool {

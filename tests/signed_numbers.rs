@@ -49,6 +49,13 @@ const ROWS: &[(&str, &str, &str, &[&str], Expect)] = &[
     ),
     (
         "locate",
+        "--previous-fix",
+        "-0.5,0.3,1.2,0.5",
+        &["REC"],
+        Expect::Prints("\"class\":\"FIX\""),
+    ),
+    (
+        "locate",
         "--expect-start-s",
         "-0.1",
         &["REC"],

@@ -16,7 +16,7 @@ use fishloc::core::command::{CommandBank, CommandHearing};
 use fishloc::core::depth::{sound_speed_in_range_m_s, STANDARD_GRAVITY_M_S2};
 use fishloc::core::pipeline::{Locator, Verdict};
 use fishloc::core::report::FixRecord;
-use fishloc::core::solution::DepthMeasurement;
+use fishloc::core::solution::{DepthMeasurement, PreviousFix};
 use fishloc::core::sound_speed::{SoundSpeed, SoundSpeedSource};
 use fishloc::io::wav::{self, OutputFormat};
 use fishloc::sim::tank::{Scenario, TankSimulator};
@@ -70,6 +70,14 @@ enum Command {
         /// `sound_speed_m_s`.
         #[arg(long, value_name = "T", allow_hyphen_values = true)]
         water_temp_c: Option<f64>,
+        /// Where the receiver was last known to be and how far from there it can be now (m):
+        /// X,Y,Z,REACH_M (its error plus the distance it can have moved since). With four
+        /// speakers two positions can fit the pseudoranges and both lie in the tank; the one
+        /// alone within REACH_M of X,Y,Z is then the fix, and without that the record says
+        /// `ambiguous` and names both. It only chooses, never moves a fix. Applies to every
+        /// recording given.
+        #[arg(long, value_name = "X,Y,Z,REACH_M", value_parser = parse_previous_fix, allow_hyphen_values = true)]
+        previous_fix: Option<PreviousFix>,
         /// Also draw each recording's matched-filter output to DIR/<name>.png.
         #[arg(long, value_name = "DIR")]
         #[cfg_attr(not(feature = "tools"), arg(hide = true))]
@@ -414,6 +422,26 @@ fn parse_point(s: &str) -> Result<[f64; 3], String> {
     }
 }
 
+/// `--previous-fix X,Y,Z,REACH_M`: a finite position and a finite reach, not negative.
+fn parse_previous_fix(s: &str) -> Result<PreviousFix, String> {
+    let v: Vec<f64> = s
+        .split(',')
+        .map(|p| p.trim().parse::<f64>().map_err(|e| format!("`{p}`: {e}")))
+        .collect::<Result<_, _>>()?;
+    match v.as_slice() {
+        [x, y, z, reach] if v.iter().all(|c| c.is_finite()) && *reach >= 0.0 => Ok(PreviousFix {
+            position_m: [*x, *y, *z],
+            within_m: *reach,
+        }),
+        [_, _, _, reach] if v.iter().all(|c| c.is_finite()) => Err(format!(
+            "the reach {reach} m must not be negative (how far the receiver can be now)"
+        )),
+        _ => Err(format!(
+            "expected four finite numbers X,Y,Z,REACH_M in metres, got `{s}`"
+        )),
+    }
+}
+
 /// The config at `path` (its errors name the file), or the built-in one.
 fn load_config(path: Option<&Path>) -> anyhow::Result<Config> {
     match path {
@@ -534,14 +562,18 @@ fn main() -> ExitCode {
             depth_m,
             depth_sigma_m,
             water_temp_c,
+            previous_fix,
             plot,
             recordings,
         } => locate(
             config.as_deref(),
-            expect_start_s,
-            drift_ppm,
-            depth_m.map(|d| (d, depth_sigma_m)),
-            water_temp_c,
+            LocateOptions {
+                expect_start_s,
+                drift_ppm,
+                depth: depth_m.map(|d| (d, depth_sigma_m)),
+                water_temp_c,
+                previous_fix,
+            },
             plot.as_deref(),
             &recordings,
         ),
@@ -753,16 +785,29 @@ fn main() -> ExitCode {
     }
 }
 
-/// `depth`: --depth-m and --depth-sigma-m, below the surface.
-fn locate(
-    config: Option<&Path>,
+/// What `locate` is told of the recordings beside them.
+struct LocateOptions {
     expect_start_s: Option<f64>,
     drift_ppm: f64,
+    /// --depth-m and --depth-sigma-m, below the surface.
     depth: Option<(f64, f64)>,
     water_temp_c: Option<f64>,
+    previous_fix: Option<PreviousFix>,
+}
+
+fn locate(
+    config: Option<&Path>,
+    options: LocateOptions,
     plot_dir: Option<&Path>,
     recordings: &[PathBuf],
 ) -> anyhow::Result<()> {
+    let LocateOptions {
+        expect_start_s,
+        drift_ppm,
+        depth,
+        water_temp_c,
+        previous_fix,
+    } = options;
     tools::refuse_png_without_tools("locate --plot", plot_dir.is_some())?;
     let config = load_config(config)?;
     let sound_speed = water_temp_c
@@ -790,6 +835,7 @@ fn locate(
         hints.expected_start_s = s;
     }
     hints.depth = depth;
+    hints.previous_fix = previous_fix;
     let mut samples = Vec::with_capacity(config.window_samples());
     let mut reader = wav::RecordingReader::default();
     let mut failures = Vec::new();
@@ -1106,6 +1152,7 @@ mod tests {
             TypeId::of::<i64>(),
             TypeId::of::<i32>(),
             TypeId::of::<[f64; 3]>(),
+            TypeId::of::<fishloc::core::solution::PreviousFix>(),
         ]
         .iter()
         .any(|t| id == *t)
