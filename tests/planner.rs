@@ -190,7 +190,7 @@ fn gdop_command_prints_the_shares_and_writes_csv_and_png() {
 }
 
 #[test]
-fn suggest_finds_a_move_that_helps_a_poor_layout() {
+fn suggest_finds_the_move_that_most_enlarges_the_unique_fix_volume_of_a_poor_layout() {
     // Three speakers high up and one just below them: a poor vertical geometry.
     let mut config = Config::default();
     config.speakers[2].position_m = [2.42, 2.42, 1.9];
@@ -198,15 +198,42 @@ fn suggest_finds_a_move_that_helps_a_poor_layout() {
     let settings = SolverSettings::new(&config.setup());
     let sigmas = vec![0.03; 4];
     let grid = planner::grid(&config.tank, 0.9).unwrap();
-    let before = planner::analyse(&settings, &sigmas, &grid, 0.9, [0.0, 0.0, 1.0], &mut |_| {}).unwrap();
-    let best = planner::suggest(&settings, &sigmas, &grid, 0.9, [0.0, 0.0, 1.0], 1.2, &mut |_| {})
+    let start = [0.0, 0.0, 1.0];
+    let unique = |s: &SolverSettings| {
+        planner::analyse(s, &sigmas, &grid, 0.9, start, &mut |_| {})
+            .unwrap()
+            .summary
+            .own
+            .unique
+    };
+    let best = planner::suggest(&settings, &sigmas, &grid, 1.2, &mut |_| {})
         .unwrap()
         .expect("a move that helps");
-    assert!(best.usable_after > best.usable_before);
-    assert!((best.usable_before - before.summary.usable).abs() < 1e-12);
-    let mut moved = settings.clone();
-    moved.speakers[best.speaker] = best.to_m;
-    let after = planner::analyse(&moved, &sigmas, &grid, 0.9, [0.0, 0.0, 1.0], &mut |_| {}).unwrap();
-    assert!((after.summary.usable - best.usable_after).abs() < 1e-12);
+    assert!(best.unique_after > best.unique_before, "{best:?}");
+    // The shares are fishloc's own solver's, as the full analysis counts them.
+    assert!((best.unique_before - unique(&settings)).abs() < 1e-12);
+    let moved = |speaker: usize, to: [f64; 3]| {
+        let mut m = settings.clone();
+        m.speakers[speaker] = to;
+        m
+    };
+    assert!((unique(&moved(best.speaker, best.to_m)) - best.unique_after).abs() < 1e-12);
     assert!(config.tank.contains_with_margin(best.to_m, -config.tank.margin_m()));
+    // No other candidate move does better (a sample of them, through the full analysis).
+    let inset = config.tank.margin_m();
+    let candidates: Vec<[f64; 3]> = planner::grid(&config.tank, 1.2)
+        .unwrap()
+        .into_iter()
+        .filter(|&p| config.tank.contains_with_margin(p, -inset))
+        .collect();
+    for speaker in 0..4 {
+        for &to in candidates.iter().step_by(3) {
+            let after = unique(&moved(speaker, to));
+            assert!(
+                after <= best.unique_after + 1e-12,
+                "S{} to {to:?}: {after}",
+                speaker + 1
+            );
+        }
+    }
 }

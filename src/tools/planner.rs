@@ -9,7 +9,8 @@
 //! ([`solution::solve`]: Bancroft's two roots, the tank, the GDOP limit at the fix) makes of the
 //! same pseudoranges ([`OwnFix`]); and a [`Summary`] of the volume shares of both. Also the
 //! CSV and, with the `tools` feature, the PNG (horizontal slices coloured by GDOP, speakers marked,
-//! like the paper's Fig. 5), and [`suggest`]: the single speaker move that most enlarges the usable volume.
+//! like the paper's Fig. 5), and [`suggest`]: the single speaker move that most enlarges the volume where
+//! fishloc's own solver gives a unique fix.
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -60,7 +61,7 @@ pub struct Cell {
     pub gdop: Option<f64>,
     /// Whether the solver from the start guess converged to this cell.
     pub converged: bool,
-    /// What fishloc's own solver gives here (`None` when not asked, as [`suggest`] does not).
+    /// What fishloc's own solver gives here (`None` when not asked).
     pub own: Option<OwnFix>,
 }
 
@@ -191,19 +192,6 @@ pub fn analyse(
     start_m: [f64; 3],
     progress: &mut dyn FnMut(usize),
 ) -> Result<Analysis, PlannerError> {
-    analyse_views(settings, sigmas_m, grid, resolution_m, start_m, true, progress)
-}
-
-/// [`analyse`], fishloc's own solver's view only when `with_own`.
-fn analyse_views(
-    settings: &SolverSettings,
-    sigmas_m: &[f64],
-    grid: &[[f64; 3]],
-    resolution_m: f64,
-    start_m: [f64; 3],
-    with_own: bool,
-    progress: &mut dyn FnMut(usize),
-) -> Result<Analysis, PlannerError> {
     if !start_m.iter().all(|v| v.is_finite()) {
         return Err(PlannerError::Start(start_m));
     }
@@ -220,9 +208,7 @@ fn analyse_views(
     let mut cells = Vec::with_capacity(grid.len());
     for (n, &p) in grid.iter().enumerate() {
         let mut cell = analyse_cell(settings, &mut measurements, p, start);
-        if with_own {
-            cell.own = Some(own_fix(settings, &measurements, p));
-        }
+        cell.own = Some(own_fix(settings, &measurements, p));
         cells.push(cell);
         if n % 4096 == 4095 {
             progress(n + 1);
@@ -259,17 +245,22 @@ fn analyse_cell(settings: &SolverSettings, measurements: &mut [Measurement], p: 
 /// [`solution::solve`] on the cell's noiseless pseudoranges (`measurements`, as
 /// [`analyse_cell`] left them).
 fn own_fix(settings: &SolverSettings, measurements: &[Measurement], p: [f64; 3]) -> OwnFix {
+    own_fix_and_gdop(settings, measurements, p).0
+}
+
+/// [`own_fix`], with the GDOP at a unique fix.
+fn own_fix_and_gdop(settings: &SolverSettings, measurements: &[Measurement], p: [f64; 3]) -> (OwnFix, Option<f64>) {
     let at_cell = |s: &solution::Solution| distance(s.position_m, p) <= CONVERGED_WITHIN_M;
     match solution::solve(settings, measurements) {
-        Ok(fix) if at_cell(&fix) => OwnFix::Unique,
+        Ok(fix) if at_cell(&fix) => (OwnFix::Unique, Some(fix.dop.gdop)),
         Err(rejected) => match rejected.reason {
-            solution::Rejection::Ambiguous { separation_m, .. } => OwnFix::Ambiguous { separation_m },
+            solution::Rejection::Ambiguous { separation_m, .. } => (OwnFix::Ambiguous { separation_m }, None),
             solution::Rejection::GdopExceeded { .. } if rejected.attempt.as_ref().is_some_and(at_cell) => {
-                OwnFix::GdopExceeded
+                (OwnFix::GdopExceeded, None)
             }
-            _ => OwnFix::Missed,
+            _ => (OwnFix::Missed, None),
         },
-        Ok(_) => OwnFix::Missed,
+        Ok(_) => (OwnFix::Missed, None),
     }
 }
 
@@ -403,21 +394,60 @@ pub struct Suggestion {
     pub speaker: usize,
     pub from_m: [f64; 3],
     pub to_m: [f64; 3],
-    /// Usable share (solvable, GDOP < 20) on the evaluation grid before and after the move.
-    pub usable_before: f64,
-    pub usable_after: f64,
+    /// Share of the evaluation grid where fishloc's own solver gives a unique fix within the
+    /// GDOP limit ([`OwnFix::Unique`]), before and after the move.
+    pub unique_before: f64,
+    pub unique_after: f64,
+}
+
+/// How much of a grid fishloc's own solver fixes uniquely: a move's score in [`suggest`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Coverage {
+    /// Cells with a unique fix within the GDOP limit ([`OwnFix::Unique`]).
+    unique: usize,
+    /// Mean GDOP over them.
+    mean_gdop: f64,
+}
+
+impl Coverage {
+    /// More unique cells; of as many, the lower mean GDOP (a coarse grid saturates).
+    fn beats(&self, other: &Coverage) -> bool {
+        self.unique > other.unique || (self.unique == other.unique && self.mean_gdop < other.mean_gdop)
+    }
+}
+
+/// fishloc's own solver over `grid`, on noiseless pseudoranges and with no previous fix.
+fn coverage(settings: &SolverSettings, measurements: &mut [Measurement], grid: &[[f64; 3]]) -> Coverage {
+    let (mut unique, mut sum_gdop) = (0, 0.0);
+    for &p in grid {
+        for m in measurements.iter_mut() {
+            m.pseudorange_m = distance(settings.speakers[m.speaker], p);
+        }
+        if let (OwnFix::Unique, Some(gdop)) = own_fix_and_gdop(settings, measurements, p) {
+            unique += 1;
+            sum_gdop += gdop;
+        }
+    }
+    Coverage {
+        unique,
+        mean_gdop: if unique == 0 {
+            f64::INFINITY
+        } else {
+            sum_gdop / unique as f64
+        },
+    }
 }
 
 /// Tries moving each speaker to each candidate position (a lattice of `candidate_spacing_m`
 /// inside the tank walls, at least the tank margin from them) and returns the single move that
-/// most increases the usable share on `evaluation_grid`, or `None` when no move improves it.
+/// most increases the share of `evaluation_grid` where fishloc's own solver gives a unique fix
+/// ([`OwnFix::Unique`]: what the receiver gets, not the paper's method), of moves as good the one
+/// with the lowest mean GDOP there; `None` when no move improves on the layout as it is.
 /// `progress` is called with the number of candidate moves tried.
 pub fn suggest(
     settings: &SolverSettings,
     sigmas_m: &[f64],
     evaluation_grid: &[[f64; 3]],
-    evaluation_resolution_m: f64,
-    start_m: [f64; 3],
     candidate_spacing_m: f64,
     progress: &mut dyn FnMut(usize),
 ) -> Result<Option<Suggestion>, PlannerError> {
@@ -426,21 +456,19 @@ pub fn suggest(
         .into_iter()
         .filter(|&p| settings.tank.contains_with_margin(p, -inset))
         .collect();
-    let usable = |s: &SolverSettings| -> Result<f64, PlannerError> {
-        Ok(analyse_views(
-            s,
-            sigmas_m,
-            evaluation_grid,
-            evaluation_resolution_m,
-            start_m,
-            false,
-            &mut |_| {},
-        )?
-        .summary
-        .usable)
-    };
-    let before = usable(settings)?;
-    let mut best: Option<Suggestion> = None;
+    let mut measurements: Vec<Measurement> = sigmas_m
+        .iter()
+        .enumerate()
+        .map(|(speaker, &sigma_m)| Measurement {
+            speaker,
+            pseudorange_m: 0.0,
+            sigma_m,
+        })
+        .collect();
+    let share = |c: Coverage| c.unique as f64 / evaluation_grid.len().max(1) as f64;
+    let before = coverage(settings, &mut measurements, evaluation_grid);
+    let mut best: Option<(Coverage, Suggestion)> = None;
+    let mut moved = settings.clone();
     let mut tried = 0;
     for speaker in 0..settings.speakers.len() {
         for &to in &candidates {
@@ -452,22 +480,23 @@ pub fn suggest(
             if clashes {
                 continue;
             }
-            let mut moved = settings.clone();
+            moved.speakers.clone_from(&settings.speakers);
             moved.speakers[speaker] = to;
-            let after = usable(&moved)?;
-            if after > best.map_or(before, |b| b.usable_after) {
-                best = Some(Suggestion {
+            let after = coverage(&moved, &mut measurements, evaluation_grid);
+            if after.beats(&best.map_or(before, |(b, _)| b)) {
+                let suggestion = Suggestion {
                     speaker,
                     from_m: settings.speakers[speaker],
                     to_m: to,
-                    usable_before: before,
-                    usable_after: after,
-                });
+                    unique_before: share(before),
+                    unique_after: share(after),
+                };
+                best = Some((after, suggestion));
             }
             progress(tried);
         }
     }
-    Ok(best)
+    Ok(best.map(|(_, s)| s))
 }
 
 /// Number of candidate moves [`suggest`] tries (for a progress bar).

@@ -353,7 +353,8 @@ enum Command {
         #[arg(long)]
         #[cfg_attr(not(feature = "tools"), arg(hide = true))]
         png: Option<PathBuf>,
-        /// Also find the single speaker move that most enlarges the usable volume.
+        /// Also find the single speaker move that most enlarges the volume where fishloc's own
+        /// solver gives a unique fix (no previous fix needed).
         #[arg(long)]
         suggest: bool,
     },

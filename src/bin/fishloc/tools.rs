@@ -142,14 +142,15 @@ pub fn gdop(
             &settings,
             &sigmas,
             &coarse_grid,
-            coarse,
-            start_m,
             SUGGEST_CANDIDATE_SPACING_M,
             &mut |n| bar.set_position(n as u64),
         )?;
         bar.finish_and_clear();
         match best {
-            None => println!("suggest: no single move of a speaker (candidates {SUGGEST_CANDIDATE_SPACING_M} m apart) enlarges the usable volume"),
+            None => println!(
+                "suggest (by fishloc's solver's unique-fix volume): no single move of a speaker (candidates \
+                 {SUGGEST_CANDIDATE_SPACING_M} m apart) enlarges it"
+            ),
             Some(s) => {
                 let mut moved = settings.clone();
                 moved.speakers[s.speaker] = s.to_m;
@@ -157,14 +158,20 @@ pub fn gdop(
                 let [fx, fy, fz] = s.from_m;
                 let [tx, ty, tz] = s.to_m;
                 println!(
-                    "suggest: move {} from ({fx:.2}, {fy:.2}, {fz:.2}) to ({tx:.2}, {ty:.2}, {tz:.2}) m: usable volume \
-                     {:.1} % -> {:.1} % (at {coarse} m), {:.1} % -> {:.1} % (at {resolution_m} m), mean GDOP there {:.2}",
+                    "suggest (by fishloc's solver's unique-fix volume): move {} from ({fx:.2}, {fy:.2}, {fz:.2}) to \
+                     ({tx:.2}, {ty:.2}, {tz:.2}) m: unique fix {:.2} % -> {:.2} % (at {coarse} m), {:.2} % -> {:.2} % \
+                     (at {resolution_m} m), mean GDOP there {:.2}; ambiguous {:.2} % -> {:.2} %; the paper's usable \
+                     volume {:.1} % -> {:.1} %",
                     config.speakers[s.speaker].name,
-                    100.0 * s.usable_before,
-                    100.0 * s.usable_after,
+                    100.0 * s.unique_before,
+                    100.0 * s.unique_after,
+                    100.0 * analysis.summary.own.unique,
+                    100.0 * full.summary.own.unique,
+                    full.summary.own.mean_gdop_unique,
+                    100.0 * analysis.summary.own.ambiguous,
+                    100.0 * full.summary.own.ambiguous,
                     100.0 * analysis.summary.usable,
                     100.0 * full.summary.usable,
-                    full.summary.mean_gdop_usable
                 );
             }
         }
