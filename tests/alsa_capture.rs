@@ -73,17 +73,23 @@ fn fed_frame(index: u64, chirp: &[f32]) -> [i32; 2] {
     [s24 << 8, index as i32]
 }
 
+/// How far behind real time (s) the feeder wrote each chunk: on a loaded machine it is
+/// descheduled now and then, and the frames it writes late reach ALSA late.
+type Lateness = Arc<Mutex<Vec<f64>>>;
+
 /// Feeds the FIFO in real time from a thread with the frames `frame` gives by index; returns when
-/// the feed started (wall clock) and a flag that stops it. The thread ends by itself when the
-/// reader closes the FIFO.
+/// the feed started (wall clock), a flag that stops it and each chunk's lateness. The thread ends
+/// by itself when the reader closes the FIFO.
 fn start_feeder(
     fifo: &Path,
     frame: impl Fn(u64) -> [i32; 2] + Send + 'static,
-) -> (mpsc::Receiver<f64>, Arc<AtomicBool>) {
+) -> (mpsc::Receiver<f64>, Arc<AtomicBool>, Lateness) {
     let (started_tx, started_rx) = mpsc::channel();
     let stop = Arc::new(AtomicBool::new(false));
+    let lateness: Lateness = Arc::default();
     let fifo = fifo.to_path_buf();
     let stop_feeding = Arc::clone(&stop);
+    let chunk_lateness = Arc::clone(&lateness);
     std::thread::spawn(move || {
         // Blocks until the ALSA plugin opens the FIFO for reading.
         let mut pipe = std::fs::OpenOptions::new().write(true).open(&fifo).unwrap();
@@ -103,11 +109,14 @@ fn start_feeder(
             if pipe.write_all(&bytes).is_err() {
                 return; // the reader closed the FIFO
             }
+            let written = t0.elapsed().as_secs_f64();
+            let on_time = chunk as f64 * CHUNK as f64 / f64::from(FS);
+            chunk_lateness.lock().unwrap().push((written - on_time).max(0.0));
             let due = t0 + Duration::from_secs_f64((chunk + 1) as f64 * CHUNK as f64 / f64::from(FS));
             std::thread::sleep(due.saturating_duration_since(Instant::now()));
         }
     });
-    (started_rx, stop)
+    (started_rx, stop, lateness)
 }
 
 fn settings(device: &str) -> AlsaSettings {
@@ -135,7 +144,7 @@ fn file_plugin_samples_arrive_exactly_and_in_place() {
     .samples()
     .to_vec();
     let fed = chirp.clone();
-    let (started, stop) = start_feeder(&fixture.fifo, move |index| fed_frame(index, &fed));
+    let (started, stop, lateness) = start_feeder(&fixture.fifo, move |index| fed_frame(index, &fed));
     let mut source = AlsaSource::open(settings("default")).unwrap();
     let t0 = started.recv_timeout(Duration::from_secs(5)).unwrap();
     assert!(source.describe().contains("default"));
@@ -162,10 +171,24 @@ fn file_plugin_samples_arrive_exactly_and_in_place() {
             let expected = fed_frame(index, &chirp)[0] as f32 / 2_147_483_648.0;
             assert_eq!(frame[0], expected, "frame {k} (fed frame {index}) changed on the way");
         }
-        // Placed by the wall clock (about 0.2 ms off here) to within scheduling latency.
-        let expected_first = start_after_s * f64::from(FS);
+        // Placed by the wall clock (about 0.2 ms off on an idle machine) to within scheduling
+        // latency, counted from when the feeder actually wrote the frames there: the largest
+        // lateness of the chunks around the window's start.
+        let start_chunk = (start_after_s * f64::from(FS)) as usize / CHUNK;
+        let feeder_late_s = lateness
+            .lock()
+            .unwrap()
+            .iter()
+            .take(start_chunk + 1)
+            .skip(start_chunk.saturating_sub(5))
+            .fold(0.0_f64, |late, &chunk| late.max(chunk));
+        let expected_first = (start_after_s - feeder_late_s) * f64::from(FS);
         let error_ms = (first as f64 - expected_first) / f64::from(FS) * 1e3;
-        assert!(error_ms.abs() < 30.0, "window starts {error_ms:.1} ms off");
+        assert!(
+            error_ms > -30.0 && error_ms < 30.0 + feeder_late_s * 1e3,
+            "window starts {error_ms:.1} ms off (the feeder was {:.1} ms late there)",
+            feeder_late_s * 1e3
+        );
         firsts.push(first);
     }
     // The first window holds the whole chirp, at the offset its time says.
@@ -262,7 +285,7 @@ fn check_record_reports_the_chirps_fed_through_the_file_plugin() {
         .render(&scenario, &mut heard)
         .unwrap();
     let period = heard.len() as u64;
-    let (_started, stop) = start_feeder(&fixture.fifo, move |index| {
+    let (_started, stop, _) = start_feeder(&fixture.fifo, move |index| {
         let s24 = (f64::from(heard[(index % period) as usize]) * 8_388_607.0).round() as i32;
         [s24 << 8, 0]
     });
