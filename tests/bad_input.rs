@@ -984,6 +984,8 @@ fn every_bad_replay_start_time_is_refused_by_name() {
             Some((names, says)) if r.code == Some(0) || !(last.contains(names) && last.contains(says)) => Some(
                 format!("expected an error naming `{names}` with `{says}`: {}", r.stderr),
             ),
+            // Said once: an error whose text already holds its cause must not report it again.
+            Some((_, says)) if last.matches(says).count() != 1 => Some(format!("`{says}` said more than once: {last}")),
             Some(_) => None,
         };
         if let Some(f) = failed {

@@ -63,8 +63,10 @@ pub enum AudioError {
     Exhausted,
     #[error("replay list: {path}: {reason}")]
     Replay { path: std::path::PathBuf, reason: String },
+    /// Not the error's `source`: its text is in this one's already, and a report of the chain
+    /// would say it twice.
     #[error("replay list: {0}")]
-    StartTime(#[from] replay_time::StartTimeError),
+    StartTime(replay_time::StartTimeError),
     #[error(transparent)]
     Wav(#[from] crate::io::wav::WavError),
     #[error("capture failed: {0}")]
@@ -77,6 +79,12 @@ pub enum AudioError {
     },
     #[error("{device} has just opened; the next window is its first")]
     JustOpened { device: String },
+}
+
+impl From<replay_time::StartTimeError> for AudioError {
+    fn from(error: replay_time::StartTimeError) -> Self {
+        AudioError::StartTime(error)
+    }
 }
 
 /// A source of capture windows.
