@@ -799,7 +799,7 @@ pub(crate) mod tests {
     use super::*;
     use crate::core::burst::frame::Address;
     use crate::core::report::tests::{doc_column, field_names, full_record};
-    use crate::core::tracking::Verdict;
+    use crate::core::tracking::{Verdict, Withheld};
     use crate::robot::clock::{SimClock, SystemClock};
     use crate::robot::track::{ObservationKind, RejectedObservation};
 
@@ -850,7 +850,8 @@ pub(crate) mod tests {
             },
             frames_captured: Some(1),
             track: Some(TrackRecord {
-                verdict: Verdict::Excluded,
+                verdict: Verdict::Withheld,
+                withheld: Some(Withheld::Unconverged),
                 reinitialised: false,
                 position_m: [0.0; 3],
                 sigma_m: [0.01; 3],

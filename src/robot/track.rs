@@ -32,7 +32,9 @@ use serde::Serialize;
 
 use crate::core::pipeline::Outcome;
 use crate::core::solution::{chi_square_quantile_upper, DepthMeasurement, Measurement};
-use crate::core::tracking::{self, CycleInput, CycleReport, Source, Tracker, TrackingError, TrackingSettings, Verdict};
+use crate::core::tracking::{
+    self, CycleInput, CycleReport, Source, Tracker, TrackingError, TrackingSettings, Verdict, Withheld,
+};
 use crate::robot::acquisition::{offset_nearest, AcquisitionState};
 
 /// Why the filter did not learn this cycle's measured offset.
@@ -55,6 +57,9 @@ pub enum ClockRejection {
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct TrackRecord {
     pub verdict: Verdict,
+    /// Why the cycle was withheld, when it was.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub withheld: Option<Withheld>,
     /// Whether the track (re)started from this cycle's single fix.
     pub reinitialised: bool,
     pub position_m: [f64; 3],
@@ -102,6 +107,7 @@ impl TrackRecord {
         let e = report.estimate?;
         Some(TrackRecord {
             verdict: report.verdict,
+            withheld: report.withheld,
             reinitialised: matches!(report.verdict, Verdict::Initialised | Verdict::Reinitialised),
             position_m: e.position_m.map(round_m),
             sigma_m: e.error.sigma_m.map(round_m),
