@@ -3,8 +3,8 @@
 //!
 //! Input: the log's text (or its path) and the [`Setup`] the daemon ran with (speaker names and
 //! positions, sound speed, pre-roll). Output: a [`ResultsLog`], one [`LoggedCycle`] per
-//! non-blank line. Only fields that exist at schema 5 are read, so logs of later (additive)
-//! versions read the same; a line of a schema newer than this build's
+//! non-blank line. Only fields that exist at schema 5 are read, and schema 7's `sound_speed.m_s`
+//! where a line has it, so logs of later (additive) versions read the same; a line of a schema newer than this build's
 //! ([`SCHEMA_VERSION`]) is refused, since this code cannot know what it changed, and so is one older
 //! than [`OLDEST_SCHEMA`] (no per-speaker `sigma_m`). A line that is not JSON, lacks a field
 //! or has one of the wrong type or range is a [`ResultsLogError`] naming its line and field.
@@ -13,7 +13,8 @@
 //! correction), the expected start being `capture.pre_roll_s` into the window
 //! (src/robot/daemon.rs), so the part the schedule put there is
 //! `scheduled_bias_m` = c × (pre-roll − `clock.correction_s`), and the filter's clock offset is
-//! the receiver's. The time of a cycle on the transmitter's schedule is `time_utc` less the
+//! the receiver's. c is the speed the line was located at (`sound_speed.m_s`, schema 7: the
+//! daemon takes it from the water's temperature each cycle), the configured one on older lines. The time of a cycle on the transmitter's schedule is `time_utc` less the
 //! correction and the clock steps (`clock.stepped_s`). Each cycle was located with the drift the
 //! line before it logged (`clock.drift_ppm`) as its sample-clock hint, which the filter needs to
 //! know (0 before the first line).
@@ -100,6 +101,9 @@ pub struct LoggedCycle {
     pub time_utc: String,
     /// Seconds on the transmitter's schedule (Unix time): `time_utc` less correction and steps.
     pub time_s: f64,
+    /// The speed of sound the line's metres are reckoned at (m/s): its `sound_speed.m_s`, else
+    /// the configured one.
+    pub sound_speed_m_s: f64,
     /// c × (pre-roll − correction) (m): see the module's note on the clock.
     pub scheduled_bias_m: f64,
     /// The daemon's receiver clock drift after this cycle (`clock.drift_ppm`): the sample-clock hint
@@ -283,7 +287,18 @@ pub fn parse_line(line: usize, text: &str, setup: &Setup) -> Result<LoggedCycle,
     let drift_ppm = clock.number("drift_ppm")?;
     let utc_s = utc.timestamp() as f64 + f64::from(utc.timestamp_subsec_nanos()) * 1e-9;
     let time_s = utc_s - correction_s - stepped_s;
-    let scheduled_bias_m = setup.sound_speed_m_s * (setup.capture.pre_roll_s - correction_s);
+    // `sound_speed` is new in schema 7.
+    let sound_speed_m_s = match object.get("sound_speed") {
+        None => setup.sound_speed_m_s,
+        Some(_) => {
+            let speed = fields.object("sound_speed")?;
+            match speed.number("m_s")? {
+                c if c > 0.0 => c,
+                c => return Err(speed.error("m_s", format!("is {c}: a speed of sound must be positive"))),
+            }
+        }
+    };
+    let scheduled_bias_m = sound_speed_m_s * (setup.capture.pre_roll_s - correction_s);
     if !(time_s.is_finite() && scheduled_bias_m.is_finite()) {
         return Err(clock.error("correction_s", "puts the cycle's time out of range"));
     }
@@ -360,6 +375,7 @@ pub fn parse_line(line: usize, text: &str, setup: &Setup) -> Result<LoggedCycle,
         searching,
         time_utc,
         time_s,
+        sound_speed_m_s,
         scheduled_bias_m,
         drift_ppm,
         measurements,
@@ -389,6 +405,15 @@ mod tests {
         assert_eq!(c.used, vec![true, true, false]);
         let bias = setup.sound_speed_m_s * (setup.capture.pre_roll_s - 0.030);
         assert!((c.scheduled_bias_m - bias).abs() < 1e-9);
+        // A schema 7 line's metres are at its own speed.
+        let at_1447 = LINE.replacen(
+            "\"schema\":5",
+            "\"schema\":7,\"sound_speed\":{\"m_s\":1447.3,\"source\":\"water_temperature\"}",
+            1,
+        );
+        let c7 = parse_line(3, &at_1447, &setup).unwrap();
+        assert_eq!(c7.sound_speed_m_s, 1447.3);
+        assert!((c7.scheduled_bias_m - 1447.3 * (setup.capture.pre_roll_s - 0.030)).abs() < 1e-9);
         assert!((c.time_s - (1_797_569_210.030 - 0.030)).abs() < 1e-6, "{}", c.time_s);
         assert_eq!(c.fix.unwrap().position_m, [0.8876, 0.2021, 1.7647]);
     }
@@ -396,7 +421,7 @@ mod tests {
     #[test]
     fn bad_lines_name_their_line_and_field() {
         let setup = setup();
-        let cases: [(&str, &str); 9] = [
+        let cases: [(&str, &str); 10] = [
             ("\"sigma_m\":0.5", "`speakers[2].sigma_m` is -0.5"),
             ("\"correction_s\":0.030", "`clock.correction_s` is not a number"),
             ("\"time_utc\":\"2026-12-18T04:46:50.030Z\"", "`time_utc` is empty"),
@@ -409,6 +434,7 @@ mod tests {
             ("\"name\":\"S2\"", "speaker 1 is `X`"),
             ("\"state\":\"tracking\"", "`state` is \"diving\""),
             ("\"cycle\":7", "`cycle` is not a whole number"),
+            ("\"schema\":5", "`sound_speed.m_s` is -1480"),
         ];
         let replacements = [
             "\"sigma_m\":-0.5",
@@ -420,6 +446,7 @@ mod tests {
             "\"name\":\"X\"",
             "\"state\":\"diving\"",
             "\"cycle\":-7",
+            "\"schema\":7,\"sound_speed\":{\"m_s\":-1480.0,\"source\":\"configured\"}",
         ];
         for ((from, message), to) in cases.iter().zip(replacements) {
             let e = parse_line(12, &LINE.replacen(from, to, 1), &setup)

@@ -10,7 +10,8 @@
 //! re-solved from the pseudoranges the daemon used (the log has no fix covariance). The track
 //! is reset, and smoothed apart, at a `searching` cycle (its clock offset is known only modulo
 //! the period; it is not fed to the filter) and where the cycle numbers do not follow on (the
-//! daemon restarted).
+//! daemon restarted). Each line is taken at the speed of sound it was located at
+//! (`sound_speed.m_s`), as the daemon's filter took it.
 
 use serde_json::json;
 
@@ -64,6 +65,13 @@ pub fn track(log: &ResultsLog, setup: &Setup) -> Result<Vec<TrackedCycle>, Track
             .map(|(m, _)| *m)
             .collect();
         let fix = cycle.fix.as_ref().and_then(|_| solve(&solver, &used).ok());
+        // The line's metres are at the speed it was located at (the water's, with a depth sensor).
+        smoother
+            .set_sound_speed_m_s(cycle.sound_speed_m_s)
+            .map_err(|source| TrackError {
+                line: cycle.line,
+                source,
+            })?;
         let input = CycleInput {
             elapsed_s: previous.map_or(0.0, |p| cycle.time_s - p.time_s),
             scheduled_bias_m: cycle.scheduled_bias_m,
@@ -132,4 +140,63 @@ pub fn smoothed_records<'a>(log: &'a ResultsLog, tracked: &'a [TrackedCycle]) ->
         });
         Some(record.to_string())
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::io::results_log;
+
+    /// A still receiver logged at `speed_m_s` (the water's, not the configured 1480 m/s) while the
+    /// daemon moved its windows by a few milliseconds from cycle to cycle: the logged pseudoranges
+    /// hold c × (pre-roll − correction) at the line's speed.
+    fn log_at(speed_m_s: f64, setup: &Setup) -> String {
+        let truth = [0.5, -0.3, 1.2];
+        let receiver_ahead_s = 0.02;
+        (0..8)
+            .map(|k| {
+                let correction_s = 0.030 + 0.004 * [0.0, 1.0, -1.0, 0.5][k % 4];
+                let bias_m = speed_m_s * (setup.capture.pre_roll_s - correction_s + receiver_ahead_s);
+                let speakers: Vec<_> = setup
+                    .speakers
+                    .iter()
+                    .zip(setup.speaker_positions())
+                    .map(|(s, at)| {
+                        let range: f64 = (0..3).map(|i| (truth[i] - at[i]).powi(2)).sum::<f64>().sqrt();
+                        json!({"name": s.name, "heard": true, "pseudorange_m": range + bias_m,
+                               "sigma_m": 0.01, "used": true})
+                    })
+                    .collect();
+                json!({"class": "FIX", "schema": 7, "status": "fix", "position_m": truth,
+                       "error_m": {"sigma": [0.02, 0.02, 0.05], "horizontal_95": 0.05, "vertical_95": 0.1},
+                       "sound_speed": {"m_s": speed_m_s, "source": "water_temperature"},
+                       "speakers": speakers, "cycle": k, "state": "tracking",
+                       "time_utc": format!("2026-12-18T04:{:02}:00.000Z", 10 + k),
+                       "clock": {"offset_s": receiver_ahead_s, "drift_ppm": 0.0, "correction_s": correction_s,
+                                 "window_moved": true, "stepped_s": 0.0, "period_ambiguous": false}})
+                .to_string()
+                    + "\n"
+            })
+            .collect()
+    }
+
+    #[test]
+    fn each_line_is_tracked_at_the_speed_it_was_located_at() {
+        let setup = crate::config::Config::default().setup();
+        assert_eq!(setup.sound_speed_m_s, 1480.0);
+        // At the configured speed a 4 ms move of the window would be misread by 0.13 m of clock.
+        let log = results_log::parse(&log_at(1447.3, &setup), &setup, &mut |_, _| {}).unwrap();
+        let tracked = track(&log, &setup).unwrap();
+        for (k, t) in tracked.iter().enumerate() {
+            let expected = if k == 0 { Verdict::Initialised } else { Verdict::Updated };
+            assert_eq!(t.verdict, Some(expected), "cycle {k}");
+            for e in [t.filtered.unwrap(), t.smoothed.unwrap()] {
+                let off: f64 = (0..3)
+                    .map(|i| (e.position_m[i] - [0.5, -0.3, 1.2][i]).powi(2))
+                    .sum::<f64>()
+                    .sqrt();
+                assert!(off < 0.01, "cycle {k}: {:?} is {off} m off", e.position_m);
+            }
+        }
+    }
 }

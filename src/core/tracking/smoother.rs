@@ -10,7 +10,7 @@
 //! dynamics are linear (the filter's only nonlinearity is in its observations), so the backward
 //! pass is exact for the filter's model: docs/TRACKING.md has its short derivation.
 
-use super::model::{self, Covariance, State};
+use super::model::{self, Covariance, State, DRIFT, JITTER, OFFSET};
 use super::{estimate, CycleInput, CycleReport, Estimate, Track, Tracker, TrackingError, TrackingSettings, Verdict};
 use crate::core::solution::Solution;
 
@@ -38,6 +38,11 @@ pub struct Smoother {
     tracker: Tracker,
     steps: Vec<Option<Step>>,
     reports: Vec<CycleReport>,
+    /// Per cycle, the speed of sound its clock states are reckoned at (m/s).
+    speeds: Vec<f64>,
+    /// new / old speed since the last cycle: the clock states' rescaling, part of the next
+    /// prediction's transition.
+    rescaled: f64,
 }
 
 impl Smoother {
@@ -46,7 +51,19 @@ impl Smoother {
             tracker: Tracker::new(settings)?,
             steps: Vec::new(),
             reports: Vec::new(),
+            speeds: Vec::new(),
+            rescaled: 1.0,
         })
+    }
+
+    /// Takes the next cycles' pseudoranges at `sound_speed_m_s` ([`Tracker::set_sound_speed_m_s`]);
+    /// the rescaling of the clock states is a linear map, so the backward pass takes it as part of
+    /// the next cycle's transition and stays exact.
+    pub fn set_sound_speed_m_s(&mut self, sound_speed_m_s: f64) -> Result<(), TrackingError> {
+        let old = self.tracker.settings.sound_speed_m_s;
+        self.tracker.set_sound_speed_m_s(sound_speed_m_s)?;
+        self.rescaled *= sound_speed_m_s / old;
+        Ok(())
     }
 
     /// The forward pass's filter as it stands.
@@ -62,8 +79,16 @@ impl Smoother {
                 mut covariance,
             } = track;
             model::predict(&self.tracker.settings, input.elapsed_s, &mut state, &mut covariance);
-            (Track { state, covariance }, model::transition(input.elapsed_s))
+            let mut rescale = Covariance::identity();
+            for clock in [OFFSET, DRIFT, JITTER] {
+                rescale[(clock, clock)] = self.rescaled;
+            }
+            (
+                Track { state, covariance },
+                model::transition(input.elapsed_s) * rescale,
+            )
         });
+        self.rescaled = 1.0;
         let report = self.tracker.cycle(input, fix)?;
         let restarted = matches!(report.verdict, Verdict::Initialised | Verdict::Reinitialised);
         self.steps.push(self.tracker.track.map(|filtered| Step {
@@ -71,6 +96,7 @@ impl Smoother {
             filtered,
         }));
         self.reports.push(report);
+        self.speeds.push(self.tracker.settings.sound_speed_m_s);
         Ok(self.reports.last().expect("just pushed"))
     }
 
@@ -81,11 +107,11 @@ impl Smoother {
 
     /// The backward pass: every cycle's report with its smoothed estimate.
     pub fn finish(self) -> Vec<SmoothedCycle> {
-        let c = self.tracker.settings.sound_speed_m_s;
         backward(&self.steps)
             .into_iter()
             .zip(self.reports)
-            .map(|(track, report)| SmoothedCycle {
+            .zip(self.speeds)
+            .map(|((track, report), c)| SmoothedCycle {
                 report,
                 smoothed: track.map(|t| estimate(&t.state, &t.covariance, c)),
             })
