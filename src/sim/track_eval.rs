@@ -28,7 +28,8 @@ use crate::core::solution::{
     chi_square_quantile_upper, solve_with_depth, DepthMeasurement, Measurement, Solution, SolverSettings,
 };
 use crate::core::tracking::{
-    self, steady_state, CycleInput, Smoother, Source, Tracker, TrackingSettings, Verdict, Withheld,
+    self, steady_state, CycleInput, Redundancy, Smoother, Source, Tracker, TrackingSettings, Verdict, Withheld,
+    IDENTIFY_MARGIN,
 };
 use crate::sim::eval::{paper_positions, ErrorStats, RigCase, SeedSet};
 use crate::sim::rig::Effect;
@@ -154,10 +155,53 @@ struct Injected {
     cycles: usize,
     rejected: usize,
     withheld: usize,
+    /// Of the withheld: as ambiguous (a mirrored second minimum).
+    ambiguous: usize,
     wrong_speaker: usize,
     absorbed: usize,
+    /// Cycles that presented a position (not withheld) more than [`PRESENTED_MOVE_M`] from the
+    /// clean update's: the issue's "no position moved by more than 5 cm by one".
+    presented_moved: usize,
     largest_move_excluded_m: f64,
     largest_move_m: f64,
+    /// The derivation's figures for each injected bias, from the clean cycle's redundancy
+    /// (docs/TRACKING.md §7): the victim's minimal detectable bias at 99 % power (m), and
+    /// counts of biases above it and of those separable at 99 % from every other late speaker.
+    mdb_m: Vec<f64>,
+    detectable: usize,
+    separable: usize,
+    identifiable: usize,
+}
+
+/// The issue's bound on how far one reflection may move a presented position (m).
+const PRESENTED_MOVE_M: f64 = 0.05;
+
+/// Normal quantile of 99 % power.
+const POWER_99: f64 = 2.326_347_874;
+
+impl Injected {
+    /// Counts what the redundancy `r` of the clean cycle allows for a bias `bias_m` on its
+    /// observation `victim`, under a one-sided w-test at `alpha` over its pseudoranges.
+    fn derive(&mut self, r: &Redundancy, victim: usize, bias_m: f64, alpha: f64) {
+        let speakers = r.sources.iter().filter(|s| **s != Source::Depth).count();
+        let z = chi_square_quantile_upper(2.0 * alpha / speakers as f64, 1).sqrt();
+        let per_m = r.redundancy[victim].sqrt() / r.sigma_m[victim];
+        self.mdb_m.push((z + POWER_99) / per_m);
+        let delta = per_m * bias_m;
+        let detectable = delta >= z + POWER_99;
+        // Against a late competitor k (ρ > 0): w_j − w_k has mean δ(1 − ρ) and sigma √(2(1 − ρ));
+        // w_j² − w_k² ≥ margin needs it above margin / (w_j + w_k) ≈ margin / (δ(1 + ρ)).
+        let separable = (0..r.sources.len())
+            .filter(|&k| k != victim && r.sources[k] != Source::Depth)
+            .map(|k| r.correlation[victim][k])
+            .filter(|rho| rho.is_finite() && *rho > 0.0)
+            .all(|rho| {
+                delta * (1.0 - rho) - POWER_99 * (2.0 * (1.0 - rho)).sqrt() >= IDENTIFY_MARGIN / (delta * (1.0 + rho))
+            });
+        self.detectable += usize::from(detectable);
+        self.separable += usize::from(separable);
+        self.identifiable += usize::from(detectable && separable);
+    }
 }
 
 #[derive(Default)]
@@ -338,7 +382,8 @@ fn simulate(config: &Config, run: &TrackEval) -> Result<Measured, SimError> {
                 .expect("valid input");
             let victim = rng.gen_range(0..cycle.measurements.len());
             let mut wrong = cycle.measurements.clone();
-            wrong[victim].pseudorange_m += rng.gen_range(10.0..20.0) * m_per_sample;
+            let bias_m = rng.gen_range(10.0..20.0) * m_per_sample;
+            wrong[victim].pseudorange_m += bias_m;
             for (with_depth, counts, reference) in [
                 (false, &mut injected, &clean_report),
                 (true, &mut injected_depth, &clean_depth_report),
@@ -348,6 +393,13 @@ fn simulate(config: &Config, run: &TrackEval) -> Result<Measured, SimError> {
                     depth: with_depth.then_some(gauge),
                     ..input
                 };
+                let clean_input = CycleInput {
+                    depth: with_depth.then_some(gauge),
+                    ..input
+                };
+                if let Some(r) = tracker.clone().redundancy(&clean_input).expect("valid input") {
+                    counts.derive(&r, victim, bias_m, 1.0 - settings.gate_probability);
+                }
                 let report = tracker
                     .clone()
                     .cycle(&wrong_input, cycle.fix.as_ref())
@@ -358,6 +410,7 @@ fn simulate(config: &Config, run: &TrackEval) -> Result<Measured, SimError> {
                 };
                 counts.cycles += 1;
                 counts.largest_move_m = counts.largest_move_m.max(moved);
+                counts.presented_moved += usize::from(report.verdict != Verdict::Withheld && moved > PRESENTED_MOVE_M);
                 match report.verdict {
                     Verdict::Excluded
                         if report.rejected.as_slice()[0].source == Source::Speaker(wrong[victim].speaker) =>
@@ -366,7 +419,10 @@ fn simulate(config: &Config, run: &TrackEval) -> Result<Measured, SimError> {
                         counts.largest_move_excluded_m = counts.largest_move_excluded_m.max(moved);
                     }
                     Verdict::Excluded => counts.wrong_speaker += 1,
-                    Verdict::Withheld => counts.withheld += 1,
+                    Verdict::Withheld => {
+                        counts.withheld += 1;
+                        counts.ambiguous += usize::from(report.withheld == Some(Withheld::Ambiguous));
+                    }
                     _ => counts.absorbed += 1,
                 }
             }
@@ -394,6 +450,7 @@ fn simulate(config: &Config, run: &TrackEval) -> Result<Measured, SimError> {
         scores.cycles += 1;
         let name = match report.withheld {
             Some(Withheld::Unconverged) => "withheld (unconverged)",
+            Some(Withheld::Ambiguous) => "withheld (ambiguous)",
             _ => verdict_name(report.verdict),
         };
         *scores.verdicts.entry(name).or_insert(0) += 1;
@@ -637,17 +694,37 @@ fn format_scores(s: &mut Scores, chi2_3: f64) -> String {
 
 fn format_injected(name: &str, i: &Injected) -> String {
     let pct = |n: usize| 100.0 * n as f64 / i.cycles.max(1) as f64;
+    let mut mdb = i.mdb_m.clone();
+    mdb.sort_by(f64::total_cmp);
+    let quantile = |q: f64| {
+        mdb.get(((mdb.len() as f64 * q) as usize).min(mdb.len().max(1) - 1))
+            .copied()
+    };
+    let derived = format!(
+        "  derived from each clean cycle's redundancy ({} cycles): MDB at 99 % power median {:.3} m, p90 {:.3} m; \
+         bias above its MDB {:.1} %, separable at 99 % from every other late speaker {:.1} %, both {:.1} %\n",
+        mdb.len(),
+        quantile(0.5).unwrap_or(f64::NAN),
+        quantile(0.9).unwrap_or(f64::NAN),
+        pct(i.detectable),
+        pct(i.separable),
+        pct(i.identifiable),
+    );
     format!(
-        "{name}: {} cycles: rejected (the right speaker) {:.1} %, cycle withheld {:.1} %, a good speaker excluded \
-         {:.1} %, absorbed {:.1} %; largest move by one {:.3} m when rejected, {:.3} m over all\n",
+        "{name}: {} cycles: rejected (the right speaker) {:.1} %, cycle withheld {:.1} % (ambiguous {:.1} %), a good \
+         speaker excluded {:.1} %, absorbed {:.1} %; largest move by one {:.3} m when rejected, {:.3} m over all; \
+         a position presented more than {:.0} cm from the clean update's {:.1} %\n",
         i.cycles,
         pct(i.rejected),
         pct(i.withheld),
+        pct(i.ambiguous),
         pct(i.wrong_speaker),
         pct(i.absorbed),
         i.largest_move_excluded_m,
-        i.largest_move_m
-    )
+        i.largest_move_m,
+        100.0 * PRESENTED_MOVE_M,
+        pct(i.presented_moved),
+    ) + &derived
 }
 
 fn format_episodes(e: &mut Episodes) -> String {

@@ -40,15 +40,15 @@ use serde::Serialize;
 
 use crate::core::pipeline::Outcome;
 use crate::core::setup::Setup;
-use crate::core::solution::{chi_square_quantile_upper, horizontal_radius_m, DepthMeasurement, ErrorEstimate};
+use crate::core::solution::{horizontal_radius_m, DepthMeasurement, ErrorEstimate};
 use crate::core::solution::{Measurement, Solution};
 
 use model::{Covariance, Observation, State, DRIFT, JITTER, OFFSET, POSITION, VELOCITY};
-use update::{Gated, Scalar};
+use update::{Gated, Scalar, Thresholds};
 
 pub use smoother::{SmoothedCycle, Smoother};
 pub use steady::{steady_state, SteadyState};
-pub use update::{Source, Withheld};
+pub use update::{Source, Withheld, IDENTIFY_MARGIN};
 
 /// Speakers the filter takes at most (its observation buffers are fixed arrays).
 pub const MAX_SPEAKERS: usize = 16;
@@ -263,6 +263,18 @@ pub struct CycleReport {
     pub estimate: Option<Estimate>,
 }
 
+/// What a cycle's observations can reveal of a bias on one of them (docs/TRACKING.md §7), at the
+/// cycle's full update: per observation its 1-sigma and redundancy number r (a bias Δ moves its
+/// w-statistic by √r Δ / σ), and the correlations of the w-statistics (a bias on j moves w_i by
+/// ρ_ij as much as w_j).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Redundancy {
+    pub sources: Vec<Source>,
+    pub sigma_m: Vec<f64>,
+    pub redundancy: Vec<f64>,
+    pub correlation: Vec<Vec<f64>>,
+}
+
 /// One cycle's input.
 #[derive(Debug, Clone, Copy)]
 pub struct CycleInput<'a> {
@@ -286,8 +298,8 @@ struct Track {
 #[derive(Debug, Clone)]
 pub struct Tracker {
     settings: TrackingSettings,
-    /// Chi-square gate per degrees of freedom (index 0 unused).
-    thresholds: [f64; MAX_OBSERVATIONS + 1],
+    /// The gate's bounds per count of observations.
+    thresholds: Thresholds,
     track: Option<Track>,
     /// The drift and its variance (m/s, m²/s²) carried over a restart: a clock step or a lost
     /// track does not change the crystal.
@@ -371,10 +383,7 @@ fn validate(settings: &TrackingSettings) -> Result<(), TrackingError> {
 impl Tracker {
     pub fn new(settings: TrackingSettings) -> Result<Tracker, TrackingError> {
         validate(&settings)?;
-        let mut thresholds = [f64::NAN; MAX_OBSERVATIONS + 1];
-        for (dof, t) in thresholds.iter_mut().enumerate().skip(1) {
-            *t = chi_square_quantile_upper(1.0 - settings.gate_probability, dof);
-        }
+        let thresholds = Thresholds::new(settings.gate_probability);
         Ok(Tracker {
             settings,
             thresholds,
@@ -527,6 +536,48 @@ impl Tracker {
                 })
             }
         }
+    }
+
+    /// The redundancy of `input`'s observations against the track predicted over
+    /// `input.elapsed_s` (the track is not changed; an analysis, it allocates); `None` without a
+    /// track, or where the update with every observation does not converge.
+    pub fn redundancy(&mut self, input: &CycleInput) -> Result<Option<Redundancy>, TrackingError> {
+        let n = self.load(input)?;
+        let Some(Track {
+            mut state,
+            mut covariance,
+        }) = self.track
+        else {
+            return Ok(None);
+        };
+        model::predict(&self.settings, input.elapsed_s, &mut state, &mut covariance);
+        let observations = &self.observations[..n];
+        let full = update::iterated(&state, &covariance, observations, None);
+        if n == 0 || !(full.finite && full.converged) {
+            return Ok(None);
+        }
+        let rows: Vec<State> = observations
+            .iter()
+            .map(|o| o.observation.predict(&full.state).1)
+            .collect();
+        // The residuals' covariance, R − H P Hᵀ.
+        let residual = |i: usize, j: usize| {
+            let own = if i == j { observations[i].sigma.powi(2) } else { 0.0 };
+            own - rows[i].dot(&(full.covariance * rows[j]))
+        };
+        let variance: Vec<f64> = (0..n).map(|i| residual(i, i).max(0.0)).collect();
+        Ok(Some(Redundancy {
+            sources: observations.iter().map(|o| o.source).collect(),
+            sigma_m: observations.iter().map(|o| o.sigma).collect(),
+            redundancy: (0..n).map(|i| variance[i] / observations[i].sigma.powi(2)).collect(),
+            correlation: (0..n)
+                .map(|i| {
+                    (0..n)
+                        .map(|j| residual(i, j) / (variance[i] * variance[j]).sqrt())
+                        .collect()
+                })
+                .collect(),
+        }))
     }
 
     /// Validates `input` and writes its observations into the scratch buffer; their count.

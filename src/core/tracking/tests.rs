@@ -7,7 +7,7 @@ use super::model::{self, Covariance, Observation, State, DRIFT, JITTER, OFFSET, 
 use super::update::{self, Scalar};
 use super::*;
 use crate::core::geometry::distance;
-use crate::core::solution::{solve, SolverSettings};
+use crate::core::solution::{chi_square_quantile_upper, solve, SolverSettings};
 
 const SIGMA_M: f64 = 0.03;
 const SCHEDULED_M: f64 = 740.0;
@@ -330,6 +330,54 @@ fn four_speakers_without_depth_withhold_or_blame_the_right_speaker() {
     assert!(withheld > 0);
 }
 
+/// A bias of 4.5 sigma of its pseudorange's w-statistic (the redundancy's figure) passes the NIS's
+/// chi-square gate in about 40 % of cycles; the one-sided w-test still sees most of those, and
+/// a consistent cycle fails it no more often than the gate's α says.
+#[test]
+fn the_w_test_catches_biases_the_nis_lets_through_and_rarely_a_consistent_cycle() {
+    let s = settings();
+    let mut rng = ChaCha8Rng::seed_from_u64(6018);
+    let (tracker, truth) = converged(&s, [0.8, -1.2, 1.1], 10, &mut rng);
+    let (mut alarms, mut hidden, mut caught, mut blamed) = (0, 0, 0, 0);
+    for trial in 0..600 {
+        let clean = pseudoranges(&s, &truth, &mut rng, &[]);
+        let depth = Some(DepthMeasurement {
+            z_m: truth[2] + 0.02 * gaussian(&mut rng),
+            sigma_m: 0.02,
+        });
+        let report = tracker.clone().cycle(&input(&clean, depth), None).unwrap();
+        alarms += usize::from(report.verdict != Verdict::Updated);
+        let victim = trial % clean.len();
+        let r = tracker.clone().redundancy(&input(&clean, depth)).unwrap().unwrap();
+        let mut wrong = clean.clone();
+        wrong[victim].pseudorange_m += 4.5 * SIGMA_M / r.redundancy[victim].sqrt();
+        let mut biased = tracker.clone();
+        let n = biased.load(&input(&wrong, depth)).unwrap();
+        let Track {
+            mut state,
+            mut covariance,
+        } = biased.track.unwrap();
+        model::predict(&s, INTERVAL_S, &mut state, &mut covariance);
+        let full = update::iterated(&state, &covariance, &biased.observations[..n], None);
+        if full.nis > biased.thresholds.nis[n] {
+            continue;
+        }
+        hidden += 1;
+        let report = biased.cycle(&input(&wrong, depth), None).unwrap();
+        caught += usize::from(report.verdict != Verdict::Updated);
+        blamed += usize::from(
+            report.verdict == Verdict::Excluded
+                && report.rejected.as_slice()[0].source != Source::Speaker(wrong[victim].speaker),
+        );
+    }
+    // α = 0.001 per cycle: 0.6 false alarms expected in 600.
+    assert!(alarms <= 4, "{alarms} of 600 consistent cycles failed the gate");
+    assert!(hidden >= 60, "{hidden}");
+    // The NIS alone saw none of them (178 of 254 seen when written).
+    assert!(caught * 2 >= hidden, "{caught} of {hidden} seen");
+    assert!(blamed * 50 <= hidden, "{blamed} of {hidden} blamed a good speaker");
+}
+
 #[test]
 fn a_clock_step_restarts_the_track_and_keeps_the_drift() {
     let s = settings();
@@ -391,8 +439,8 @@ fn prediction_and_observations(
 /// off at z 1.46 (cost 3.38). Plain Gauss-Newton from the prediction swings between points 20 m
 /// apart and, stopped after its 8 passes, lands 5 m from the truth, above the water, with a NIS
 /// inside the gate (it was accepted as `updated`). The line-searched update converges, to the
-/// mirror (the nearer basin from the prediction): within a metre, but not the right point, and
-/// the gate passes it; telling the two apart is left (docs/TRACKING.md §5).
+/// mirror (the nearer basin from the prediction): within a metre, but not the right point; the
+/// gate's mirror probe finds the other minimum and withholds the cycle (docs/TRACKING.md §7).
 #[test]
 fn a_prediction_far_off_with_a_late_speaker_no_longer_swings() {
     let truth = [2.657454321865433, 0.49864211600812636, 0.9266940510199122];
@@ -546,6 +594,14 @@ fn a_prediction_far_off_with_a_late_speaker_no_longer_swings() {
         "{} vs {here}",
         posterior.nis
     );
+    // The gate's mirror probe finds the other minimum within its margin: the cycle is withheld
+    // as ambiguous rather than presented with a 0.12 m sigma half a metre off.
+    match update::gate(&prior, &p, &observations, &update::Thresholds::new(0.999)) {
+        update::Gated::Withheld(why) => assert_eq!(why, Withheld::Ambiguous),
+        other => panic!("{other:?}"),
+    }
+    // As the results line writes it (`track.withheld`, docs/RECORDS.md).
+    assert_eq!(serde_json::to_value(Withheld::Ambiguous).unwrap(), "ambiguous");
 }
 
 /// On consistent cycles the line search changes nothing: from predictions up to ~2 m off, with

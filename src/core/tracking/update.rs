@@ -7,20 +7,26 @@
 //! is off by a metre or more after 10 s, a large angle seen from a speaker 2-4 m away. An update
 //! that does not converge is not used (the cycle is withheld, [`Withheld::Unconverged`]).
 //!
-//! Gate: the sum of the normalised innovations squared (NIS) is chi-square with one degree of
-//! freedom per observation. A cycle that fails is tried once without each pseudorange in turn: when
-//! exactly one exclusion leaves a cycle that passes, that pseudorange is rejected; the depth is never the one excluded (a pressure
-//! gauge has no reflections to take, and a weakly determined z lets a depth absorb a range's error
-//! as well as the faulty range's exclusion does). Where several exclusions leave a consistent
-//! cycle, the best is taken when it explains the cycle 100 times as likely as any other; else
-//! (the remaining redundancy cannot tell those speakers' errors apart: with four speakers and no
-//! depth the clock adds one redundant equation, enough to see a fault, not to place it) the one
-//! whose pseudorange comes out late against the others is taken when it is the only one: a reflection taken for the direct path is always late, and so are nearly all wrong
-//! arrivals (src/core/pseudorange.rs: refit failures +0.45 m on average). An early wrong arrival
-//! would then be kept and a good one excluded; the evaluation counts how often. Otherwise the
-//! whole cycle is withheld and the filter keeps its prediction.
+//! Gate (docs/TRACKING.md §7 derives it): a cycle is suspect when the sum of its normalised
+//! innovations squared (NIS, chi-square with one degree of freedom per observation) fails its
+//! bound, or when one pseudorange's w-statistic (its residual over its own 1-sigma: Baarda's test,
+//! one degree of freedom where the NIS spreads a bias over all of them) exceeds the one-sided bound
+//! at α over the pseudoranges ([`Thresholds`]). A suspect cycle is tried once without each
+//! pseudorange in turn: when exactly one exclusion leaves a consistent cycle, or exactly one of the
+//! consistent ones leaves its pseudorange late (a reflection taken for the direct path is always
+//! late, and so are nearly all wrong arrivals: src/core/pseudorange.rs, refit failures +0.45 m on
+//! average), or one late exclusion explains the cycle 100 times as likely as every other late one,
+//! that pseudorange is rejected; the depth is never the one excluded (a pressure gauge has no
+//! reflections to take, and a weakly determined z lets a depth absorb a range's error as well as
+//! the faulty range's exclusion does). Otherwise the cycle is withheld and the filter keeps its
+//! prediction: with four speakers and no depth the clock adds one redundant equation, enough to see
+//! a fault, not to place it, unless its sign does. An update that passes is then probed for a
+//! second minimum (the position mirrored through three speakers' plane, which keeps their ranges):
+//! one within the identification margin withholds the cycle as [`Withheld::Ambiguous`].
 
 use super::model::{self, Covariance, Observation, State, DRIFT, OFFSET, POSITION};
+use super::MAX_OBSERVATIONS;
+use crate::core::solution::chi_square_quantile_upper;
 
 /// Linearisations at most.
 const MAX_PASSES: usize = 24;
@@ -47,7 +53,7 @@ const ARMIJO: f64 = 1e-4;
 const SHRINK: (f64, f64) = (0.1, 0.5);
 /// Where several exclusions leave a consistent cycle, the best is taken when its NIS is lower
 /// than every other's by this much: a likelihood ratio of 100 (2 ln 100).
-const IDENTIFY_MARGIN: f64 = 9.21;
+pub const IDENTIFY_MARGIN: f64 = 9.21;
 
 /// What an observation came from.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize)]
@@ -98,7 +104,19 @@ pub fn iterated(state: &State, covariance: &Covariance, observations: &[Scalar],
     let Some(cost) = MapCost::new(state, covariance, observations, skip) else {
         return plain_gauss_newton(state, covariance, observations, skip);
     };
-    let mut at = *state;
+    iterated_from(&cost, state, covariance, observations, skip, state)
+}
+
+/// [`iterated`] with its first linearisation at `start` rather than at the prior.
+fn iterated_from(
+    cost: &MapCost,
+    state: &State,
+    covariance: &Covariance,
+    observations: &[Scalar],
+    skip: Option<usize>,
+    start: &State,
+) -> Posterior {
+    let mut at = *start;
     let mut at_cost = cost.at(&at);
     let mut passes = 0;
     loop {
@@ -270,23 +288,175 @@ pub enum Withheld {
     /// The update with every observation did not converge (nor did an exclusion give a
     /// consistent cycle): its result would be a point the iteration happened to stop at.
     Unconverged,
+    /// The update passed, but the MAP cost has a second minimum (the position mirrored through
+    /// three speakers' plane) within the identification margin of the first: the cycle cannot
+    /// say which is the receiver.
+    Ambiguous,
 }
 
-/// Gates and applies `observations`; `thresholds[k]` is the chi-square gate for k degrees of
-/// freedom (index 0 unused).
-pub fn gate(state: &State, covariance: &Covariance, observations: &[Scalar], thresholds: &[f64]) -> Gated {
+/// The gate's bounds, per count of observations (index 0 unused).
+#[derive(Debug, Clone, Copy)]
+pub struct Thresholds {
+    /// The chi-square bound on the NIS of k observations.
+    pub nis: [f64; MAX_OBSERVATIONS + 1],
+    /// The bound on one pseudorange's w-statistic when k pseudoranges are tested, one-sided (a
+    /// reflection is late): the normal quantile at α / k, so that k tests of a consistent cycle
+    /// raise a false alarm with probability α at most.
+    pub late: [f64; MAX_OBSERVATIONS + 1],
+}
+
+impl Thresholds {
+    /// Bounds for a consistent cycle to pass with probability `pass_probability` (1 − α).
+    pub fn new(pass_probability: f64) -> Thresholds {
+        let alpha = 1.0 - pass_probability;
+        let (mut nis, mut late) = ([f64::NAN; MAX_OBSERVATIONS + 1], [f64::NAN; MAX_OBSERVATIONS + 1]);
+        for k in 1..=MAX_OBSERVATIONS {
+            nis[k] = chi_square_quantile_upper(alpha, k);
+            // One-sided at α / k is the two-sided quantile at 2α / k.
+            late[k] = chi_square_quantile_upper(2.0 * alpha / k as f64, 1).sqrt();
+        }
+        Thresholds { nis, late }
+    }
+}
+
+/// Baarda's w-statistic of each pseudorange at the converged `posterior` (depth entries NaN):
+/// the residual over its own 1-sigma, ê / √(σ² − h P hᵀ), which is also the normalised
+/// innovation of that pseudorange against the others' estimate. A bias Δ on pseudorange j moves
+/// w_j by √r_j Δ / σ_j (r_j = 1 − h P hᵀ / σ², its redundancy number) and every other w_i by
+/// ρ_ij as much; it is the most powerful test of a bias on one observation. A pseudorange with no
+/// redundancy (r below 1e-9) cannot be tested: NaN.
+pub fn w_statistics(posterior: &Posterior, observations: &[Scalar]) -> [f64; MAX_OBSERVATIONS] {
+    let mut w = [f64::NAN; MAX_OBSERVATIONS];
+    for (w, o) in w.iter_mut().zip(observations) {
+        if o.source == Source::Depth {
+            continue;
+        }
+        let (predicted, row) = o.observation.predict(&posterior.state);
+        let variance = o.sigma * o.sigma - row.dot(&(posterior.covariance * row));
+        if variance > 1e-9 * o.sigma * o.sigma {
+            *w = (o.value - predicted) / variance.sqrt();
+        }
+    }
+    w
+}
+
+/// Pseudoranges used at most for the mirror probe (its triples grow as n³).
+const MIRROR_PROBE_SPEAKERS: usize = 5;
+
+/// What the mirror probe found beside a converged update.
+#[allow(clippy::large_enum_variant)] // returned once per gate call, never stored: a box would allocate each cycle
+enum Mirror {
+    /// No other minimum within the margin.
+    Unique,
+    /// A minimum within [`IDENTIFY_MARGIN`] of the update's: the cycle cannot tell them apart.
+    Ambiguous,
+    /// A minimum lower by more than the margin: the update had stopped in the wrong one.
+    Better(Posterior),
+}
+
+/// The second-minimum probe: where three speakers fix the range to the receiver (the others
+/// down-weighted, excluded or nearly in their plane), the point mirrored through their plane
+/// has the same three ranges and fits as well but for the other observations and the prior.
+/// Each triple's mirror of `posterior` is priced by the MAP cost (no pass); one within
+/// 4 × [`IDENTIFY_MARGIN`] of the update's is refined by an iterated update started there, and
+/// compared. Mirrors within 3 sigma of the update (along the posterior) are the same minimum.
+fn mirror(
+    state: &State,
+    covariance: &Covariance,
+    observations: &[Scalar],
+    skip: Option<usize>,
+    posterior: &Posterior,
+) -> Mirror {
+    let mut speakers = [[0.0; 3]; MIRROR_PROBE_SPEAKERS];
+    let mut n = 0;
+    for (i, o) in observations.iter().enumerate() {
+        if let (Observation::Pseudorange { speaker_m, .. }, false) = (o.observation, Some(i) == skip) {
+            if n == MIRROR_PROBE_SPEAKERS {
+                return Mirror::Unique;
+            }
+            speakers[n] = speaker_m;
+            n += 1;
+        }
+    }
+    let Some(cost) = MapCost::new(state, covariance, observations, skip) else {
+        return Mirror::Unique;
+    };
+    let here = cost.at(&posterior.state);
+    let position = posterior.covariance.fixed_view::<3, 3>(POSITION, POSITION).into_owned();
+    let Some(information) = position.try_inverse() else {
+        return Mirror::Unique;
+    };
+    let at = posterior.state.fixed_rows::<3>(POSITION).into_owned();
+    let mut result = Mirror::Unique;
+    for a in 0..n {
+        for b in a + 1..n {
+            for c in b + 1..n {
+                let [p, q, r] = [speakers[a], speakers[b], speakers[c]].map(nalgebra::Vector3::from);
+                let normal = (q - p).cross(&(r - p));
+                if normal.norm() == 0.0 {
+                    continue;
+                }
+                let normal = normal.normalize();
+                let shift = normal * (-2.0 * (at - p).dot(&normal));
+                if shift.dot(&(information * shift)) < 9.0 {
+                    continue;
+                }
+                let mut start = posterior.state;
+                for axis in 0..3 {
+                    start[POSITION + axis] += shift[axis];
+                }
+                if cost.at(&start) - here >= 4.0 * IDENTIFY_MARGIN {
+                    continue;
+                }
+                let other = iterated_from(&cost, state, covariance, observations, skip, &start);
+                let moved = other.state.fixed_rows::<3>(POSITION) - at;
+                if !(other.finite && other.converged) || moved.dot(&(information * moved)) < 9.0 {
+                    continue;
+                }
+                let there = cost.at(&other.state);
+                if there <= here - IDENTIFY_MARGIN {
+                    result = Mirror::Better(other);
+                } else if there < here + IDENTIFY_MARGIN {
+                    return Mirror::Ambiguous;
+                }
+            }
+        }
+    }
+    result
+}
+
+/// Gates and applies `observations`.
+///
+/// Detection: the cycle is suspect when its NIS fails the chi-square bound or when one
+/// pseudorange's w-statistic exceeds [`Thresholds::late`] (one degree of freedom where the NIS
+/// spreads the bias over all of them: with four speakers and no depth, three of the NIS's four
+/// degrees of freedom are the position prior's, metres wide, which no bias of decimetres moves).
+/// Identification, on a suspect cycle: an exclusion leaving a consistent cycle is taken when it
+/// is the only one, or, among the late ones (a reflection is late), when it is the only one or
+/// its NIS is lower than every other's by [`IDENTIFY_MARGIN`] (2 ln of the likelihood ratio of
+/// the two single-bias hypotheses). Otherwise the cycle is withheld.
+pub fn gate(state: &State, covariance: &Covariance, observations: &[Scalar], thresholds: &Thresholds) -> Gated {
     let n = observations.len();
     let full = iterated(state, covariance, observations, None);
-    if full.finite && full.converged && full.nis <= thresholds[n] {
-        return Gated::Accepted(full);
+    if full.finite && full.converged && full.nis <= thresholds.nis[n] {
+        let speakers = observations.iter().filter(|o| o.source != Source::Depth).count();
+        let w = w_statistics(&full, observations);
+        if !w[..n].iter().any(|&w| w > thresholds.late[speakers.max(1)]) {
+            return match mirror(state, covariance, observations, None, &full) {
+                Mirror::Unique => Gated::Accepted(full),
+                Mirror::Better(other) => Gated::Accepted(other),
+                Mirror::Ambiguous => Gated::Withheld(Withheld::Ambiguous),
+            };
+        }
     }
-    // Exclusions that leave a consistent cycle: how many, the two best by NIS, and the late ones.
+    // Exclusions that leave a consistent cycle: how many, the late ones' two best by NIS.
     let mut consistent = 0;
+    let mut only = None;
     let (mut best, mut second_nis) = (None::<(f64, Gated)>, f64::INFINITY);
-    let (mut late, mut last_late) = (0, None);
+    let mut late = 0;
     for index in (0..n).filter(|&i| observations[i].source != Source::Depth) {
         let others = iterated(state, covariance, observations, Some(index));
-        if !others.finite || (n > 1 && others.nis > thresholds[n - 1]) {
+        if !others.finite || (n > 1 && others.nis > thresholds.nis[n - 1]) {
             continue;
         }
         let (innovation_m, sigma_m) = innovation(&observations[index], &others.state, &others.covariance);
@@ -297,6 +467,11 @@ pub fn gate(state: &State, covariance: &Covariance, observations: &[Scalar], thr
             sigma_m,
         };
         consistent += 1;
+        only = Some(excluded);
+        if innovation_m <= 0.0 {
+            continue;
+        }
+        late += 1;
         match best {
             Some((nis, _)) if nis <= others.nis => second_nis = second_nis.min(others.nis),
             _ => {
@@ -304,22 +479,41 @@ pub fn gate(state: &State, covariance: &Covariance, observations: &[Scalar], thr
                 best = Some((others.nis, excluded));
             }
         }
-        if innovation_m > 0.0 {
-            late += 1;
-            last_late = Some(excluded);
-        }
     }
-    let chosen = match (best, last_late) {
-        (Some((_, excluded)), _) if consistent == 1 => Some(excluded),
-        (Some((nis, excluded)), _) if second_nis - nis >= IDENTIFY_MARGIN => Some(excluded),
-        (_, Some(excluded)) if late == 1 => Some(excluded),
+    let chosen = match (only, best) {
+        (Some(excluded), _) if consistent == 1 => Some(excluded),
+        (_, Some((_, excluded))) if late == 1 => Some(excluded),
+        (_, Some((nis, excluded))) if second_nis - nis >= IDENTIFY_MARGIN => Some(excluded),
         _ => None,
     };
     // An exclusion whose update did not converge counts in the choice (its last pass's NIS says
     // whether it would pass) but is never the one used.
     match chosen {
         Some(Gated::Excluded { posterior, .. }) if !posterior.converged => Gated::Withheld(Withheld::Unconverged),
-        Some(excluded) => excluded,
+        Some(Gated::Excluded {
+            posterior,
+            index,
+            innovation_m,
+            sigma_m,
+        }) => match mirror(state, covariance, observations, Some(index), &posterior) {
+            Mirror::Unique => Gated::Excluded {
+                posterior,
+                index,
+                innovation_m,
+                sigma_m,
+            },
+            Mirror::Better(other) => {
+                let (innovation_m, sigma_m) = innovation(&observations[index], &other.state, &other.covariance);
+                Gated::Excluded {
+                    posterior: other,
+                    index,
+                    innovation_m,
+                    sigma_m,
+                }
+            }
+            Mirror::Ambiguous => Gated::Withheld(Withheld::Ambiguous),
+        },
+        Some(accepted) => accepted,
         None if full.converged => Gated::Withheld(Withheld::Inconsistent),
         None => Gated::Withheld(Withheld::Unconverged),
     }
