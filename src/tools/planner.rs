@@ -195,15 +195,7 @@ pub fn analyse(
     if !start_m.iter().all(|v| v.is_finite()) {
         return Err(PlannerError::Start(start_m));
     }
-    let mut measurements: Vec<Measurement> = sigmas_m
-        .iter()
-        .enumerate()
-        .map(|(speaker, &sigma_m)| Measurement {
-            speaker,
-            pseudorange_m: 0.0,
-            sigma_m,
-        })
-        .collect();
+    let mut measurements = unset_measurements(sigmas_m);
     let start = [start_m[0], start_m[1], start_m[2], 0.0];
     let mut cells = Vec::with_capacity(grid.len());
     for (n, &p) in grid.iter().enumerate() {
@@ -240,6 +232,19 @@ fn analyse_cell(settings: &SolverSettings, measurements: &mut [Measurement], p: 
         converged,
         own: None,
     }
+}
+
+/// One measurement per speaker with its sigma, the pseudorange set per cell.
+fn unset_measurements(sigmas_m: &[f64]) -> Vec<Measurement> {
+    sigmas_m
+        .iter()
+        .enumerate()
+        .map(|(speaker, &sigma_m)| Measurement {
+            speaker,
+            pseudorange_m: 0.0,
+            sigma_m,
+        })
+        .collect()
 }
 
 /// [`solution::solve`] on the cell's noiseless pseudoranges (`measurements`, as
@@ -451,20 +456,8 @@ pub fn suggest(
     candidate_spacing_m: f64,
     progress: &mut dyn FnMut(usize),
 ) -> Result<Option<Suggestion>, PlannerError> {
-    let inset = settings.tank.margin_m();
-    let candidates: Vec<[f64; 3]> = grid(&settings.tank, candidate_spacing_m)?
-        .into_iter()
-        .filter(|&p| settings.tank.contains_with_margin(p, -inset))
-        .collect();
-    let mut measurements: Vec<Measurement> = sigmas_m
-        .iter()
-        .enumerate()
-        .map(|(speaker, &sigma_m)| Measurement {
-            speaker,
-            pseudorange_m: 0.0,
-            sigma_m,
-        })
-        .collect();
+    let candidates = candidate_positions(&settings.tank, candidate_spacing_m)?;
+    let mut measurements = unset_measurements(sigmas_m);
     let share = |c: Coverage| c.unique as f64 / evaluation_grid.len().max(1) as f64;
     let before = coverage(settings, &mut measurements, evaluation_grid);
     let mut best: Option<(Coverage, Suggestion)> = None;
@@ -501,12 +494,16 @@ pub fn suggest(
 
 /// Number of candidate moves [`suggest`] tries (for a progress bar).
 pub fn suggest_moves(tank: &Tank, speakers: usize, candidate_spacing_m: f64) -> Result<usize, PlannerError> {
+    Ok(candidate_positions(tank, candidate_spacing_m)?.len() * speakers)
+}
+
+/// Where [`suggest`] tries a speaker: a lattice of `spacing_m` at least the tank's margin inside it.
+fn candidate_positions(tank: &Tank, spacing_m: f64) -> Result<Vec<[f64; 3]>, PlannerError> {
     let inset = tank.margin_m();
-    Ok(grid(tank, candidate_spacing_m)?
+    Ok(grid(tank, spacing_m)?
         .into_iter()
         .filter(|&p| tank.contains_with_margin(p, -inset))
-        .count()
-        * speakers)
+        .collect())
 }
 
 /// Colour of a GDOP value on the 0-20 scale (dark blue, good, through green and yellow to red);
