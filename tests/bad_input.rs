@@ -1,7 +1,8 @@
 //! Bad input table: every row feeds the real `fishloc locate` binary a WAV file (or config) the
 //! test writes, and asserts the exact class of answer: a clear error (non-zero exit, the file or
 //! key named on stderr, no record) or a `no_signal` / `rejected` record with its reason code (and
-//! no position). Nothing may panic, hang or yield a fix. docs/RELIABILITY.md shows the same
+//! no position). Nothing may panic, hang or yield a fix, but for the rows that expect one (a
+//! knock between chirps, chirps clipping lightly), whose truth the test knows. docs/RELIABILITY.md shows the same
 //! table with what the user sees; `cargo test --test bad_input -- --nocapture` prints it.
 
 mod common;
@@ -31,6 +32,9 @@ enum Expect {
     },
     /// The control row: a fix, its clipped samples counted in the record.
     FixFlaggedClipped,
+    /// A fix from chirps some of which clipped lightly: the record names them (each used), and
+    /// the fix is within 3 times its reported 95 % error of `truth_m`.
+    FixWithClippedChirps { truth_m: [f64; 3] },
 }
 
 struct Row {
@@ -266,6 +270,13 @@ fn rows(dir: &Path) -> Vec<Row> {
             "chirps just clipping (sequence x40)",
             scaled_copy(dir, &clean, "clipped-peaks.wav", 40.0),
             record("rejected", "clipped"),
+        ),
+        row(
+            "chirps clipping lightly (sequence x4)",
+            scaled_copy(dir, &clean, "clipped-lightly.wav", 4.0),
+            Expect::FixWithClippedChirps {
+                truth_m: [0.77, -0.77, 1.87],
+            },
         ),
         row(
             "control: a full-scale knock between chirps",
@@ -744,6 +755,32 @@ fn check(row: &Row, r: &Run) -> Result<(), String> {
                 return Err(format!("expected a fix with 10 clipped samples: {}", r.stdout));
             }
         }
+        Expect::FixWithClippedChirps { truth_m } => {
+            let v: serde_json::Value =
+                serde_json::from_str(r.stdout.trim()).map_err(|e| format!("{e}: {}", r.stdout))?;
+            if r.code != Some(0) || v["status"] != "fix" {
+                return Err(format!("expected a fix: {}", r.stdout));
+            }
+            let speakers = v["speakers"].as_array().cloned().unwrap_or_default();
+            let clipped: Vec<&serde_json::Value> =
+                speakers.iter().filter(|s| s.get("clipped_samples").is_some()).collect();
+            if clipped.is_empty() || clipped.iter().any(|s| s["used"] != true) {
+                return Err(format!("expected clipped chirps named and used: {}", r.stdout));
+            }
+            let at = |k: usize| v["position_m"][k].as_f64().unwrap_or(f64::NAN);
+            let error = (0..3).map(|k| (at(k) - truth_m[k]).powi(2)).sum::<f64>().sqrt();
+            let radius = v["error_m"]["horizontal_95"]
+                .as_f64()
+                .unwrap_or(f64::NAN)
+                .hypot(v["error_m"]["vertical_95"].as_f64().unwrap_or(f64::NAN));
+            // A NaN (a missing field) fails too.
+            if error.is_nan() || radius.is_nan() || error > 3.0 * radius {
+                return Err(format!(
+                    "{error} m off, beyond 3 x its 95 % error {radius} m: {}",
+                    r.stdout
+                ));
+            }
+        }
     }
     Ok(())
 }
@@ -751,7 +788,23 @@ fn check(row: &Row, r: &Run) -> Result<(), String> {
 /// What the user sees: the record's reason, else the first stderr line.
 fn seen(r: &Run) -> String {
     match serde_json::from_str::<serde_json::Value>(r.stdout.lines().next().unwrap_or("")) {
-        Ok(v) if v["status"] == "fix" => format!("status `fix` (clipped_samples {})", v["clipped_samples"]),
+        Ok(v) if v["status"] == "fix" => {
+            let clipped: Vec<String> = v["speakers"]
+                .as_array()
+                .into_iter()
+                .flatten()
+                .filter_map(|s| Some(format!("{} {}", s["name"].as_str()?, s.get("clipped_samples")?)))
+                .collect();
+            if clipped.is_empty() {
+                format!("status `fix` (clipped_samples {})", v["clipped_samples"])
+            } else {
+                format!(
+                    "status `fix` (clipped_samples {}; clipped chirps, all used: {})",
+                    v["clipped_samples"],
+                    clipped.join(", ")
+                )
+            }
+        }
         Ok(v) => format!(
             "status `{}`, reason_code `{}`: {}",
             v["status"].as_str().unwrap_or(""),

@@ -373,6 +373,7 @@ mod tests {
             paths: Some(1),
             timing: None,
             sigma_m: Some(if used { 0.004 } else { 0.5 }),
+            clipped_samples: None,
         };
         FixRecord {
             class: "FIX".into(),

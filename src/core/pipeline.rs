@@ -7,8 +7,8 @@
 //! Input: mono samples (DC removed, see [`crate::core::capture`]) and [`LocateHints`].
 //! Output: a [`Verdict`], `Fix`, `NoSignal` (nothing heard: a valid answer) or `Rejected`
 //! (heard, but the solution failed an integrity check), each but a fix with its typed reason,
-//! and the per-speaker observations. [`Locator::locate_capture`] also rejects a fix whose
-//! chirps were clipped.
+//! and the per-speaker observations. [`Locator::locate_capture`] also weighs a clipped chirp
+//! by how hard it clipped, and rejects a fix whose chirps clipped too hard to time.
 
 use std::fmt::Display;
 
@@ -59,10 +59,13 @@ pub enum RejectReason {
     /// The solver refused the fix (an integrity check, or too little to solve from).
     #[error(transparent)]
     Solver(#[from] Rejection),
-    /// A heard chirp, or the samples around it, reached full scale (it outranks any other reason).
+    /// A heard chirp, or the samples around it, was clipped too hard to time (more than
+    /// [`MAX_TIMED_CLIPPED_SAMPLES`] samples at full scale) and left out, and the chirps left gave no fix
+    /// (it outranks any other reason).
     #[error(
-        "the chirp(s) of {} reached full scale ({clipped_samples} clipped sample(s) in the recording): their \
-         timing cannot be trusted; lower the input gain",
+        "the chirp(s) of {} clipped too hard to time (more than {MAX_TIMED_CLIPPED_SAMPLES} samples at full \
+         scale around a chirp; {clipped_samples} clipped sample(s) in the recording) and the chirps \
+         left give no fix: lower the input gain",
         speakers.join(", ")
     )]
     Clipped {
@@ -198,11 +201,32 @@ pub struct SpeakerObservation {
     pub timing: Option<Timing>,
     /// The pseudorange's 1-sigma (m) the solver weighed it with; `None` when not heard.
     pub sigma_m: Option<f64>,
+    /// Samples at full scale in and around its chirp ([`CLIP_GUARD_SAMPLES`] each side); 0 when
+    /// none did, when it was not heard, or when the recording came without its [`CaptureInfo`].
+    pub clipped_samples: usize,
 }
 
 /// Samples checked for clipping on each side of a chirp used in a fix: the arrival detector
 /// looks this far around the chirp (its fine window), and reflections follow within it.
 const CLIP_GUARD_SAMPLES: usize = 64;
+/// A clipped chirp's pseudorange 1-sigma grows by this many samples per sample at full scale
+/// in its window (added in quadrature). Clipping leaves the chirp's zero crossings, so its
+/// leading edge, in place, but squares the waveform where the direct path and its reflections
+/// overlap, and the refit then misplaces the direct path. Measured on simulated clipping (a
+/// recording scaled up and clamped at full scale, gains 2.2-1000, 30 dB, every rig effect,
+/// tuning seeds 0-11; the arrival's shift from the same recording unscaled): the shift grows
+/// about linearly with the clipped count, its 95th percentile 0.4 samples at 1-10 clipped, 1.1 at
+/// 11-25, 2.5 at 26-50, 8.5 at 76-100, 17 at 151-250. 0.05 per clipped sample holds 96.3 % of
+/// the shifts within 1.96 sigma up to [`MAX_TIMED_CLIPPED_SAMPLES`] (0.03 held 94.4 %; with an
+/// ideal rig 0.05 holds 99 %). The probe and its figures: docs/ACCURACY.md, "Clipped chirps
+/// used".
+const CLIPPED_SIGMA_SAMPLES_PER_CLIPPED_SAMPLE: f64 = 0.05;
+/// A chirp with more samples than this at full scale in its window is clipped too hard to time:
+/// on the same probe above 250 clipped samples 47 % of the shifts exceed 3 samples, the 95th
+/// percentile is 46-58 samples (1.4-1.8 m) and the 99th 78-104: no Gaussian sigma describes
+/// that, so such a chirp is never used (the others may still give a fix; when they do not,
+/// `clipped` rejects it).
+const MAX_TIMED_CLIPPED_SAMPLES: usize = 200;
 /// How far inside the tank's boundaries reflections are predicted from, at least.
 const PREDICTION_MARGIN_M: f64 = 0.3;
 /// A later pass refits a chirp heard at least `REFIT_SNR_DB` above the noise only when one of
@@ -256,6 +280,7 @@ impl Outcome {
                     paths: None,
                     timing: None,
                     sigma_m: None,
+                    clipped_samples: 0,
                 })
                 .collect(),
             sequence_start_s: None,
@@ -281,6 +306,10 @@ pub struct Locator {
     relative: Vec<f64>,
     /// Per speaker, the modelled delays its chirp was last fitted with in this recording.
     fitted_patterns: Vec<Vec<f64>>,
+    /// Per speaker, the samples at full scale around its chirp in this recording.
+    clipped: Vec<usize>,
+    /// Per measurement, whether its chirp clipped (the solver excludes such one first).
+    suspects: Vec<bool>,
     /// The speed `setup.sound_speed_m_s` now holds, and where it came from.
     sound_speed: SoundSpeed,
 }
@@ -313,6 +342,8 @@ impl Locator {
             paths: Vec::with_capacity(2 * refine::MAX_PATHS),
             relative: Vec::with_capacity(2 * refine::MAX_PATHS),
             fitted_patterns: vec![Vec::with_capacity(refine::MAX_PATHS); setup.speakers.len()],
+            clipped: Vec::with_capacity(setup.speakers.len()),
+            suspects: Vec::with_capacity(setup.speakers.len()),
             sound_speed: SoundSpeed::configured(setup.sound_speed_m_s),
         }
     }
@@ -341,37 +372,30 @@ impl Locator {
         self.sound_speed
     }
 
-    /// [`Locator::locate`] for a recording from [`crate::core::capture::to_mono`]: a result is rejected
-    /// (`clipped`, which outranks any other reason) when a heard chirp, or the samples around it,
-    /// reached full scale, because a clipped chirp's correlation peak moves and its timing cannot
-    /// be trusted. Clipping elsewhere (a knock between chirps) leaves a fix standing; the record
-    /// still counts it.
+    /// [`Locator::locate`] for a recording from [`crate::core::capture::to_mono`], which says
+    /// whether anything reached full scale. A heard chirp that clipped (it, or the samples
+    /// around it) is used with its sigma inflated by how many samples clipped
+    /// ([`CLIPPED_SIGMA_SAMPLES_PER_CLIPPED_SAMPLE`]) and, with five or more speakers heard,
+    /// excluded first when the residual test fails. A chirp clipped too hard to time
+    /// ([`MAX_TIMED_CLIPPED_SAMPLES`]) is left out; when the others give no fix, the result is
+    /// rejected as `clipped`, which outranks any other reason. Clipping elsewhere (a knock
+    /// between chirps) leaves a fix standing; the record counts it.
     pub fn locate_capture(&mut self, samples: &[f32], capture: &CaptureInfo, hints: &LocateHints) -> Outcome {
-        let mut outcome = self.locate(samples, hints);
-        if matches!(outcome.verdict, Verdict::NoSignal(_)) || capture.clipped_samples == 0 {
+        let mut outcome = self.locate_checked(samples, hints, Some(capture));
+        if matches!(outcome.verdict, Verdict::NoSignal(_) | Verdict::Fix(_)) {
             return outcome;
         }
-        let chirp_len = self.chirp.len();
-        let clipped: Vec<String> = outcome
+        let hard: Vec<String> = outcome
             .speakers
             .iter()
-            .filter(|o| {
-                o.arrival_sample.is_some_and(|arrival| {
-                    let start = (arrival.floor().max(0.0) as usize).saturating_sub(CLIP_GUARD_SAMPLES);
-                    let end = (start + chirp_len + 2 * CLIP_GUARD_SAMPLES).min(samples.len());
-                    // The samples have their mean removed; clipping happened before that.
-                    samples[start.min(end)..end]
-                        .iter()
-                        .any(|v| (v + capture.dc_offset).abs() >= CLIP_LEVEL)
-                })
-            })
+            .filter(|o| o.clipped_samples > MAX_TIMED_CLIPPED_SAMPLES)
             .map(|o| o.name.clone())
             .collect();
-        if clipped.is_empty() {
+        if hard.is_empty() {
             return outcome;
         }
         let reason = RejectReason::Clipped {
-            speakers: clipped,
+            speakers: hard,
             clipped_samples: capture.clipped_samples,
         };
         outcome.verdict = Verdict::Rejected {
@@ -385,12 +409,16 @@ impl Locator {
     /// Locates one recording at the speed set last. A recording longer than any before
     /// re-plans the buffers once.
     pub fn locate(&mut self, samples: &[f32], hints: &LocateHints) -> Outcome {
-        let mut outcome = self.located(samples, hints);
+        self.locate_checked(samples, hints, None)
+    }
+
+    fn locate_checked(&mut self, samples: &[f32], hints: &LocateHints, capture: Option<&CaptureInfo>) -> Outcome {
+        let mut outcome = self.located(samples, hints, capture);
         outcome.sound_speed = self.sound_speed;
         outcome
     }
 
-    fn located(&mut self, samples: &[f32], hints: &LocateHints) -> Outcome {
+    fn located(&mut self, samples: &[f32], hints: &LocateHints, capture: Option<&CaptureInfo>) -> Outcome {
         if samples.len() > self.filter.max_samples() {
             log::info!("re-planning the matched filter for {} samples", samples.len());
             self.filter = MatchedFilter::new(&self.chirp, samples.len());
@@ -434,6 +462,7 @@ impl Locator {
             Err(why) => return Outcome::no_signal(setup, why.into()),
         };
         self.arrivals.clone_from(arrivals);
+        self.count_clipped(samples, capture);
         self.fitted_patterns.iter_mut().for_each(Vec::clear);
         let mut solved = self.solve(hints);
         for _ in 0..self.setup.detection.refine_passes {
@@ -462,6 +491,7 @@ impl Locator {
                     paths: Some(a.paths),
                     timing: Some(a.timing),
                     sigma_m: None,
+                    clipped_samples: 0,
                 },
                 SpeakerArrival::Missing { peak_snr_db } => SpeakerObservation {
                     name,
@@ -473,11 +503,15 @@ impl Locator {
                     paths: None,
                     timing: None,
                     sigma_m: None,
+                    clipped_samples: 0,
                 },
             })
             .collect();
         for m in &self.measurements {
             speakers[m.speaker].sigma_m = Some(m.sigma_m);
+        }
+        for (observation, &clipped) in speakers.iter_mut().zip(&self.clipped) {
+            observation.clipped_samples = clipped;
         }
         let sequence_start_s = Some(arrivals.sequence_start_s);
         let verdict = match solved {
@@ -522,10 +556,49 @@ impl Locator {
     #[allow(clippy::result_large_err)] // as `solution::solve`: once per pass, never stored
     fn solve(&mut self, hints: &LocateHints) -> Result<Solution, solution::Rejected> {
         pseudorange::measurements(&self.setup, hints, &self.arrivals, &mut self.measurements);
+        let clipped = &self.clipped;
+        self.measurements
+            .retain(|m| clipped[m.speaker] <= MAX_TIMED_CLIPPED_SAMPLES);
+        let m_per_sample = self.setup.sound_speed_m_s / self.setup.fs();
+        self.suspects.clear();
+        for m in &mut self.measurements {
+            let clipped = self.clipped[m.speaker];
+            if clipped > 0 {
+                let inflation = CLIPPED_SIGMA_SAMPLES_PER_CLIPPED_SAMPLE * clipped as f64 * m_per_sample;
+                m.sigma_m = m.sigma_m.hypot(inflation);
+            }
+            self.suspects.push(clipped > 0);
+        }
         if let Some(model) = &mut self.settings.sample_clock {
             pseudorange::apply_hints(model, hints);
         }
-        solution::solve_with_hints(&self.settings, &self.measurements, hints.depth, hints.previous_fix)
+        solution::solve_with_suspects(
+            &self.settings,
+            &self.measurements,
+            hints.depth,
+            hints.previous_fix,
+            &self.suspects,
+        )
+    }
+
+    /// Per speaker, the samples at full scale in and around its heard chirp, into
+    /// `self.clipped`; all 0 without a [`CaptureInfo`] or when nothing in the recording clipped.
+    fn count_clipped(&mut self, samples: &[f32], capture: Option<&CaptureInfo>) {
+        self.clipped.clear();
+        let chirp_len = self.chirp.len();
+        let counts = self.arrivals.speakers.iter().map(|a| match (a, capture) {
+            (SpeakerArrival::Heard(a), Some(capture)) if capture.clipped_samples > 0 => {
+                let start = (a.sample.floor().max(0.0) as usize).saturating_sub(CLIP_GUARD_SAMPLES);
+                let end = (start + chirp_len + 2 * CLIP_GUARD_SAMPLES).min(samples.len());
+                // The samples have their mean removed; clipping happened before that.
+                samples[start.min(end)..end]
+                    .iter()
+                    .filter(|v| (*v + capture.dc_offset).abs() >= CLIP_LEVEL)
+                    .count()
+            }
+            _ => 0,
+        });
+        self.clipped.extend(counts);
     }
 
     /// Refits every heard chirp with the paths the tank predicts for a receiver at `position`
@@ -626,8 +699,8 @@ mod tests {
         assert_eq!(clipped.code(), "clipped");
         assert_eq!(
             clipped.to_string(),
-            "the chirp(s) of S1, S3 reached full scale (42 clipped sample(s) in the recording): their timing \
-             cannot be trusted; lower the input gain"
+            "the chirp(s) of S1, S3 clipped too hard to time (more than 200 samples at full scale around a \
+             chirp; 42 clipped sample(s) in the recording) and the chirps left give no fix: lower the input gain"
         );
         let clock = RejectReason::from(InvalidHints::SampleClockPpm(2e5));
         assert_eq!(clock.code(), "invalid_hints");

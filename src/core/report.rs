@@ -56,6 +56,9 @@ pub struct SpeakerRecord {
     /// The pseudorange's 1-sigma the solver weighed it with.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub sigma_m: Option<f64>,
+    /// Samples at full scale in and around its chirp, when any (schema 9).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub clipped_samples: Option<usize>,
 }
 
 /// A command burst heard from a fix's transmission start (docs/COMMANDS.md), for whomever it
@@ -114,7 +117,7 @@ pub struct SoundSpeedRecord {
 
 /// The version of docs/RECORDS.md the records follow; each addition bumps it and is noted in
 /// its changelog.
-pub const SCHEMA_VERSION: u32 = 8;
+pub const SCHEMA_VERSION: u32 = 9;
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct FixRecord {
@@ -224,7 +227,8 @@ impl FixRecord {
             verified: solution.map(Solution::verified),
             excluded: solution
                 .and_then(|s| s.excluded)
-                .and_then(|k| outcome.speakers.iter().filter(|o| o.arrival_sample.is_some()).nth(k))
+                // Measurement k is the k-th speaker weighed (a chirp clipped too hard is heard, not weighed).
+                .and_then(|k| outcome.speakers.iter().filter(|o| o.sigma_m.is_some()).nth(k))
                 .map(|o| o.name.clone()),
             clipped_samples: (clipped_samples > 0).then_some(clipped_samples),
             sample_clock_ppm: solution.and_then(|s| s.sample_clock).map(|c| round(c.ppm, 2)),
@@ -253,6 +257,7 @@ impl FixRecord {
                     paths: o.paths,
                     timing: o.timing.map(|t| t.code().to_string()),
                     sigma_m: o.sigma_m.map(mm),
+                    clipped_samples: (o.clipped_samples > 0).then_some(o.clipped_samples),
                 })
                 .collect(),
         }
@@ -347,6 +352,7 @@ pub(crate) mod tests {
             paths: Some(1),
             timing: Some("refined".into()),
             sigma_m: Some(0.03),
+            clipped_samples: Some(1),
         };
         FixRecord {
             class: "FIX".into(),

@@ -1,9 +1,10 @@
 //! Integrity: the chi-square residual test and fault exclusion.
 //!
 //! Input: a fit's weighted residual sum of squares, how many observations it used and the
-//! false-alarm probability; for exclusion, measurements whose full fit failed the test.
+//! false-alarm probability; for exclusion, measurements whose full fit failed the test (and which
+//! of them the caller suspects).
 //! Output: a [`ResidualTest`] (statistic, threshold, degrees of freedom, verdict); the best fit
-//! without one measurement, when that fit passes its own test.
+//! without one measurement (or one suspect), when that fit passes its own test.
 
 use serde::Serialize;
 
@@ -62,6 +63,43 @@ pub(super) fn exclude_one(
         }
     }
     best.filter(|s| s.residual_test.is_some_and(|t| t.passed))
+}
+
+/// The fit without one of the `suspects` (input indices marked true) whose own residual test
+/// passes, the smallest statistic winning; with five measurements a subset of four has no test,
+/// so it stands only when exactly one measurement is suspect.
+pub(super) fn exclude_suspect(
+    settings: &SolverSettings,
+    measurements: &[Measurement],
+    previous: Option<&PreviousFix>,
+    suspects: &[bool],
+) -> Option<Solution> {
+    let named: Vec<usize> = (0..measurements.len())
+        .filter(|&k| suspects.get(k).copied().unwrap_or(false))
+        .collect();
+    let untestable = measurements.len() == MIN_MEASUREMENTS + 1;
+    if named.is_empty() || (untestable && named.len() > 1) {
+        return None;
+    }
+    let mut best: Option<Solution> = None;
+    for &excluded in &named {
+        let mut used = vec![true; measurements.len()];
+        used[excluded] = false;
+        let Ok(fix) = fit(settings, measurements, &used, None, previous) else {
+            continue;
+        };
+        let Ok(candidate) = assemble(settings, measurements, used, Some(excluded), None, &fix) else {
+            continue;
+        };
+        if candidate.residual_test.is_some_and(|t| !t.passed) {
+            continue;
+        }
+        let statistic = |s: &Solution| s.residual_test.map_or(0.0, |t| t.statistic);
+        if best.as_ref().is_none_or(|b| statistic(&candidate) < statistic(b)) {
+            best = Some(candidate);
+        }
+    }
+    best
 }
 
 /// The chi-square value exceeded with probability `upper_tail` at `dof` degrees of freedom (the

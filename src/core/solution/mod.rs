@@ -18,7 +18,8 @@
 //! otherwise the fix is refused as ambiguous. With five or more observations
 //! (pseudoranges, and the depth when given) a chi-square test on the normalised residuals guards
 //! integrity; with six or more speakers and no depth a failed test tries excluding each speaker
-//! in turn (RAIM-style fault exclusion).
+//! in turn (RAIM-style fault exclusion), and with five or more a measurement the caller names as
+//! suspect (a clipped chirp) first.
 //!
 //! This file holds the public types and the solve-and-reject flow; each stage has its own file:
 //! `bancroft.rs` (start points), `depth.rs` (the depth row and its start points), `gauss_newton.rs` (the fit and its covariance),
@@ -259,6 +260,22 @@ pub fn solve_with_hints(
     depth: Option<DepthMeasurement>,
     previous: Option<PreviousFix>,
 ) -> Result<Solution, Rejected> {
+    solve_with_suspects(settings, measurements, depth, previous, &[])
+}
+
+/// [`solve_with_hints`], where `suspects[k]` marks a measurement known beforehand to be weak (a
+/// clipped chirp): when the full fit fails its residual test, the fit without one suspect is
+/// tried first, also with five measurements, where excluding it leaves four (an unverified fix:
+/// the suspect was named before the test, not found by searching subsets, so no subset test is
+/// needed to say which one to drop). Two suspects that each leave four cannot be told apart.
+#[allow(clippy::result_large_err)] // as `solve`
+pub fn solve_with_suspects(
+    settings: &SolverSettings,
+    measurements: &[Measurement],
+    depth: Option<DepthMeasurement>,
+    previous: Option<PreviousFix>,
+    suspects: &[bool],
+) -> Result<Solution, Rejected> {
     let depth = depth.as_ref();
     let previous = previous.as_ref();
     validate(settings, measurements, depth, previous)?;
@@ -271,10 +288,15 @@ pub fn solve_with_hints(
             // No exclusion with a depth: a wrong depth hides in a subset whose z is weakly
             // determined (five speakers and a depth 0.5 m off: without one speaker the fit passed,
             // 0.5 m off in z with a 95 % bound of 4 cm), so a failed test rejects the fix.
-            let fallback = if depth.is_none() && measurements.len() > MIN_MEASUREMENTS + 1 {
-                integrity::exclude_one(settings, measurements, previous)
+            let suspect = if depth.is_none() && measurements.len() > MIN_MEASUREMENTS {
+                integrity::exclude_suspect(settings, measurements, previous, suspects)
             } else {
                 None
+            };
+            let fallback = if suspect.is_none() && depth.is_none() && measurements.len() > MIN_MEASUREMENTS + 1 {
+                integrity::exclude_one(settings, measurements, previous)
+            } else {
+                suspect
             };
             match fallback {
                 Some(solution) => solution,

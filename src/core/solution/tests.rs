@@ -377,6 +377,47 @@ fn a_faulty_speaker_with_five_is_rejected() {
         .is_some_and(|a| a.residual_test.is_some_and(|t| !t.passed)));
 }
 
+/// Five speakers, the fourth's pseudorange 1 m off: named as suspect (a clipped chirp) it is
+/// excluded and the other four give the true position, unverified (four leave no test); named
+/// with another suspect, which of the two to drop cannot be told, so the fix is refused.
+#[test]
+fn a_suspect_that_disagrees_is_excluded_with_five() {
+    let mut settings = authors();
+    settings.speakers.push([0.0, -3.3, 0.6]);
+    let truth = [0.4, 1.9, 1.2];
+    let mut measurements = exact(&settings, truth, 3.0);
+    measurements[3].pseudorange_m += 1.0;
+    let suspects = [false, false, false, true, false];
+    let fix = solve_with_suspects(&settings, &measurements, None, None, &suspects).unwrap();
+    assert_eq!(fix.excluded, Some(3));
+    assert_eq!(fix.used, vec![true, true, true, false, true]);
+    assert!(distance(fix.position_m, truth) < 1e-6, "{:?}", fix.position_m);
+    assert!(fix.residual_test.is_none() && !fix.verified());
+    assert!(fix.residuals_m[3] > 0.7, "{:?}", fix.residuals_m);
+
+    let two = [false, true, false, true, false];
+    let rejected = solve_with_suspects(&settings, &measurements, None, None, &two).unwrap_err();
+    assert_eq!(rejected.reason.code(), "residual_test");
+}
+
+/// A suspect that agrees with the others is kept: the test passes, nothing is excluded.
+#[test]
+fn a_suspect_that_agrees_is_kept() {
+    let mut settings = authors();
+    settings.speakers.push([0.0, -3.3, 0.6]);
+    let measurements = exact(&settings, [0.4, 1.9, 1.2], 3.0);
+    let fix = solve_with_suspects(
+        &settings,
+        &measurements,
+        None,
+        None,
+        &[true, false, false, false, false],
+    )
+    .unwrap();
+    assert_eq!(fix.excluded, None);
+    assert!(fix.used.iter().all(|&u| u) && fix.verified());
+}
+
 #[test]
 fn degenerate_geometry_is_rejected_without_panicking() {
     let receiver = [0.3, 0.2, 1.4];
