@@ -97,9 +97,24 @@ fn the_advice_follows_the_level() {
     let clipped = check_json(dir, "clipped.wav");
     assert_eq!(clipped["advice"]["verdict"], "clipping", "{clipped}");
     assert!(clipped["level"]["clipped_samples"].as_u64().unwrap() > 0, "{clipped}");
-    assert_ne!(
-        clipped["fix"]["status"], "fix",
-        "a clipped chirp gives no fix: {clipped}"
+    // Every chirp clipped, none too hard to time: the fix stands on their inflated sigmas
+    // (issue 15 item 5), the record names them, and its 95 % error covers the truth.
+    let fix = &clipped["fix"];
+    assert_eq!(fix["status"], "fix", "{clipped}");
+    let speakers = fix["speakers"].as_array().unwrap();
+    assert!(
+        speakers
+            .iter()
+            .all(|s| s["clipped_samples"].as_u64().is_some_and(|c| c > 0) && s["used"] == true),
+        "{clipped}"
+    );
+    let truth: Vec<f64> = RECEIVER.split(',').map(|v| v.parse().unwrap()).collect();
+    let at = |k: usize| fix["position_m"][k].as_f64().unwrap();
+    let (horizontal, vertical) = ((at(0) - truth[0]).hypot(at(1) - truth[1]), (at(2) - truth[2]).abs());
+    assert!(
+        horizontal <= fix["error_m"]["horizontal_95"].as_f64().unwrap()
+            && vertical <= fix["error_m"]["vertical_95"].as_f64().unwrap(),
+        "{clipped}"
     );
 
     // The sentences say the same.

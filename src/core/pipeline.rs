@@ -8,7 +8,8 @@
 //! Output: a [`Verdict`], `Fix`, `NoSignal` (nothing heard: a valid answer) or `Rejected`
 //! (heard, but the solution failed an integrity check), each but a fix with its typed reason,
 //! and the per-speaker observations. [`Locator::locate_capture`] also weighs a clipped chirp
-//! by how hard it clipped, and rejects a fix whose chirps clipped too hard to time.
+//! by how hard it clipped and leaves out one clipped too hard to time (`clipped` when the
+//! chirps left give no fix).
 
 use std::fmt::Display;
 
@@ -210,16 +211,17 @@ pub struct SpeakerObservation {
 /// looks this far around the chirp (its fine window), and reflections follow within it.
 const CLIP_GUARD_SAMPLES: usize = 64;
 /// A clipped chirp's pseudorange 1-sigma grows by this many samples per sample at full scale
-/// in its window (added in quadrature). Clipping leaves the chirp's zero crossings, so its
+/// in its window (added in quadrature). Clipping leaves the chirp's zero crossings, and so its
 /// leading edge, in place, but squares the waveform where the direct path and its reflections
 /// overlap, and the refit then misplaces the direct path. Measured on simulated clipping (a
 /// recording scaled up and clamped at full scale, gains 2.2-1000, 30 dB, every rig effect,
 /// tuning seeds 0-11; the arrival's shift from the same recording unscaled): the shift grows
 /// about linearly with the clipped count, its 95th percentile 0.4 samples at 1-10 clipped, 1.1 at
-/// 11-25, 2.5 at 26-50, 8.5 at 76-100, 17 at 151-250. 0.05 per clipped sample holds 96.3 % of
-/// the shifts within 1.96 sigma up to [`MAX_TIMED_CLIPPED_SAMPLES`] (0.03 held 94.4 %; with an
-/// ideal rig 0.05 holds 99 %). The probe and its figures: docs/ACCURACY.md, "Clipped chirps
-/// used".
+/// 11-25, 2.5 at 26-50, 8.5 at 76-100, 17 at 151-250. 0.05 per clipped sample (beside a
+/// 0.5-sample floor, less than the configured sigma it is added to) holds 96.3 % of the shifts
+/// within 1.96 sigma up to [`MAX_TIMED_CLIPPED_SAMPLES`] (0.03 held 94.4 %; with an
+/// ideal rig 0.05 holds 99.6 %). `cargo run --release --example clip_timing -- 12 all` prints
+/// the shifts; the table: docs/ACCURACY.md, "Clipped chirps used".
 const CLIPPED_SIGMA_SAMPLES_PER_CLIPPED_SAMPLE: f64 = 0.05;
 /// A chirp with more samples than this at full scale in its window is clipped too hard to time:
 /// on the same probe above 250 clipped samples 47 % of the shifts exceed 3 samples, the 95th
