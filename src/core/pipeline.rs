@@ -209,7 +209,7 @@ pub struct SpeakerObservation {
 
 /// Samples checked for clipping on each side of a chirp used in a fix: the arrival detector
 /// looks this far around the chirp (its fine window), and reflections follow within it.
-const CLIP_GUARD_SAMPLES: usize = 64;
+pub const CLIP_GUARD_SAMPLES: usize = 64;
 /// A clipped chirp's pseudorange 1-sigma grows by this many samples per sample at full scale
 /// in its window (added in quadrature). Clipping leaves the chirp's zero crossings, and so its
 /// leading edge, in place, but squares the waveform where the direct path and its reflections

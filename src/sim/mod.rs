@@ -4,8 +4,8 @@
 //! noise, a misjudged tank), [`source`] serves them to the daemon through the
 //! robot's [`crate::robot::audio::AudioSource`] trait, [`eval`] scores the locator on them,
 //! [`dataset_eval`] scores it on recordings made elsewhere, with their ground truth,
-//! [`depth_eval`] scores depth-aided fixes with one speaker silent, and
-//! [`track_eval`] scores the tracking filter on a swimming fish,
+//! [`depth_eval`] scores depth-aided fixes with one speaker silent, [`clip_eval`] scores the
+//! locator on clipped recordings, and [`track_eval`] scores the tracking filter on a swimming fish,
 //! [`disturbance`] adds clicks, onsets, knocks and hum and scores the locator against them;
 //! [`depth`] is the simulated pressure / temperature sensor (the robot's
 //! [`crate::robot::depth::DepthSensor`]).
@@ -14,6 +14,7 @@
 //! other bench tools.
 
 pub mod burst_eval;
+pub mod clip_eval;
 pub mod dataset_eval;
 pub mod depth;
 pub mod depth_eval;

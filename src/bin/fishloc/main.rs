@@ -312,6 +312,20 @@ enum Command {
         /// --effects (one case) rendered and located at the first --snr-db. docs/TRACKING.md.
         #[arg(long, value_name = "CYCLES", conflicts_with_all = ["negatives", "depth_aided"])]
         track: Option<usize>,
+        /// Instead: recordings at 30 dB scaled by gains up to 1000 and clamped at full scale
+        /// (docs/ACCURACY.md, "Clipped chirps used"). `timing`: how far clipping moves each
+        /// clipped chirp's arrival, by samples clipped (tuning set by default); `fixes`: per gain
+        /// the fixes, their 95 % coverage, wrong and presented as good, and the refusals (report
+        /// set by default; --list lists the wrong ones and those with a speaker excluded);
+        /// `fixes-five-speakers`: the same with a fifth speaker. Takes --seeds, --effects (one
+        /// case; none by default) and --seed-set.
+        #[arg(
+            long,
+            value_enum,
+            value_name = "PROBE",
+            conflicts_with_all = ["negatives", "commands", "depth_aided", "track"]
+        )]
+        clipping: Option<ClippingProbe>,
     },
     /// Build the transmitter file (--write) and/or play it on every scheduled period (--play, Pi 4).
     Transmit {
@@ -391,6 +405,14 @@ enum Command {
         #[arg(short, long)]
         output: Option<PathBuf>,
     },
+}
+
+/// `eval --clipping`: which measurement of src/sim/clip_eval.rs.
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum ClippingProbe {
+    Timing,
+    Fixes,
+    FixesFiveSpeakers,
 }
 
 #[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -693,6 +715,7 @@ fn main() -> ExitCode {
             depth_aided,
             depth_bias_m,
             track,
+            clipping,
             list,
         } => load_config(config.as_deref()).and_then(|config| {
             if let Some(windows) = commands {
@@ -706,6 +729,9 @@ fn main() -> ExitCode {
                 println!("seed set {} (from {base})", set.name());
                 print!("{}", burst_eval::format_tables(&packets, &false_commands));
                 return Ok(());
+            }
+            if let Some(probe) = clipping {
+                return eval_clipping(&config, probe, seeds, effects.map(|c| c.0), seed_set, list);
             }
             if let Some(cycles) = track {
                 return eval_track(&config, cycles, &snr_db, effects.map(|c| c.0), seed_set);
@@ -1058,6 +1084,45 @@ fn eval_depth_aided(
         "{}",
         fishloc::sim::depth_eval::format_results(&case, set, depth_sigma_m, depth_bias_m, &results)
     );
+    Ok(())
+}
+
+/// `eval --clipping`: one case (the ideal rig by default), on the tuning set for `timing` and the
+/// report set for `fixes` unless `--seed-set` says otherwise.
+fn eval_clipping(
+    config: &Config,
+    probe: ClippingProbe,
+    seeds: u64,
+    cases: Option<Vec<fishloc::sim::eval::RigCase>>,
+    seed_set: Option<fishloc::sim::eval::SeedSet>,
+    list: bool,
+) -> anyhow::Result<()> {
+    use fishloc::sim::clip_eval;
+    use fishloc::sim::eval::{RigCase, SeedSet};
+    let case = match cases.as_deref() {
+        None => RigCase::Ideal,
+        Some([case]) => case.clone(),
+        Some(_) => bail!("--clipping takes one --effects case"),
+    };
+    match probe {
+        ClippingProbe::Timing => {
+            let set = seed_set.unwrap_or(SeedSet::Tuning);
+            let shifts = clip_eval::timing(config, seeds, &case, set).context("cannot evaluate")?;
+            print!("{}", clip_eval::format_timing(&case, set, &shifts));
+        }
+        ClippingProbe::Fixes | ClippingProbe::FixesFiveSpeakers => {
+            let set = seed_set.unwrap_or(SeedSet::Report);
+            let five;
+            let config = if probe == ClippingProbe::FixesFiveSpeakers {
+                five = clip_eval::with_fifth_speaker(config)?;
+                &five
+            } else {
+                config
+            };
+            let result = clip_eval::fixes(config, seeds, &case, set).context("cannot evaluate")?;
+            print!("{}", clip_eval::format_fixes(&case, set, &result, list));
+        }
+    }
     Ok(())
 }
 
