@@ -117,10 +117,25 @@ fn the_advice_follows_the_level() {
         "{clipped}"
     );
 
+    // The advice says so: every speaker named as used with a wider error, none left out, and
+    // the level still to be lowered.
+    let advice = clipped["advice"]["text"].as_str().unwrap();
+    let (_, used) = advice
+        .split_once("used with a wider error: ")
+        .unwrap_or_else(|| panic!("{clipped}"));
+    for s in speakers {
+        let named = format!("{} ({} samples)", s["name"].as_str().unwrap(), s["clipped_samples"]);
+        assert!(used.contains(&named), "{named}: {clipped}");
+    }
+    assert!(
+        !advice.contains("left out") && advice.contains("lower the"),
+        "{clipped}"
+    );
+
     // The sentences say the same.
     let text = String::from_utf8(fishloc(&["check", "clipped.wav"], dir).stdout).unwrap();
     assert!(
-        text.contains("advice: clipping:") && text.contains("level: peak"),
+        text.contains("advice: clipping:") && text.contains("used with a wider error") && text.contains("level: peak"),
         "{text}"
     );
 }

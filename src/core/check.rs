@@ -16,7 +16,7 @@ use std::fmt;
 use serde::Serialize;
 
 use crate::core::capture::{CaptureInfo, CLIP_LEVEL};
-use crate::core::pipeline::Outcome;
+use crate::core::pipeline::{Outcome, SpeakerObservation};
 use crate::core::report::FixRecord;
 use crate::core::setup::Setup;
 
@@ -61,7 +61,8 @@ pub struct ChirpHeard {
 pub enum Verdict {
     /// Digital silence: the microphone is not delivering (wiring, slot, clock).
     Silent,
-    /// Samples at full scale: chirp timings cannot be trusted.
+    /// Samples at full scale: a chirp clipped lightly is used with a wider error, one clipped
+    /// too hard to time is left out.
     Clipping,
     /// Some speaker's chirp is not heard, or heard with less than [`MARGINAL_DB`] to spare.
     TooQuiet,
@@ -140,7 +141,7 @@ impl CheckReport {
                 }
             })
             .collect();
-        let advice = advise(&level, &chirps, threshold_db);
+        let advice = advise(&level, &chirps, &outcome.speakers, threshold_db);
         CheckReport {
             class: "CHECK",
             seconds: round(mono.len() as f64 / fs, 3),
@@ -156,7 +157,7 @@ impl CheckReport {
     }
 }
 
-fn advise(level: &Level, chirps: &[ChirpHeard], threshold_db: f64) -> Advice {
+fn advise(level: &Level, chirps: &[ChirpHeard], speakers: &[SpeakerObservation], threshold_db: f64) -> Advice {
     let unheard = chirps.iter().filter(|c| !c.heard);
     // Below the threshold, or above it but not placed in the sequence (the fix's reason says why:
     // usually a quieter speaker leaves the alignment ambiguous).
@@ -170,15 +171,7 @@ fn advise(level: &Level, chirps: &[ChirpHeard], threshold_db: f64) -> Advice {
                 .to_string(),
         )
     } else if level.clipped_samples > 0 {
-        (
-            Verdict::Clipping,
-            format!(
-                "clipping: {} sample(s) at full scale (>= {CLIP_LEVEL}), so chirp timings cannot be \
-                 trusted; lower the transmitter's volume or the capture gain, or move the microphone \
-                 away from the speakers",
-                level.clipped_samples
-            ),
-        )
+        (Verdict::Clipping, clipping_text(level.clipped_samples, speakers))
     } else if !below.is_empty() || !unplaced.is_empty() {
         let heard = chirps.len() - below.len() - unplaced.len();
         let mut text = format!("too quiet: {heard} of {} speakers heard", chirps.len());
@@ -226,6 +219,33 @@ fn advise(level: &Level, chirps: &[ChirpHeard], threshold_db: f64) -> Advice {
         }
     };
     Advice { verdict, text }
+}
+
+/// What the locator did with the clipped chirps: it weighs every heard chirp (`sigma_m` set) but
+/// one clipped too hard to time, which it leaves out.
+fn clipping_text(clipped_samples: usize, speakers: &[SpeakerObservation]) -> String {
+    let named = |weighed: bool| -> Vec<String> {
+        speakers
+            .iter()
+            .filter(|o| o.clipped_samples > 0 && o.sigma_m.is_some() == weighed)
+            .map(|o| format!("{} ({} samples)", o.name, o.clipped_samples))
+            .collect()
+    };
+    let (light, hard) = (named(true), named(false));
+    let mut text = format!("clipping: {clipped_samples} sample(s) at full scale (>= {CLIP_LEVEL})");
+    if light.is_empty() && hard.is_empty() {
+        text.push_str(", none around a heard chirp, so no timing is affected");
+    }
+    if !light.is_empty() {
+        text.push_str(&format!(
+            "; clipped lightly, used with a wider error: {}",
+            light.join(", ")
+        ));
+    }
+    if !hard.is_empty() {
+        text.push_str(&format!("; clipped too hard to time, left out: {}", hard.join(", ")));
+    }
+    text + "; lower the transmitter's volume or the capture gain, or move the microphone away from the speakers"
 }
 
 fn or_silent(dbfs: Option<f64>) -> String {
@@ -330,7 +350,17 @@ mod tests {
         let r = report(30.0, 1e4);
         assert_eq!(r.advice.verdict, Verdict::Clipping, "{r}");
         assert!(r.level.clipped_samples > 0 && r.level.peak_dbfs.unwrap() > -0.01, "{r}");
-        assert!(r.fix.position_m.is_none(), "a clipped chirp gives no fix: {r}");
+        assert!(r.fix.position_m.is_none(), "chirps clipped too hard give no fix: {r}");
+        // Each heard chirp is named as left out, none as used; the advice to lower the level stands.
+        let text = &r.advice.text;
+        let (_, left_out) = text.split_once("left out: ").expect(text);
+        for c in r.chirps.iter().filter(|c| c.heard) {
+            assert!(left_out.contains(&format!("{} (", c.speaker)), "{r}");
+        }
+        assert!(
+            !text.contains("used with a wider error") && text.contains("lower the"),
+            "{r}"
+        );
     }
 
     #[test]
