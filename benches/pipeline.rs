@@ -99,6 +99,7 @@ fn stages(c: &mut Criterion) {
     let refine_settings = RefineSettings {
         first_path_fraction: config.detection.first_path_fraction,
         path_threshold: f64::from(arrivals.noise_rms) * 10f64.powf(config.detection.threshold_db / 20.0),
+        noise_rms: f64::from(arrivals.noise_rms),
     };
     let mut refiner = PathRefiner::new(&filter);
     c.bench_function("refine: one chirp", |b| {

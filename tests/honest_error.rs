@@ -105,3 +105,31 @@ fn every_rig_effect_together_gives_no_fix_wrong_and_presented_as_good() {
         );
     }
 }
+
+#[test]
+fn a_refit_that_slides_onto_a_reflection_is_not_presented_as_good() {
+    // Tuning set, 20 dB, rig 1014: a refit put one speaker's pattern on a reflection, and the
+    // fix was 1.34 m off with a 0.19 / 0.37 m radius (issue 15 item 4). The residual before
+    // the fitted direct path holds the true one; the refit from there is kept.
+    let truth = [
+        -0.403_160_686_240_068_96,
+        -1.555_855_836_917_105_6,
+        1.905_390_382_142_855,
+    ];
+    let outcome = locate_with_every_effect(truth, 20.0, 1_014_005, 0.03, 1014);
+    assert!(outcome.verdict.fix().is_some(), "{:?}", outcome.verdict);
+    assert_not_wrong_and_good(&outcome, truth, "a refit on a reflection");
+}
+
+#[test]
+fn a_refit_on_a_reflection_at_low_snr_is_not_presented_as_good() {
+    // Report set, 10 dB, rig 2017: 1.13 m off with a 0.14 / 0.19 m radius before refits were
+    // put on probation.
+    let truth = [
+        2.529_365_017_670_100_4,
+        0.330_259_473_923_122_8,
+        1.743_882_273_664_355_3,
+    ];
+    let outcome = locate_with_every_effect(truth, 10.0, 2_017_007, -0.048, 2017);
+    assert_not_wrong_and_good(&outcome, truth, "a refit on a reflection at 10 dB");
+}

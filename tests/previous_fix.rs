@@ -51,9 +51,17 @@ fn a_previous_fix_reaching_one_root_turns_an_ambiguous_rejection_into_the_fix() 
         "{fixed}"
     );
 
-    // The hint only chooses: near the other root, that root is the fix.
-    let twin = position(&locate(&["--previous-fix", "3.7,0,2.5,0.3", wav_arg]));
-    assert!((twin[2] - 2.51).abs() < 0.05, "{twin:?}");
+    // The hint only chooses between roots, it never pulls a fix towards itself: near the other
+    // root the fix is that root, or, when the refits from that root's reflections find arrivals
+    // that fit only one root (they do since refits are on probation), the root by the truth,
+    // its reported error covering the truth.
+    let twin_record = locate(&["--previous-fix", "3.7,0,2.5,0.3", wav_arg]);
+    let twin = position(&twin_record);
+    let error = &twin_record["error_m"];
+    let at_other_root = (twin[2] - 2.51).abs() < 0.05;
+    let covers_truth = (twin[0] - TRUTH[0]).hypot(twin[1] - TRUTH[1]) <= error["horizontal_95"].as_f64().unwrap()
+        && (twin[2] - TRUTH[2]).abs() <= error["vertical_95"].as_f64().unwrap();
+    assert!(at_other_root || covers_truth, "{twin_record}");
 
     // A reach over both roots, or neither, settles nothing.
     for hint in ["3.4,-0.05,2.15,1.0", "0,0,1,0.5"] {

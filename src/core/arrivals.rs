@@ -27,6 +27,7 @@ use multiversion::multiversion;
 use num_complex::{Complex32, Complex64};
 
 use crate::core::geometry::Tank;
+use crate::core::refine::Refusal;
 use crate::core::setup::Setup;
 use crate::core::signal::fine_block::FineBlock;
 use crate::core::signal::matched_filter::MatchedFilter;
@@ -111,6 +112,8 @@ pub struct Arrival {
     pub strongest_sample: f64,
     /// How `sample` was found, which says how far it can be trusted.
     pub timing: Timing,
+    /// Why the last refit was not kept, when it was not ([`Timing::RefitFailed`]).
+    pub refusal: Option<Refusal>,
 }
 
 /// How an arrival's time was found.
@@ -120,8 +123,8 @@ pub enum Timing {
     FirstEstimate,
     /// Refit with the reflections the tank predicts at a fix ([`crate::core::refine`]).
     Refined,
-    /// A refit with the predicted reflections found no direct path near this one, so the
-    /// first estimate (or an earlier pass's refit) stands. On the simulator with every rig
+    /// A refit with the predicted reflections was not kept ([`Arrival::refusal`] says why), so
+    /// the first estimate (or an earlier pass's refit) stands. On the simulator with every rig
     /// effect such arrivals are off by 0.53-0.56 m rms, mostly late: a reflection taken for the
     /// direct path ([`crate::core::pseudorange::REFIT_FAILED_SIGMA_M`]).
     RefitFailed,
@@ -416,6 +419,7 @@ impl ArrivalDetector {
                         paths: paths.len(),
                         strongest_sample,
                         timing: Timing::FirstEstimate,
+                        refusal: None,
                     })
                 });
             self.result.speakers.push(match arrival {

@@ -372,6 +372,7 @@ mod tests {
             used,
             paths: Some(1),
             timing: None,
+            refit_refusal: None,
             sigma_m: Some(if used { 0.004 } else { 0.5 }),
             clipped_samples: None,
         };

@@ -18,7 +18,7 @@ use crate::core::capture::{CaptureInfo, CLIP_LEVEL};
 use crate::core::geometry::Tank;
 use crate::core::propagation::{self, Path};
 use crate::core::pseudorange;
-use crate::core::refine::{self, PathRefiner, RefineSettings};
+use crate::core::refine::{self, PathRefiner, RefineSettings, RefitCounts, Refusal};
 use crate::core::setup::Setup;
 use crate::core::signal::chirp::Chirp;
 use crate::core::signal::matched_filter::MatchedFilter;
@@ -200,6 +200,8 @@ pub struct SpeakerObservation {
     pub paths: Option<usize>,
     /// How the arrival was timed; `None` when the chirp was not heard.
     pub timing: Option<Timing>,
+    /// Why its last refit was not kept, when it was not.
+    pub refit_refusal: Option<Refusal>,
     /// The pseudorange's 1-sigma (m) the solver weighed it with; `None` when not heard.
     pub sigma_m: Option<f64>,
     /// Samples at full scale in and around its chirp ([`CLIP_GUARD_SAMPLES`] each side); 0 when
@@ -220,15 +222,15 @@ pub const CLIP_GUARD_SAMPLES: usize = 64;
 /// 11-25, 2.5 at 26-50, 8.5 at 76-100, 17 at 151-250. 0.05 per clipped sample (beside a
 /// 0.5-sample floor, less than the configured sigma it is added to) holds 96.3 % of the shifts
 /// within 1.96 sigma up to [`MAX_TIMED_CLIPPED_SAMPLES`] (0.03 held 94.4 %; with an
-/// ideal rig 0.05 holds 99.6 %). `cargo run --release --example clip_timing -- 12 all` prints
-/// the shifts; the table: docs/ACCURACY.md, "Clipped chirps used".
+/// ideal rig 0.05 holds 99.6 %). `fishloc eval --clipping timing --seeds 12 --effects all`
+/// prints the shifts; the table: docs/ACCURACY.md, "Clipped chirps used".
 const CLIPPED_SIGMA_SAMPLES_PER_CLIPPED_SAMPLE: f64 = 0.05;
 /// A chirp with more samples than this at full scale in its window is clipped too hard to time:
 /// on the same probe above 250 clipped samples 47 % of the shifts exceed 3 samples, the 95th
 /// percentile is 46-58 samples (1.4-1.8 m) and the 99th 78-104: no Gaussian sigma describes
 /// that, so such a chirp is never used (the others may still give a fix; when they do not,
 /// `clipped` rejects it).
-const MAX_TIMED_CLIPPED_SAMPLES: usize = 200;
+pub const MAX_TIMED_CLIPPED_SAMPLES: usize = 200;
 /// How far inside the tank's boundaries reflections are predicted from, at least.
 const PREDICTION_MARGIN_M: f64 = 0.3;
 /// A later pass refits a chirp heard at least `REFIT_SNR_DB` above the noise only when one of
@@ -281,6 +283,7 @@ impl Outcome {
                     used: false,
                     paths: None,
                     timing: None,
+                    refit_refusal: None,
                     sigma_m: None,
                     clipped_samples: 0,
                 })
@@ -301,6 +304,8 @@ pub struct Locator {
     settings: SolverSettings,
     measurements: Vec<Measurement>,
     refiner: PathRefiner,
+    /// How this locator's refits fared.
+    refit_counts: RefitCounts,
     /// This recording's arrivals, refined in place.
     arrivals: Arrivals,
     paths: Vec<Path>,
@@ -335,6 +340,7 @@ impl Locator {
             },
             measurements: Vec::with_capacity(setup.speakers.len()),
             refiner,
+            refit_counts: RefitCounts::default(),
             arrivals: Arrivals {
                 speakers: Vec::with_capacity(setup.speakers.len()),
                 sequence_start_s: 0.0,
@@ -408,6 +414,12 @@ impl Locator {
         outcome
     }
 
+    /// How the refits of every recording located so far fared (docs/ACCURACY.md counts them
+    /// with `fishloc eval --list`).
+    pub fn refit_counts(&self) -> &RefitCounts {
+        &self.refit_counts
+    }
+
     /// Locates one recording at the speed set last. A recording longer than any before
     /// re-plans the buffers once.
     pub fn locate(&mut self, samples: &[f32], hints: &LocateHints) -> Outcome {
@@ -468,6 +480,8 @@ impl Locator {
         self.fitted_patterns.iter_mut().for_each(Vec::clear);
         let mut solved = self.solve(hints);
         for _ in 0..self.setup.detection.refine_passes {
+            // Also from an attempt rejected (by the residual test, the GDOP or the tank): first-
+            // stage arrivals a few samples off cause all three, and every refit is on probation.
             let Some(attempt) = solved.as_ref().map_or_else(|r| r.attempt.as_ref(), Some) else {
                 break;
             };
@@ -492,6 +506,7 @@ impl Locator {
                     used: false,
                     paths: Some(a.paths),
                     timing: Some(a.timing),
+                    refit_refusal: a.refusal,
                     sigma_m: None,
                     clipped_samples: 0,
                 },
@@ -504,6 +519,7 @@ impl Locator {
                     used: false,
                     paths: None,
                     timing: None,
+                    refit_refusal: None,
                     sigma_m: None,
                     clipped_samples: 0,
                 },
@@ -613,6 +629,7 @@ impl Locator {
         let settings = RefineSettings {
             first_path_fraction: self.setup.detection.first_path_fraction,
             path_threshold: f64::from(self.arrivals.noise_rms) * 10f64.powf(self.setup.detection.threshold_db / 20.0),
+            noise_rms: f64::from(self.arrivals.noise_rms),
         };
         let mut moved = false;
         let chirps = self.setup.speakers.iter().zip(self.arrivals.speakers.iter_mut());
@@ -643,18 +660,32 @@ impl Locator {
             }
             fitted.clear();
             fitted.extend_from_slice(pattern);
-            if let Some(refined) = self
+            let mut refit = self
                 .refiner
-                .refine(&self.filter, samples, arrival.sample, &self.relative, &settings)
-            {
-                moved |= refined.sample != arrival.sample;
-                arrival.sample = refined.sample;
-                arrival.paths = refined.paths;
-                arrival.timing = Timing::Refined;
-            } else {
-                // Its sigma changes: the fix must be solved again.
-                moved |= arrival.timing != Timing::RefitFailed;
-                arrival.timing = Timing::RefitFailed;
+                .refine(&self.filter, samples, arrival.sample, &self.relative, &settings);
+            self.refit_counts.count(&refit, false);
+            // The pattern sits on a reflection: start again from the earlier path.
+            if refit == Err(Refusal::EarlierPath) {
+                let earlier = self.refiner.earlier_path_sample();
+                refit = self
+                    .refiner
+                    .refine(&self.filter, samples, earlier, &self.relative, &settings);
+                self.refit_counts.count(&refit, true);
+            }
+            match refit {
+                Ok(refined) => {
+                    moved |= refined.sample != arrival.sample;
+                    arrival.sample = refined.sample;
+                    arrival.paths = refined.paths;
+                    arrival.timing = Timing::Refined;
+                    arrival.refusal = None;
+                }
+                Err(why) => {
+                    // Its sigma changes: the fix must be solved again.
+                    moved |= arrival.timing != Timing::RefitFailed;
+                    arrival.timing = Timing::RefitFailed;
+                    arrival.refusal = Some(why);
+                }
             }
         }
         moved

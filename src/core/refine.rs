@@ -4,8 +4,8 @@
 //! Input: the recording and its [`MatchedFilter`], one speaker's first-arrival estimate from
 //! [`crate::core::arrivals`], and the delays (samples after the direct path, ascending, the first 0)
 //! at which [`crate::core::propagation`] puts that speaker's reflections for the receiver at a first
-//! fix. Output: [`Refined`]: the direct path's arrival to a fraction of a sample, or `None`
-//! when the fit is ill-posed (the first estimate then stands).
+//! fix. Output: [`Refined`]: the direct path's arrival to a fraction of a sample, or the
+//! [`Refusal`] that says why the refit is not kept (the first estimate then stands).
 //!
 //! Why: within the chirp correlation's main lobe (about 24 samples) a tank packs 7–13 paths:
 //! surface, floor and wall images 3–30 samples behind the direct path, often stronger. Peeling
@@ -31,6 +31,15 @@
 //!    amplitude, the amplitudes least squares at each trial). Each delay moves freely, so walls
 //!    a little off their configured place, or a position a few centimetres off, still converge.
 //!
+//! 3. *Probation*: a refit is kept only when its direct path is still the earliest path (the
+//!    residual correlation before it, the fitted paths and their side lobes taken out, holds
+//!    nothing a direct path could be: [`Refusal::EarlierPath`]) and, where it moved the arrival
+//!    by more than a sample, its first fit explains more of the chirp than the same pattern at
+//!    the first estimate by a margin above what noise alone gains ([`Refusal::NotBetter`]). Without
+//!    the first, a fit can slide the pattern onto a reflection and stay there: on the
+//!    simulator's rig effects about one fix in 700 was a refit 11-22 samples late, presented as
+//!    good.
+//!
 //! All buffers are sized in [`PathRefiner::new`]; refining allocates nothing.
 
 use num_complex::{Complex32, Complex64};
@@ -52,8 +61,30 @@ const MAX_SHIFT_SAMPLES: i64 = 10;
 const SHIFTS: usize = 2 * MAX_SHIFT_SAMPLES as usize + 1;
 /// How far (samples) beyond the slid pattern the fit may move a delay.
 const FIT_MARGIN_SAMPLES: i64 = 8;
-/// Correlation lags held for one chirp: every shift of every predicted path, and the margin.
-const BLOCK_LAGS: usize = (2 * (MAX_SHIFT_SAMPLES + FIT_MARGIN_SAMPLES)) as usize + HORIZON_SAMPLES as usize + 1;
+/// How far (samples) before the fitted direct path the residual is searched for an earlier
+/// one: a refit that lands on a reflection does so 11-22 samples late (the simulator's rig
+/// effects), and the chirp's reflections that a pattern can be mistaken for lie within this.
+const PRECURSOR_SAMPLES: i64 = 26;
+/// Lags next to the fitted direct path that the precursor search leaves out: within them the
+/// residual is the direct path's own misfit (a pulse a little unlike the template), not
+/// another path. A quarter of the correlation envelope's main lobe (about 24 samples).
+const PRECURSOR_GUARD_SAMPLES: i64 = 6;
+/// Correlation lags held for one chirp: the precursor search, every shift of every predicted
+/// path, and the margin.
+const BLOCK_LAGS: usize =
+    (2 * (MAX_SHIFT_SAMPLES + FIT_MARGIN_SAMPLES) + PRECURSOR_SAMPLES) as usize + HORIZON_SAMPLES as usize + 1;
+/// A refit that moves the arrival by more than this (samples) must earn it (see
+/// [`NOT_BETTER_MARGIN`]); within it both estimates are inside each other's error.
+const MOVE_TO_EARN_SAMPLES: f64 = 1.0;
+/// The energy a refit that moved must explain beyond the same predicted pattern at the first
+/// estimate, in units of what one complex path's least squares gain from noise alone (the noise
+/// correlation's variance over the kernel's peak, so one real parameter gains half a unit): the
+/// 95 % point of χ²(1), halved. A move that gains less is one the data cannot tell from the
+/// first estimate. On the simulator's rig effects (`fishloc eval --effects all --list`, both
+/// seed sets, 40-10 dB, some 31,000 refits) it refused none: there every move the shift search
+/// makes is well supported. It guards a chirp barely above the threshold, which noise can pull
+/// a few samples.
+const NOT_BETTER_MARGIN: f64 = 1.92;
 /// Predicted paths closer than this (samples) are fitted as one.
 pub const MIN_SEPARATION_SAMPLES: f64 = 1.0;
 /// Levenberg–Marquardt: iterations at most, the largest step per iteration (samples), and the
@@ -70,6 +101,74 @@ const RIDGE: f64 = 1e-5;
 /// Delays and amplitudes (real and imaginary parts) of the most paths.
 const MAX_PARAMS: usize = 3 * MAX_PATHS;
 const ZERO: Complex64 = Complex64::new(0.0, 0.0);
+
+/// Why a refit is not kept.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Refusal {
+    /// The fit is ill-posed: no usable start, a singular Gram matrix, or a delay out of the
+    /// block.
+    IllPosed,
+    /// The fitted direct path is weaker than `first_path_fraction` of the strongest path, or
+    /// the fit wandered beyond the shifts searched.
+    NoDirectPath,
+    /// The residual holds a path before the fitted direct one, as strong as a direct path can
+    /// be: the pattern sits on a reflection.
+    EarlierPath,
+    /// It moved the arrival by more than a sample but explains the chirp no better, by the
+    /// margin, than the pattern at the first estimate.
+    NotBetter,
+}
+
+impl Refusal {
+    /// Every reason, in the order `fishloc eval` counts them.
+    pub const ALL: [Refusal; 4] = [
+        Refusal::EarlierPath,
+        Refusal::NotBetter,
+        Refusal::NoDirectPath,
+        Refusal::IllPosed,
+    ];
+
+    /// The name records use.
+    pub fn code(self) -> &'static str {
+        match self {
+            Refusal::IllPosed => "ill_posed",
+            Refusal::NoDirectPath => "no_direct_path",
+            Refusal::EarlierPath => "earlier_path",
+            Refusal::NotBetter => "not_better",
+        }
+    }
+}
+
+/// How refits fared, counted over a [`crate::core::pipeline::Locator`]'s life: every refit
+/// tried, and why those not kept were refused ([`Refusal::ALL`] order). A refit refused for an
+/// earlier path is tried again from that path and counted again.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct RefitCounts {
+    pub tried: u64,
+    pub refused: [u64; 4],
+    /// Refits from an earlier path that were kept.
+    pub kept_from_earlier_path: u64,
+}
+
+impl RefitCounts {
+    /// Counts one refit's result; `retry` when it started from an earlier path.
+    pub fn count(&mut self, result: &Result<Refined, Refusal>, retry: bool) {
+        self.tried += 1;
+        match result {
+            Ok(_) => self.kept_from_earlier_path += u64::from(retry),
+            Err(why) => self.refused[Refusal::ALL.iter().position(|w| w == why).unwrap_or(0)] += 1,
+        }
+    }
+
+    /// The counts since `before`.
+    pub fn since(&self, before: &RefitCounts) -> RefitCounts {
+        RefitCounts {
+            tried: self.tried - before.tried,
+            refused: std::array::from_fn(|i| self.refused[i] - before.refused[i]),
+            kept_from_earlier_path: self.kept_from_earlier_path - before.kept_from_earlier_path,
+        }
+    }
+}
 
 /// A refined direct-path arrival.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -88,6 +187,8 @@ pub struct RefineSettings {
     /// A reflection's correlation peak, at least (the fine correlation's units: the detection
     /// threshold above its noise rms); fainter ones are dropped from the model.
     pub path_threshold: f64,
+    /// The fine correlation's noise rms (its units).
+    pub noise_rms: f64,
 }
 
 /// Refits arrivals; owns every buffer it needs.
@@ -114,6 +215,8 @@ pub struct PathRefiner {
     rhs: Vec<f64>,
     gradient: Vec<f64>,
     step: Vec<f64>,
+    /// Where [`PathRefiner::precursor_peak`] last found its peak.
+    precursor_sample: f64,
 }
 
 impl PathRefiner {
@@ -134,12 +237,14 @@ impl PathRefiner {
             rhs: vec![0.0; MAX_PARAMS],
             gradient: vec![0.0; MAX_PARAMS],
             step: vec![0.0; MAX_PATHS],
+            precursor_sample: f64::NAN,
         }
     }
 
     /// Refits the chirp whose direct path was first estimated at `first` (fractional sample of
     /// `x`) with paths at `relative` samples after it (ascending, starting at 0; those beyond
-    /// the horizon and all but the first [`MAX_PATHS`] are ignored).
+    /// the horizon and all but the first [`MAX_PATHS`] are ignored), and puts the refit on
+    /// probation (module doc, step 3).
     pub fn refine(
         &mut self,
         mf: &MatchedFilter,
@@ -147,32 +252,35 @@ impl PathRefiner {
         first: f64,
         relative: &[f64],
         settings: &RefineSettings,
-    ) -> Option<Refined> {
+    ) -> Result<Refined, Refusal> {
         let RefineSettings {
             first_path_fraction,
             path_threshold,
+            noise_rms,
         } = *settings;
         if !first.is_finite() || first.abs() > 1e12 || relative.first() != Some(&0.0) {
-            return None;
+            return Err(Refusal::IllPosed);
         }
-        self.block
-            .compute(x, first.round() as i64 - MAX_SHIFT_SAMPLES - FIT_MARGIN_SAMPLES);
+        self.block.compute(
+            x,
+            first.round() as i64 - MAX_SHIFT_SAMPLES - FIT_MARGIN_SAMPLES - PRECURSOR_SAMPLES,
+        );
         let pattern = modelled(relative);
 
         // 1. Shift: one Gram matrix for every shift.
         self.delays.clear();
         self.delays.extend(pattern.iter().map(|r| first + r));
         if !self.factor_gram(mf) {
-            return None;
+            return Err(Refusal::IllPosed);
         }
         // Whole samples first, then the half samples either side of the best (the cost varies
         // on the scale of the band's envelope, some five samples).
         let mut best = (f64::INFINITY, 0.0f64);
-        self.consider_whole_shifts(first, pattern, &mut best);
+        let at_first = self.consider_whole_shifts(first, pattern, &mut best);
         let centre = best.1;
         self.consider_shifts(first, pattern, [centre - 0.5, centre + 0.5].into_iter(), &mut best);
         if best.0 == f64::INFINITY {
-            return None;
+            return Err(Refusal::IllPosed);
         }
         self.delays.clear();
         self.delays.extend(pattern.iter().map(|r| first + best.1 + r));
@@ -181,22 +289,70 @@ impl PathRefiner {
         // (a boundary that does not reflect, a tank model that predicts too much), and with
         // one of two paths the fit brought together: left in, they would trade energy with
         // the direct path. The earliest path kept is the direct one.
-        self.fit(mf)?;
+        let cost = self.fit(mf).ok_or(Refusal::IllPosed)?;
+        // What the move gained: the full pattern fitted against the same pattern at `first`.
+        let gained = at_first.map_or(f64::INFINITY, |c| c - cost);
         let least = path_threshold / f64::from(mf.kernel_peak());
         // Each round drops at least one path, so this ends.
         while self.prune(least) {
             if self.delays.is_empty() {
-                return None;
+                return Err(Refusal::NoDirectPath);
             }
-            self.fit(mf)?;
+            self.fit(mf).ok_or(Refusal::IllPosed)?;
         }
         let k = self.delays.len();
         let strongest = self.amplitudes[..k].iter().fold(0.0f64, |m, a| m.max(a.norm()));
         if !(strongest > 0.0 && self.amplitudes[0].norm() >= first_path_fraction * strongest) {
-            return None;
+            return Err(Refusal::NoDirectPath);
         }
         let sample = self.delays[0];
-        ((sample - first).abs() <= MAX_SHIFT_SAMPLES as f64 + 1.0).then_some(Refined { sample, paths: k })
+        if (sample - first).abs() > MAX_SHIFT_SAMPLES as f64 + 1.0 {
+            return Err(Refusal::NoDirectPath);
+        }
+
+        // 3. Probation. An earlier path counts when it stands above the detection threshold and
+        // is as strong as a direct path may be beside the strongest.
+        let direct_could_be = path_threshold.max(first_path_fraction * strongest * f64::from(mf.kernel_peak()));
+        if self.precursor_peak(mf, sample) >= direct_could_be {
+            return Err(Refusal::EarlierPath);
+        }
+        if (sample - first).abs() > MOVE_TO_EARN_SAMPLES {
+            let noise_gain = noise_rms * noise_rms / f64::from(mf.band_kernel_at(0.0).re);
+            if gained < NOT_BETTER_MARGIN * noise_gain {
+                return Err(Refusal::NotBetter);
+            }
+        }
+        Ok(Refined { sample, paths: k })
+    }
+
+    /// The largest residual correlation at the whole lags from [`PRECURSOR_SAMPLES`] to
+    /// [`PRECURSOR_GUARD_SAMPLES`] before `direct`, the fitted paths (with their current
+    /// amplitudes) taken out: r(d) = F(d) − Σ_q K(d − d_q)·α_q; its lag is kept in
+    /// `precursor_sample`.
+    fn precursor_peak(&mut self, mf: &MatchedFilter, direct: f64) -> f64 {
+        let k = self.delays.len();
+        let mut peak = 0.0f64;
+        for before in PRECURSOR_GUARD_SAMPLES..=PRECURSOR_SAMPLES {
+            let lag = direct - before as f64;
+            let Some(value) = self.block.value_at(lag) else {
+                continue;
+            };
+            let modelled: Complex64 = (0..k)
+                .map(|q| widen(mf.band_kernel_at(lag - self.delays[q])) * self.amplitudes[q])
+                .sum();
+            let residual = (value - modelled).norm();
+            if residual > peak {
+                peak = residual;
+                self.precursor_sample = lag;
+            }
+        }
+        peak
+    }
+
+    /// Where the last [`Refusal::EarlierPath`] found the earlier path (a fractional sample of
+    /// the recording): a start for a refit from it.
+    pub fn earlier_path_sample(&self) -> f64 {
+        self.precursor_sample
     }
 
     /// Drops the paths with amplitudes below `least`, and of paths closer than
@@ -234,9 +390,10 @@ impl PathRefiner {
         kept < k
     }
 
-    /// Levenberg–Marquardt from the current delays; leaves the amplitudes of the result.
-    /// `None` when the Gram matrix turns singular or a delay leaves the block.
-    fn fit(&mut self, mf: &MatchedFilter) -> Option<()> {
+    /// Levenberg–Marquardt from the current delays; leaves the amplitudes of the result and
+    /// returns its cost (the energy it explains, negated). `None` when the Gram matrix turns
+    /// singular or a delay leaves the block.
+    fn fit(&mut self, mf: &MatchedFilter) -> Option<f64> {
         let mut cost = self.evaluate(mf)?;
         let mut lambda = FIRST_LAMBDA;
         // Whether the factor and amplitudes are the current delays' (a rejected trial leaves
@@ -280,9 +437,9 @@ impl PathRefiner {
             }
         }
         if evaluated {
-            return Some(());
+            return Some(cost);
         }
-        self.evaluate(mf).map(|_| ())
+        self.evaluate(mf)
     }
 
     /// Cholesky-factors the paths' Gram matrix G_pq = K(d_p − d_q) (with a small ridge) into
@@ -341,12 +498,14 @@ impl PathRefiner {
 
     /// [`PathRefiner::consider_shifts`] for every whole shift up to [`MAX_SHIFT_SAMPLES`]: each
     /// path's correlation along the shifts first (one set of interpolation weights per path).
-    fn consider_whole_shifts(&mut self, first: f64, pattern: &[f64], best: &mut (f64, f64)) {
+    /// Returns the cost at shift 0 (the pattern at `first`), when it is inside the block.
+    fn consider_whole_shifts(&mut self, first: f64, pattern: &[f64], best: &mut (f64, f64)) -> Option<f64> {
         let k = pattern.len();
         for (j, r) in pattern.iter().enumerate() {
             let along = &mut self.along[j * SHIFTS..][..SHIFTS];
             self.block.values_along(first - MAX_SHIFT_SAMPLES as f64 + r, along);
         }
+        let mut at_first = None;
         'shifts: for s in 0..SHIFTS {
             for j in 0..k {
                 let Some(value) = self.along[j * SHIFTS + s] else {
@@ -356,10 +515,14 @@ impl PathRefiner {
             }
             forward_substitute(&self.factor, &mut self.amplitudes, k);
             let cost = -self.amplitudes[..k].iter().map(|a| a.norm_sqr()).sum::<f64>();
+            if s == MAX_SHIFT_SAMPLES as usize {
+                at_first = Some(cost);
+            }
             if cost < best.0 {
                 *best = (cost, s as f64 - MAX_SHIFT_SAMPLES as f64);
             }
         }
+        at_first
     }
 
     /// [`PathRefiner::project`]'s cost alone, for the shift search: with G = L·Lᴴ the energy
@@ -568,6 +731,7 @@ mod tests {
     const SETTINGS: RefineSettings = RefineSettings {
         first_path_fraction: 0.2,
         path_threshold: 0.0,
+        noise_rms: 0.0,
     };
     use crate::core::signal::chirp::Chirp;
     use rand::{Rng, SeedableRng};
@@ -661,12 +825,60 @@ mod tests {
         let (chirp, mf) = setup();
         let mut refiner = PathRefiner::new(&mf);
         let relative: Vec<f64> = CLUSTER.iter().map(|p| p.0).collect();
-        assert_eq!(
-            refiner.refine(&mf, &vec![0.0; 4000], 1500.0, &relative, &SETTINGS),
-            None
-        );
+        assert!(refiner
+            .refine(&mf, &vec![0.0; 4000], 1500.0, &relative, &SETTINGS)
+            .is_err());
         let x = recording(&chirp, 1500.0, &CLUSTER, 0.003);
-        assert_eq!(refiner.refine(&mf, &x, 1500.0, &relative[1..], &SETTINGS), None);
-        assert_eq!(refiner.refine(&mf, &x, f64::NAN, &relative, &SETTINGS), None);
+        assert!(refiner.refine(&mf, &x, 1500.0, &relative[1..], &SETTINGS).is_err());
+        assert_eq!(
+            refiner.refine(&mf, &x, f64::NAN, &relative, &SETTINGS),
+            Err(Refusal::IllPosed)
+        );
+    }
+
+    #[test]
+    fn a_pattern_slid_onto_a_reflection_is_refused_and_refit_from_the_earlier_path() {
+        let (chirp, mf) = setup();
+        let start = 1700.4;
+        // A weak direct path, a reflection three times stronger 20 samples behind it, and a
+        // first estimate on the reflection: the one-path pattern fits there best.
+        let x = recording(&chirp, start, &[(0.0, 0.3), (20.0, 0.9)], 0.003);
+        let mut refiner = PathRefiner::new(&mf);
+        let refit = refiner.refine(&mf, &x, start + 20.0, &[0.0], &SETTINGS);
+        assert_eq!(refit, Err(Refusal::EarlierPath));
+        let earlier = refiner.earlier_path_sample();
+        assert!((earlier - start).abs() <= 1.0, "{earlier}");
+        let refined = refiner.refine(&mf, &x, earlier, &[0.0, 20.0], &SETTINGS).unwrap();
+        assert!((refined.sample - start).abs() < 0.1, "{refined:?}");
+    }
+
+    #[test]
+    fn a_move_the_chirp_does_not_support_is_refused() {
+        let (chirp, mf) = setup();
+        let noise = 0.003;
+        let noise_rms = noise * (2.0 * chirp.samples().iter().map(|v| v * v).sum::<f32>()).sqrt();
+        let settings = RefineSettings {
+            noise_rms: f64::from(noise_rms),
+            path_threshold: 3.0 * f64::from(noise_rms),
+            ..SETTINGS
+        };
+        let start = 1600.2;
+        let mut refiner = PathRefiner::new(&mf);
+        // From starts 1.2-1.6 samples off: a chirp just above the threshold does not tell them
+        // from the truth; a strong one does.
+        let trials = |gain: f64, refiner: &mut PathRefiner| -> Vec<Result<Refined, Refusal>> {
+            let x = recording(&chirp, start, &[(0.0, gain)], noise);
+            [-1.6, -1.4, -1.2, 1.2, 1.4, 1.6]
+                .iter()
+                .map(|off| refiner.refine(&mf, &x, start + off, &[0.0], &settings))
+                .collect()
+        };
+        let weak = trials(0.0009, &mut refiner);
+        assert!(weak.contains(&Err(Refusal::NotBetter)), "{weak:?}");
+        let strong = trials(0.3, &mut refiner);
+        assert!(
+            strong.iter().all(|r| r.is_ok_and(|r| (r.sample - start).abs() < 0.05)),
+            "{strong:?}"
+        );
     }
 }

@@ -53,6 +53,9 @@ pub struct SpeakerRecord {
     /// How its arrival was timed ([`crate::core::arrivals::Timing::code`]).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub timing: Option<String>,
+    /// Why its last refit was not kept ([`crate::core::refine::Refusal::code`]; schema 10).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub refit_refusal: Option<String>,
     /// The pseudorange's 1-sigma the solver weighed it with.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub sigma_m: Option<f64>,
@@ -117,7 +120,7 @@ pub struct SoundSpeedRecord {
 
 /// The version of docs/RECORDS.md the records follow; each addition bumps it and is noted in
 /// its changelog.
-pub const SCHEMA_VERSION: u32 = 9;
+pub const SCHEMA_VERSION: u32 = 10;
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct FixRecord {
@@ -256,6 +259,7 @@ impl FixRecord {
                     used: o.used,
                     paths: o.paths,
                     timing: o.timing.map(|t| t.code().to_string()),
+                    refit_refusal: o.refit_refusal.map(|r| r.code().to_string()),
                     sigma_m: o.sigma_m.map(mm),
                     clipped_samples: (o.clipped_samples > 0).then_some(o.clipped_samples),
                 })
@@ -351,6 +355,7 @@ pub(crate) mod tests {
             used: true,
             paths: Some(1),
             timing: Some("refined".into()),
+            refit_refusal: Some("earlier_path".into()),
             sigma_m: Some(0.03),
             clipped_samples: Some(1),
         };

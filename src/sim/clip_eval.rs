@@ -16,7 +16,7 @@ use std::collections::BTreeMap;
 use crate::config::Config;
 use crate::core::arrivals::LocateHints;
 use crate::core::capture::{self, CaptureError, ChannelChoice, CLIP_LEVEL};
-use crate::core::pipeline::{Locator, CLIP_GUARD_SAMPLES};
+use crate::core::pipeline::{Locator, CLIP_GUARD_SAMPLES, MAX_TIMED_CLIPPED_SAMPLES};
 use crate::core::signal::chirp::Chirp;
 use crate::sim::eval::{case_rigs, is_wrong_and_good, FixErrors, RigCase, SeedSet};
 use crate::sim::tank::{Scenario, SimError, TankSimulator};
@@ -44,9 +44,6 @@ const TIMING_BINS: [(usize, usize); 9] = [
 /// [`format_timing`] prints, over a floor of [`SIGMA_FLOOR_SAMPLES`].
 const SIGMA_SLOPES: [f64; 3] = [0.03, 0.05, 0.08];
 const SIGMA_FLOOR_SAMPLES: f64 = 0.5;
-/// The coverage is counted up to this many clipped samples (the locator's limit for timing a
-/// chirp at all).
-const COVERAGE_MAX_CLIPPED: usize = 200;
 /// Where the fifth speaker of [`with_fifth_speaker`] stands (m): opposite S4, mid-depth.
 const FIFTH_SPEAKER_M: [f64; 3] = [-3.0, 1.5, 0.6];
 /// When the commands follow a five-speaker sequence (s), so that they start after its last chirp.
@@ -147,7 +144,7 @@ pub fn timing(config: &Config, seeds: u64, case: &RigCase, seed_set: SeedSet) ->
 
 /// The shifts binned by clipped count (rms, 95th and 99th percentile of |shift|, share beyond 3
 /// samples), then for each of [`SIGMA_SLOPES`] the share within 1.96 sigma up to
-/// [`COVERAGE_MAX_CLIPPED`] clipped samples.
+/// [`MAX_TIMED_CLIPPED_SAMPLES`] clipped samples.
 pub fn format_timing(case: &RigCase, seed_set: SeedSet, shifts: &[ClippedShift]) -> String {
     let mut out = format!(
         "{}, seed set {}: {} clipped chirps\nclipped    chirps  rms    p95    p99    >3 samples\n",
@@ -186,7 +183,7 @@ pub fn format_timing(case: &RigCase, seed_set: SeedSet, shifts: &[ClippedShift])
     for slope in SIGMA_SLOPES {
         let timed: Vec<&ClippedShift> = shifts
             .iter()
-            .filter(|s| s.clipped_samples <= COVERAGE_MAX_CLIPPED)
+            .filter(|s| s.clipped_samples <= MAX_TIMED_CLIPPED_SAMPLES)
             .collect();
         let within = timed
             .iter()

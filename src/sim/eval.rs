@@ -17,6 +17,7 @@ use rand_chacha::ChaCha8Rng;
 use crate::config::Config;
 use crate::core::arrivals::{LocateHints, Timing};
 use crate::core::pipeline::Locator;
+use crate::core::refine::{RefitCounts, Refusal};
 use crate::sim::rig::{Effect, Preset, RigEffects};
 use crate::sim::tank::{Scenario, TankSimulator};
 
@@ -158,6 +159,11 @@ pub struct SnrResult {
     /// Every heard arrival's error, by how it was timed ([`TIMINGS`] order), fix or not: where
     /// `pseudorange::REFIT_FAILED_SIGMA_M` comes from.
     pub arrival_errors: [ArrivalErrors; 3],
+    /// Heard arrivals whose last refit was refused, by reason ([`Refusal::ALL`] order), with
+    /// their errors.
+    pub refit_refusals: [ArrivalErrors; 4],
+    /// Every refit of the transmissions' recordings, and how it fared.
+    pub refits: RefitCounts,
     pub noise_only: usize,
     pub noise_only_fixes: usize,
     pub one_missing: usize,
@@ -364,6 +370,8 @@ pub fn evaluate_case(
             inside_vertical_95: 0,
             wrong_and_good: Vec::new(),
             arrival_errors: [ArrivalErrors::default(); 3],
+            refit_refusals: [ArrivalErrors::default(); 4],
+            refits: RefitCounts::default(),
             noise_only: 0,
             noise_only_fixes: 0,
             one_missing: 0,
@@ -379,11 +387,24 @@ pub fn evaluate_case(
                 scenario.drift_ppm = sample_clock_ppm;
                 let truth = sim.render(&scenario, &mut samples)?;
                 r.recordings += 1;
+                let before = *locator.refit_counts();
                 let out = locator.locate(&samples, &hints);
+                let refits = locator.refit_counts().since(&before);
+                r.refits.tried += refits.tried;
+                r.refits.kept_from_earlier_path += refits.kept_from_earlier_path;
+                r.refits
+                    .refused
+                    .iter_mut()
+                    .zip(refits.refused)
+                    .for_each(|(a, b)| *a += b);
                 for (speaker, true_sample) in out.speakers.iter().zip(&truth.direct_arrival_samples) {
                     if let (Some(sample), Some(timing)) = (speaker.arrival_sample, speaker.timing) {
                         let kind = TIMINGS.iter().position(|&t| t == timing).unwrap_or(0);
                         r.arrival_errors[kind].add(sample - true_sample);
+                        if let Some(why) = speaker.refit_refusal {
+                            let kind = Refusal::ALL.iter().position(|&w| w == why).unwrap_or(0);
+                            r.refit_refusals[kind].add(sample - true_sample);
+                        }
                     }
                 }
                 if let Some(s) = out.verdict.fix() {
@@ -454,6 +475,27 @@ pub fn format_wrong_fixes(config: &Config, results: &[SnrResult], case: &RigCase
             })
             .collect();
         out += &format!("arrival errors at {:.1} dB: {}\n", r.snr_db, kinds.join("; "));
+        let refusals: Vec<String> = Refusal::ALL
+            .iter()
+            .zip(&r.refit_refusals)
+            .map(|(why, e)| match e.count {
+                0 => format!("{} 0", why.code()),
+                n => format!("{} {n} rms {:.3} m", why.code(), e.rms() * m_per_sample),
+            })
+            .collect();
+        out += &format!("refit refusals at {:.1} dB: {}\n", r.snr_db, refusals.join("; "));
+        let refused: Vec<String> = Refusal::ALL
+            .iter()
+            .zip(&r.refits.refused)
+            .map(|(why, n)| format!("{} {n}", why.code()))
+            .collect();
+        out += &format!(
+            "refits at {:.1} dB: {} tried; refused {}; kept from an earlier path {}\n",
+            r.snr_db,
+            r.refits.tried,
+            refused.join(", "),
+            r.refits.kept_from_earlier_path
+        );
     }
     for r in results {
         for w in &r.wrong_and_good {
