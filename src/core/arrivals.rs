@@ -114,6 +114,9 @@ pub struct Arrival {
     pub timing: Timing,
     /// Why the last refit was not kept, when it was not ([`Timing::RefitFailed`]).
     pub refusal: Option<Refusal>,
+    /// The kept refit's Cramér–Rao bound of `sample` (samples), with every path it fitted
+    /// ([`crate::core::refine::Refined::sigma_samples`]); `None` unless [`Timing::Refined`].
+    pub refit_sigma_samples: Option<f64>,
 }
 
 /// How an arrival's time was found.
@@ -420,6 +423,7 @@ impl ArrivalDetector {
                         strongest_sample,
                         timing: Timing::FirstEstimate,
                         refusal: None,
+                        refit_sigma_samples: None,
                     })
                 });
             self.result.speakers.push(match arrival {

@@ -679,12 +679,14 @@ impl Locator {
                     arrival.paths = refined.paths;
                     arrival.timing = Timing::Refined;
                     arrival.refusal = None;
+                    arrival.refit_sigma_samples = Some(refined.sigma_samples);
                 }
                 Err(why) => {
                     // Its sigma changes: the fix must be solved again.
                     moved |= arrival.timing != Timing::RefitFailed;
                     arrival.timing = Timing::RefitFailed;
                     arrival.refusal = Some(why);
+                    arrival.refit_sigma_samples = None;
                 }
             }
         }

@@ -4,12 +4,12 @@
 //! and the receiver's sample-clock error (hinted, with its 1-sigma). Output: [`Measurement`]s for
 //! the solver, P_i = c·(s_i/Fs' − first_chirp − i·stagger), Fs' = Fs·(1 + ppm): the range from
 //! speaker i plus the common clock bias c·(transmission start on the recording's time axis). Each
-//! one's sigma combines the speaker's configured sigma with the Cramér–Rao bound for the measured
-//! SNR. A hinted error that is not exact makes the remaining ratio error a fifth unknown of the
+//! one's sigma combines the speaker's configured sigma with the Cramér–Rao bound of its timing
+//! (the refit's, with every path it fitted, when it was refit). A hinted error that is not exact makes the remaining ratio error a fifth unknown of the
 //! solver ([`SampleClockModel`]): it stretches P_i by c·(emission time)·ppm, 9 cm per 100 ppm
 //! over the 0.6 s from the first to the fourth chirp.
 
-use crate::core::arrivals::{Arrivals, LocateHints, SpeakerArrival, Timing};
+use crate::core::arrivals::{Arrival, Arrivals, LocateHints, SpeakerArrival, Timing};
 use crate::core::setup::Setup;
 use crate::core::solution::{Measurement, SampleClockModel};
 
@@ -65,11 +65,17 @@ pub fn crlb_sigma_m(setup: &Setup, snr_db: f64) -> f64 {
 /// it a common +0.10 m (the rig's group delays) that the clock bias absorbs.
 pub const REFIT_FAILED_SIGMA_M: f64 = 0.5;
 
-/// The 1-sigma (m) of an arrival's pseudorange: the speaker's configured sigma, the Cramér–Rao
-/// bound at its SNR and, when its refit failed, [`REFIT_FAILED_SIGMA_M`].
-pub fn sigma_m(setup: &Setup, index: usize, snr_db: f64, timing: Timing) -> f64 {
-    let measured = setup.speakers[index].sigma_m.hypot(crlb_sigma_m(setup, snr_db));
-    match timing {
+/// The 1-sigma (m) of an arrival's pseudorange: the speaker's configured sigma (the floor for
+/// what the model leaves out) and the Cramér–Rao bound of its timing: a kept refit's, with every
+/// path it fitted (a reflection overlapping the direct path widens it), else a lone path's at
+/// its SNR; when its refit failed, also [`REFIT_FAILED_SIGMA_M`].
+pub fn sigma_m(setup: &Setup, index: usize, arrival: &Arrival) -> f64 {
+    let timing = match arrival.refit_sigma_samples {
+        Some(samples) => samples * setup.sound_speed_m_s / setup.fs(),
+        None => crlb_sigma_m(setup, arrival.snr_db),
+    };
+    let measured = setup.speakers[index].sigma_m.hypot(timing);
+    match arrival.timing {
         Timing::RefitFailed => measured.hypot(REFIT_FAILED_SIGMA_M),
         Timing::FirstEstimate | Timing::Refined => measured,
     }
@@ -83,7 +89,7 @@ pub fn measurements(setup: &Setup, hints: &LocateHints, arrivals: &Arrivals, out
             out.push(Measurement {
                 speaker: i,
                 pseudorange_m: pseudorange_m(setup, hints, i, a.sample),
-                sigma_m: sigma_m(setup, i, a.snr_db, a.timing),
+                sigma_m: sigma_m(setup, i, a),
             });
         }
     }

@@ -177,6 +177,14 @@ pub struct Refined {
     pub sample: f64,
     /// Paths fitted.
     pub paths: usize,
+    /// The Cramér–Rao bound of `sample` (samples, 1-sigma) in the fitted model, every path's
+    /// amplitude estimated with it: a reflection overlapping the direct path widens it where a
+    /// lone path's bound at the same SNR would not. The reflections' delays are taken as known
+    /// (their predicted pattern), so it is a lower bound: in a dense six-path cluster 0.6 of
+    /// the refits' spread (a unit test below). With every delay free it was 1.2 times the spread
+    /// there, but on the ideal simulator it down-weighted arrivals that were right to the
+    /// millimetre, and 20 dB fixes grew fourfold (`fishloc eval`: p95 4.6 -> 18 cm).
+    pub sigma_samples: f64,
 }
 
 /// What a fitted path must hold.
@@ -322,7 +330,37 @@ impl PathRefiner {
                 return Err(Refusal::NotBetter);
             }
         }
-        Ok(Refined { sample, paths: k })
+        let sigma_samples = self.direct_delay_sigma(mf, noise_rms).ok_or(Refusal::IllPosed)?;
+        Ok(Refined {
+            sample,
+            paths: k,
+            sigma_samples,
+        })
+    }
+
+    /// The direct path's delay sigma (samples) from the fit's Fisher information at its optimum
+    /// ([`Refined::sigma_samples`]): with white noise of variance s² per sample the parameters'
+    /// covariance is s²·N⁻¹, N the Gauss–Newton normal matrix in the direct delay and every
+    /// amplitude, s² = σ_F² / (2·K(0)) for the fine correlation's noise rms σ_F. `None` when N
+    /// is singular.
+    fn direct_delay_sigma(&mut self, mf: &MatchedFilter, noise_rms: f64) -> Option<f64> {
+        self.normal_equations(mf);
+        let k = self.delays.len();
+        // The direct delay and every amplitude: rows 0 and k..3k of N.
+        let row = |i: usize| if i == 0 { 0 } else { k - 1 + i };
+        let n = 2 * k + 1;
+        for i in 0..n {
+            for j in 0..n {
+                self.damped[i * n + j] = self.normal[row(i) * MAX_PARAMS + row(j)];
+            }
+            self.rhs[i] = 0.0;
+        }
+        self.rhs[0] = 1.0;
+        if !real_cholesky_solve(&mut self.damped, &mut self.rhs, n) {
+            return None;
+        }
+        let sample_variance = noise_rms * noise_rms / (2.0 * f64::from(mf.band_kernel_at(0.0).re));
+        Some((sample_variance * self.rhs[0]).sqrt())
     }
 
     /// The largest residual correlation at the whole lags from [`PRECURSOR_SAMPLES`] to
@@ -738,7 +776,12 @@ mod tests {
 
     /// The chirp at `start` and each (delay, gain) path after it, plus white noise of rms `noise`.
     fn recording(chirp: &Chirp, start: f64, paths: &[(f64, f64)], noise: f32) -> Vec<f32> {
-        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        recording_seeded(chirp, start, paths, noise, 5)
+    }
+
+    /// [`recording`] with the noise drawn from `seed`.
+    fn recording_seeded(chirp: &Chirp, start: f64, paths: &[(f64, f64)], noise: f32, seed: u64) -> Vec<f32> {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
         let normal = rand_distr::Normal::new(0.0f32, noise).unwrap();
         let mut x: Vec<f32> = (0..4000).map(|_| rng.sample(normal)).collect();
         for &(delay, gain) in paths {
@@ -879,6 +922,51 @@ mod tests {
         assert!(
             strong.iter().all(|r| r.is_ok_and(|r| (r.sample - start).abs() < 0.05)),
             "{strong:?}"
+        );
+    }
+
+    #[test]
+    fn the_reported_sigma_bounds_the_spread_of_refits_over_noise() {
+        let (chirp, mf) = setup();
+        let noise = 0.01;
+        let noise_rms = noise * (2.0 * chirp.samples().iter().map(|v| v * v).sum::<f32>()).sqrt();
+        let settings = RefineSettings {
+            noise_rms: f64::from(noise_rms),
+            path_threshold: 3.0 * f64::from(noise_rms),
+            ..SETTINGS
+        };
+        let relative: Vec<f64> = CLUSTER.iter().map(|p| p.0).collect();
+        let mut refiner = PathRefiner::new(&mf);
+        let mut spread = |paths: &[(f64, f64)], relative: &[f64]| {
+            let start = 1500.3;
+            let (mut errors, mut sigmas) = (Vec::new(), Vec::new());
+            for seed in 0..200 {
+                let x = recording_seeded(&chirp, start, paths, noise, seed);
+                if let Ok(r) = refiner.refine(&mf, &x, start + 0.5, relative, &settings) {
+                    errors.push(r.sample - start);
+                    sigmas.push(r.sigma_samples);
+                }
+            }
+            assert!(errors.len() >= 190, "{} paths: {} refits", paths.len(), errors.len());
+            let rms = (errors.iter().map(|e| e * e).sum::<f64>() / errors.len() as f64).sqrt();
+            (rms, sigmas.iter().sum::<f64>() / sigmas.len() as f64)
+        };
+        // A lone path: the bound is the spread (measured 0.0140 and 0.0140 samples).
+        let (rms, sigma) = spread(&CLUSTER[..1], &relative[..1]);
+        assert!(
+            (rms / sigma - 1.0).abs() < 0.2,
+            "one path: rms {rms:.4} vs sigma {sigma:.4}"
+        );
+        // Six overlapping paths: the amplitudes' coupling widens it sixfold, but the reflections'
+        // delays are taken as known, so it stays below the spread (0.058 against 0.095).
+        let (rms, cluster_sigma) = spread(&CLUSTER, &relative);
+        assert!(
+            cluster_sigma > 3.0 * sigma,
+            "{cluster_sigma:.4} vs a lone path's {sigma:.4}"
+        );
+        assert!(
+            cluster_sigma <= rms && cluster_sigma >= 0.5 * rms,
+            "six paths: rms {rms:.4} vs sigma {cluster_sigma:.4}"
         );
     }
 }
