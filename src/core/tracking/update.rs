@@ -359,7 +359,9 @@ enum Mirror {
 /// has the same three ranges and fits as well but for the other observations and the prior.
 /// Each triple's mirror of `posterior` is priced by the MAP cost (no pass); one within
 /// 4 × [`IDENTIFY_MARGIN`] of the update's is refined by an iterated update started there, and
-/// compared. Mirrors within 3 sigma of the update (along the posterior) are the same minimum.
+/// compared; of the minima lower than the update's by the margin the lowest is kept, unless
+/// another is within the margin of it. Minima within 3 sigma of each other (along the
+/// posterior) are the same.
 fn mirror(
     state: &State,
     covariance: &Covariance,
@@ -387,7 +389,7 @@ fn mirror(
         return Mirror::Unique;
     };
     let at = posterior.state.fixed_rows::<3>(POSITION).into_owned();
-    let mut result = Mirror::Unique;
+    let mut lower = LowestMinimum::new();
     for a in 0..n {
         for b in a + 1..n {
             for c in b + 1..n {
@@ -415,14 +417,67 @@ fn mirror(
                 }
                 let there = cost.at(&other.state);
                 if there <= here - IDENTIFY_MARGIN {
-                    result = Mirror::Better(other);
+                    let best_at = |kept: &Posterior| kept.state.fixed_rows::<3>(POSITION).into_owned();
+                    let here_at = other.state.fixed_rows::<3>(POSITION).into_owned();
+                    lower.offer(there, other, |kept| {
+                        let apart = here_at - best_at(kept);
+                        apart.dot(&(information * apart)) < 9.0
+                    });
                 } else if there < here + IDENTIFY_MARGIN {
                     return Mirror::Ambiguous;
                 }
             }
         }
     }
-    result
+    match lower.chosen() {
+        None => Mirror::Unique,
+        Some(Some(other)) => Mirror::Better(other),
+        Some(None) => Mirror::Ambiguous,
+    }
+}
+
+/// The lowest of the minima the mirror probe found below the update's: another triple's mirror
+/// may land in a lower one still, or in one as low (then nothing tells them apart).
+struct LowestMinimum<T> {
+    best: Option<(f64, T)>,
+    /// A different minimum within [`IDENTIFY_MARGIN`] of the best.
+    tied: bool,
+}
+
+impl<T> LowestMinimum<T> {
+    fn new() -> LowestMinimum<T> {
+        LowestMinimum {
+            best: None,
+            tied: false,
+        }
+    }
+
+    /// Offers a minimum of cost `cost`; `same_as_best` says whether it is the kept one (mirrors
+    /// through two planes can reach the same minimum).
+    fn offer(&mut self, cost: f64, candidate: T, same_as_best: impl FnOnce(&T) -> bool) {
+        match &self.best {
+            None => self.best = Some((cost, candidate)),
+            Some((best, kept)) => {
+                let best = *best;
+                if same_as_best(kept) {
+                    if cost < best {
+                        self.best = Some((cost, candidate));
+                    }
+                } else if cost <= best - IDENTIFY_MARGIN {
+                    self.best = Some((cost, candidate));
+                    self.tied = false;
+                } else if cost < best + IDENTIFY_MARGIN {
+                    self.tied = true;
+                }
+            }
+        }
+    }
+
+    /// `None` when nothing was offered; `Some(None)` when the lowest is tied with another.
+    fn chosen(self) -> Option<Option<T>> {
+        let (_, best) = self.best?;
+        Some((!self.tied).then_some(best))
+    }
 }
 
 /// Gates and applies `observations`.
@@ -516,5 +571,38 @@ pub fn gate(state: &State, covariance: &Covariance, observations: &[Scalar], thr
         Some(accepted) => accepted,
         None if full.converged => Gated::Withheld(Withheld::Inconsistent),
         None => Gated::Withheld(Withheld::Unconverged),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Offers (cost, name, the name of the kept one it is the same minimum as).
+    fn lowest(offers: &[(f64, &'static str, Option<&'static str>)]) -> Option<Option<&'static str>> {
+        let mut lower = LowestMinimum::new();
+        for &(cost, name, same) in offers {
+            lower.offer(cost, name, |kept| same == Some(*kept));
+        }
+        lower.chosen()
+    }
+
+    #[test]
+    fn the_mirror_probe_keeps_the_lowest_minimum_not_the_last() {
+        assert_eq!(lowest(&[]), None);
+        assert_eq!(lowest(&[(-30.0, "b", None), (-12.0, "a", None)]), Some(Some("b")));
+        assert_eq!(lowest(&[(-12.0, "a", None), (-30.0, "b", None)]), Some(Some("b")));
+        // The same minimum reached through two planes is one, the lower of the two kept.
+        assert_eq!(
+            lowest(&[(-30.0, "b", None), (-31.0, "b2", Some("b"))]),
+            Some(Some("b2"))
+        );
+        // Two minima within the margin of each other: nothing tells them apart...
+        assert_eq!(lowest(&[(-30.0, "b", None), (-27.0, "c", None)]), Some(None));
+        // ...unless a third lies lower than both by the margin.
+        assert_eq!(
+            lowest(&[(-30.0, "b", None), (-27.0, "c", None), (-45.0, "d", None)]),
+            Some(Some("d"))
+        );
     }
 }
