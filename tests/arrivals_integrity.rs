@@ -11,6 +11,7 @@ use fishloc::core::arrivals::LocateHints;
 use fishloc::core::capture::{to_mono, ChannelChoice};
 use fishloc::core::pipeline::{Locator, Outcome, Status};
 use fishloc::io::wav::RecordingReader;
+use fishloc::sim::clip_eval::with_fifth_speaker;
 use fishloc::sim::disturbance::{apply, Disturbance, STAGGER_RATES_HZ};
 use fishloc::sim::tank::{Scenario, TankSimulator};
 
@@ -218,12 +219,7 @@ fn click_trains_at_the_stagger_are_no_signal() {
 
 #[test]
 fn a_silent_speaker_is_named_or_no_speaker_is() {
-    let mut config = config(4);
-    let mut fifth = config.speakers[3].clone();
-    fifth.name = "S5".into();
-    fifth.position_m = [-3.0, 1.5, 0.6];
-    config.speakers.push(fifth);
-    config.commands.at_s = 1.4;
+    let config = with_fifth_speaker(&config(4)).unwrap();
     let setup = config.setup();
     let sim = TankSimulator::new(&setup);
     let mut locator = Locator::new(&setup);

@@ -8,6 +8,7 @@ use fishloc::core::capture::{to_mono, ChannelChoice};
 use fishloc::core::geometry::distance;
 use fishloc::core::pipeline::{Locator, Outcome, Status};
 use fishloc::core::report::FixRecord;
+use fishloc::sim::clip_eval::with_fifth_speaker;
 use fishloc::sim::tank::{Scenario, TankSimulator};
 
 /// Metres per sample at the default 48 kHz and 1480 m/s.
@@ -97,12 +98,7 @@ fn one_of_four_chirps_clips_and_the_fix_stands_with_a_wider_sigma() {
 
 #[test]
 fn a_clipped_chirp_that_disagrees_is_excluded_with_five_speakers() {
-    let mut truth = Config::default();
-    let mut fifth = truth.speakers[3].clone();
-    fifth.name = "S5".into();
-    fifth.position_m = [-3.0, 1.5, 0.6];
-    truth.speakers.push(fifth);
-    truth.commands.at_s = 1.4;
+    let mut truth = with_fifth_speaker(&Config::default()).unwrap();
     // The sample clock known: with its ratio a fifth unknown, five speakers leave too little
     // redundancy to see a 0.5 m error on one of them (the fitted ratio takes much of it up).
     truth.solver.sample_clock_sigma_ppm = 0.0;
@@ -143,14 +139,10 @@ fn a_clipped_chirp_that_disagrees_is_excluded_with_five_speakers() {
 #[test]
 fn a_chirp_clipped_too_hard_is_left_out() {
     for speakers in [5, 4] {
-        let mut config = Config::default();
-        if speakers == 5 {
-            let mut fifth = config.speakers[3].clone();
-            fifth.name = "S5".into();
-            fifth.position_m = [-3.0, 1.5, 0.6];
-            config.speakers.push(fifth);
-            config.commands.at_s = 1.4;
-        }
+        let config = match speakers {
+            5 => with_fifth_speaker(&Config::default()).unwrap(),
+            _ => Config::default(),
+        };
         let setup = config.setup();
         let sim = TankSimulator::new(&setup);
         let mut locator = Locator::new(&setup);

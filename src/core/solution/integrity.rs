@@ -39,6 +39,19 @@ pub(super) fn residual_test(
     })
 }
 
+/// The fit of every measurement but `excluded`, assembled with its residual test.
+fn without(
+    settings: &SolverSettings,
+    measurements: &[Measurement],
+    previous: Option<&PreviousFix>,
+    excluded: usize,
+) -> Option<Solution> {
+    let mut used = vec![true; measurements.len()];
+    used[excluded] = false;
+    let fix = fit(settings, measurements, &used, None, previous).ok()?;
+    assemble(settings, measurements, used, Some(excluded), None, &fix).ok()
+}
+
 /// Refits without each measurement in turn; the subset with the smallest statistic wins if it
 /// passes its own test. Pseudoranges alone: see `super::solve_with_depth` for why not with a
 /// depth.
@@ -49,12 +62,7 @@ pub(super) fn exclude_one(
 ) -> Option<Solution> {
     let mut best: Option<Solution> = None;
     for excluded in 0..measurements.len() {
-        let mut used = vec![true; measurements.len()];
-        used[excluded] = false;
-        let Ok(fix) = fit(settings, measurements, &used, None, previous) else {
-            continue;
-        };
-        let Ok(candidate) = assemble(settings, measurements, used, Some(excluded), None, &fix) else {
+        let Some(candidate) = without(settings, measurements, previous, excluded) else {
             continue;
         };
         let statistic = |s: &Solution| s.residual_test.map_or(f64::INFINITY, |t| t.statistic);
@@ -83,12 +91,7 @@ pub(super) fn exclude_suspect(
     }
     let mut best: Option<Solution> = None;
     for &excluded in &named {
-        let mut used = vec![true; measurements.len()];
-        used[excluded] = false;
-        let Ok(fix) = fit(settings, measurements, &used, None, previous) else {
-            continue;
-        };
-        let Ok(candidate) = assemble(settings, measurements, used, Some(excluded), None, &fix) else {
+        let Some(candidate) = without(settings, measurements, previous, excluded) else {
             continue;
         };
         if candidate.residual_test.is_some_and(|t| !t.passed) {
