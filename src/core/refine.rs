@@ -105,8 +105,9 @@ const ZERO: Complex64 = Complex64::new(0.0, 0.0);
 /// Why a refit is not kept.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Refusal {
-    /// The fit is ill-posed: no usable start, a singular Gram matrix, or a delay out of the
-    /// block.
+    /// The fit is ill-posed: no usable start, a singular Gram matrix, a delay out of the block,
+    /// or a direct-path delay with no finite Cramér–Rao bound (a path the fit put within about
+    /// a sample and a half of it can take up its timing through its free amplitude).
     IllPosed,
     /// The fitted direct path is weaker than `first_path_fraction` of the strongest path, or
     /// the fit wandered beyond the shifts searched.
@@ -158,6 +159,29 @@ impl RefitCounts {
             Ok(_) => self.kept_from_earlier_path += u64::from(retry),
             Err(why) => self.refused[Refusal::ALL.iter().position(|w| w == why).unwrap_or(0)] += 1,
         }
+    }
+
+    /// Adds `other`'s counts.
+    pub fn add(&mut self, other: &RefitCounts) {
+        self.tried += other.tried;
+        self.refused.iter_mut().zip(other.refused).for_each(|(a, b)| *a += b);
+        self.kept_from_earlier_path += other.kept_from_earlier_path;
+    }
+
+    /// "N tried; refused earlier_path N, ...; kept from an earlier path N", as the evaluations
+    /// print it.
+    pub fn summary(&self) -> String {
+        let refused: Vec<String> = Refusal::ALL
+            .iter()
+            .zip(&self.refused)
+            .map(|(why, n)| format!("{} {n}", why.code()))
+            .collect();
+        format!(
+            "{} tried; refused {}; kept from an earlier path {}",
+            self.tried,
+            refused.join(", "),
+            self.kept_from_earlier_path
+        )
     }
 
     /// The counts since `before`.

@@ -11,6 +11,7 @@ use std::collections::BTreeMap;
 
 use crate::core::arrivals::LocateHints;
 use crate::core::pipeline::{Locator, Status};
+use crate::core::refine::RefitCounts;
 use crate::io::dataset::{Dataset, Expected, Truth};
 use crate::io::wav::{RecordingReader, WavError};
 use crate::sim::eval::{is_wrong_and_good, ErrorStats, FixErrors, WRONG_ERROR_M, WRONG_ERROR_RATIO};
@@ -26,6 +27,8 @@ pub struct Located {
     pub status: Status,
     pub reason_code: Option<&'static str>,
     pub fix: Option<ReportedFix>,
+    /// How its refits fared.
+    pub refits: RefitCounts,
 }
 
 /// A fix's position and its reported 95 % error (the record's `error_m`).
@@ -52,8 +55,10 @@ pub fn locate_all(dataset: &Dataset) -> Result<Vec<Located>, WavError> {
                 continue;
             }
             let capture = reader.read(&recording.path, config, &mut samples)?;
+            let before = *locator.refit_counts();
             let outcome = locator.locate_capture(&samples, &capture, &hints);
             *slot = Some(Located {
+                refits: locator.refit_counts().since(&before),
                 status: outcome.verdict.status(),
                 reason_code: outcome.verdict.reason_code(),
                 fix: outcome.verdict.fix().map(|s| ReportedFix {
@@ -68,6 +73,13 @@ pub fn locate_all(dataset: &Dataset) -> Result<Vec<Located>, WavError> {
         .into_iter()
         .map(|l| l.expect("every recording names one of the configurations"))
         .collect())
+}
+
+/// "refits: ..." over every recording ([`RefitCounts::summary`]).
+pub fn format_refits(located: &[Located]) -> String {
+    let mut all = RefitCounts::default();
+    located.iter().for_each(|l| all.add(&l.refits));
+    format!("refits: {}\n", all.summary())
 }
 
 /// How one recording's answer scores.
@@ -400,6 +412,7 @@ mod tests {
                 horizontal_95_m: h95,
                 vertical_95_m: v95,
             }),
+            refits: RefitCounts::default(),
         }
     }
 
@@ -408,6 +421,7 @@ mod tests {
             status: Status::Rejected,
             reason_code: Some(code),
             fix: None,
+            refits: RefitCounts::default(),
         }
     }
 
@@ -498,6 +512,7 @@ mod tests {
             status: Status::NoSignal,
             reason_code: Some("no_chirp"),
             fix: None,
+            refits: RefitCounts::default(),
         };
         let located = [nothing, fix_at([1.0, 0.0, 1.0], 0.01, 0.01), refused("residual")];
         let s = score(&truths, &located);

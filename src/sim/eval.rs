@@ -390,13 +390,7 @@ pub fn evaluate_case(
                 let before = *locator.refit_counts();
                 let out = locator.locate(&samples, &hints);
                 let refits = locator.refit_counts().since(&before);
-                r.refits.tried += refits.tried;
-                r.refits.kept_from_earlier_path += refits.kept_from_earlier_path;
-                r.refits
-                    .refused
-                    .iter_mut()
-                    .zip(refits.refused)
-                    .for_each(|(a, b)| *a += b);
+                r.refits.add(&refits);
                 for (speaker, true_sample) in out.speakers.iter().zip(&truth.direct_arrival_samples) {
                     if let (Some(sample), Some(timing)) = (speaker.arrival_sample, speaker.timing) {
                         let kind = TIMINGS.iter().position(|&t| t == timing).unwrap_or(0);
@@ -484,18 +478,7 @@ pub fn format_wrong_fixes(config: &Config, results: &[SnrResult], case: &RigCase
             })
             .collect();
         out += &format!("refit refusals at {:.1} dB: {}\n", r.snr_db, refusals.join("; "));
-        let refused: Vec<String> = Refusal::ALL
-            .iter()
-            .zip(&r.refits.refused)
-            .map(|(why, n)| format!("{} {n}", why.code()))
-            .collect();
-        out += &format!(
-            "refits at {:.1} dB: {} tried; refused {}; kept from an earlier path {}\n",
-            r.snr_db,
-            r.refits.tried,
-            refused.join(", "),
-            r.refits.kept_from_earlier_path
-        );
+        out += &format!("refits at {:.1} dB: {}\n", r.snr_db, r.refits.summary());
     }
     for r in results {
         for w in &r.wrong_and_good {

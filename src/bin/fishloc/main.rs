@@ -963,6 +963,9 @@ fn eval_dataset(config: &Config, dir: &Path, list: bool) -> anyhow::Result<()> {
         "{}",
         dataset_eval::format_scores(&dataset_eval::score(&truths, &located), list)
     );
+    if list {
+        print!("{}", dataset_eval::format_refits(&located));
+    }
     Ok(())
 }
 
