@@ -25,6 +25,8 @@ use serde_json::Value;
 /// How long gpsd and gpspipe get to start, and gpsd to report the last cycle: they take well
 /// under a second; a miss this long is a failure, not slowness.
 const PATIENCE: Duration = Duration::from_secs(20);
+/// gpspipe starts at most this many times before its subscription counts as failed.
+const SUBSCRIBE_TRIES: usize = 3;
 const CYCLES: usize = 6;
 const ORIGIN: TankOrigin = TankOrigin {
     latitude_deg: 54.3233,
@@ -183,13 +185,16 @@ fn session(fifth_speaker: bool, enough: impl Fn(&[Value], &[Value]) -> bool) -> 
     let dir = tempfile::tempdir().unwrap();
     let (udp_port, control_port) = (free_udp_port(), free_tcp_port());
     let _gpsd = start_gpsd(dir.path(), udp_port, control_port);
-    let (_pipe, lines) = start_gpspipe(control_port);
+    // WATCH answers the subscription: from here on gpsd reports to gpspipe. A gpspipe that
+    // connects while a loaded machine's gpsd is still starting up can exit at once (seen once
+    // in a full test run at load 4); a client tries again, and so does this one.
     let mut seen = Vec::new();
-    // WATCH answers the subscription: from here on gpsd reports to gpspipe.
-    assert!(
-        wait_for(&lines, "WATCH", &mut seen),
-        "gpspipe never subscribed: {seen:?}"
-    );
+    let (_pipe, lines) = (0..SUBSCRIBE_TRIES)
+        .find_map(|_| {
+            let (pipe, lines) = start_gpspipe(control_port);
+            wait_for(&lines, "WATCH", &mut seen).then_some((pipe, lines))
+        })
+        .unwrap_or_else(|| panic!("gpspipe never subscribed in {SUBSCRIBE_TRIES} tries: {seen:?}"));
     let config_path = dir.path().join("fishloc.toml");
     std::fs::write(&config_path, config(udp_port, fifth_speaker)).unwrap();
     let results = dir.path().join("results.jsonl");
