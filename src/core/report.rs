@@ -487,6 +487,7 @@ pub(crate) mod tests {
                     | Rejection::NonFinite
                     | Rejection::Diverged { .. }
                     | Rejection::GdopExceeded { .. }
+                    | Rejection::UnsettledGdop { .. }
                     | Rejection::OutsideTank { .. }
                     | Rejection::ResidualTestFailed { .. }
                     | Rejection::UnknownSpeaker { .. }

@@ -123,6 +123,7 @@ pub(super) fn iterate(
         start.push(0.0),
         |state| linearize(settings, model, measurements, used, depth, state),
         |step| step.fixed_rows::<4>(0).norm().max((step[4] * emission_span_m).abs()),
+        |state| super::unsettled(settings, measurements, used, depth, [state[0], state[1], state[2]]),
     )?;
     let (state, inverse) = (fit.state, fit.inverse);
     // The (x, y, z, b) block of the inverse is their covariance with the ratio unknown.

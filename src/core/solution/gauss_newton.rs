@@ -63,6 +63,7 @@ pub(super) fn iterate(
         start,
         |state| linearize(settings, measurements, used, depth, state),
         |step| step.norm(),
+        |state| super::unsettled(settings, measurements, used, depth, [state[0], state[1], state[2]]),
     )?;
     Ok(LeastSquaresFix {
         state: fit.state.into(),
@@ -86,12 +87,13 @@ pub(super) struct Converged<const D: usize> {
 /// The Gauss-Newton loop of both fits, over `D` unknowns: from `start`, steps solved from
 /// `linearize` (normal matrix, right-hand side, weighted residual sum of squares at a state)
 /// until one is shorter than `settings.convergence_m` by `step_m` (a step's length in metres), or
-/// `settings.max_iterations` steps were taken.
+/// `settings.max_iterations` steps were taken: then `unsettled` says why, from the last state.
 pub(super) fn converge<const D: usize>(
     settings: &SolverSettings,
     start: SVector<f64, D>,
     linearize: impl Fn(&SVector<f64, D>) -> (SMatrix<f64, D, D>, SVector<f64, D>, f64),
     step_m: impl Fn(&SVector<f64, D>) -> f64,
+    unsettled: impl Fn(&SVector<f64, D>) -> Rejection,
 ) -> Result<Converged<D>, Rejection> {
     let mut state = start;
     for iteration in 1..=settings.max_iterations {
@@ -121,9 +123,7 @@ pub(super) fn converge<const D: usize>(
             });
         }
     }
-    Err(Rejection::Diverged {
-        iterations: settings.max_iterations,
-    })
+    Err(unsettled(&state))
 }
 
 /// Normal matrix A^T W A, right-hand side A^T W r and sum(w r^2) at `state`; Jacobian rows are

@@ -168,6 +168,11 @@ pub enum Rejection {
     #[error("GDOP {gdop:.2} at the fix exceeds the limit {limit}")]
     GdopExceeded { gdop: f64, limit: f64 },
     #[error(
+        "the least-squares iteration did not settle within {iterations} iteration(s), and the GDOP where \
+         it ended, {gdop:.2}, exceeds the limit {limit}: no position fits the pseudoranges closely there"
+    )]
+    UnsettledGdop { gdop: f64, limit: f64, iterations: usize },
+    #[error(
         "fix ({:.3}, {:.3}, {:.3}) m lies outside the tank",
         position_m[0],
         position_m[1],
@@ -205,7 +210,7 @@ impl Rejection {
             Rejection::Degenerate => "degenerate",
             Rejection::NonFinite => "non_finite",
             Rejection::Diverged { .. } => "diverged",
-            Rejection::GdopExceeded { .. } => "gdop",
+            Rejection::GdopExceeded { .. } | Rejection::UnsettledGdop { .. } => "gdop",
             Rejection::OutsideTank { .. } => "outside_tank",
             Rejection::ResidualTestFailed { .. } => "residual_test",
             Rejection::UnknownSpeaker { .. } => "unknown_speaker",
@@ -533,6 +538,45 @@ fn used_rows<'a>(
             weight: 1.0 / (m.sigma_m * m.sigma_m),
         })
     })
+}
+
+/// Why an iteration that did not settle within `settings.max_iterations` is rejected, from
+/// where it ended: `gdop` when the GDOP there exceeds the limit (or is unbounded), for
+/// pseudoranges beyond the fold where no position fits them exactly have their least-squares
+/// minimum where the normal matrix is singular, and the iteration swings about it; `diverged`
+/// otherwise.
+pub(super) fn unsettled(
+    settings: &SolverSettings,
+    measurements: &[Measurement],
+    used: &[bool],
+    depth: Option<&DepthMeasurement>,
+    position_m: [f64; 3],
+) -> Rejection {
+    let diverged = Rejection::Diverged {
+        iterations: settings.max_iterations,
+    };
+    if !position_m.iter().all(|v| v.is_finite()) {
+        return diverged;
+    }
+    let speakers: Vec<[f64; 3]> = used_rows(settings, measurements, used)
+        .map(|r| r.position.into())
+        .collect();
+    let dop = match depth {
+        None => dop_at(&speakers, position_m),
+        Some(d) => dop::dop_with_depth(
+            &speakers,
+            position_m,
+            depth::dop_weight(used_rows(settings, measurements, used), d),
+        ),
+    };
+    match dop.map_or(f64::INFINITY, |d| d.gdop) {
+        gdop if gdop > settings.gdop_limit => Rejection::UnsettledGdop {
+            gdop,
+            limit: settings.gdop_limit,
+            iterations: settings.max_iterations,
+        },
+        _ => diverged,
+    }
 }
 
 /// Turns a converged fit into a [`Solution`] with DOPs, error radii, residuals and the residual test.

@@ -640,20 +640,41 @@ fn of_two_roots_within_each_others_error_the_more_precise_is_the_fix() {
 fn pseudoranges_no_position_fits_are_refused_for_their_gdop_not_as_degenerate() {
     // Simulated (`fishloc demo --position 3.2,0.3,2.0 --seed 3`, true GDOP 16.3): every arrival
     // within a sample, yet no position fits these four pseudoranges exactly; the best fit lies on
-    // the fold where the two roots meet.
-    let settings = authors();
-    let measurements: Vec<Measurement> = [764.467, 764.1949, 761.1033, 758.7886]
-        .iter()
-        .enumerate()
-        .map(|(speaker, &pseudorange_m)| Measurement {
-            speaker,
-            pseudorange_m,
-            sigma_m: SIGMA,
-        })
-        .collect();
-    let why = reason(solve(&settings, &measurements));
-    assert!(
-        matches!(why, Rejection::GdopExceeded { .. } | Rejection::Diverged { .. }),
-        "{why:?}"
-    );
+    // the fold where the two roots meet. And eval-dev's rec_091 (its geometry C, the receiver
+    // 1.3 m from S4 by the wall, true GDOP 24.5): the least-squares minimum sits where the normal
+    // matrix is singular, and Gauss-Newton swings about it without settling; that is `gdop` too,
+    // not `diverged`.
+    let geometry_c = vec![
+        [3.195, 1.1629, 1.05],
+        [-1.1629, 3.195, 1.65],
+        [-3.195, -1.1629, 1.3],
+        [1.1629, -3.195, 1.85],
+    ];
+    let cases = [
+        (authors().speakers, [764.467, 764.1949, 761.1033, 758.7886]),
+        (geometry_c, [1062.9066, 1063.8598, 1061.2429, 1058.5354]),
+    ];
+    for (speakers, pseudoranges) in cases {
+        let settings = SolverSettings { speakers, ..authors() };
+        let measurements: Vec<Measurement> = pseudoranges
+            .iter()
+            .enumerate()
+            .map(|(speaker, &pseudorange_m)| Measurement {
+                speaker,
+                pseudorange_m,
+                sigma_m: SIGMA,
+            })
+            .collect();
+        let why = reason(solve(&settings, &measurements));
+        assert_eq!(why.code(), "gdop", "{why:?}");
+        if let Rejection::UnsettledGdop {
+            gdop,
+            limit,
+            iterations,
+        } = why
+        {
+            assert!(gdop > limit && iterations == settings.max_iterations, "{why:?}");
+            assert!(why.to_string().contains("did not settle"), "{why}");
+        }
+    }
 }
