@@ -540,6 +540,28 @@ fn used_rows<'a>(
     })
 }
 
+/// The DOPs at `position_m` of the `used` measurements' speakers, and of the depth when there is
+/// one.
+fn dops_of_used(
+    settings: &SolverSettings,
+    measurements: &[Measurement],
+    used: &[bool],
+    depth: Option<&DepthMeasurement>,
+    position_m: [f64; 3],
+) -> Option<Dop> {
+    let speakers: Vec<[f64; 3]> = used_rows(settings, measurements, used)
+        .map(|r| r.position.into())
+        .collect();
+    match depth {
+        None => dop_at(&speakers, position_m),
+        Some(d) => dop::dop_with_depth(
+            &speakers,
+            position_m,
+            depth::dop_weight(used_rows(settings, measurements, used), d),
+        ),
+    }
+}
+
 /// Why an iteration that did not settle within `settings.max_iterations` is rejected, from
 /// where it ended: `gdop` when the GDOP there exceeds the limit (or is unbounded), for
 /// pseudoranges beyond the fold where no position fits them exactly have their least-squares
@@ -558,18 +580,7 @@ pub(super) fn unsettled(
     if !position_m.iter().all(|v| v.is_finite()) {
         return diverged;
     }
-    let speakers: Vec<[f64; 3]> = used_rows(settings, measurements, used)
-        .map(|r| r.position.into())
-        .collect();
-    let dop = match depth {
-        None => dop_at(&speakers, position_m),
-        Some(d) => dop::dop_with_depth(
-            &speakers,
-            position_m,
-            depth::dop_weight(used_rows(settings, measurements, used), d),
-        ),
-    };
-    match dop.map_or(f64::INFINITY, |d| d.gdop) {
+    match dops_of_used(settings, measurements, used, depth, position_m).map_or(f64::INFINITY, |d| d.gdop) {
         gdop if gdop > settings.gdop_limit => Rejection::UnsettledGdop {
             gdop,
             limit: settings.gdop_limit,
@@ -589,22 +600,13 @@ fn assemble(
     fix: &LeastSquaresFix,
 ) -> Result<Solution, Rejection> {
     let position_m = [fix.state[0], fix.state[1], fix.state[2]];
-    let used_speakers: Vec<[f64; 3]> = used_rows(settings, measurements, &used)
-        .map(|r| r.position.into())
-        .collect();
-    let dop = match depth {
-        None => dop_at(&used_speakers, position_m),
-        Some(d) => {
-            let weight = depth::dop_weight(used_rows(settings, measurements, &used), d);
-            dop::dop_with_depth(&used_speakers, position_m, weight)
-        }
-    }
-    // The speakers span 3D (checked before the fit): no DOPs at the fix means it sits on a speaker
-    // or where the directions to the speakers are dependent, at unbounded GDOP.
-    .ok_or(Rejection::GdopExceeded {
-        gdop: f64::INFINITY,
-        limit: settings.gdop_limit,
-    })?;
+    let dop = dops_of_used(settings, measurements, &used, depth, position_m)
+        // The speakers span 3D (checked before the fit): no DOPs at the fix means it sits on a speaker
+        // or where the directions to the speakers are dependent, at unbounded GDOP.
+        .ok_or(Rejection::GdopExceeded {
+            gdop: f64::INFINITY,
+            limit: settings.gdop_limit,
+        })?;
     let residuals_m = measurements
         .iter()
         .map(|m| match settings.speakers.get(m.speaker) {
@@ -617,7 +619,7 @@ fn assemble(
         .collect();
     let residual_test = integrity::residual_test(
         fix.chi_square,
-        observations(used_speakers.len(), depth),
+        observations(used_rows(settings, measurements, &used).count(), depth),
         settings.false_alarm_probability,
     );
     Ok(Solution {
