@@ -31,8 +31,8 @@ impl Tank {
         }
     }
 
-    /// Whether `p` lies inside the tank by at least `margin` (a negative margin admits points
-    /// just outside).
+    /// Whether `p` lies inside the tank or less than `margin` outside it (a negative margin asks
+    /// for a point that far inside).
     pub fn contains_with_margin(&self, p: [f64; 3], margin: f64) -> bool {
         if !p.iter().all(|v| v.is_finite()) {
             return false;

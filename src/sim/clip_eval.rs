@@ -2,8 +2,9 @@
 //! chirps used"). Prints figures; asserts nothing.
 //!
 //! Input: a config, seeds, a rig case and seed set as [`crate::sim::eval`] takes them. Each
-//! position of the seed set is rendered at [`SNR_DB`], scaled by a row of gains and clamped at
-//! full scale, as a microphone driven too hard records it.
+//! position of the seed set (or, for [`Placement::Washout`], a position next to each speaker)
+//! is rendered at [`SNR_DB`], scaled by a row of gains and clamped at full scale, as a
+//! microphone driven too hard records it.
 //! Output: [`timing`]: for every chirp with samples at full scale in the window the locator
 //! checks, how far its arrival moved from the same recording unscaled, binned by that count,
 //! and the share of those shifts a sigma growing with the count would hold ([`format_timing`]).
@@ -12,6 +13,10 @@
 //! fixes wrong and presented as good, and the refusals by reason ([`format_fixes`]).
 
 use std::collections::BTreeMap;
+
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, UnitSphere};
 
 use crate::config::Config;
 use crate::core::arrivals::LocateHints;
@@ -97,10 +102,52 @@ fn clamped(samples: &[f32], gain: f32) -> Vec<f32> {
     samples.iter().map(|v| (v * gain).clamp(-1.0, 1.0)).collect()
 }
 
+/// Where [`timing`] puts the receiver.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Placement {
+    /// The seed set's positions: clipping comes from the gain alone, every chirp alike.
+    SeedSet,
+    /// [`WASHOUT_RANGE_M`] from each speaker in turn, in a direction drawn per seed and speaker
+    /// (inside the tank): the one chirp that clips is the near speaker's, whose direct path
+    /// outweighs its reflections by the ratio of their ranges.
+    Washout,
+}
+
+/// How far from a speaker [`Placement::Washout`] puts the receiver (m): eval-dev's washout.
+pub const WASHOUT_RANGE_M: f64 = 0.3;
+
+/// The receiver positions of `placement` for `seed`, each with the speaker it is next to, if any.
+fn placements(config: &Config, placement: Placement, seed_set: SeedSet, seed: u64) -> Vec<([f64; 3], Option<usize>)> {
+    if placement == Placement::SeedSet {
+        return seed_set.positions(seed).into_iter().map(|p| (p, None)).collect();
+    }
+    let mut rng = ChaCha8Rng::seed_from_u64(0xC11F ^ (seed_set.noise_base() + seed));
+    // Clear of the walls by a margin, as a fish that swam there is.
+    let inside_by = -0.05;
+    config
+        .speakers
+        .iter()
+        .enumerate()
+        .filter_map(|(k, s)| {
+            (0..1000).find_map(|_| {
+                let d: [f64; 3] = UnitSphere.sample(&mut rng);
+                let p = [0, 1, 2].map(|a| s.position_m[a] + WASHOUT_RANGE_M * d[a]);
+                config.tank.contains_with_margin(p, inside_by).then_some((p, Some(k)))
+            })
+        })
+        .collect()
+}
+
 /// Each recording located unscaled and at each of [`TIMING_GAINS`] (by [`Locator::locate`],
 /// which weighs every chirp alike): the shift of every chirp heard in both that has samples at
-/// full scale in its window.
-pub fn timing(config: &Config, seeds: u64, case: &RigCase, seed_set: SeedSet) -> Result<Vec<ClippedShift>, SimError> {
+/// full scale in its window; with [`Placement::Washout`], of the near speaker's chirp only.
+pub fn timing(
+    config: &Config,
+    seeds: u64,
+    case: &RigCase,
+    seed_set: SeedSet,
+    placement: Placement,
+) -> Result<Vec<ClippedShift>, SimError> {
     let setup = config.setup();
     let hints = LocateHints::from_setup(&setup);
     let mut locator = Locator::new(&setup);
@@ -109,7 +156,7 @@ pub fn timing(config: &Config, seeds: u64, case: &RigCase, seed_set: SeedSet) ->
     let mut clean = Vec::new();
     for (seed, rig) in (0..seeds).zip(case_rigs(config, seeds, case, seed_set)) {
         let sim = TankSimulator::with_rig(&setup, rig);
-        for (i, &p) in seed_set.positions(seed).iter().enumerate() {
+        for (i, &(p, near)) in placements(config, placement, seed_set, seed).iter().enumerate() {
             let truth = sim.render(&scenario(seed_set, seed, i, p), &mut clean)?;
             let unscaled = locator.locate(&clean, &hints);
             for &gain in &TIMING_GAINS {
@@ -121,6 +168,9 @@ pub fn timing(config: &Config, seeds: u64, case: &RigCase, seed_set: SeedSet) ->
                     let (Some(a), Some(b)) = (o.arrival_sample, u.arrival_sample) else {
                         continue;
                     };
+                    if near.is_some_and(|n| n != k) {
+                        continue;
+                    }
                     // Around the true onset, so that the count does not move with the shift.
                     let start =
                         (truth.direct_arrival_samples[k].floor().max(0.0) as usize).saturating_sub(CLIP_GUARD_SAMPLES);
@@ -369,6 +419,22 @@ mod tests {
         assert!(row("11-25").is_none(), "empty bins are left out: {table}");
         // The 300-sample chirp is beyond the limit and not counted.
         assert!(table.contains("K = 0.05: 50.0 % of 2 shifts"), "{table}");
+    }
+
+    #[test]
+    fn washout_puts_the_receiver_inside_the_tank_next_to_each_speaker_in_turn() {
+        let config = Config::default();
+        let near = placements(&config, Placement::Washout, SeedSet::Tuning, 3);
+        assert_eq!(near.len(), config.speakers.len());
+        for (k, (p, speaker)) in near.iter().enumerate() {
+            assert_eq!(*speaker, Some(k));
+            let range = crate::core::geometry::distance(*p, config.speakers[k].position_m);
+            assert!((range - WASHOUT_RANGE_M).abs() < 1e-9, "{range}");
+            assert!(config.tank.contains_with_margin(*p, -0.05), "{p:?}");
+        }
+        assert_ne!(near, placements(&config, Placement::Washout, SeedSet::Tuning, 4));
+        let spread = placements(&config, Placement::SeedSet, SeedSet::Tuning, 3);
+        assert!(spread.iter().all(|(_, s)| s.is_none()));
     }
 
     #[test]

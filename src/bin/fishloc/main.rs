@@ -314,7 +314,8 @@ enum Command {
         track: Option<usize>,
         /// Instead: recordings at 30 dB scaled by gains up to 1000 and clamped at full scale
         /// (docs/ACCURACY.md, "Clipped chirps used"). `timing`: how far clipping moves each
-        /// clipped chirp's arrival, by samples clipped (tuning set by default); `fixes`: per gain
+        /// clipped chirp's arrival, by samples clipped (tuning set by default); `timing-washout`:
+        /// the same for the near chirp of a receiver 0.3 m from each speaker; `fixes`: per gain
         /// the fixes, their 95 % coverage, wrong and presented as good, and the refusals (report
         /// set by default; --list lists the wrong ones and those with a speaker excluded);
         /// `fixes-five-speakers`: the same with a fifth speaker. Takes --seeds, --effects (one
@@ -411,6 +412,7 @@ enum Command {
 #[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
 enum ClippingProbe {
     Timing,
+    TimingWashout,
     Fixes,
     FixesFiveSpeakers,
 }
@@ -1108,9 +1110,13 @@ fn eval_clipping(
         Some(_) => bail!("--clipping takes one --effects case"),
     };
     match probe {
-        ClippingProbe::Timing => {
+        ClippingProbe::Timing | ClippingProbe::TimingWashout => {
             let set = seed_set.unwrap_or(SeedSet::Tuning);
-            let shifts = clip_eval::timing(config, seeds, &case, set).context("cannot evaluate")?;
+            let placement = match probe {
+                ClippingProbe::Timing => clip_eval::Placement::SeedSet,
+                _ => clip_eval::Placement::Washout,
+            };
+            let shifts = clip_eval::timing(config, seeds, &case, set, placement).context("cannot evaluate")?;
             print!("{}", clip_eval::format_timing(&case, set, &shifts));
         }
         ClippingProbe::Fixes | ClippingProbe::FixesFiveSpeakers => {
