@@ -60,6 +60,55 @@ fn plot_of_a_recording_with_a_command_chirp_draws_a_png() {
 }
 
 #[test]
+fn plot_says_and_draws_what_locate_decides_of_a_clipped_recording() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (rec, clipped, png) = (
+        tmp.path().join("rec.wav"),
+        tmp.path().join("clipped.wav"),
+        tmp.path().join("clipped.png"),
+    );
+    let out = common::fishloc()
+        .args([
+            "simulate",
+            "--position",
+            "0.77,-0.77,1.87",
+            "--snr-db",
+            "30",
+            "--seed",
+            "3",
+            "-o",
+        ])
+        .arg(&rec)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    // Every chirp hundreds of samples at full scale: too hard to time.
+    let audio = wav::read(&rec).unwrap();
+    let mono: Vec<f32> = audio
+        .interleaved
+        .iter()
+        .step_by(audio.channels)
+        .map(|v| (v * 1000.0).clamp(-1.0, 1.0))
+        .collect();
+    wav::write_mono(&clipped, &mono, audio.sample_rate, OutputFormat::S32Stereo).unwrap();
+    let out = common::fishloc().arg("locate").arg(&clipped).output().unwrap();
+    let record: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(record["reason_code"], "clipped", "{record}");
+    let out = common::fishloc()
+        .arg("plot")
+        .arg(&clipped)
+        .arg("-o")
+        .arg(&png)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let said = String::from_utf8_lossy(&out.stdout);
+    let reason = record["reason"].as_str().unwrap();
+    assert!(said.contains(reason), "plot said {said:?}, locate {reason:?}");
+    assert_eq!(common::png_size(&png), recording_png_size());
+}
+
+#[test]
 fn plot_of_a_missing_file_names_it() {
     let tmp = tempfile::tempdir().unwrap();
     let out = common::fishloc()
@@ -96,7 +145,7 @@ fn the_command_panel_is_drawn_from_the_fixs_transmission_start() {
     let outcome = Locator::new(&setup).locate(&samples, &hints);
     let fix_start_s = CommandBank::new(&setup).transmission_start_s(&outcome).expect("a fix");
     let png = tmp.path().join("rec.png");
-    let panel = plot_recording(&config, &samples, &outcome, &png).unwrap();
+    let panel = plot_recording(&config, &samples, &outcome, &hints, &png).unwrap();
     assert_eq!(common::png_size(&png), recording_png_size());
     let CommandPanel::Heard {
         transmission_start_s,
@@ -167,7 +216,7 @@ fn without_a_fix_no_command_is_drawn_and_the_plot_says_so() {
         "{guessed:?}"
     );
     let png = tmp.path().join("rec.png");
-    let panel = plot_recording(&config, &samples, &outcome, &png).unwrap();
+    let panel = plot_recording(&config, &samples, &outcome, &hints, &png).unwrap();
     assert_eq!(panel, CommandPanel::NoFix);
     assert!(
         panel.caption(&config).contains("no fix: no command heard"),

@@ -221,6 +221,9 @@ pub struct ArrivalDetector {
     best_chosen: Vec<Option<(usize, f32)>>,
     /// Label shifts (in slots) of the other alignments that explain the best one's peaks.
     shifts: Vec<i64>,
+    /// The last recording's coarse threshold and winning alignment's start (coarse samples).
+    coarse_threshold: f32,
+    best_start: i64,
     /// The fine correlation around a chirp, by FFT.
     block: FineBlock,
     resolver: PathResolver,
@@ -278,6 +281,8 @@ impl ArrivalDetector {
             chosen: vec![None; n],
             best_chosen: vec![None; n],
             shifts: Vec::with_capacity(2 * n),
+            coarse_threshold: f32::INFINITY,
+            best_start: 0,
             block: mf.arrival_block(fine),
             resolver: PathResolver::new(setup.detection.max_paths, fine),
             result: Arrivals {
@@ -296,6 +301,10 @@ impl ArrivalDetector {
 
     /// Finds every speaker's arrival in `x`.
     pub fn detect(&mut self, mf: &mut MatchedFilter, x: &[f32], hints: &LocateHints) -> Result<&Arrivals, NoSignal> {
+        // Until this recording's search is done, there is none to show.
+        self.best_start = i64::MIN;
+        self.peaks.clear();
+        self.coarse_threshold = f32::INFINITY;
         let d = mf.decimation();
         let fs = self.fs * (1.0 + hints.sample_clock_ppm * 1e-6);
         let coarse_rate = fs / d as f64;
@@ -319,6 +328,7 @@ impl ArrivalDetector {
         let threshold = coarse_noise * db_to_amplitude(self.threshold_db);
         let reach = mf.template_len().div_ceil(d);
         chirp_shaped_peaks(envelope, threshold, reach, &mut self.energy, &mut self.peaks);
+        self.coarse_threshold = threshold;
         if self.peaks.is_empty() {
             let peak = envelope.iter().fold(0.0f32, |m, &v| m.max(v));
             return Err(NoSignal::NoChirp {
@@ -372,6 +382,7 @@ impl ArrivalDetector {
             }
         }
         let alignments = 1 + self.shifts.len();
+        self.best_start = best.start;
 
         let noise_rms = mf.fine_noise_from_coarse(coarse_noise);
         let path_threshold = noise_rms * db_to_amplitude(self.threshold_db);
@@ -432,6 +443,53 @@ impl ArrivalDetector {
             });
         }
         Ok(&self.result)
+    }
+}
+
+/// How [`ArrivalDetector::detect`] read the coarse envelope of its last recording: what
+/// `fishloc plot` draws of the sequence search. Indices are coarse envelope samples.
+#[derive(Debug, Clone)]
+pub struct SequenceSearch<'a> {
+    /// The detection threshold on the coarse envelope (infinite when the recording was too
+    /// short or silent to have one).
+    pub threshold: f32,
+    /// Peaks above it shaped like a chirp (index, envelope), by index: the only candidates.
+    pub chirp_shaped: &'a [(usize, f32)],
+    /// Per speaker, its slot under the winning alignment; empty when no peak was chirp-shaped.
+    pub slots: Vec<SearchedSlot>,
+}
+
+/// One speaker's slot of [`SequenceSearch`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SearchedSlot {
+    /// The slot's first and last coarse sample.
+    pub first: i64,
+    pub last: i64,
+    /// The peak (index, envelope) it took there, if any.
+    pub taken: Option<(usize, f32)>,
+}
+
+impl ArrivalDetector {
+    /// What the last [`ArrivalDetector::detect`] made of the sequence (for plots; allocates).
+    pub fn sequence_search(&self) -> SequenceSearch<'_> {
+        let slots = if self.best_start == i64::MIN {
+            Vec::new()
+        } else {
+            self.slots
+                .iter()
+                .zip(&self.best_chosen)
+                .map(|(&(first, last), &taken)| SearchedSlot {
+                    first: self.best_start + first,
+                    last: self.best_start + last,
+                    taken,
+                })
+                .collect()
+        };
+        SequenceSearch {
+            threshold: self.coarse_threshold,
+            chirp_shaped: &self.peaks,
+            slots,
+        }
     }
 }
 
@@ -833,6 +891,64 @@ mod detection_tests {
             );
             assert!(a.paths >= 2);
         }
+    }
+
+    #[test]
+    fn the_sequence_search_shows_the_slots_their_peaks_and_a_click_refused() {
+        let setup = crate::config::Config::default().setup();
+        let starts = nominal_starts([101.3, 57.75, 180.2, 33.5]);
+        let mut x = window(&setup, &starts, 7.0, -1.4, 0.01);
+        // A click between the first two chirps, loud enough to pass the threshold.
+        let click = (0.8 * 48000.0) as usize;
+        x[click] += 3.0;
+        x[click + 1] -= 3.0;
+        let mut mf = MatchedFilter::new(&Chirp::localization(&setup), x.len());
+        let mut det = ArrivalDetector::new(&setup, &mf);
+        let found = det
+            .detect(&mut mf, &x, &LocateHints::from_setup(&setup))
+            .unwrap()
+            .clone();
+        let search = det.sequence_search();
+        let d = mf.decimation() as f64;
+        assert_eq!(search.slots.len(), 4);
+        for (k, (slot, start)) in search.slots.iter().zip(&starts).enumerate() {
+            let (i, _) = slot.taken.unwrap_or_else(|| panic!("slot {k} took no peak"));
+            assert!(
+                (slot.first..=slot.last).contains(&(i as i64)),
+                "slot {k}: {i} outside {slot:?}"
+            );
+            // The slot's peak is its chirp's (the echo 7 samples behind shares the main lobe).
+            assert!(
+                (i as f64 * d - start.unwrap()).abs() < 3.0 * d,
+                "slot {k}: peak at {}",
+                i as f64 * d
+            );
+            let SpeakerArrival::Heard(a) = found.speakers[k] else {
+                panic!("speaker {k} missing")
+            };
+            assert!((a.sample - start.unwrap()).abs() < 0.25);
+        }
+        assert!(search.chirp_shaped.len() >= 4);
+        let click_coarse = (click as f64 / d).round() as usize;
+        let near_click = |i: usize| i.abs_diff(click_coarse) <= 2;
+        assert!(
+            mf.envelope()[click_coarse.saturating_sub(2)..=click_coarse + 2]
+                .iter()
+                .any(|&v| v >= search.threshold),
+            "the click stands above the threshold"
+        );
+        assert!(
+            !search.chirp_shaped.iter().any(|p| near_click(p.0)),
+            "{:?}",
+            search.chirp_shaped
+        );
+        // A recording too short to search shows no search, not the last one's.
+        assert!(det
+            .detect(&mut mf, &x[..100], &LocateHints::from_setup(&setup))
+            .is_err());
+        let search = det.sequence_search();
+        assert!(search.chirp_shaped.is_empty() && search.slots.is_empty());
+        assert!(search.threshold.is_infinite());
     }
 
     #[test]

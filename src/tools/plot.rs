@@ -1,14 +1,18 @@
 //! Plots of a recording: what the receiver heard and where it put each first arrival.
 //!
-//! Input: the recording (mono samples, DC removed), the configuration and the pipeline's
-//! [`Outcome`] for it.
+//! Input: the recording (mono samples, DC removed), the configuration, the hints it was located
+//! with and the pipeline's [`Outcome`] for it.
 //! Output: a PNG like the paper's Fig. 4: on top, the matched-filter envelope over the whole
-//! window normalised to its peak, the detection threshold, and each speaker's detected direct
-//! arrival, under a title (wrapped, a rejection's reason can be long) with the verdict: the fix,
+//! window normalised to its peak, the detection threshold, what the sequence search made of it
+//! (the first stage run again: each speaker's slot under the chosen alignment, shaded; the peak
+//! each slot took; chirp-shaped peaks no slot took; peaks above the threshold refused as not
+//! shaped like a chirp), and each speaker's detected direct arrival, under a title (wrapped, a
+//! rejection's reason can be long) with the verdict: the fix,
 //! its 95 % error and whether anything verified it, or the reason; below, one inset per speaker
 //! with the full-rate envelope around its chirp (direct path and reflections), the threshold and
 //! the arrival, captioned with what the locator decided about it (SNR, paths, how the arrival was
-//! timed, its sigma and residual, whether the fix used it); at the bottom, the command bank as
+//! timed, why a refit was refused, samples clipped, its sigma and residual, whether the fix used
+//! it); at the bottom, the command bank as
 //! [`CommandBank::hear`] hears it (the daemon and `locate` obey nothing else): each command
 //! filter's envelope over its search segment from the fix's transmission start, in dB above that
 //! filter's noise floor, the command threshold, when the command was due, and the decision; without
@@ -24,11 +28,12 @@
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
+use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::*;
 use plotters::style::FontStyle;
 
 use crate::config::Config;
-use crate::core::arrivals::LocateHints;
+use crate::core::arrivals::{ArrivalDetector, LocateHints, SequenceSearch};
 use crate::core::command::{CommandBank, CommandDecision, CommandHearing, CommandTrace};
 use crate::core::pipeline::{Outcome, SpeakerObservation};
 use crate::core::signal::chirp::Chirp;
@@ -91,12 +96,13 @@ fn speaker_colour(i: usize) -> RGBColor {
     COLOURS[i % COLOURS.len()]
 }
 
-/// Draws the recording's matched-filter output and detected arrivals to `path` (PNG); returns
-/// what its command panel shows.
+/// Draws the recording's matched-filter output and detected arrivals to `path` (PNG), as the
+/// locator saw them with `hints` and decided in `outcome`; returns what its command panel shows.
 pub fn plot_recording(
     config: &Config,
     samples: &[f32],
     outcome: &Outcome,
+    hints: &LocateHints,
     path: &Path,
 ) -> Result<CommandPanel, PlotError> {
     if samples.is_empty() {
@@ -109,17 +115,29 @@ pub fn plot_recording(
     };
     let e = |err: DrawingAreaErrorKind<_>| draw_err(err.to_string());
     let fs = config.fs();
-    let chirp = Chirp::localization(&config.setup());
+    let setup = config.setup();
+    let chirp = Chirp::localization(&setup);
     let mut filter = MatchedFilter::new(&chirp, samples.len());
-    filter.coarse(samples);
+    // The locator's own first stage, run again: what it made of the sequence.
+    let mut detector = ArrivalDetector::new(&setup, &filter);
+    if detector.detect(&mut filter, samples, hints).is_err() {
+        // No chirp-shaped peak (or too short, silent): the envelope is still worth a look.
+        filter.coarse(samples);
+    }
+    let search = detector.sequence_search();
     let envelope = filter.envelope();
     let decimation = filter.decimation() as f64;
+    let coarse_time_s = |m: f64| m * decimation / fs;
     let peak = envelope.iter().fold(0.0f32, |m, &v| m.max(v)).max(f32::MIN_POSITIVE);
     let mut sorted = envelope.to_vec();
     let mid = sorted.len() / 2;
     let coarse_noise = *sorted.select_nth_unstable_by(mid, f32::total_cmp).1 * RAYLEIGH_RMS_PER_MEDIAN;
     let threshold_ratio = 10f64.powf(config.detection.threshold_db / 20.0);
-    let coarse_threshold = f64::from(coarse_noise) * threshold_ratio / f64::from(peak);
+    let coarse_threshold = if search.threshold.is_finite() {
+        f64::from(search.threshold / peak)
+    } else {
+        f64::from(coarse_noise) * threshold_ratio / f64::from(peak)
+    };
 
     let root = BitMapBackend::new(path, recording_png_size()).into_drawing_area();
     root.fill(&WHITE).map_err(e)?;
@@ -141,6 +159,20 @@ pub fn plot_recording(
         .light_line_style(WHITE)
         .draw()
         .map_err(e)?;
+    // The winning alignment's slots, shaded under everything else.
+    for (i, slot) in search.slots.iter().enumerate() {
+        let span = (coarse_time_s(slot.first as f64), coarse_time_s(slot.last as f64));
+        let slot = chart
+            .draw_series([Rectangle::new(
+                [(span.0, 0.0), (span.1, 1.05)],
+                speaker_colour(i).mix(0.3).filled(),
+            )])
+            .map_err(e)?;
+        if i == 0 {
+            slot.label("each speaker's slot in the chosen alignment")
+                .legend(|(x, y)| Rectangle::new([(x, y - 5), (x + 20, y + 5)], speaker_colour(0).mix(0.25).filled()));
+        }
+    }
     // Arrival markers first, so the envelope's peaks stay visible on top of them.
     for (i, speaker) in outcome.speakers.iter().enumerate() {
         let Some(arrival) = speaker.arrival_sample else {
@@ -174,6 +206,8 @@ pub fn plot_recording(
             config.detection.threshold_db
         ))
         .legend(|(x, y)| PathElement::new([(x, y), (x + 20, y)], RGBColor(120, 120, 120)));
+    let reach = filter.template_len().div_ceil(filter.decimation());
+    draw_candidates(&mut chart, envelope, &search, peak, reach, &coarse_time_s).map_err(e)?;
     chart
         .configure_series_labels()
         .background_style(WHITE.mix(0.85))
@@ -244,9 +278,65 @@ pub fn plot_recording(
     Ok(panel)
 }
 
+/// The peaks the sequence search weighed, on the top chart: each one a slot took (a dot in its
+/// speaker's colour), chirp-shaped ones no slot took (a ring), and those above the threshold
+/// refused as not shaped like a chirp (a cross: a click, a step, an onset, a burst of noise;
+/// those within `reach` coarse samples of a chirp-shaped peak are its side lobes, not drawn).
+fn draw_candidates<DB: DrawingBackend>(
+    chart: &mut ChartContext<'_, DB, Cartesian2d<RangedCoordf64, RangedCoordf64>>,
+    envelope: &[f32],
+    search: &SequenceSearch<'_>,
+    peak: f32,
+    reach: usize,
+    coarse_time_s: &dyn Fn(f64) -> f64,
+) -> Result<(), DrawingAreaErrorKind<DB::ErrorType>> {
+    let at = |i: usize, v: f32| (coarse_time_s(i as f64), f64::from(v / peak));
+    let taken = |i: usize| search.slots.iter().position(|s| s.taken.is_some_and(|p| p.0 == i));
+    let chirp_shaped = |i: usize| search.chirp_shaped.binary_search_by_key(&i, |p| p.0).is_ok();
+    let n = envelope.len();
+    let refused: Vec<(f64, f64)> = (0..n)
+        .filter(|&i| {
+            let v = envelope[i];
+            v >= search.threshold
+                && (i == 0 || envelope[i - 1] <= v)
+                && (i + 1 == n || envelope[i + 1] < v)
+                && !chirp_shaped(i)
+                // Within a template's length of a chirp: its side lobes and reflections.
+                && !search.chirp_shaped.iter().any(|p| p.0.abs_diff(i) <= reach)
+        })
+        .map(|i| at(i, envelope[i]))
+        .collect();
+    let grey = RGBColor(90, 90, 90);
+    if !refused.is_empty() {
+        chart
+            .draw_series(refused.iter().map(|&p| Cross::new(p, 4, grey.stroke_width(1))))?
+            .label("above the threshold, refused: not shaped like a chirp")
+            .legend(move |(x, y)| Cross::new((x + 10, y), 4, grey.stroke_width(1)));
+    }
+    let untaken: Vec<(f64, f64)> = search
+        .chirp_shaped
+        .iter()
+        .filter(|p| taken(p.0).is_none())
+        .map(|&(i, v)| at(i, v))
+        .collect();
+    if !untaken.is_empty() {
+        chart
+            .draw_series(untaken.iter().map(|&p| Circle::new(p, 4, grey.stroke_width(1))))?
+            .label("chirp-shaped, taken by no slot (not the slot's strongest, or outside every slot)")
+            .legend(move |(x, y)| Circle::new((x + 10, y), 4, grey.stroke_width(1)));
+    }
+    chart.draw_series(
+        search
+            .chirp_shaped
+            .iter()
+            .filter_map(|&(i, v)| taken(i).map(|k| Circle::new(at(i, v), 4, speaker_colour(k).filled()))),
+    )?;
+    Ok(())
+}
+
 /// What the locator made of the recording: the fix with its 95 % error and whether anything
-/// verified it, or the status and the reason.
-fn describe_verdict(outcome: &Outcome) -> String {
+/// verified it, or the status and the reason: the plot's title, and what `fishloc plot` prints.
+pub fn describe_verdict(outcome: &Outcome) -> String {
     match outcome.verdict.fix() {
         Some(s) => format!(
             "fix ({:.3}, {:.3}, {:.3}) m, 95 % {:.3} m across / {:.3} m deep, GDOP {:.2}, {}",
@@ -282,6 +372,12 @@ fn describe_speaker(speaker: &SpeakerObservation) -> String {
     ];
     if let Some(timing) = speaker.timing {
         parts.push(timing.code().replace('_', " "));
+    }
+    if let Some(refusal) = speaker.refit_refusal {
+        parts.push(format!("refit refused ({})", refusal.code().replace('_', " ")));
+    }
+    if speaker.clipped_samples > 0 {
+        parts.push(format!("{} samples clipped", speaker.clipped_samples));
     }
     if let Some(sigma) = speaker.sigma_m {
         parts.push(format!("sigma {sigma:.2} m"));

@@ -891,7 +891,7 @@ fn locate(
                 #[cfg(feature = "tools")]
                 if let Some(dir) = plot_dir {
                     let png = tools::plot_path(dir, path);
-                    if let Err(e) = fishloc::tools::plot::plot_recording(&config, &samples, &outcome, &png) {
+                    if let Err(e) = fishloc::tools::plot::plot_recording(&config, &samples, &outcome, &hints, &png) {
                         eprintln!("fishloc: {e}");
                         failures.push(path.display().to_string());
                     }

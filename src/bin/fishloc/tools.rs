@@ -242,14 +242,18 @@ pub fn smooth(config: &Config, log_path: &Path, output: Option<&Path>) -> anyhow
 #[cfg(feature = "tools")]
 fn plot_recording(config: &Config, recording: &Path, output: &Path) -> anyhow::Result<()> {
     let mut samples = Vec::new();
-    fishloc::io::wav::RecordingReader::default().read(recording, config, &mut samples)?;
+    let capture = fishloc::io::wav::RecordingReader::default().read(recording, config, &mut samples)?;
     let mut locator = fishloc::core::pipeline::Locator::new(&config.setup());
-    let outcome = locator.locate(
-        &samples,
-        &fishloc::core::arrivals::LocateHints::from_setup(&config.setup()),
-    );
-    fishloc::tools::plot::plot_recording(config, &samples, &outcome, output)
+    let hints = fishloc::core::arrivals::LocateHints::from_setup(&config.setup());
+    // As `locate` does, so that the plot shows its decision (a clipped chirp included).
+    let outcome = locator.locate_capture(&samples, &capture, &hints);
+    fishloc::tools::plot::plot_recording(config, &samples, &outcome, &hints, output)
         .with_context(|| format!("cannot plot {}", recording.display()))?;
+    println!(
+        "{}: {}",
+        output.display(),
+        fishloc::tools::plot::describe_verdict(&outcome)
+    );
     Ok(())
 }
 
