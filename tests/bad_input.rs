@@ -1493,3 +1493,53 @@ fn every_bad_simulated_command_is_refused_by_name() {
     }
     assert!(failures.is_empty(), "{}", failures.join("\n"));
 }
+
+/// `fishloc eval --shadowed FACTOR` (a bench probe, docs/ACCURACY.md): a factor outside 0-1, or
+/// one that is no number, or several rig cases, is refused by name before anything is rendered;
+/// the control prints its table.
+#[test]
+fn every_bad_shadow_factor_is_refused_by_name() {
+    let rows: [(&str, &[&str], &str); 4] = [
+        (
+            "control: the direct paths at half their amplitude",
+            &["--shadowed", "0.5"],
+            "each speaker's direct path in turn at 0.5 of its amplitude",
+        ),
+        ("a factor above 1", &["--shadowed", "1.5"], "1.5 is not within 0-1"),
+        ("a factor that is no number", &["--shadowed", "half"], "not a number"),
+        (
+            "several rig cases",
+            &["--shadowed", "0.1", "--effects", "each"],
+            "--shadowed takes one --effects case",
+        ),
+    ];
+    let mut failures = Vec::new();
+    println!("| eval --shadowed | what the user sees |\n|---|---|");
+    for (input, extra, says) in rows {
+        let args: Vec<&std::ffi::OsStr> = ["eval", "--seeds", "1", "--snr-db", "20"]
+            .iter()
+            .chain(extra)
+            .map(std::ffi::OsStr::new)
+            .collect();
+        let r = run(&args);
+        let control = input.starts_with("control");
+        let first = if control {
+            r.stdout.lines().next().unwrap_or("")
+        } else {
+            r.stderr.lines().find(|l| !l.trim().is_empty()).unwrap_or("")
+        };
+        println!("| {input} | exit {}: `{first}` |", r.code.unwrap_or(-1));
+        let ok = if control {
+            r.code == Some(0) && r.stdout.contains(says)
+        } else {
+            r.code.is_some_and(|c| c != 0) && !r.stderr.contains("panicked") && r.stderr.contains(says)
+        };
+        if !ok {
+            failures.push(format!(
+                "{input}: expected {says:?}, got exit {:?}: {}",
+                r.code, r.stderr
+            ));
+        }
+    }
+    assert!(failures.is_empty(), "{}", failures.join("\n"));
+}

@@ -309,6 +309,7 @@ impl SimSource {
             seed: self.settings.seed ^ (k as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15),
             silent_speakers: self.settings.silent_speakers.clone(),
             extra: self.command_emissions(k),
+            shadowed: Vec::new(),
         }
     }
 

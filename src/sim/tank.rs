@@ -86,6 +86,10 @@ pub struct Scenario {
     pub silent_speakers: Vec<usize>,
     /// Emissions after (or besides) the localization sequence, e.g. command chirps.
     pub extra: Vec<Emission>,
+    /// Speakers (play order) whose direct path is shadowed, each with the factor (0-1) on its
+    /// amplitude: the fish's own body or a fitting in the way. Their reflections, which come
+    /// from elsewhere, and the noise (set by the unshadowed levels) stay as they were.
+    pub shadowed: Vec<(usize, f64)>,
 }
 
 impl Scenario {
@@ -101,6 +105,7 @@ impl Scenario {
             seed: 0,
             silent_speakers: Vec::new(),
             extra: Vec::new(),
+            shadowed: Vec::new(),
         }
     }
 }
@@ -137,6 +142,8 @@ pub enum SimError {
     ReceiverAtSpeaker { speaker: usize, range_m: f64 },
     #[error("scenario `{field}` is {value}: must be finite")]
     NonFinite { field: String, value: f64 },
+    #[error("scenario `shadowed`: speaker {speaker}'s factor {factor} is not within 0-1")]
+    BadShadow { speaker: usize, factor: f64 },
     #[error("scenario `snr_db` is {0}: must be finite or +inf (no noise)")]
     BadSnr(f64),
     #[error("scenario `drift_ppm` is {0}: must be within ±{MAX_DRIFT_PPM} ppm")]
@@ -374,7 +381,7 @@ impl TankSimulator {
         self.validate(scenario)?;
         let rate = self.fs * (1.0 + (scenario.drift_ppm + self.rig.clock_ppm) * 1e-6);
         let transmission_s = self.pre_roll_s + scenario.clock_offset_s;
-        let paths: Vec<Vec<Path>> = self
+        let mut paths: Vec<Vec<Path>> = self
             .speakers
             .iter()
             .map(|&s| {
@@ -383,6 +390,10 @@ impl TankSimulator {
                 p
             })
             .collect();
+        let noise_sigma = self.noise_sigma(scenario, &paths);
+        for &(speaker, factor) in &scenario.shadowed {
+            paths[speaker][0].gain *= factor;
+        }
 
         out.clear();
         out.resize(self.window_samples, 0.0);
@@ -433,7 +444,6 @@ impl TankSimulator {
             }
         }
 
-        let noise_sigma = self.noise_sigma(scenario, &paths);
         if noise_sigma > 0.0 {
             let pink = self.rig.pink_share;
             if pink > 0.0 {
@@ -556,6 +566,12 @@ impl TankSimulator {
                 Err(SimError::BadSpeaker { field, index, count })
             }
         };
+        for &(index, factor) in &scenario.shadowed {
+            speaker_ok("shadowed".into(), index)?;
+            if !(0.0..=1.0).contains(&factor) {
+                return Err(SimError::BadShadow { speaker: index, factor });
+            }
+        }
         for &index in &scenario.silent_speakers {
             speaker_ok("silent_speakers".into(), index)?;
         }
@@ -1006,6 +1022,41 @@ mod tests {
     }
 
     #[test]
+    fn a_shadow_scales_the_direct_path_alone() {
+        let config = Config::default();
+        let sim = TankSimulator::new(&config.setup());
+        let at = [0.4, -1.1, 0.9];
+        let echoes = Scenario {
+            multipath: true,
+            ..quiet(at)
+        };
+        let (whole, w) = render(&sim, &echoes);
+        let (shadowed, s) = render(
+            &sim,
+            &Scenario {
+                shadowed: vec![(1, 0.1)],
+                ..echoes.clone()
+            },
+        );
+        let (direct, d) = render(&sim, &quiet(at));
+        // Unscaled, the shadow took away 0.9 of speaker 1's direct path and nothing else.
+        let peak = direct.iter().fold(0.0f64, |m, &v| m.max(f64::from(v).abs())) / d.scale;
+        let worst = (0..whole.len())
+            .map(|n| {
+                let removed = f64::from(whole[n]) / w.scale - f64::from(shadowed[n]) / s.scale;
+                let slot_1 = (n as f64 - d.direct_arrival_samples[1]).abs() < 0.1 * FS;
+                let expected = if slot_1 {
+                    0.9 * f64::from(direct[n]) / d.scale
+                } else {
+                    0.0
+                };
+                (removed - expected).abs()
+            })
+            .fold(0.0f64, f64::max);
+        assert!(worst < 1e-4 * peak, "{worst} against a peak of {peak}");
+    }
+
+    #[test]
     fn silenced_speaker_leaves_noise_only() {
         let config = Config::default();
         let sim = TankSimulator::new(&config.setup());
@@ -1169,6 +1220,18 @@ mod tests {
             ..Scenario::at(inside)
         });
         assert!(e.contains("silent_speakers") && e.contains("speaker 4"), "{e}");
+        let e = refuse(Scenario {
+            shadowed: vec![(4, 0.1)],
+            ..Scenario::at(inside)
+        });
+        assert!(e.contains("shadowed") && e.contains("speaker 4"), "{e}");
+        for factor in [-0.1, 1.5, f64::NAN] {
+            let e = refuse(Scenario {
+                shadowed: vec![(1, factor)],
+                ..Scenario::at(inside)
+            });
+            assert!(e.contains("shadowed") && e.contains("not within 0-1"), "{e}");
+        }
         let emission = Emission {
             chirp: sim.chirp().clone(),
             speaker: 9,

@@ -327,6 +327,18 @@ enum Command {
             conflicts_with_all = ["negatives", "commands", "depth_aided", "track"]
         )]
         clipping: Option<ClippingProbe>,
+        /// Instead: each position with each speaker's direct path in turn scaled by this factor
+        /// (0-1; the fish's own body or a fitting in the way, its reflections untouched), at each
+        /// --snr-db: the fixes, their 95 % coverage, those wrong and presented as good (--list
+        /// lists them) and the refusals (docs/ACCURACY.md, "A shadowed direct path"). Takes
+        /// --seeds, --effects (one case; none by default) and --seed-set (report by default).
+        #[arg(
+            long,
+            value_name = "FACTOR",
+            value_parser = parse_shadow_factor,
+            conflicts_with_all = ["negatives", "commands", "depth_aided", "track", "clipping"]
+        )]
+        shadowed: Option<f64>,
     },
     /// Build the transmitter file (--write) and/or play it on every scheduled period (--play, Pi 4).
     Transmit {
@@ -718,6 +730,7 @@ fn main() -> ExitCode {
             depth_bias_m,
             track,
             clipping,
+            shadowed,
             list,
         } => load_config(config.as_deref()).and_then(|config| {
             if let Some(windows) = commands {
@@ -734,6 +747,9 @@ fn main() -> ExitCode {
             }
             if let Some(probe) = clipping {
                 return eval_clipping(&config, probe, seeds, effects.map(|c| c.0), seed_set, list);
+            }
+            if let Some(factor) = shadowed {
+                return eval_shadowed(&config, factor, &snr_db, seeds, effects.map(|c| c.0), seed_set, list);
             }
             if let Some(cycles) = track {
                 return eval_track(&config, cycles, &snr_db, effects.map(|c| c.0), seed_set);
@@ -1090,6 +1106,39 @@ fn eval_depth_aided(
         fishloc::sim::depth_eval::format_results(&case, set, depth_sigma_m, depth_bias_m, &results)
     );
     Ok(())
+}
+
+/// `eval --shadowed`: one case (the ideal rig by default), on the report set unless `--seed-set`
+/// says otherwise.
+fn eval_shadowed(
+    config: &Config,
+    factor: f64,
+    snr_db: &[f64],
+    seeds: u64,
+    cases: Option<Vec<fishloc::sim::eval::RigCase>>,
+    seed_set: Option<fishloc::sim::eval::SeedSet>,
+    list: bool,
+) -> anyhow::Result<()> {
+    use fishloc::sim::eval::{RigCase, SeedSet};
+    use fishloc::sim::shadow_eval;
+    let case = match cases.as_deref() {
+        None => RigCase::Ideal,
+        Some([case]) => case.clone(),
+        Some(_) => bail!("--shadowed takes one --effects case"),
+    };
+    let set = seed_set.unwrap_or(SeedSet::Report);
+    let rows = shadow_eval::evaluate(config, seeds, &case, set, snr_db, factor).context("cannot evaluate")?;
+    print!("{}", shadow_eval::format(&case, set, factor, &rows, list));
+    Ok(())
+}
+
+/// `--shadowed`: a factor on an amplitude, 0 to 1.
+fn parse_shadow_factor(text: &str) -> Result<f64, String> {
+    match text.parse::<f64>() {
+        Ok(v) if (0.0..=1.0).contains(&v) => Ok(v),
+        Ok(v) => Err(format!("{v} is not within 0-1")),
+        Err(e) => Err(format!("not a number: {e}")),
+    }
 }
 
 /// `eval --clipping`: one case (the ideal rig by default), on the tuning set for `timing` and the

@@ -1,0 +1,168 @@
+//! `fishloc eval --shadowed`: what a shadowed direct path does to the locator (docs/ACCURACY.md,
+//! "A shadowed direct path"). Prints figures; asserts nothing.
+//!
+//! Input: a config, seeds, a rig case and seed set as [`crate::sim::eval`] takes them, SNRs and
+//! a factor. Each position of the seed set is rendered with each speaker's direct path in turn
+//! scaled by the factor (the fish's own body or a fitting in the way: its reflections, arriving
+//! from elsewhere, are not), at each SNR.
+//! Output: per SNR, [`ShadowRow`]: the fixes, the coverage of their reported 95 % errors, the
+//! fixes wrong and presented as good (a reflection taken for the direct path), their errors,
+//! and the refusals by reason ([`format`]).
+
+use std::collections::BTreeMap;
+
+use crate::config::Config;
+use crate::core::arrivals::LocateHints;
+use crate::core::pipeline::Locator;
+use crate::sim::eval::{case_rigs, is_wrong_and_good, ErrorStats, FixErrors, RigCase, SeedSet};
+use crate::sim::tank::{Scenario, SimError, TankSimulator};
+
+/// What one SNR of [`evaluate`] gave.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ShadowRow {
+    pub snr_db: f64,
+    pub recordings: usize,
+    pub fixes: usize,
+    pub inside_horizontal_95: usize,
+    pub inside_vertical_95: usize,
+    pub wrong_and_good: usize,
+    /// 3D errors of the fixes (m).
+    pub errors_3d: Vec<f64>,
+    /// Why the others were refused, by reason code.
+    pub refusals: BTreeMap<String, usize>,
+    /// The fixes wrong and presented as good.
+    pub wrong: Vec<WrongFix>,
+}
+
+/// One fix of [`evaluate`] wrong and presented as good.
+#[derive(Debug, Clone, PartialEq)]
+pub struct WrongFix {
+    pub seed: u64,
+    /// The position's index in the seed set.
+    pub position: usize,
+    /// The speaker whose direct path was shadowed (play order).
+    pub shadowed: usize,
+    pub error_3d_m: f64,
+    /// Whether the fix passed a residual test (`None`: too few speakers for one), and which
+    /// speaker it excluded, if any.
+    pub residual_test_passed: Option<bool>,
+    pub excluded: Option<usize>,
+}
+
+/// Every position of `seed_set` for `seeds` rigs of `case`, with each speaker's direct path in
+/// turn at `factor` of its amplitude, at each of `snr_db`.
+pub fn evaluate(
+    config: &Config,
+    seeds: u64,
+    case: &RigCase,
+    seed_set: SeedSet,
+    snr_db: &[f64],
+    factor: f64,
+) -> Result<Vec<ShadowRow>, SimError> {
+    let setup = config.setup();
+    let hints = LocateHints::from_setup(&setup);
+    let mut locator = Locator::new(&setup);
+    let mut rows: Vec<ShadowRow> = snr_db
+        .iter()
+        .map(|&snr_db| ShadowRow {
+            snr_db,
+            recordings: 0,
+            fixes: 0,
+            inside_horizontal_95: 0,
+            inside_vertical_95: 0,
+            wrong_and_good: 0,
+            errors_3d: Vec::new(),
+            refusals: BTreeMap::new(),
+            wrong: Vec::new(),
+        })
+        .collect();
+    let mut samples = Vec::new();
+    for (seed, rig) in (0..seeds).zip(case_rigs(config, seeds, case, seed_set)) {
+        let sim = TankSimulator::with_rig(&setup, rig);
+        for (i, &p) in seed_set.positions(seed).iter().enumerate() {
+            for speaker in 0..config.speakers.len() {
+                for row in &mut rows {
+                    let mut scenario = Scenario::at(p);
+                    scenario.snr_db = row.snr_db;
+                    scenario.seed = seed_set.noise_base() + seed * 1000 + (i * 16 + speaker) as u64;
+                    scenario.clock_offset_s = ((scenario.seed * 7919) % 101) as f64 / 1000.0 - 0.05;
+                    scenario.shadowed = vec![(speaker, factor)];
+                    sim.render(&scenario, &mut samples)?;
+                    let out = locator.locate(&samples, &hints);
+                    row.recordings += 1;
+                    let Some(s) = out.verdict.fix() else {
+                        let code = out.verdict.reason_code().unwrap_or("none");
+                        *row.refusals.entry(code.to_string()).or_default() += 1;
+                        continue;
+                    };
+                    row.fixes += 1;
+                    let errors = FixErrors::between(s.position_m, p);
+                    let (h95, v95) = (s.error.horizontal_95_m, s.error.vertical_95_m);
+                    row.inside_horizontal_95 += usize::from(errors.horizontal <= h95);
+                    row.inside_vertical_95 += usize::from(errors.vertical <= v95);
+                    row.errors_3d.push(errors.error_3d);
+                    if is_wrong_and_good(&errors, h95, v95) {
+                        row.wrong_and_good += 1;
+                        row.wrong.push(WrongFix {
+                            seed,
+                            position: i,
+                            shadowed: speaker,
+                            error_3d_m: errors.error_3d,
+                            residual_test_passed: s.residual_test.as_ref().map(|t| t.passed),
+                            excluded: s.excluded,
+                        });
+                    }
+                }
+            }
+        }
+    }
+    Ok(rows)
+}
+
+/// A line naming the case, then one per SNR; with `list`, first one line per fix wrong and
+/// presented as good.
+pub fn format(case: &RigCase, seed_set: SeedSet, factor: f64, rows: &[ShadowRow], list: bool) -> String {
+    let mut out = String::new();
+    for r in rows.iter().filter(|_| list) {
+        for w in &r.wrong {
+            let test = match w.residual_test_passed {
+                None => "none",
+                Some(true) => "passed",
+                Some(false) => "failed",
+            };
+            out += &format!(
+                "WRONG snr={} seed={} i={} shadowed={} err={:.3} residual_test={test} excluded={}\n",
+                r.snr_db,
+                w.seed,
+                w.position,
+                w.shadowed,
+                w.error_3d_m,
+                w.excluded.map_or("-".to_string(), |e| e.to_string())
+            );
+        }
+    }
+    out += &format!(
+        "effects: {}, seed set {}, each speaker's direct path in turn at {factor} of its amplitude\n\
+         snr_db recordings fixes in_h95 in_v95 wrong_and_good 3D median/p95/max (m) refusals\n",
+        case.name(),
+        seed_set.name()
+    );
+    for r in rows {
+        let stats = ErrorStats::of(&mut r.errors_3d.clone()).map_or("-".to_string(), |s| {
+            format!("{:.4} / {:.4} / {:.4}", s.median, s.p95, s.max)
+        });
+        let pct = |n: usize| 100.0 * n as f64 / r.fixes.max(1) as f64;
+        out += &format!(
+            "{} {} {} {:.1}% {:.1}% {} {} {:?}\n",
+            r.snr_db,
+            r.recordings,
+            r.fixes,
+            pct(r.inside_horizontal_95),
+            pct(r.inside_vertical_95),
+            r.wrong_and_good,
+            stats,
+            r.refusals
+        );
+    }
+    out
+}
