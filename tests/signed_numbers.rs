@@ -122,6 +122,13 @@ const ROWS: &[(&str, &str, &str, &[&str], Expect)] = &[
     ("eval", "--snr-db", "-3", &["--seeds", "1"], Expect::Prints("\n  -3.0 ")),
     (
         "eval",
+        "--shadowed",
+        "-0.1",
+        &["--seeds", "1"],
+        Expect::Refuses("-0.1 is not within 0-1"),
+    ),
+    (
+        "eval",
         "--depth-aided",
         "-0.02",
         &[],

@@ -117,6 +117,8 @@ pub struct Arrival {
     /// The kept refit's Cramér–Rao bound of `sample` (samples), with every path it fitted
     /// ([`crate::core::refine::Refined::sigma_samples`]); `None` unless [`Timing::Refined`].
     pub refit_sigma_samples: Option<f64>,
+    /// The kept refit's [`crate::core::refine::Refined::precursor_sample`].
+    pub precursor_sample: Option<f64>,
 }
 
 /// How an arrival's time was found.
@@ -435,6 +437,7 @@ impl ArrivalDetector {
                         timing: Timing::FirstEstimate,
                         refusal: None,
                         refit_sigma_samples: None,
+                        precursor_sample: None,
                     })
                 });
             self.result.speakers.push(match arrival {

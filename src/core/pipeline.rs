@@ -1,8 +1,11 @@
 //! Pipeline: one recording → one [`Outcome`], chaining matched filter → arrivals →
 //! pseudoranges → solution, then `detection.refine_passes` times refine (each chirp re-fitted
 //! with the reflections the tank predicts at the latest position; a later pass leaves a
-//! well-heard chirp whose predicted paths barely moved) → pseudoranges → solution, with
-//! buffers and FFT plans made once in [`Locator::new`].
+//! well-heard chirp whose predicted paths barely moved) → pseudoranges → solution; then, where a
+//! kept refit has a weak path above the noise before its direct one (a shadowed direct path
+//! under a reflection?), the fix with that arrival moved there, when the multipath it predicts
+//! explains the chirps better by a margin, refined and solved again. Buffers and FFT plans are
+//! made once in [`Locator::new`].
 //!
 //! Input: mono samples (DC removed, see [`crate::core::capture`]) and [`LocateHints`].
 //! Output: a [`Verdict`], `Fix`, `NoSignal` (nothing heard: a valid answer) or `Rejected`
@@ -13,7 +16,7 @@
 
 use std::fmt::Display;
 
-use crate::core::arrivals::{self, ArrivalDetector, Arrivals, LocateHints, SpeakerArrival, Timing};
+use crate::core::arrivals::{self, Arrival, ArrivalDetector, Arrivals, LocateHints, SpeakerArrival, Timing};
 use crate::core::capture::{CaptureInfo, CLIP_LEVEL};
 use crate::core::geometry::Tank;
 use crate::core::propagation::{self, Path};
@@ -231,6 +234,15 @@ const CLIPPED_SIGMA_SAMPLES_PER_CLIPPED_SAMPLE: f64 = 0.05;
 /// that, so such a chirp is never used (the others may still give a fix; when they do not,
 /// `clipped` rejects it).
 pub const MAX_TIMED_CLIPPED_SAMPLES: usize = 200;
+/// A fix with one arrival moved to the weak path before it replaces the current fix only when
+/// the multipath it predicts explains this many times the energy (over every chirp) that the
+/// current fix's does: model error (the pulse's shape through the rig, walls a little off) grows
+/// with the signal, so the margin is relative. Measured on the tuning set's first three rigs at
+/// 20 dB (`fishloc eval --shadowed 0.1` and `1`, with an instrumented build): with every rig effect
+/// and nothing shadowed, no recording's best alternative exceeded 1.1 (2 of 149 exceeded 1.05);
+/// with a direct path at 0.1, 24 of 120 did on every rig effect and 44 of 68 on the ideal rig, each
+/// of those the shadowed chirp's.
+const EARLIER_PATH_ENERGY_RATIO: f64 = 1.1;
 /// How far inside the tank's boundaries reflections are predicted from, at least.
 const PREDICTION_MARGIN_M: f64 = 0.3;
 /// A later pass refits a chirp heard at least `REFIT_SNR_DB` above the noise only when one of
@@ -491,6 +503,9 @@ impl Locator {
             }
             solved = self.solve(hints);
         }
+        if let Some(moved) = self.weigh_earlier_paths(samples, hints, &solved) {
+            solved = moved;
+        }
         let arrivals = &self.arrivals;
         let names = self.setup.speakers.iter().map(|s| s.name.clone());
         let mut speakers: Vec<SpeakerObservation> = names
@@ -619,6 +634,96 @@ impl Locator {
         self.clipped.extend(counts);
     }
 
+    /// The energy the multipath predicted at `position` explains over every heard chirp, each
+    /// at its arrival; `None` when a pattern is ill-posed or the position not finite.
+    fn multipath_energy(&mut self, samples: &[f32], hints: &LocateHints, position: [f64; 3]) -> Option<f64> {
+        let receiver = inside(&self.setup.tank, position)?;
+        let samples_per_m = self.setup.fs() * (1.0 + hints.sample_clock_ppm * 1e-6) / self.setup.sound_speed_m_s;
+        let mut total = 0.0;
+        for (speaker, arrival) in self.setup.speakers.iter().zip(&self.arrivals.speakers) {
+            let SpeakerArrival::Heard(arrival) = arrival else {
+                continue;
+            };
+            predict_pattern(
+                &self.setup.tank,
+                speaker.position_m,
+                receiver,
+                samples_per_m,
+                &mut self.paths,
+                &mut self.relative,
+            );
+            total += self
+                .refiner
+                .pattern_energy(&self.filter, samples, arrival.sample, &self.relative)?;
+        }
+        Some(total)
+    }
+
+    /// Where a kept refit has a path above the noise before its direct one
+    /// ([`refine::Refined::precursor_sample`]), that path may be the true direct path, shadowed,
+    /// and the arrival a reflection: nothing in the pseudoranges tells (with four speakers any
+    /// four fit; `fishloc eval --shadowed`). The multipath does: each such chirp's arrival is
+    /// moved to its earlier path in turn and solved, and the fix whose predicted multipath
+    /// explains the most energy over every chirp, by more than [`EARLIER_PATH_ENERGY_RATIO`]
+    /// times the current fix's, is taken and refined from. Returns the new solution, if so.
+    fn weigh_earlier_paths(
+        &mut self,
+        samples: &[f32],
+        hints: &LocateHints,
+        solved: &Result<Solution, solution::Rejected>,
+    ) -> Option<Result<Solution, solution::Rejected>> {
+        let current = solved.as_ref().ok()?;
+        let candidate = |a: &SpeakerArrival| matches!(a, SpeakerArrival::Heard(a) if a.precursor_sample.is_some());
+        if !self.arrivals.speakers.iter().any(candidate) {
+            return None;
+        }
+        let here = self.multipath_energy(samples, hints, current.position_m)?;
+        let mut best: Option<(usize, f64, f64, [f64; 3])> = None;
+        for k in 0..self.arrivals.speakers.len() {
+            let SpeakerArrival::Heard(arrival) = self.arrivals.speakers[k] else {
+                continue;
+            };
+            let Some(earlier) = arrival.precursor_sample else {
+                continue;
+            };
+            self.arrivals.speakers[k] = SpeakerArrival::Heard(Arrival {
+                sample: earlier,
+                ..arrival
+            });
+            if let Ok(there) = self.solve(hints) {
+                if let Some(energy) = self.multipath_energy(samples, hints, there.position_m) {
+                    if energy > here * EARLIER_PATH_ENERGY_RATIO && best.is_none_or(|b| energy > b.2) {
+                        best = Some((k, earlier, energy, there.position_m));
+                    }
+                }
+            }
+            self.arrivals.speakers[k] = SpeakerArrival::Heard(arrival);
+        }
+        let Some((k, earlier, _, there)) = best else {
+            // The measurements (and their weights) of the current fix again.
+            let _ = self.solve(hints);
+            return None;
+        };
+        if let SpeakerArrival::Heard(arrival) = &mut self.arrivals.speakers[k] {
+            arrival.sample = earlier;
+            arrival.precursor_sample = None;
+        }
+        self.refit_counts.moved_to_earlier_path += 1;
+        let mut position = there;
+        let mut solved = self.solve(hints);
+        for _ in 0..self.setup.detection.refine_passes {
+            if !self.refine(samples, hints, position) {
+                break;
+            }
+            solved = self.solve(hints);
+            match solved.as_ref().map_or_else(|r| r.attempt.as_ref(), Some) {
+                Some(attempt) => position = attempt.position_m,
+                None => break,
+            }
+        }
+        Some(solved)
+    }
+
     /// Refits every heard chirp with the paths the tank predicts for a receiver at `position`
     /// (brought inside the tank first); false when no arrival moved and no refit newly failed.
     fn refine(&mut self, samples: &[f32], hints: &LocateHints, position: [f64; 3]) -> bool {
@@ -640,14 +745,14 @@ impl Locator {
             let SpeakerArrival::Heard(arrival) = arrival else {
                 continue;
             };
-            propagation::paths(&self.setup.tank, speaker.position_m, receiver, true, &mut self.paths);
-            let direct = self.paths[0].length_m;
-            self.relative.clear();
-            self.relative
-                .extend(self.paths.iter().map(|p| (p.length_m - direct) * samples_per_m));
-            self.relative.sort_by(f64::total_cmp);
-            self.relative
-                .dedup_by(|later, earlier| *later - *earlier < refine::MIN_SEPARATION_SAMPLES);
+            predict_pattern(
+                &self.setup.tank,
+                speaker.position_m,
+                receiver,
+                samples_per_m,
+                &mut self.paths,
+                &mut self.relative,
+            );
             let pattern = refine::modelled(&self.relative);
             let unchanged = arrival.snr_db >= REFIT_SNR_DB
                 && fitted.len() == pattern.len()
@@ -680,6 +785,7 @@ impl Locator {
                     arrival.timing = Timing::Refined;
                     arrival.refusal = None;
                     arrival.refit_sigma_samples = Some(refined.sigma_samples);
+                    arrival.precursor_sample = refined.precursor_sample;
                 }
                 Err(why) => {
                     // Its sigma changes: the fix must be solved again.
@@ -687,11 +793,30 @@ impl Locator {
                     arrival.timing = Timing::RefitFailed;
                     arrival.refusal = Some(why);
                     arrival.refit_sigma_samples = None;
+                    arrival.precursor_sample = None;
                 }
             }
         }
         moved
     }
+}
+
+/// Into `relative`: the delays (samples) after the direct path of every path from `speaker_m`
+/// to `receiver` in `tank`, sorted, paths closer than [`refine::MIN_SEPARATION_SAMPLES`] merged.
+fn predict_pattern(
+    tank: &Tank,
+    speaker_m: [f64; 3],
+    receiver: [f64; 3],
+    samples_per_m: f64,
+    paths: &mut Vec<propagation::Path>,
+    relative: &mut Vec<f64>,
+) {
+    propagation::paths(tank, speaker_m, receiver, true, paths);
+    let direct = paths[0].length_m;
+    relative.clear();
+    relative.extend(paths.iter().map(|p| (p.length_m - direct) * samples_per_m));
+    relative.sort_by(f64::total_cmp);
+    relative.dedup_by(|later, earlier| *later - *earlier < refine::MIN_SEPARATION_SAMPLES);
 }
 
 /// `p` moved to the nearest point at least [`PREDICTION_MARGIN_M`] inside `tank` (a fix on or

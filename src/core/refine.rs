@@ -38,7 +38,9 @@
 //!    the first estimate by a margin above what noise alone gains ([`Refusal::NotBetter`]). Without
 //!    the first, a fit can slide the pattern onto a reflection and stay there: on the
 //!    simulator's rig effects about one fix in 700 was a refit 11-22 samples late, presented as
-//!    good.
+//!    good. A kept refit reports the residual's peak before it when that stands above the
+//!    noise ([`Refined::precursor_sample`]), and [`PathRefiner::pattern_energy`] prices any
+//!    position's predicted pattern, so that the pipeline can weigh a shadowed direct path there.
 //!
 //! All buffers are sized in [`PathRefiner::new`]; refining allocates nothing.
 
@@ -149,6 +151,9 @@ pub struct RefitCounts {
     pub refused: [u64; 4],
     /// Refits from an earlier path that were kept.
     pub kept_from_earlier_path: u64,
+    /// Fixes whose arrival was moved to a weak earlier path by the multipath it predicts
+    /// ([`crate::core::pipeline`], a shadowed direct path).
+    pub moved_to_earlier_path: u64,
 }
 
 impl RefitCounts {
@@ -166,10 +171,11 @@ impl RefitCounts {
         self.tried += other.tried;
         self.refused.iter_mut().zip(other.refused).for_each(|(a, b)| *a += b);
         self.kept_from_earlier_path += other.kept_from_earlier_path;
+        self.moved_to_earlier_path += other.moved_to_earlier_path;
     }
 
-    /// "N tried; refused earlier_path N, ...; kept from an earlier path N", as the evaluations
-    /// print it.
+    /// "N tried; refused earlier_path N, ...; kept from an earlier path N; fixes moved to an
+    /// earlier path N", as the evaluations print it.
     pub fn summary(&self) -> String {
         let refused: Vec<String> = Refusal::ALL
             .iter()
@@ -177,10 +183,11 @@ impl RefitCounts {
             .map(|(why, n)| format!("{} {n}", why.code()))
             .collect();
         format!(
-            "{} tried; refused {}; kept from an earlier path {}",
+            "{} tried; refused {}; kept from an earlier path {}; fixes moved to an earlier path {}",
             self.tried,
             refused.join(", "),
-            self.kept_from_earlier_path
+            self.kept_from_earlier_path,
+            self.moved_to_earlier_path
         )
     }
 
@@ -190,6 +197,7 @@ impl RefitCounts {
             tried: self.tried - before.tried,
             refused: std::array::from_fn(|i| self.refused[i] - before.refused[i]),
             kept_from_earlier_path: self.kept_from_earlier_path - before.kept_from_earlier_path,
+            moved_to_earlier_path: self.moved_to_earlier_path - before.moved_to_earlier_path,
         }
     }
 }
@@ -209,6 +217,11 @@ pub struct Refined {
     /// there, but on the ideal simulator it down-weighted arrivals that were right to the
     /// millimetre, and 20 dB fixes grew fourfold (`fishloc eval`: p95 4.6 -> 18 cm).
     pub sigma_samples: f64,
+    /// Where the residual before the direct path peaks, when that peak stands above the noise
+    /// (`path_threshold`) though below what a direct path beside the strongest may be: a weak
+    /// path there may be the true direct one, shadowed, and this one a reflection
+    /// ([`crate::core::pipeline`] weighs the two by the multipath each fix predicts).
+    pub precursor_sample: Option<f64>,
 }
 
 /// What a fitted path must hold.
@@ -345,9 +358,11 @@ impl PathRefiner {
         // 3. Probation. An earlier path counts when it stands above the detection threshold and
         // is as strong as a direct path may be beside the strongest.
         let direct_could_be = path_threshold.max(first_path_fraction * strongest * f64::from(mf.kernel_peak()));
-        if self.precursor_peak(mf, sample) >= direct_could_be {
+        let precursor = self.precursor_peak(mf, sample);
+        if precursor >= direct_could_be {
             return Err(Refusal::EarlierPath);
         }
+        let precursor_sample = (precursor >= path_threshold).then_some(self.precursor_sample);
         if (sample - first).abs() > MOVE_TO_EARN_SAMPLES {
             let noise_gain = noise_rms * noise_rms / f64::from(mf.band_kernel_at(0.0).re);
             if gained < NOT_BETTER_MARGIN * noise_gain {
@@ -359,7 +374,30 @@ impl PathRefiner {
             sample,
             paths: k,
             sigma_samples,
+            precursor_sample,
         })
+    }
+
+    /// The energy of the chirp in `x` at `direct` that the pattern `relative` (delays after the
+    /// direct path, as [`PathRefiner::refine`] takes them) explains with its delays as predicted
+    /// and its amplitudes least squares: how well one position's predicted multipath accounts
+    /// for the chirp. The same units for any `direct`, so two positions' patterns compare.
+    /// `None` when the pattern is ill-posed.
+    pub fn pattern_energy(&mut self, mf: &MatchedFilter, x: &[f32], direct: f64, relative: &[f64]) -> Option<f64> {
+        if !direct.is_finite() || direct.abs() > 1e12 || relative.first() != Some(&0.0) {
+            return None;
+        }
+        self.block.compute(
+            x,
+            direct.round() as i64 - MAX_SHIFT_SAMPLES - FIT_MARGIN_SAMPLES - PRECURSOR_SAMPLES,
+        );
+        let pattern = modelled(relative);
+        self.delays.clear();
+        self.delays.extend(pattern.iter().map(|r| direct + r));
+        if !self.factor_gram(mf) {
+            return None;
+        }
+        self.shift_cost().map(|cost| -cost)
     }
 
     /// The direct path's delay sigma (samples) from the fit's Fisher information at its optimum
@@ -917,6 +955,45 @@ mod tests {
         assert!((earlier - start).abs() <= 1.0, "{earlier}");
         let refined = refiner.refine(&mf, &x, earlier, &[0.0, 20.0], &SETTINGS).unwrap();
         assert!((refined.sample - start).abs() < 0.1, "{refined:?}");
+    }
+
+    #[test]
+    fn a_weak_path_before_a_kept_refit_is_reported_and_the_true_pattern_explains_more() {
+        let (chirp, mf) = setup();
+        let start = 1650.2;
+        // A direct path shadowed to a tenth of its reflection 13 samples behind: too weak beside
+        // the strongest to refuse the refit on the reflection, but well above the noise.
+        let paths = [(0.0, 0.06), (13.0, 0.6), (29.0, -0.3)];
+        let x = recording(&chirp, start, &paths, 0.003);
+        let noise_rms = 0.003 * (2.0 * chirp.samples().iter().map(|v| v * v).sum::<f32>()).sqrt();
+        let settings = RefineSettings {
+            path_threshold: f64::from(noise_rms) * 5.0,
+            noise_rms: f64::from(noise_rms),
+            ..SETTINGS
+        };
+        let mut refiner = PathRefiner::new(&mf);
+        // The pattern of a fix that took the reflection for the direct path.
+        let wrong = [0.0, 16.0];
+        let refined = refiner.refine(&mf, &x, start + 13.0, &wrong, &settings).unwrap();
+        assert!((refined.sample - (start + 13.0)).abs() < 0.5, "{refined:?}");
+        let earlier = refined.precursor_sample.expect("the shadowed direct path is reported");
+        assert!((earlier - start).abs() <= 1.0, "{earlier}");
+        // The true pattern at the true start explains more of the chirp than the wrong one at
+        // the reflection, by about the weak path's share of the energy (0.06² of 0.06² + 0.6² +
+        // 0.3², 0.8 %; in a fix it is the other chirps' patterns that tell the two apart), and
+        // the wrong one slid early explains far less than either.
+        let truth: Vec<f64> = paths.iter().map(|p| p.0).collect();
+        let right = refiner.pattern_energy(&mf, &x, start, &truth).unwrap();
+        let taken = refiner.pattern_energy(&mf, &x, start + 13.0, &wrong).unwrap();
+        let slid = refiner.pattern_energy(&mf, &x, start, &wrong).unwrap();
+        let gained = right / taken - 1.0;
+        assert!((0.004..0.012).contains(&gained), "{right} {taken}");
+        assert!(slid < 0.8 * taken, "{slid} {taken}");
+        assert_eq!(refiner.pattern_energy(&mf, &x, f64::NAN, &truth), None);
+        // Without a weak path before it, nothing is reported.
+        let clean = recording(&chirp, start, &paths[1..], 0.003);
+        let refined = refiner.refine(&mf, &clean, start + 13.0, &wrong, &settings).unwrap();
+        assert_eq!(refined.precursor_sample, None, "{refined:?}");
     }
 
     #[test]

@@ -49,6 +49,17 @@ pub struct WrongFix {
     pub excluded: Option<usize>,
 }
 
+/// The recording of [`evaluate`] at position `index` of `seed_set` for `seed`, with `speaker`'s
+/// direct path at `factor`.
+pub fn scenario(seed_set: SeedSet, seed: u64, index: usize, speaker: usize, snr_db: f64, factor: f64) -> Scenario {
+    let mut scenario = Scenario::at(seed_set.positions(seed)[index]);
+    scenario.snr_db = snr_db;
+    scenario.seed = seed_set.noise_base() + seed * 1000 + (index * 16 + speaker) as u64;
+    scenario.clock_offset_s = ((scenario.seed * 7919) % 101) as f64 / 1000.0 - 0.05;
+    scenario.shadowed = vec![(speaker, factor)];
+    scenario
+}
+
 /// Every position of `seed_set` for `seeds` rigs of `case`, with each speaker's direct path in
 /// turn at `factor` of its amplitude, at each of `snr_db`.
 pub fn evaluate(
@@ -82,12 +93,7 @@ pub fn evaluate(
         for (i, &p) in seed_set.positions(seed).iter().enumerate() {
             for speaker in 0..config.speakers.len() {
                 for row in &mut rows {
-                    let mut scenario = Scenario::at(p);
-                    scenario.snr_db = row.snr_db;
-                    scenario.seed = seed_set.noise_base() + seed * 1000 + (i * 16 + speaker) as u64;
-                    scenario.clock_offset_s = ((scenario.seed * 7919) % 101) as f64 / 1000.0 - 0.05;
-                    scenario.shadowed = vec![(speaker, factor)];
-                    sim.render(&scenario, &mut samples)?;
+                    sim.render(&scenario(seed_set, seed, i, speaker, row.snr_db, factor), &mut samples)?;
                     let out = locator.locate(&samples, &hints);
                     row.recordings += 1;
                     let Some(s) = out.verdict.fix() else {

@@ -336,6 +336,7 @@ enum Command {
             long,
             value_name = "FACTOR",
             value_parser = parse_shadow_factor,
+            allow_hyphen_values = true,
             conflicts_with_all = ["negatives", "commands", "depth_aided", "track", "clipping"]
         )]
         shadowed: Option<f64>,
