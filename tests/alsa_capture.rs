@@ -172,23 +172,30 @@ fn file_plugin_samples_arrive_exactly_and_in_place() {
             assert_eq!(frame[0], expected, "frame {k} (fed frame {index}) changed on the way");
         }
         // Placed by the wall clock (about 0.2 ms off on an idle machine) to within scheduling
-        // latency, counted from when the feeder actually wrote the frames there: the largest
-        // lateness of the chunks around the window's start.
-        let start_chunk = (start_after_s * f64::from(FS)) as usize / CHUNK;
-        let feeder_late_s = lateness
-            .lock()
-            .unwrap()
-            .iter()
-            .take(start_chunk + 1)
-            .skip(start_chunk.saturating_sub(5))
-            .fold(0.0_f64, |late, &chunk| late.max(chunk));
-        let expected_first = (start_after_s - feeder_late_s) * f64::from(FS);
-        let error_ms = (first as f64 - expected_first) / f64::from(FS) * 1e3;
+        // latency, counted from when the feeder actually wrote the frames: the window's first
+        // frame is one written around its start time, between the last chunk written
+        // `AROUND_S` before it and the first written `AROUND_S` after, give or take `AROUND_S`.
+        // (A feeder 0.3 s late writes the frames due then, not those of the start's own index.)
+        const AROUND_S: f64 = 0.02;
+        let late = lateness.lock().unwrap();
+        let written_s = |j: usize| (j * CHUNK) as f64 / f64::from(FS) + late[j];
+        let before = (0..late.len())
+            .rev()
+            .find(|&j| written_s(j) <= start_after_s - AROUND_S)
+            .unwrap_or(0);
+        let after = (0..late.len())
+            .find(|&j| written_s(j) >= start_after_s + AROUND_S)
+            .unwrap_or(late.len());
+        let slack = AROUND_S * f64::from(FS);
+        let (lo, hi) = ((before * CHUNK) as f64 - slack, ((after + 1) * CHUNK) as f64 + slack);
         assert!(
-            error_ms > -30.0 && error_ms < 30.0 + feeder_late_s * 1e3,
-            "window starts {error_ms:.1} ms off (the feeder was {:.1} ms late there)",
-            feeder_late_s * 1e3
+            (lo..=hi).contains(&(first as f64)),
+            "window starts at fed frame {first}, outside {lo}..{hi} (chunks {before}..{after} were written \
+             around its start, {:.1} / {:.1} ms late)",
+            late.get(before).map_or(0.0, |l| l * 1e3),
+            late.get(after).map_or(0.0, |l| l * 1e3)
         );
+        drop(late);
         firsts.push(first);
     }
     // The first window holds the whole chirp, at the offset its time says.

@@ -103,7 +103,11 @@ pub struct Config {
     /// The tracking filter's predecessor's section, refused when present.
     #[serde(default, skip_serializing, rename = "drift")]
     retired_drift: Option<toml::Value>,
+    /// Absent (a config written before the tracking filter): the shipped defaults.
+    #[serde(default = "shipped_tracking")]
     pub tracking: TrackingConfig,
+    /// Absent (a config written before the search window): the shipped defaults.
+    #[serde(default = "shipped_acquisition")]
     pub acquisition: AcquisitionConfig,
     pub fins: FinsConfig,
     pub commands: CommandSettings,
@@ -118,6 +122,16 @@ pub struct Config {
     /// The acoustic clock as a reference clock for chrony; absent: nothing sent.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub chrony: Option<ChronyConfig>,
+}
+
+/// The `[tracking]` of config/fishloc.toml.
+fn shipped_tracking() -> TrackingConfig {
+    Config::default().tracking
+}
+
+/// The `[acquisition]` of config/fishloc.toml.
+fn shipped_acquisition() -> AcquisitionConfig {
+    Config::default().acquisition
 }
 
 impl Default for Config {

@@ -71,7 +71,7 @@ pub(super) fn validate_acquisition(acquisition: &AcquisitionConfig) -> Result<()
 #[cfg(test)]
 mod tests {
     use super::super::testing::{edited, refused};
-    use super::super::Config;
+    use super::super::{Config, DEFAULT_TOML};
 
     #[test]
     fn the_schedule_parses_and_is_validated_by_name() {
@@ -87,6 +87,35 @@ mod tests {
             t.replace("[acquisition]\n", &format!("{old}\n[acquisition]\n"))
         }));
         assert!(e.contains("key `drift`") && e.contains("tracking filter"), "{e}");
+    }
+
+    #[test]
+    fn a_config_from_before_tracking_and_acquisition_takes_their_shipped_defaults() {
+        // config/fishloc.toml without its [tracking] and [acquisition] sections (each ends where
+        // the next section's comments begin).
+        let without = |t: &str| {
+            let cut = |t: &str, from: &str, to: &str| {
+                let (a, b) = (t.find(from).unwrap(), t.find(to).unwrap());
+                format!("{}{}", &t[..a], &t[b..])
+            };
+            let t = cut(t, "[tracking]\n", "[acquisition]\n");
+            cut(&t, "[acquisition]\n", "[fins]\n")
+        };
+        assert!(!without(DEFAULT_TOML).contains("[tracking]"));
+        assert!(!without(DEFAULT_TOML).contains("[acquisition]"));
+        let older = edited(without).unwrap();
+        let shipped = Config::default();
+        assert_eq!(
+            older.acquisition.lost_after_cycles,
+            shipped.acquisition.lost_after_cycles
+        );
+        assert_eq!(older.tracking.reinit_after, shipped.tracking.reinit_after);
+        assert_eq!(older.tracking.gate_probability, shipped.tracking.gate_probability);
+        // An older config's [drift] is then what it is told about, not a missing [tracking].
+        let e = refused(edited(|t| {
+            without(t).replace("[fins]\n", "[drift]\nwindow = 30\n\n[fins]\n")
+        }));
+        assert!(e.contains("key `drift`") && e.contains("delete the section"), "{e}");
     }
 
     #[test]
