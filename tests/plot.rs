@@ -15,30 +15,41 @@ use fishloc::tools::plot::{plot_recording, recording_png_size, CommandPanel};
 fn plot_command_draws_a_png() {
     let tmp = tempfile::tempdir().unwrap();
     let (rec, png) = (tmp.path().join("rec.wav"), tmp.path().join("rec.png"));
+    simulate(&rec, "25");
+    plot(&rec, &png);
+}
+
+/// `fishloc simulate` of a receiver at (0.77, -0.77, 1.87) m at `snr_db` into `rec`.
+fn simulate(rec: &std::path::Path, snr_db: &str) {
     let out = common::fishloc()
         .args([
             "simulate",
             "--position",
             "0.77,-0.77,1.87",
             "--snr-db",
-            "25",
+            snr_db,
             "--seed",
             "3",
             "-o",
         ])
-        .arg(&rec)
+        .arg(rec)
         .output()
         .unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+}
+
+/// `fishloc plot REC -o PNG`: a PNG of the documented size; what it printed.
+fn plot(rec: &std::path::Path, png: &std::path::Path) -> String {
     let out = common::fishloc()
         .arg("plot")
-        .arg(&rec)
+        .arg(rec)
         .arg("-o")
-        .arg(&png)
+        .arg(png)
         .output()
         .unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    assert_eq!(common::png_size(&png), fishloc::tools::plot::recording_png_size());
+    assert_eq!(common::png_size(png), recording_png_size());
+    String::from_utf8_lossy(&out.stdout).into_owned()
 }
 
 #[test]
@@ -67,21 +78,7 @@ fn plot_says_and_draws_what_locate_decides_of_a_clipped_recording() {
         tmp.path().join("clipped.wav"),
         tmp.path().join("clipped.png"),
     );
-    let out = common::fishloc()
-        .args([
-            "simulate",
-            "--position",
-            "0.77,-0.77,1.87",
-            "--snr-db",
-            "30",
-            "--seed",
-            "3",
-            "-o",
-        ])
-        .arg(&rec)
-        .output()
-        .unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    simulate(&rec, "30");
     // Every chirp hundreds of samples at full scale: too hard to time.
     let audio = wav::read(&rec).unwrap();
     let mono: Vec<f32> = audio
@@ -94,18 +91,9 @@ fn plot_says_and_draws_what_locate_decides_of_a_clipped_recording() {
     let out = common::fishloc().arg("locate").arg(&clipped).output().unwrap();
     let record: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(record["reason_code"], "clipped", "{record}");
-    let out = common::fishloc()
-        .arg("plot")
-        .arg(&clipped)
-        .arg("-o")
-        .arg(&png)
-        .output()
-        .unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    let said = String::from_utf8_lossy(&out.stdout);
+    let said = plot(&clipped, &png);
     let reason = record["reason"].as_str().unwrap();
     assert!(said.contains(reason), "plot said {said:?}, locate {reason:?}");
-    assert_eq!(common::png_size(&png), recording_png_size());
 }
 
 #[test]

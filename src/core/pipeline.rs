@@ -634,11 +634,16 @@ impl Locator {
         self.clipped.extend(counts);
     }
 
+    /// Recording samples per metre of path, at the hinted sample clock.
+    fn samples_per_m(&self, hints: &LocateHints) -> f64 {
+        self.setup.fs() * (1.0 + hints.sample_clock_ppm * 1e-6) / self.setup.sound_speed_m_s
+    }
+
     /// The energy the multipath predicted at `position` explains over every heard chirp, each
     /// at its arrival; `None` when a pattern is ill-posed or the position not finite.
     fn multipath_energy(&mut self, samples: &[f32], hints: &LocateHints, position: [f64; 3]) -> Option<f64> {
         let receiver = inside(&self.setup.tank, position)?;
-        let samples_per_m = self.setup.fs() * (1.0 + hints.sample_clock_ppm * 1e-6) / self.setup.sound_speed_m_s;
+        let samples_per_m = self.samples_per_m(hints);
         let mut total = 0.0;
         for (speaker, arrival) in self.setup.speakers.iter().zip(&self.arrivals.speakers) {
             let SpeakerArrival::Heard(arrival) = arrival else {
@@ -730,7 +735,7 @@ impl Locator {
         let Some(receiver) = inside(&self.setup.tank, position) else {
             return false;
         };
-        let samples_per_m = self.setup.fs() * (1.0 + hints.sample_clock_ppm * 1e-6) / self.setup.sound_speed_m_s;
+        let samples_per_m = self.samples_per_m(hints);
         let settings = RefineSettings {
             first_path_fraction: self.setup.detection.first_path_fraction,
             path_threshold: f64::from(self.arrivals.noise_rms) * 10f64.powf(self.setup.detection.threshold_db / 20.0),

@@ -1094,10 +1094,9 @@ fn eval_depth_aided(
     if !(depth_sigma_m.is_finite() && depth_sigma_m > 0.0) {
         bail!("--depth-aided {depth_sigma_m}: the depth's 1-sigma must be a positive number of metres");
     }
-    let (case, default_set) = match cases.as_deref() {
+    let (case, default_set) = match one_case(cases.as_deref(), "--depth-aided")? {
         None => (RigCase::Ideal, SeedSet::Paper),
-        Some([case]) => (case.clone(), SeedSet::Report),
-        Some(_) => bail!("--depth-aided takes one --effects case"),
+        Some(case) => (case, SeedSet::Report),
     };
     let set = seed_set.unwrap_or(default_set);
     let results = fishloc::sim::depth_eval::evaluate(config, snr_db, seeds, &case, set, depth_sigma_m, depth_bias_m)
@@ -1122,15 +1121,23 @@ fn eval_shadowed(
 ) -> anyhow::Result<()> {
     use fishloc::sim::eval::{RigCase, SeedSet};
     use fishloc::sim::shadow_eval;
-    let case = match cases.as_deref() {
-        None => RigCase::Ideal,
-        Some([case]) => case.clone(),
-        Some(_) => bail!("--shadowed takes one --effects case"),
-    };
+    let case = one_case(cases.as_deref(), "--shadowed")?.unwrap_or(RigCase::Ideal);
     let set = seed_set.unwrap_or(SeedSet::Report);
     let rows = shadow_eval::evaluate(config, seeds, &case, set, snr_db, factor).context("cannot evaluate")?;
     print!("{}", shadow_eval::format(&case, set, factor, &rows, list));
     Ok(())
+}
+
+/// The one `--effects` case a probe takes (`None`: none given); several are refused, naming `probe`.
+fn one_case(
+    cases: Option<&[fishloc::sim::eval::RigCase]>,
+    probe: &str,
+) -> anyhow::Result<Option<fishloc::sim::eval::RigCase>> {
+    match cases {
+        None => Ok(None),
+        Some([case]) => Ok(Some(case.clone())),
+        Some(_) => bail!("{probe} takes one --effects case"),
+    }
 }
 
 /// `--shadowed`: a factor on an amplitude, 0 to 1.
@@ -1154,11 +1161,7 @@ fn eval_clipping(
 ) -> anyhow::Result<()> {
     use fishloc::sim::clip_eval;
     use fishloc::sim::eval::{RigCase, SeedSet};
-    let case = match cases.as_deref() {
-        None => RigCase::Ideal,
-        Some([case]) => case.clone(),
-        Some(_) => bail!("--clipping takes one --effects case"),
-    };
+    let case = one_case(cases.as_deref(), "--clipping")?.unwrap_or(RigCase::Ideal);
     match probe {
         ClippingProbe::Timing | ClippingProbe::TimingWashout => {
             let set = seed_set.unwrap_or(SeedSet::Tuning);
@@ -1194,11 +1197,7 @@ fn eval_track(
     seed_set: Option<fishloc::sim::eval::SeedSet>,
 ) -> anyhow::Result<()> {
     use fishloc::sim::track_eval::{evaluate, TrackEval};
-    let rendered = match cases.as_deref() {
-        None => None,
-        Some([case]) => Some((case.clone(), snr_db.first().copied().unwrap_or(20.0))),
-        Some(_) => bail!("--track takes one --effects case"),
-    };
+    let rendered = one_case(cases.as_deref(), "--track")?.map(|case| (case, snr_db.first().copied().unwrap_or(20.0)));
     let run = TrackEval {
         cycles,
         seed_set: seed_set.unwrap_or(fishloc::sim::eval::SeedSet::Report),
