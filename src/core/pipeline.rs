@@ -238,10 +238,12 @@ pub const MAX_TIMED_CLIPPED_SAMPLES: usize = 200;
 /// the multipath it predicts explains this many times the energy (over every chirp) that the
 /// current fix's does: model error (the pulse's shape through the rig, walls a little off) grows
 /// with the signal, so the margin is relative. Measured on the tuning set's first three rigs at
-/// 20 dB (`fishloc eval --shadowed 0.1` and `1`, with an instrumented build): with every rig effect
-/// and nothing shadowed, no recording's best alternative exceeded 1.1 (2 of 149 exceeded 1.05);
-/// with a direct path at 0.1, 24 of 120 did on every rig effect and 44 of 68 on the ideal rig, each
-/// of those the shadowed chirp's.
+/// 20 dB (`fishloc eval --shadowed 1 --effects all --seeds 3 --seed-set tuning --snr-db 20`, and
+/// `--shadowed 0.1`, which print how many fixes' best alternative exceeded each ratio): with
+/// every rig effect and nothing shadowed, of 175 fixes weighed 9 had an alternative above 1.02, 2
+/// above 1.05, none above 1.1; with a direct path at 0.1, 28 of 161 above 1.1 (every effect) and
+/// 45 of 74 (ideal rig), each of them the shadowed chirp's (an instrumented build compared them
+/// with the truth).
 const EARLIER_PATH_ENERGY_RATIO: f64 = 1.1;
 /// How far inside the tank's boundaries reflections are predicted from, at least.
 const PREDICTION_MARGIN_M: f64 = 0.3;
@@ -684,6 +686,7 @@ impl Locator {
         }
         let here = self.multipath_energy(samples, hints, current.position_m)?;
         let mut best: Option<(usize, f64, f64, [f64; 3])> = None;
+        let mut best_ratio = 0.0f64;
         for k in 0..self.arrivals.speakers.len() {
             let SpeakerArrival::Heard(arrival) = self.arrivals.speakers[k] else {
                 continue;
@@ -697,6 +700,7 @@ impl Locator {
             });
             if let Ok(there) = self.solve(hints) {
                 if let Some(energy) = self.multipath_energy(samples, hints, there.position_m) {
+                    best_ratio = best_ratio.max(energy / here);
                     if energy > here * EARLIER_PATH_ENERGY_RATIO && best.is_none_or(|b| energy > b.2) {
                         best = Some((k, earlier, energy, there.position_m));
                     }
@@ -704,6 +708,7 @@ impl Locator {
             }
             self.arrivals.speakers[k] = SpeakerArrival::Heard(arrival);
         }
+        self.refit_counts.count_weighed(best_ratio);
         let Some((k, earlier, _, there)) = best else {
             // The measurements (and their weights) of the current fix again.
             let _ = self.solve(hints);

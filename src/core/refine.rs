@@ -154,7 +154,15 @@ pub struct RefitCounts {
     /// Fixes whose arrival was moved to a weak earlier path by the multipath it predicts
     /// ([`crate::core::pipeline`], a shadowed direct path).
     pub moved_to_earlier_path: u64,
+    /// Fixes where such a move was weighed, and of them those whose best alternative explained
+    /// more than each of [`ALTERNATIVE_RATIOS`] times the fix's multipath energy.
+    pub weighed: u64,
+    pub alternative_above: [u64; ALTERNATIVE_RATIOS.len()],
 }
+
+/// The ratios of an alternative fix's multipath energy to the fix's that [`RefitCounts`] counts
+/// (the pipeline's margin is one of them).
+pub const ALTERNATIVE_RATIOS: [f64; 4] = [1.02, 1.05, 1.1, 1.2];
 
 impl RefitCounts {
     /// Counts one refit's result; `retry` when it started from an earlier path.
@@ -172,21 +180,43 @@ impl RefitCounts {
         self.refused.iter_mut().zip(other.refused).for_each(|(a, b)| *a += b);
         self.kept_from_earlier_path += other.kept_from_earlier_path;
         self.moved_to_earlier_path += other.moved_to_earlier_path;
+        self.weighed += other.weighed;
+        self.alternative_above
+            .iter_mut()
+            .zip(other.alternative_above)
+            .for_each(|(a, b)| *a += b);
     }
 
-    /// "N tried; refused earlier_path N, ...; kept from an earlier path N; fixes moved to an
-    /// earlier path N", as the evaluations print it.
+    /// Counts one fix whose earlier paths were weighed, the best alternative's energy `ratio`
+    /// times the fix's (0 when none was solved).
+    pub fn count_weighed(&mut self, ratio: f64) {
+        self.weighed += 1;
+        for (count, above) in self.alternative_above.iter_mut().zip(ALTERNATIVE_RATIOS) {
+            *count += u64::from(ratio > above);
+        }
+    }
+
+    /// "N tried; refused earlier_path N, ...; kept from an earlier path N; earlier paths weighed
+    /// in N fixes, ...; fixes moved to an earlier path N", as the evaluations print it.
     pub fn summary(&self) -> String {
         let refused: Vec<String> = Refusal::ALL
             .iter()
             .zip(&self.refused)
             .map(|(why, n)| format!("{} {n}", why.code()))
             .collect();
+        let above: Vec<String> = ALTERNATIVE_RATIOS
+            .iter()
+            .zip(&self.alternative_above)
+            .map(|(ratio, n)| format!("x{ratio} {n}"))
+            .collect();
         format!(
-            "{} tried; refused {}; kept from an earlier path {}; fixes moved to an earlier path {}",
+            "{} tried; refused {}; kept from an earlier path {}; earlier paths weighed in {} fixes, the \
+             best alternative's multipath energy above {}; fixes moved to an earlier path {}",
             self.tried,
             refused.join(", "),
             self.kept_from_earlier_path,
+            self.weighed,
+            above.join(", "),
             self.moved_to_earlier_path
         )
     }
@@ -198,6 +228,8 @@ impl RefitCounts {
             refused: std::array::from_fn(|i| self.refused[i] - before.refused[i]),
             kept_from_earlier_path: self.kept_from_earlier_path - before.kept_from_earlier_path,
             moved_to_earlier_path: self.moved_to_earlier_path - before.moved_to_earlier_path,
+            weighed: self.weighed - before.weighed,
+            alternative_above: std::array::from_fn(|i| self.alternative_above[i] - before.alternative_above[i]),
         }
     }
 }
@@ -994,6 +1026,33 @@ mod tests {
         let clean = recording(&chirp, start, &paths[1..], 0.003);
         let refined = refiner.refine(&mf, &clean, start + 13.0, &wrong, &settings).unwrap();
         assert_eq!(refined.precursor_sample, None, "{refined:?}");
+    }
+
+    #[test]
+    fn the_counts_bin_each_weighed_fix_by_its_best_alternative_and_add_up() {
+        let mut counts = RefitCounts::default();
+        counts.count(&Err(Refusal::NoDirectPath), false);
+        let before = counts;
+        counts.count_weighed(1.07);
+        counts.count_weighed(0.0);
+        counts.moved_to_earlier_path += 1;
+        let since = counts.since(&before);
+        assert_eq!(
+            (since.tried, since.weighed, since.alternative_above),
+            (0, 2, [1, 1, 0, 0])
+        );
+        let mut total = before;
+        total.add(&since);
+        assert_eq!(total, counts);
+        assert!(
+            counts.summary().ends_with(
+                "earlier paths weighed in 2 fixes, the best alternative's multipath energy above x1.02 1, \
+                 x1.05 1, x1.1 0, x1.2 0; fixes moved to an earlier path 1"
+            ),
+            "{}",
+            counts.summary()
+        );
+        assert!(counts.summary().contains("no_direct_path 1"), "{}", counts.summary());
     }
 
     #[test]

@@ -7,13 +7,15 @@
 //! from elsewhere, are not), at each SNR.
 //! Output: per SNR, [`ShadowRow`]: the fixes, the coverage of their reported 95 % errors, the
 //! fixes wrong and presented as good (a reflection taken for the direct path), their errors,
-//! and the refusals by reason ([`format`]).
+//! the refusals by reason, and the refit counts with the moves to an earlier path weighed and
+//! made ([`format`]).
 
 use std::collections::BTreeMap;
 
 use crate::config::Config;
 use crate::core::arrivals::LocateHints;
 use crate::core::pipeline::Locator;
+use crate::core::refine::RefitCounts;
 use crate::sim::eval::{case_rigs, is_wrong_and_good, ErrorStats, FixErrors, RigCase, SeedSet};
 use crate::sim::tank::{Scenario, SimError, TankSimulator};
 
@@ -32,6 +34,8 @@ pub struct ShadowRow {
     pub refusals: BTreeMap<String, usize>,
     /// The fixes wrong and presented as good.
     pub wrong: Vec<WrongFix>,
+    /// How the refits fared, and the moves to an earlier path weighed (and made).
+    pub refits: RefitCounts,
 }
 
 /// One fix of [`evaluate`] wrong and presented as good.
@@ -85,6 +89,7 @@ pub fn evaluate(
             errors_3d: Vec::new(),
             refusals: BTreeMap::new(),
             wrong: Vec::new(),
+            refits: RefitCounts::default(),
         })
         .collect();
     let mut samples = Vec::new();
@@ -94,7 +99,9 @@ pub fn evaluate(
             for speaker in 0..config.speakers.len() {
                 for row in &mut rows {
                     sim.render(&scenario(seed_set, seed, i, speaker, row.snr_db, factor), &mut samples)?;
+                    let before = *locator.refit_counts();
                     let out = locator.locate(&samples, &hints);
+                    row.refits.add(&locator.refit_counts().since(&before));
                     row.recordings += 1;
                     let Some(s) = out.verdict.fix() else {
                         let code = out.verdict.reason_code().unwrap_or("none");
@@ -169,6 +176,9 @@ pub fn format(case: &RigCase, seed_set: SeedSet, factor: f64, rows: &[ShadowRow]
             stats,
             r.refusals
         );
+    }
+    for r in rows {
+        out += &format!("refits at {} dB: {}\n", r.snr_db, r.refits.summary());
     }
     out
 }
