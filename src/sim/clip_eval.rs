@@ -12,8 +12,6 @@
 //! fixes, how many rest on a clipped chirp, the coverage of their reported 95 % errors, the
 //! fixes wrong and presented as good, and the refusals by reason ([`format_fixes`]).
 
-use std::collections::BTreeMap;
-
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, UnitSphere};
@@ -23,7 +21,7 @@ use crate::core::arrivals::LocateHints;
 use crate::core::capture::{self, CaptureError, ChannelChoice, CLIP_LEVEL};
 use crate::core::pipeline::{Locator, CLIP_GUARD_SAMPLES, MAX_TIMED_CLIPPED_SAMPLES};
 use crate::core::signal::chirp::Chirp;
-use crate::sim::eval::{case_rigs, is_wrong_and_good, FixErrors, RigCase, SeedSet};
+use crate::sim::eval::{case_rigs, FixErrors, FixTally, RigCase, SeedSet};
 use crate::sim::tank::{Scenario, SimError, TankSimulator};
 
 /// Every recording's SNR (dB): loud enough that clipping, not noise, moves the arrivals.
@@ -252,15 +250,9 @@ pub fn format_timing(case: &RigCase, seed_set: SeedSet, shifts: &[ClippedShift])
 #[derive(Debug, Clone, PartialEq)]
 pub struct GainRow {
     pub gain: f32,
-    pub recordings: usize,
-    pub fixes: usize,
+    pub tally: FixTally,
     /// Fixes with at least one clipped chirp.
     pub with_clipped: usize,
-    pub inside_horizontal_95: usize,
-    pub inside_vertical_95: usize,
-    pub wrong_and_good: usize,
-    /// Why the others were refused, by reason code.
-    pub refusals: BTreeMap<String, usize>,
 }
 
 /// A fix of [`fixes`] worth a look: wrong and presented as good, or standing on fewer speakers
@@ -298,13 +290,8 @@ pub fn fixes(config: &Config, seeds: u64, case: &RigCase, seed_set: SeedSet) -> 
         .iter()
         .map(|&gain| GainRow {
             gain,
-            recordings: 0,
-            fixes: 0,
+            tally: FixTally::default(),
             with_clipped: 0,
-            inside_horizontal_95: 0,
-            inside_vertical_95: 0,
-            wrong_and_good: 0,
-            refusals: BTreeMap::new(),
         })
         .collect();
     let mut listed = Vec::new();
@@ -318,29 +305,20 @@ pub fn fixes(config: &Config, seeds: u64, case: &RigCase, seed_set: SeedSet) -> 
                 let x = clamped(&clean, row.gain);
                 let info = capture::to_mono(&x, 1, ChannelChoice::Index(0), &mut mono)?;
                 let out = locator.locate_capture(&mono, &info, &hints);
-                row.recordings += 1;
-                let Some(s) = out.verdict.fix() else {
-                    let code = out.verdict.reason_code().unwrap_or("none");
-                    *row.refusals.entry(code.to_string()).or_default() += 1;
+                let Some(fix) = row.tally.count(&out, p) else {
                     continue;
                 };
-                row.fixes += 1;
                 row.with_clipped += usize::from(out.speakers.iter().any(|o| o.clipped_samples > 0));
-                let errors = FixErrors::between(s.position_m, p);
-                let (h95, v95) = (s.error.horizontal_95_m, s.error.vertical_95_m);
-                row.inside_horizontal_95 += usize::from(errors.horizontal <= h95);
-                row.inside_vertical_95 += usize::from(errors.vertical <= v95);
-                let wrong_and_good = is_wrong_and_good(&errors, h95, v95);
-                row.wrong_and_good += usize::from(wrong_and_good);
-                if wrong_and_good || s.excluded.is_some() {
+                let s = fix.solution;
+                if fix.wrong_and_good || s.excluded.is_some() {
                     listed.push(ListedFix {
                         gain: row.gain,
                         seed,
                         position: i,
-                        errors,
-                        horizontal_95_m: h95,
-                        vertical_95_m: v95,
-                        wrong_and_good,
+                        errors: fix.errors,
+                        horizontal_95_m: s.error.horizontal_95_m,
+                        vertical_95_m: s.error.vertical_95_m,
+                        wrong_and_good: fix.wrong_and_good,
                         excluded: s.excluded.is_some(),
                         clipped_samples: out.speakers.iter().map(|o| o.clipped_samples).collect(),
                     });
@@ -383,13 +361,13 @@ pub fn format_fixes(case: &RigCase, seed_set: SeedSet, result: &FixesResult, lis
         out += &format!(
             "x{} {} {} {} {} {} {} {:?}\n",
             r.gain,
-            r.recordings,
-            r.fixes,
+            r.tally.recordings,
+            r.tally.fixes,
             r.with_clipped,
-            r.inside_horizontal_95,
-            r.inside_vertical_95,
-            r.wrong_and_good,
-            r.refusals
+            r.tally.inside_horizontal_95,
+            r.tally.inside_vertical_95,
+            r.tally.wrong_and_good,
+            r.tally.refusals
         );
     }
     out

@@ -16,8 +16,9 @@ use rand_chacha::ChaCha8Rng;
 
 use crate::config::Config;
 use crate::core::arrivals::{LocateHints, Timing};
-use crate::core::pipeline::Locator;
+use crate::core::pipeline::{Locator, Outcome};
 use crate::core::refine::{RefitCounts, Refusal};
+use crate::core::solution::Solution;
 use crate::sim::rig::{Effect, Preset, RigEffects};
 use crate::sim::tank::{Scenario, TankSimulator};
 
@@ -66,6 +67,51 @@ impl ErrorStats {
             median: pick(0.5),
             p95: pick(0.95),
             max: values[values.len() - 1],
+        })
+    }
+}
+
+/// How the recordings of one row of a probe (`eval --clipping fixes`, `eval --shadowed`) ended:
+/// the fixes, the coverage of their reported 95 % errors, those wrong and presented as good, and
+/// the refusals by reason code.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct FixTally {
+    pub recordings: usize,
+    pub fixes: usize,
+    pub inside_horizontal_95: usize,
+    pub inside_vertical_95: usize,
+    pub wrong_and_good: usize,
+    pub refusals: std::collections::BTreeMap<String, usize>,
+}
+
+/// One fix [`FixTally::count`] scored.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ScoredFix<'a> {
+    pub solution: &'a Solution,
+    pub errors: FixErrors,
+    pub wrong_and_good: bool,
+}
+
+impl FixTally {
+    /// Counts `outcome` of a recording made at `truth`; the fix, scored, if it is one.
+    pub fn count<'a>(&mut self, outcome: &'a Outcome, truth: [f64; 3]) -> Option<ScoredFix<'a>> {
+        self.recordings += 1;
+        let Some(solution) = outcome.verdict.fix() else {
+            let code = outcome.verdict.reason_code().unwrap_or("none");
+            *self.refusals.entry(code.to_string()).or_default() += 1;
+            return None;
+        };
+        self.fixes += 1;
+        let errors = FixErrors::between(solution.position_m, truth);
+        let (h95, v95) = (solution.error.horizontal_95_m, solution.error.vertical_95_m);
+        self.inside_horizontal_95 += usize::from(errors.horizontal <= h95);
+        self.inside_vertical_95 += usize::from(errors.vertical <= v95);
+        let wrong_and_good = is_wrong_and_good(&errors, h95, v95);
+        self.wrong_and_good += usize::from(wrong_and_good);
+        Some(ScoredFix {
+            solution,
+            errors,
+            wrong_and_good,
         })
     }
 }

@@ -10,28 +10,20 @@
 //! the refusals by reason, and the refit counts with the moves to an earlier path weighed and
 //! made ([`format`]).
 
-use std::collections::BTreeMap;
-
 use crate::config::Config;
 use crate::core::arrivals::LocateHints;
 use crate::core::pipeline::Locator;
 use crate::core::refine::RefitCounts;
-use crate::sim::eval::{case_rigs, is_wrong_and_good, ErrorStats, FixErrors, RigCase, SeedSet};
+use crate::sim::eval::{case_rigs, ErrorStats, FixTally, RigCase, SeedSet};
 use crate::sim::tank::{Scenario, SimError, TankSimulator};
 
 /// What one SNR of [`evaluate`] gave.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ShadowRow {
     pub snr_db: f64,
-    pub recordings: usize,
-    pub fixes: usize,
-    pub inside_horizontal_95: usize,
-    pub inside_vertical_95: usize,
-    pub wrong_and_good: usize,
+    pub tally: FixTally,
     /// 3D errors of the fixes (m).
     pub errors_3d: Vec<f64>,
-    /// Why the others were refused, by reason code.
-    pub refusals: BTreeMap<String, usize>,
     /// The fixes wrong and presented as good.
     pub wrong: Vec<WrongFix>,
     /// How the refits fared, and the moves to an earlier path weighed (and made).
@@ -81,13 +73,8 @@ pub fn evaluate(
         .iter()
         .map(|&snr_db| ShadowRow {
             snr_db,
-            recordings: 0,
-            fixes: 0,
-            inside_horizontal_95: 0,
-            inside_vertical_95: 0,
-            wrong_and_good: 0,
+            tally: FixTally::default(),
             errors_3d: Vec::new(),
-            refusals: BTreeMap::new(),
             wrong: Vec::new(),
             refits: RefitCounts::default(),
         })
@@ -102,27 +89,18 @@ pub fn evaluate(
                     let before = *locator.refit_counts();
                     let out = locator.locate(&samples, &hints);
                     row.refits.add(&locator.refit_counts().since(&before));
-                    row.recordings += 1;
-                    let Some(s) = out.verdict.fix() else {
-                        let code = out.verdict.reason_code().unwrap_or("none");
-                        *row.refusals.entry(code.to_string()).or_default() += 1;
+                    let Some(fix) = row.tally.count(&out, p) else {
                         continue;
                     };
-                    row.fixes += 1;
-                    let errors = FixErrors::between(s.position_m, p);
-                    let (h95, v95) = (s.error.horizontal_95_m, s.error.vertical_95_m);
-                    row.inside_horizontal_95 += usize::from(errors.horizontal <= h95);
-                    row.inside_vertical_95 += usize::from(errors.vertical <= v95);
-                    row.errors_3d.push(errors.error_3d);
-                    if is_wrong_and_good(&errors, h95, v95) {
-                        row.wrong_and_good += 1;
+                    row.errors_3d.push(fix.errors.error_3d);
+                    if fix.wrong_and_good {
                         row.wrong.push(WrongFix {
                             seed,
                             position: i,
                             shadowed: speaker,
-                            error_3d_m: errors.error_3d,
-                            residual_test_passed: s.residual_test.as_ref().map(|t| t.passed),
-                            excluded: s.excluded,
+                            error_3d_m: fix.errors.error_3d,
+                            residual_test_passed: fix.solution.residual_test.as_ref().map(|t| t.passed),
+                            excluded: fix.solution.excluded,
                         });
                     }
                 }
@@ -164,17 +142,18 @@ pub fn format(case: &RigCase, seed_set: SeedSet, factor: f64, rows: &[ShadowRow]
         let stats = ErrorStats::of(&mut r.errors_3d.clone()).map_or("-".to_string(), |s| {
             format!("{:.4} / {:.4} / {:.4}", s.median, s.p95, s.max)
         });
-        let pct = |n: usize| 100.0 * n as f64 / r.fixes.max(1) as f64;
+        let t = &r.tally;
+        let pct = |n: usize| 100.0 * n as f64 / t.fixes.max(1) as f64;
         out += &format!(
             "{} {} {} {:.1}% {:.1}% {} {} {:?}\n",
             r.snr_db,
-            r.recordings,
-            r.fixes,
-            pct(r.inside_horizontal_95),
-            pct(r.inside_vertical_95),
-            r.wrong_and_good,
+            t.recordings,
+            t.fixes,
+            pct(t.inside_horizontal_95),
+            pct(t.inside_vertical_95),
+            t.wrong_and_good,
             stats,
-            r.refusals
+            t.refusals
         );
     }
     for r in rows {
