@@ -9,7 +9,7 @@ reference=${FISHLOC_REFERENCE_DIR:-$root/../shared/reference}
 corpus=$here/corpus
 mkdir -p "$corpus/wav_locate" "$corpus/config" "$corpus/samples_locate" "$corpus/solver" "$corpus/command" \
     "$corpus/dataset" "$corpus/depth_decode" "$corpus/results_log" "$corpus/results_track" \
-    "$corpus/replay_start_time" "$corpus/burst"
+    "$corpus/replay_start_time" "$corpus/burst" "$corpus/pulse_calibration"
 
 if [ -f "$reference/10ms_chirp_seq.wav" ]; then
     cp -f "$reference"/*.wav "$corpus/wav_locate/"
@@ -51,6 +51,15 @@ if [ -f "$eval_dev/truth.jsonl" ]; then
 else
     echo "seed.sh: no eval-dev files in $eval_dev; the dataset corpus starts empty" >&2
 fi
+
+# pulse_calibration: a calibration of four simulated recordings, and their positions file.
+: >"$corpus/pulse_calibration/positions.txt"
+for p in 1.0,0.5,1.0 -1.5,1.0,1.8 0.3,-2.0,0.6 2.0,1.5,2.0; do
+    "$fishloc" simulate --position "$p" --effects speaker --rig-seed 7 -o "$tmp/cal_$p.wav" >/dev/null
+    echo "cal_$p.wav $(echo "$p" | tr , ' ')" >>"$corpus/pulse_calibration/positions.txt"
+done
+"$fishloc" calibrate --positions "$corpus/pulse_calibration/positions.txt" \
+    -o "$corpus/pulse_calibration/rig.toml" "$tmp"/cal_*.wav 2>/dev/null
 
 # results_log: the results log of a short simulated run.
 "$fishloc" run --sim --cycles 2 --results "$corpus/results_log/run.jsonl" >/dev/null

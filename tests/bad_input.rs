@@ -1543,3 +1543,189 @@ fn every_bad_shadow_factor_is_refused_by_name() {
     }
     assert!(failures.is_empty(), "{}", failures.join("\n"));
 }
+
+/// `fishloc calibrate` and a config's `chirp.calibration`: each bad positions file, calibration
+/// file and set of recordings is refused with its reason, never a panic (docs/RELIABILITY.md).
+#[test]
+fn every_bad_pulse_calibration_is_refused_by_name() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path();
+    let mut positions = String::new();
+    let mut recordings = Vec::new();
+    for (i, p) in ["1.0,0.5,1.0", "-1.5,1.0,1.8", "0.3,-2.0,0.6", "2.0,1.5,2.0"]
+        .iter()
+        .enumerate()
+    {
+        let name = format!("cal{i}.wav");
+        let extra = [
+            "--position",
+            p,
+            "--effects",
+            "speaker",
+            "--rig-seed",
+            "7",
+            "--seed",
+            &i.to_string(),
+        ];
+        recordings.push(simulate(dir, &name, None, &extra));
+        positions += &format!("{name} {}\n", p.replace(',', " "));
+    }
+    let silent = simulate(
+        dir,
+        "silent.wav",
+        None,
+        &[
+            "--position",
+            "0.5,0.5,1.0",
+            "--silent",
+            "0",
+            "--silent",
+            "1",
+            "--silent",
+            "2",
+            "--silent",
+            "3",
+        ],
+    );
+    let positions_file = write(dir, "positions.txt", positions.as_bytes());
+    write(dir, "short.txt", b"cal0.wav 1.0 0.5\n");
+    let good = dir.join("rig.toml");
+    let calibrate = |positions: &Path, output: &Path, recordings: &[PathBuf]| -> Run {
+        let mut args: Vec<std::ffi::OsString> = vec!["calibrate".into(), "--positions".into(), positions.into()];
+        args.extend(["-o".into(), output.into()]);
+        args.extend(recordings.iter().map(Into::into));
+        run(&args.iter().map(|a| a.as_os_str()).collect::<Vec<_>>())
+    };
+    let r = calibrate(&positions_file, &good, &recordings);
+    assert_eq!(r.code, Some(0), "control calibration: {}", r.stderr);
+    let good_text = std::fs::read_to_string(&good).unwrap();
+    // A config naming `file` (written beside it) with `text` as the calibration.
+    let config_naming = |name: &str, text: Option<String>| -> PathBuf {
+        if let Some(text) = text {
+            std::fs::write(dir.join(name), text).unwrap();
+        }
+        let config = DEFAULT_TOML.replace("calibration = \"\"", &format!("calibration = \"{name}\""));
+        config_file(dir, &format!("config-{name}"), config)
+    };
+    let locate = |config: &Path| -> Run {
+        let args = [
+            "locate".as_ref(),
+            "--config".as_ref(),
+            config.as_os_str(),
+            recordings[0].as_os_str(),
+        ];
+        run(&args)
+    };
+    let first_pulse_value = good_text
+        .split("pulse = [")
+        .nth(1)
+        .and_then(|t| t.split(',').next())
+        .unwrap()
+        .to_string();
+    type CalibrationRow = (&'static str, Run, &'static str);
+    let rows: Vec<CalibrationRow> = vec![
+        (
+            "control: a config naming the calibration",
+            locate(&config_naming("rig.toml", None)),
+            "\"calibration\":\"rig.toml#",
+        ),
+        (
+            "a calibration file that does not exist",
+            locate(&config_naming("missing.toml", None)),
+            "key `chirp.calibration`",
+        ),
+        (
+            "a calibration file that is not TOML",
+            locate(&config_naming("prose.toml", Some("the pulses of our rig".into()))),
+            "not a pulse calibration",
+        ),
+        (
+            "a calibration of another format",
+            locate(&config_naming(
+                "format.toml",
+                Some(good_text.replace("fishloc-pulse-calibration-1", "fishloc-pulse-calibration-9")),
+            )),
+            "format is \"fishloc-pulse-calibration-9\"",
+        ),
+        (
+            "a calibration of another rig's speakers",
+            locate(&config_naming(
+                "names.toml",
+                Some(good_text.replace("name = \"S2\"", "name = \"B2\"")),
+            )),
+            "speaker 1 is \"B2\", the configuration's is \"S2\"",
+        ),
+        (
+            "a calibration at another sample rate",
+            locate(&config_naming(
+                "rate.toml",
+                Some(good_text.replace("sample_rate_hz = 48000", "sample_rate_hz = 44100")),
+            )),
+            "made at 44100 Hz",
+        ),
+        (
+            "a pulse holding nan",
+            locate(&config_naming(
+                "nan.toml",
+                Some(good_text.replacen(&format!("pulse = [{first_pulse_value},"), "pulse = [nan,", 1)),
+            )),
+            "not finite, or only zeros",
+        ),
+        (
+            "a lead as long as the pulses",
+            locate(&config_naming(
+                "lead.toml",
+                Some(good_text.replace("lead_samples = 16", "lead_samples = 4000")),
+            )),
+            "lead_samples 4000 is not shorter",
+        ),
+        (
+            "calibrate: a positions line without Z",
+            calibrate(&dir.join("short.txt"), &dir.join("out.toml"), &recordings[..1]),
+            "short.txt line 1: expected `FILE X Y Z`",
+        ),
+        (
+            "calibrate: a recording the positions do not name",
+            calibrate(&positions_file, &dir.join("out.toml"), std::slice::from_ref(&silent)),
+            "silent.wav has no line in",
+        ),
+        (
+            "calibrate: no positions file",
+            calibrate(&dir.join("absent.txt"), &dir.join("out.toml"), &recordings[..1]),
+            "cannot read",
+        ),
+    ];
+    // Noise only, at a position: no chirp to learn from.
+    std::fs::write(&positions_file, format!("{positions}silent.wav 0.5 0.5 1.0\n")).unwrap();
+    let mut rows = rows;
+    rows.push((
+        "calibrate: recordings with no chirp",
+        calibrate(&positions_file, &dir.join("out.toml"), &[silent]),
+        "has no chirp usable for its pulse",
+    ));
+    let mut failures = Vec::new();
+    println!("| pulse calibration | what the user sees |\n|---|---|");
+    for (input, r, says) in rows {
+        let control = input.starts_with("control");
+        // The line that says it, the temporary directory left out.
+        let said = if control {
+            "a FIX record naming the calibration".to_string()
+        } else {
+            let line = r.stderr.lines().find(|l| l.contains(says)).unwrap_or("");
+            line.replace(&format!("{}/", dir.display()), "")
+        };
+        println!("| {input} | exit {}: `{said}` |", r.code.unwrap_or(-1));
+        let ok = if control {
+            r.code == Some(0) && r.stdout.contains(says)
+        } else {
+            r.code.is_some_and(|c| c != 0) && !r.stderr.contains("panicked") && r.stderr.contains(says)
+        };
+        if !ok {
+            failures.push(format!(
+                "{input}: expected {says:?}, got exit {:?}: {} {}",
+                r.code, r.stdout, r.stderr
+            ));
+        }
+    }
+    assert!(failures.is_empty(), "{}", failures.join("\n"));
+}

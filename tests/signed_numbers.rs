@@ -20,6 +20,14 @@ enum Expect {
 /// a simulated recording, `OUT` by a file to write.
 const ROWS: &[(&str, &str, &str, &[&str], Expect)] = &[
     (
+        "calibrate",
+        "--drift-ppm",
+        "-20",
+        // An empty positions file: the value parsed, the recording has no position.
+        &["--positions", "/dev/null", "-o", "OUT", "REC"],
+        Expect::Refuses("has no line in /dev/null"),
+    ),
+    (
         "locate",
         "--drift-ppm",
         "-20",

@@ -84,6 +84,8 @@ pub enum ConfigError {
     Invalid { path: String, key: String, problem: String },
     #[error("config {path}: key `chirp.template_wav`: {message}")]
     Template { path: String, message: String },
+    #[error("config {path}: key `chirp.calibration`: {message}")]
+    Calibration { path: String, message: String },
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize)]

@@ -9,7 +9,8 @@
 //! recording's level and chirps for `fishloc check`. [`setup`] is what the
 //! core is told of a deployment, [`geometry`] the tank and distances, [`protocol`] the values a
 //! command carries, [`depth`] a pressure reading's z and sound speed, [`sound_speed`] the speed a
-//! recording is located at and what its fix says of it; [`nmea`] turns a record
+//! recording is located at and what its fix says of it; [`calibrate`] learns each speaker's received
+//! pulse ([`pulse_calibration`]) from recordings of one rig, which [`refine`] then fits; [`nmea`] turns a record
 //! into the NMEA 0183 sentences gpsd and chart plotters read.
 //!
 //! May import: nothing else of this crate. Never: files (`std::fs`), threads, processes, the
@@ -19,6 +20,7 @@
 
 pub mod arrivals;
 pub mod burst;
+pub mod calibrate;
 pub mod capture;
 pub mod check;
 pub mod command;
@@ -29,6 +31,7 @@ pub mod pipeline;
 pub mod propagation;
 pub mod protocol;
 pub mod pseudorange;
+pub mod pulse_calibration;
 pub mod refine;
 pub mod report;
 pub mod setup;

@@ -401,6 +401,7 @@ mod tests {
             clipped_samples: None,
             sample_clock_ppm: None,
             sample_clock_sigma_ppm: None,
+            calibration: None,
             command: None,
             burst: None,
             sound_speed: None,

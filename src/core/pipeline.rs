@@ -5,7 +5,9 @@
 //! kept refit has a weak path above the noise before its direct one (a shadowed direct path
 //! under a reflection?), the fix with that arrival moved there, when the multipath it predicts
 //! explains the chirps better by a margin, refined and solved again. Buffers and FFT plans are
-//! made once in [`Locator::new`].
+//! made once in [`Locator::new`]. With a pulse calibration (`chirp.pulses`) each speaker's
+//! chirps are refined with that speaker's learnt pulse, the arrivals stage still with the
+//! template.
 //!
 //! Input: mono samples (DC removed, see [`crate::core::capture`]) and [`LocateHints`].
 //! Output: a [`Verdict`], `Fix`, `NoSignal` (nothing heard: a valid answer) or `Rejected`
@@ -21,6 +23,7 @@ use crate::core::capture::{CaptureInfo, CLIP_LEVEL};
 use crate::core::geometry::Tank;
 use crate::core::propagation::{self, Path};
 use crate::core::pseudorange;
+use crate::core::pulse_calibration::PulseCalibration;
 use crate::core::refine::{self, PathRefiner, RefineSettings, RefitCounts, Refusal};
 use crate::core::setup::Setup;
 use crate::core::signal::chirp::Chirp;
@@ -273,6 +276,8 @@ pub struct Outcome {
     pub sound_speed: SoundSpeed,
     /// What a fix of five or more observations says of that speed.
     pub sound_speed_check: Option<SoundSpeedCheck>,
+    /// The pulse calibration the chirps were refined with (its file and checksum), if any.
+    pub calibration: Option<std::sync::Arc<str>>,
 }
 
 impl Outcome {
@@ -305,6 +310,7 @@ impl Outcome {
             sequence_start_s: None,
             sound_speed: SoundSpeed::configured(setup.sound_speed_m_s),
             sound_speed_check: None,
+            calibration: None,
         }
     }
 }
@@ -327,6 +333,10 @@ pub struct Locator {
     relative: Vec<f64>,
     /// Per speaker, the modelled delays its chirp was last fitted with in this recording.
     fitted_patterns: Vec<Vec<f64>>,
+    /// Each speaker's learnt pulse, when the setup has a pulse calibration.
+    pulses: Option<LearntPulses>,
+    /// Per speaker, the delays of the paths its last kept refit fitted in this recording.
+    fitted_delays: Vec<Vec<f64>>,
     /// Per speaker, the samples at full scale around its chirp in this recording.
     clipped: Vec<usize>,
     /// Per measurement, whether its chirp clipped (the solver excludes such one first).
@@ -343,6 +353,11 @@ impl Locator {
         let filter = MatchedFilter::new(&chirp, max_samples);
         let detector = ArrivalDetector::new(setup, &filter);
         let refiner = PathRefiner::new(&filter);
+        let pulses = setup
+            .chirp
+            .pulses
+            .as_deref()
+            .and_then(|c| LearntPulses::new(setup, &setup.chirp.calibration, c));
         Locator {
             setup: setup.clone(),
             chirp,
@@ -364,6 +379,8 @@ impl Locator {
             paths: Vec::with_capacity(2 * refine::MAX_PATHS),
             relative: Vec::with_capacity(2 * refine::MAX_PATHS),
             fitted_patterns: vec![Vec::with_capacity(refine::MAX_PATHS); setup.speakers.len()],
+            pulses,
+            fitted_delays: vec![Vec::with_capacity(refine::MAX_PATHS); setup.speakers.len()],
             clipped: Vec::with_capacity(setup.speakers.len()),
             suspects: Vec::with_capacity(setup.speakers.len()),
             sound_speed: SoundSpeed::configured(setup.sound_speed_m_s),
@@ -372,6 +389,31 @@ impl Locator {
 
     pub fn setup(&self) -> &Setup {
         &self.setup
+    }
+
+    /// Into `out`: the delays (samples after the direct path, ascending, the first 0) of every
+    /// path the tank predicts from speaker `speaker` to a receiver at `position` (brought inside
+    /// the tank first) at `hints`' sample clock; empty when `position` is not finite.
+    pub fn predicted_pattern(&mut self, speaker: usize, position: [f64; 3], hints: &LocateHints, out: &mut Vec<f64>) {
+        out.clear();
+        let (Some(receiver), Some(s)) = (inside(&self.setup.tank, position), self.setup.speakers.get(speaker)) else {
+            return;
+        };
+        let samples_per_m = self.samples_per_m(hints);
+        predict_pattern(
+            &self.setup.tank,
+            s.position_m,
+            receiver,
+            samples_per_m,
+            &mut self.paths,
+            out,
+        );
+    }
+
+    /// The delays (fractional samples, the direct path first) of the paths speaker `speaker`'s
+    /// last kept refit fitted in the recording last located; empty when none was kept.
+    pub fn fitted_delays(&self, speaker: usize) -> &[f64] {
+        self.fitted_delays.get(speaker).map_or(&[], Vec::as_slice)
     }
 
     /// Locates the recordings from now on at `speed` (the water's, this cycle): the
@@ -441,8 +483,12 @@ impl Locator {
     }
 
     fn locate_checked(&mut self, samples: &[f32], hints: &LocateHints, capture: Option<&CaptureInfo>) -> Outcome {
+        for delays in &mut self.fitted_delays {
+            delays.clear();
+        }
         let mut outcome = self.located(samples, hints, capture);
         outcome.sound_speed = self.sound_speed;
+        outcome.calibration = self.pulses.as_ref().map(|p| p.name.clone());
         outcome
     }
 
@@ -584,6 +630,7 @@ impl Locator {
             sequence_start_s,
             sound_speed: self.sound_speed,
             sound_speed_check,
+            calibration: None,
         }
     }
 
@@ -647,7 +694,7 @@ impl Locator {
         let receiver = inside(&self.setup.tank, position)?;
         let samples_per_m = self.samples_per_m(hints);
         let mut total = 0.0;
-        for (speaker, arrival) in self.setup.speakers.iter().zip(&self.arrivals.speakers) {
+        for (k, (speaker, arrival)) in self.setup.speakers.iter().zip(&self.arrivals.speakers).enumerate() {
             let SpeakerArrival::Heard(arrival) = arrival else {
                 continue;
             };
@@ -659,9 +706,8 @@ impl Locator {
                 &mut self.paths,
                 &mut self.relative,
             );
-            total += self
-                .refiner
-                .pattern_energy(&self.filter, samples, arrival.sample, &self.relative)?;
+            let (filter, refiner, lead) = pulse_for(&self.filter, &mut self.refiner, &mut self.pulses, k);
+            total += refiner.pattern_energy(filter, samples, arrival.sample - lead, &self.relative)?;
         }
         Some(total)
     }
@@ -748,7 +794,7 @@ impl Locator {
         };
         let mut moved = false;
         let chirps = self.setup.speakers.iter().zip(self.arrivals.speakers.iter_mut());
-        for ((speaker, arrival), fitted) in chirps.zip(&mut self.fitted_patterns) {
+        for (k, ((speaker, arrival), fitted)) in chirps.zip(&mut self.fitted_patterns).enumerate() {
             // Also a chirp heard as one path: with a distorted pulse the first estimate can be a
             // lone reflection, the direct path unresolved beside it (on the simulator's rig
             // effects, 20 samples late).
@@ -775,29 +821,32 @@ impl Locator {
             }
             fitted.clear();
             fitted.extend_from_slice(pattern);
-            let mut refit = self
-                .refiner
-                .refine(&self.filter, samples, arrival.sample, &self.relative, &settings);
+            // A learnt pulse holds `lead` samples before the arrival it times.
+            let (filter, refiner, lead) = pulse_for(&self.filter, &mut self.refiner, &mut self.pulses, k);
+            let mut refit = refiner.refine(filter, samples, arrival.sample - lead, &self.relative, &settings);
             self.refit_counts.count(&refit, false);
             // The pattern sits on a reflection: start again from the earlier path.
             if refit == Err(Refusal::EarlierPath) {
-                let earlier = self.refiner.earlier_path_sample();
-                refit = self
-                    .refiner
-                    .refine(&self.filter, samples, earlier, &self.relative, &settings);
+                let earlier = refiner.earlier_path_sample();
+                refit = refiner.refine(filter, samples, earlier, &self.relative, &settings);
                 self.refit_counts.count(&refit, true);
             }
             match refit {
                 Ok(refined) => {
-                    moved |= refined.sample != arrival.sample;
-                    arrival.sample = refined.sample;
+                    let sample = refined.sample + lead;
+                    moved |= sample != arrival.sample;
+                    arrival.sample = sample;
                     arrival.paths = refined.paths;
                     arrival.timing = Timing::Refined;
                     arrival.refusal = None;
                     arrival.refit_sigma_samples = Some(refined.sigma_samples);
-                    arrival.precursor_sample = refined.precursor_sample;
+                    arrival.precursor_sample = refined.precursor_sample.map(|p| p + lead);
+                    let delays = &mut self.fitted_delays[k];
+                    delays.clear();
+                    delays.extend(refiner.fitted_delays().iter().map(|d| d + lead));
                 }
                 Err(why) => {
+                    self.fitted_delays[k].clear();
                     // Its sigma changes: the fix must be solved again.
                     moved |= arrival.timing != Timing::RefitFailed;
                     arrival.timing = Timing::RefitFailed;
@@ -808,6 +857,65 @@ impl Locator {
             }
         }
         moved
+    }
+}
+
+/// Each speaker's learnt pulse (a pulse calibration), planned for the refinement.
+struct LearntPulses {
+    /// Per speaker, in play order.
+    speakers: Vec<(MatchedFilter, PathRefiner)>,
+    /// Samples each pulse holds before the arrival it times.
+    lead: f64,
+    /// The calibration's file and checksum, as records name it.
+    name: std::sync::Arc<str>,
+}
+
+impl LearntPulses {
+    /// `None` (the template then serves, and the log says why) when a pulse is unusable or the
+    /// calibration's speakers are not the setup's: the config loader checks both first.
+    fn new(setup: &Setup, file: &str, calibration: &PulseCalibration) -> Option<LearntPulses> {
+        let names: Vec<&str> = setup.speakers.iter().map(|s| s.name.as_str()).collect();
+        if let Err(e) = calibration.check(setup.sample_rate_hz, &names) {
+            log::warn!("pulse calibration {file} not used: {e}");
+            return None;
+        }
+        let (start, end) = (setup.chirp.start_hz, setup.chirp.end_hz);
+        let speakers = calibration
+            .speaker
+            .iter()
+            .map(|s| {
+                let chirp = Chirp::received(&s.pulse, setup.fs(), start, end)?;
+                // Only its kernels and fine block are used: the coarse stage's plan stays small.
+                let filter = MatchedFilter::new(&chirp, 4 * chirp.len());
+                let refiner = PathRefiner::new(&filter);
+                Some((filter, refiner))
+            })
+            .collect::<Option<Vec<_>>>()?;
+        let file_name = file.rsplit('/').next().unwrap_or(file);
+        let name: std::sync::Arc<str> = format!("{file_name}#{}", calibration.checksum()).into();
+        log::info!("refining each speaker's chirps with its pulse from {name}");
+        Some(LearntPulses {
+            speakers,
+            lead: calibration.lead_samples as f64,
+            name,
+        })
+    }
+}
+
+/// Speaker `k`'s filter and refiner, and the samples its pulse leads the arrival by: its learnt
+/// pulse's where there is one, the template's (no lead) otherwise.
+fn pulse_for<'a>(
+    template: &'a MatchedFilter,
+    refiner: &'a mut PathRefiner,
+    pulses: &'a mut Option<LearntPulses>,
+    k: usize,
+) -> (&'a MatchedFilter, &'a mut PathRefiner, f64) {
+    match pulses {
+        Some(p) => {
+            let (filter, refiner) = &mut p.speakers[k];
+            (filter, refiner, p.lead)
+        }
+        None => (template, refiner, 0.0),
     }
 }
 

@@ -481,6 +481,12 @@ impl PathRefiner {
         peak
     }
 
+    /// The delays (fractional samples of the recording, the direct path first) of the paths the
+    /// last kept refit fitted: what a pulse calibration learns the pulse under.
+    pub fn fitted_delays(&self) -> &[f64] {
+        &self.delays
+    }
+
     /// Where the last [`Refusal::EarlierPath`] found the earlier path (a fractional sample of
     /// the recording): a start for a refit from it.
     pub fn earlier_path_sample(&self) -> f64 {

@@ -120,7 +120,7 @@ pub struct SoundSpeedRecord {
 
 /// The version of docs/RECORDS.md the records follow; each addition bumps it and is noted in
 /// its changelog.
-pub const SCHEMA_VERSION: u32 = 10;
+pub const SCHEMA_VERSION: u32 = 11;
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct FixRecord {
@@ -167,6 +167,9 @@ pub struct FixRecord {
     pub sample_clock_ppm: Option<f64>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub sample_clock_sigma_ppm: Option<f64>,
+    /// The pulse calibration the chirps were refined with: its file's name and checksum.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub calibration: Option<String>,
     /// The command chirp heard from the fix's transmission start ([`FixRecord::with_command`]).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub command: Option<DetectedCommand>,
@@ -236,6 +239,7 @@ impl FixRecord {
             clipped_samples: (clipped_samples > 0).then_some(clipped_samples),
             sample_clock_ppm: solution.and_then(|s| s.sample_clock).map(|c| round(c.ppm, 2)),
             sample_clock_sigma_ppm: solution.and_then(|s| s.sample_clock).map(|c| round(c.sigma_ppm, 2)),
+            calibration: outcome.calibration.as_deref().map(str::to_string),
             command: None,
             burst: None,
             sound_speed: Some(SoundSpeedRecord {
@@ -389,6 +393,7 @@ pub(crate) mod tests {
             clipped_samples: Some(1),
             sample_clock_ppm: Some(1.0),
             sample_clock_sigma_ppm: Some(1.0),
+            calibration: Some("rig.toml#0123456789abcdef".into()),
             command: Some(DetectedCommand {
                 command: crate::core::protocol::FinCommand::Left,
                 snr_db: 30.0,

@@ -56,6 +56,13 @@ pub struct ChirpSpec {
     /// The template's samples, loaded with the config file when `template_wav` is set.
     #[serde(skip)]
     pub template: Option<Vec<f32>>,
+    /// Path of a pulse calibration (`fishloc calibrate`); empty for none: the refinement then
+    /// fits the template to every speaker's chirps.
+    #[serde(default)]
+    pub calibration: String,
+    /// The calibration, loaded and checked against the speakers with the config file.
+    #[serde(skip)]
+    pub pulses: Option<std::sync::Arc<crate::core::pulse_calibration::PulseCalibration>>,
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize)]

@@ -1,7 +1,7 @@
-//! Reading a configuration file: its text, then the chirp template and replay files it names,
+//! Reading a configuration file: its text, then the chirp template, pulse calibration and replay files it names,
 //! relative to the file's folder.
 //!
-//! Input: a path. Output: a validated [`Config`] with `chirp.template` loaded (or, for
+//! Input: a path. Output: a validated [`Config`] with `chirp.template` and `chirp.pulses` loaded (or, for
 //! `fishloc fins-off`, its `[fins]` section alone), or a [`ConfigError`] naming the file and the key.
 
 use std::path::Path;
@@ -26,6 +26,17 @@ pub fn load(path: &Path) -> Result<Config, ConfigError> {
             }
         })?;
         config.chirp.template = Some(template);
+    }
+    if !config.chirp.calibration.is_empty() {
+        let calibration_path = base.join(&config.chirp.calibration);
+        let names: Vec<&str> = config.speakers.iter().map(|s| s.name.as_str()).collect();
+        let calibration = crate::io::pulse_calibration_file::read(&calibration_path, config.sample_rate_hz, &names)
+            .map_err(|e| ConfigError::Calibration {
+                path: label.clone(),
+                message: e.to_string(),
+            })?;
+        config.chirp.calibration = calibration_path.display().to_string();
+        config.chirp.pulses = Some(std::sync::Arc::new(calibration));
     }
     Ok(config)
 }

@@ -5,7 +5,7 @@
 //! robot's [`crate::robot::audio::AudioSource`] trait, [`eval`] scores the locator on them,
 //! [`dataset_eval`] scores it on recordings made elsewhere, with their ground truth,
 //! [`depth_eval`] scores depth-aided fixes with one speaker silent, [`clip_eval`] scores the
-//! locator on clipped recordings, [`shadow_eval`] on recordings with a direct path shadowed, and [`track_eval`] scores the tracking filter on a swimming fish,
+//! locator on clipped recordings, [`shadow_eval`] on recordings with a direct path shadowed, [`calibration_eval`] what a pulse calibration buys, and [`track_eval`] scores the tracking filter on a swimming fish,
 //! [`disturbance`] adds clicks, onsets, knocks and hum and scores the locator against them;
 //! [`depth`] is the simulated pressure / temperature sensor (the robot's
 //! [`crate::robot::depth::DepthSensor`]).
@@ -14,6 +14,7 @@
 //! other bench tools.
 
 pub mod burst_eval;
+pub mod calibration_eval;
 pub mod clip_eval;
 pub mod dataset_eval;
 pub mod depth;

@@ -6,6 +6,7 @@ use std::process::ExitCode;
 use anyhow::{bail, Context};
 use clap::{Parser, Subcommand, ValueEnum};
 
+mod calibrate;
 mod check;
 mod tools;
 
@@ -83,6 +84,34 @@ enum Command {
         #[cfg_attr(not(feature = "tools"), arg(hide = true))]
         plot: Option<PathBuf>,
         /// Recordings (WAV: 16/24/32-bit integer or 32-bit float, any channel count).
+        #[arg(required = true)]
+        recordings: Vec<PathBuf>,
+    },
+    /// Learn each speaker's received pulse from recordings of this rig and write a calibration
+    /// file (TOML) for `chirp.calibration`: the refinement then fits each speaker's chirps with its
+    /// own pulse instead of the transmitted template (docs/ACCURACY.md, "Learning each speaker's
+    /// pulse"). Each recording is located, and the chirps whose refit was kept in a fix (neither
+    /// clipped nor left out) are used; stderr says why a recording gave nothing.
+    Calibrate {
+        /// Configuration file of the rig (default: the built-in authors' tank).
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Where each recording was made: a text file of lines `FILE X Y Z` (metres, `#` starts
+        /// a comment; FILE as given here, or its file name). Each speaker's delay (its
+        /// transducer, cable and channel, and with four speakers the sample clock's trend over
+        /// the sequence) is learnt with its pulse. Required: learnt from the recordings' own
+        /// fixes instead, the pulses made the simulator's fixes worse as often as better
+        /// (`fishloc eval --calibrate`), so that is not offered.
+        #[arg(long, value_name = "FILE")]
+        positions: PathBuf,
+        /// Receiver sample-clock error in ppm during the recordings, if known; locate the
+        /// calibrated rig with the same.
+        #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
+        drift_ppm: f64,
+        /// Write the calibration here.
+        #[arg(short, long)]
+        output: PathBuf,
+        /// Recordings of this rig (WAV, as `locate` takes them), at many positions.
         #[arg(required = true)]
         recordings: Vec<PathBuf>,
     },
@@ -340,6 +369,17 @@ enum Command {
             conflicts_with_all = ["negatives", "commands", "depth_aided", "track", "clipping"]
         )]
         shadowed: Option<f64>,
+        /// Instead: calibrate each rig's pulses (`fishloc calibrate`) from N recordings at random
+        /// positions (20 dB), with those positions known and from their own fixes, then locate
+        /// every position at each --snr-db with the template and with each calibration
+        /// (docs/ACCURACY.md, "Learning each speaker's pulse"). Takes --seeds, --effects (one
+        /// case; every effect by default) and --seed-set (report by default).
+        #[arg(
+            long,
+            value_name = "N",
+            conflicts_with_all = ["negatives", "commands", "depth_aided", "track", "clipping", "shadowed"]
+        )]
+        calibrate: Option<usize>,
     },
     /// Build the transmitter file (--write) and/or play it on every scheduled period (--play, Pi 4).
     Transmit {
@@ -615,6 +655,14 @@ fn main() -> ExitCode {
             plot.as_deref(),
             &recordings,
         ),
+        Command::Calibrate {
+            config,
+            positions,
+            drift_ppm,
+            output,
+            recordings,
+        } => load_config(config.as_deref())
+            .and_then(|c| calibrate::run(&c, config.as_deref(), &positions, drift_ppm, &recordings, &output)),
         Command::Simulate {
             config,
             position,
@@ -732,6 +780,7 @@ fn main() -> ExitCode {
             track,
             clipping,
             shadowed,
+            calibrate,
             list,
         } => load_config(config.as_deref()).and_then(|config| {
             if let Some(windows) = commands {
@@ -748,6 +797,9 @@ fn main() -> ExitCode {
             }
             if let Some(probe) = clipping {
                 return eval_clipping(&config, probe, seeds, effects.map(|c| c.0), seed_set, list);
+            }
+            if let Some(recordings) = calibrate {
+                return eval_calibrated(&config, recordings, &snr_db, seeds, effects.map(|c| c.0), seed_set);
             }
             if let Some(factor) = shadowed {
                 return eval_shadowed(&config, factor, &snr_db, seeds, effects.map(|c| c.0), seed_set, list);
@@ -1125,6 +1177,28 @@ fn eval_shadowed(
     let set = seed_set.unwrap_or(SeedSet::Report);
     let rows = shadow_eval::evaluate(config, seeds, &case, set, snr_db, factor).context("cannot evaluate")?;
     print!("{}", shadow_eval::format(&case, set, factor, &rows, list));
+    Ok(())
+}
+
+/// `eval --calibrate`: one case (every effect by default), on the report set unless `--seed-set`
+/// says otherwise.
+fn eval_calibrated(
+    config: &Config,
+    recordings: usize,
+    snr_db: &[f64],
+    seeds: u64,
+    cases: Option<Vec<fishloc::sim::eval::RigCase>>,
+    seed_set: Option<fishloc::sim::eval::SeedSet>,
+) -> anyhow::Result<()> {
+    use fishloc::sim::calibration_eval;
+    use fishloc::sim::eval::{RigCase, SeedSet};
+    let case = match one_case(cases.as_deref(), "--calibrate")? {
+        Some(case) => case,
+        None => RigCase::parse_list("all").map_err(anyhow::Error::msg)?.remove(0),
+    };
+    let set = seed_set.unwrap_or(SeedSet::Report);
+    let rows = calibration_eval::evaluate(config, seeds, &case, set, snr_db, recordings).context("cannot evaluate")?;
+    print!("{}", calibration_eval::format(&case, set, recordings, &rows));
     Ok(())
 }
 

@@ -76,6 +76,19 @@ impl Chirp {
         })
     }
 
+    /// A received pulse (a pulse calibration's) in the band `start_hz..end_hz`, its amplitude
+    /// kept: it is scaled to the template's energy in the band, which the refinement's noise
+    /// and thresholds are set in. `None` for an all-zero or non-finite pulse.
+    pub fn received(samples: &[f32], fs: f64, start_hz: f64, end_hz: f64) -> Option<Chirp> {
+        let usable = samples.iter().all(|v| v.is_finite()) && samples.iter().any(|&v| v != 0.0);
+        usable.then(|| Chirp {
+            samples: samples.to_vec(),
+            fs,
+            start_hz,
+            end_hz,
+        })
+    }
+
     /// The localization chirp a configuration describes: its template when one is loaded,
     /// otherwise the synthetic linear chirp.
     pub fn localization(setup: &Setup) -> Chirp {
