@@ -456,20 +456,12 @@ mod tests {
 
     use crate::core::signal::chirp::{Chirp, Sweep};
 
-    /// `pulse` at fractional `delay` (band-limited: through the spectrum).
+    /// `pulse` at fractional `delay` (band-limited: [`delayed`]), times `amplitude`, added to `out`.
     fn place(pulse: &[f32], delay: f64, amplitude: f64, out: &mut [f32]) {
-        let n = out.len().next_power_of_two();
-        let mut planner = FftPlanner::<f64>::new();
-        let mut buf: Vec<Complex64> = pulse.iter().map(|&v| Complex64::new(f64::from(v), 0.0)).collect();
-        buf.resize(n, Complex64::new(0.0, 0.0));
-        planner.plan_fft_forward(n).process(&mut buf);
-        for (k, v) in buf.iter_mut().enumerate() {
-            let f = if k <= n / 2 { k as f64 } else { k as f64 - n as f64 };
-            *v *= Complex64::from_polar(amplitude / n as f64, -TAU * f * delay / n as f64);
-        }
-        planner.plan_fft_inverse(n).process(&mut buf);
-        for (o, v) in out.iter_mut().zip(&buf) {
-            *o += v.re as f32;
+        let mut padded = pulse.to_vec();
+        padded.resize(out.len(), 0.0);
+        for (o, v) in out.iter_mut().zip(delayed(&padded, delay)) {
+            *o += amplitude as f32 * v;
         }
     }
 
