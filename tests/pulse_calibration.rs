@@ -97,6 +97,7 @@ fn a_calibration_at_known_positions_times_the_rig_better_than_the_template() {
         .map(|(s, p)| CalibrationRecording {
             samples: s,
             known_position_m: Some(p),
+            capture: None,
         })
         .collect();
     let (calibration, contributions) = calibrate(&setup, &inputs, &hints).unwrap();

@@ -19,6 +19,7 @@
 //! two shape passes, and no delays can be learnt (four speakers fit any per-speaker delay).
 //!
 use crate::core::arrivals::{LocateHints, Timing};
+use crate::core::capture::CaptureInfo;
 use crate::core::geometry::distance;
 use crate::core::pipeline::Locator;
 use crate::core::pseudorange::emission_s;
@@ -56,6 +57,9 @@ pub struct CalibrationRecording<'a> {
     pub samples: &'a [f32],
     /// Where it was made, when that was measured (m); `None`: at its own fix.
     pub known_position_m: Option<[f64; 3]>,
+    /// What the capture said of it (clipping), when it came from a file or a microphone: its
+    /// clipped chirps are then left out.
+    pub capture: Option<&'a CaptureInfo>,
 }
 
 /// What one recording gave the last pass.
@@ -179,7 +183,10 @@ fn chirps_of(
     recording: &CalibrationRecording,
     hints: &LocateHints,
 ) -> Result<RecordingChirps, String> {
-    let outcome = locator.locate(recording.samples, hints);
+    let outcome = match recording.capture {
+        Some(capture) => locator.locate_capture(recording.samples, capture, hints),
+        None => locator.locate(recording.samples, hints),
+    };
     let Some(fix) = outcome.verdict.fix() else {
         let why = outcome.verdict.reason_code().unwrap_or("no fix");
         return Err(format!("no fix ({why})"));

@@ -893,7 +893,7 @@ impl LearntPulses {
             .collect::<Option<Vec<_>>>()?;
         let file_name = file.rsplit('/').next().unwrap_or(file);
         let name: std::sync::Arc<str> = format!("{file_name}#{}", calibration.checksum()).into();
-        log::info!("refining each speaker's chirps with its pulse from {name}");
+        log::debug!("refining each speaker's chirps with its pulse from {name}");
         Some(LearntPulses {
             speakers,
             lead: calibration.lead_samples as f64,

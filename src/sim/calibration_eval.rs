@@ -103,6 +103,7 @@ pub fn evaluate(
                 .map(|(s, &p)| CalibrationRecording {
                     samples: s,
                     known_position_m: known.then_some(p),
+                    capture: None,
                 })
                 .collect();
             let (calibration, _) = calibrate(&setup, &inputs, &hints)

@@ -24,6 +24,7 @@ pub fn run(
     let text = std::fs::read_to_string(positions).with_context(|| format!("cannot read {}", positions.display()))?;
     let known = pulse_calibration_file::parse_positions(&text, &positions.display().to_string())?;
     let mut samples = Vec::with_capacity(recordings.len());
+    let mut captures = Vec::with_capacity(recordings.len());
     let mut where_made = Vec::with_capacity(recordings.len());
     let mut reader = wav::RecordingReader::default();
     for path in recordings {
@@ -37,6 +38,7 @@ pub fn run(
             );
         }
         samples.push(out);
+        captures.push(info);
         let position = position_of(&known, path)
             .with_context(|| format!("{} has no line in {}", path.display(), positions.display()))?;
         where_made.push(Some(position));
@@ -44,9 +46,11 @@ pub fn run(
     let inputs: Vec<CalibrationRecording> = samples
         .iter()
         .zip(&where_made)
-        .map(|(s, &p)| CalibrationRecording {
+        .zip(&captures)
+        .map(|((s, &p), capture)| CalibrationRecording {
             samples: s,
             known_position_m: p,
+            capture: Some(capture),
         })
         .collect();
     let mut hints = LocateHints::from_setup(&config.setup());
