@@ -132,7 +132,7 @@ fn a_calibration_at_known_positions_times_the_rig_better_than_the_template() {
         "median arrival deviation (samples) template {:.3}, calibrated {:.3}; 3D median (m) template {:.4}, calibrated {:.4}",
         arrivals[0], arrivals[1], fixes[0], fixes[1]
     );
-    // Measured: 0.52 -> 0.23 samples, 12.4 -> 3.7 cm.
+    // Measured: 0.52 -> 0.21 samples, 12.4 -> 3.6 cm.
     assert!(arrivals[1] < 0.6 * arrivals[0], "{arrivals:?}");
     assert!(fixes[1] < 0.5 * fixes[0], "{fixes:?}");
 

@@ -14,9 +14,9 @@
 //! ([`crate::core::pulse_calibration`]), starting from the last pulses; a *delay* pass (known
 //! positions only) delays each pulse by how late, on average, its refits put the direct path
 //! against the known positions, less the mean over the speakers (a common delay is the clock
-//! bias's): the least squares of a shape pass hardly move a delay. Known positions: shape,
-//! delay, shape, delay, shape, delay; the simulator's arrivals settled by then. From fixes:
-//! two shape passes, and no delays can be learnt (four speakers fit any per-speaker delay).
+//! bias's): the least squares of a shape pass hardly move a delay. Known positions: two shape
+//! passes, then three delay passes ([`KNOWN_PASSES`]). From fixes: two shape passes, and no
+//! delays can be learnt (four speakers fit any per-speaker delay).
 //!
 use crate::core::arrivals::{LocateHints, Timing};
 use crate::core::capture::CaptureInfo;
@@ -39,14 +39,13 @@ enum Pass {
     Delay,
 }
 const FIX_PASSES: [Pass; 2] = [Pass::Shape, Pass::Shape];
-const KNOWN_PASSES: [Pass; 6] = [
-    Pass::Shape,
-    Pass::Delay,
-    Pass::Shape,
-    Pass::Delay,
-    Pass::Shape,
-    Pass::Delay,
-];
+/// A shape pass after a delay pass undoes much of it (its least squares prefer their own delay:
+/// the simulator's speakers moved back by 0.1-0.8 samples), so the delays are settled last, and
+/// then hold: three passes took every speaker's mean lateness at the calibration positions under
+/// 0.01 samples (`RUST_LOG=fishloc::core::calibrate=debug` prints each pass's). On the tuning
+/// set (`--effects speaker --seeds 4`, `mic --seeds 3`) that and shape-delay alternated three
+/// times gave the same medians within 0.5 cm either way.
+const KNOWN_PASSES: [Pass; 5] = [Pass::Shape, Pass::Shape, Pass::Delay, Pass::Delay, Pass::Delay];
 
 /// Paths modelled in a chirp's segment: those whose pulse ends inside it.
 const MODELLED_DELAY_SAMPLES: f64 = (SEGMENT_SAMPLES - SEGMENT_LEAD - PULSE_SAMPLES) as f64;
@@ -286,6 +285,10 @@ fn settle_delays(previous: &PulseCalibration, chirps: &[Result<RecordingChirps, 
         .collect();
     let heard = count.iter().filter(|&&n| n > 0).count().max(1);
     let mean = late.iter().sum::<f64>() / heard as f64;
+    log::debug!(
+        "pulse delays settled by {:?} samples",
+        late.iter().map(|l| l - mean).collect::<Vec<_>>()
+    );
     let mut next = previous.clone();
     for ((s, late), &n) in next.speaker.iter_mut().zip(&late).zip(&count) {
         if n > 0 {
