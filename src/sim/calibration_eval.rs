@@ -5,7 +5,9 @@
 //! N. For each seed's rig, N calibration recordings at random positions in the tank (their own
 //! noise seeds, 20 dB) are calibrated twice ([`crate::core::calibrate`]): with their positions
 //! known, and from their own fixes. Every position of the seed set is then located, at each SNR,
-//! with the template and with each calibration.
+//! with the template, with each calibration, and with the rig's true pulses (each speaker's
+//! template through its transducer and the microphone as the simulator renders them: what a
+//! perfect calibration would give, the rig's clock error left out).
 //! Output: per SNR and locator, [`CalibrationRow`]: the fixes, the coverage of their reported
 //! 95 % errors, the fixes wrong and presented as good, and their 3D, horizontal and vertical
 //! errors ([`format`]).
@@ -20,11 +22,22 @@ use crate::core::arrivals::LocateHints;
 use crate::core::calibrate::{calibrate, CalibrationRecording};
 use crate::core::geometry::Tank;
 use crate::core::pipeline::Locator;
+use crate::core::pulse_calibration::{
+    PositionSource, PulseCalibration, SpeakerPulse, FORMAT, PULSE_LEAD, PULSE_SAMPLES,
+};
+use crate::core::setup::Setup;
+use crate::core::signal::chirp::Chirp;
 use crate::sim::eval::{case_rigs, ErrorStats, FixErrors, FixTally, RigCase, SeedSet};
+use crate::sim::rig::RigEffects;
 use crate::sim::tank::{Scenario, SimError, TankSimulator};
 
 /// The locators compared, in [`CalibrationRow::locator`]'s order.
-pub const LOCATORS: [&str; 3] = ["template", "calibrated, known positions", "calibrated, own fixes"];
+pub const LOCATORS: [&str; 4] = [
+    "template",
+    "calibrated, known positions",
+    "calibrated, own fixes",
+    "true pulses",
+];
 /// The calibration recordings' SNR (dB) and first noise seed.
 const CALIBRATION_SNR_DB: f64 = 20.0;
 const CALIBRATION_NOISE_BASE: u64 = 3_000_000;
@@ -81,6 +94,7 @@ pub fn evaluate(
     let mut template = Locator::new(&setup);
     for (seed, rig) in (0..seeds).zip(case_rigs(config, seeds, case, seed_set)) {
         let rig_seed = seed_set.rig_seed(seed);
+        let truth = true_pulses(&setup, &rig);
         let sim = TankSimulator::with_rig(&setup, rig);
         let mut rng = ChaCha8Rng::seed_from_u64(rig_seed ^ 0xca1b);
         let mut rendered = Vec::with_capacity(recordings);
@@ -95,7 +109,7 @@ pub fn evaluate(
             rendered.push(samples.clone());
             positions.push(position);
         }
-        let mut calibrated = Vec::with_capacity(2);
+        let mut calibrated = Vec::with_capacity(3);
         for known in [true, false] {
             let inputs: Vec<CalibrationRecording> = rendered
                 .iter()
@@ -113,6 +127,10 @@ pub fn evaluate(
             with.chirp.pulses = Some(Arc::new(calibration));
             calibrated.push(Locator::new(&with));
         }
+        let mut with = setup.clone();
+        with.chirp.calibration = format!("rig{rig_seed}-true.toml");
+        with.chirp.pulses = Some(Arc::new(truth));
+        calibrated.push(Locator::new(&with));
         for (i, &p) in seed_set.positions(seed).iter().enumerate() {
             for (s, &snr) in snr_db.iter().enumerate() {
                 let tag = seed_set.noise_base() + seed * 1000 + i as u64;
@@ -133,6 +151,46 @@ pub fn evaluate(
         }
     }
     Ok(rows)
+}
+
+/// What a perfect calibration of `rig` would hold: each speaker's template through its
+/// transducer and the microphone, as the simulator renders it (the rig's clock error and its
+/// room are not in it), scaled to the template's energy.
+fn true_pulses(setup: &Setup, rig: &RigEffects) -> PulseCalibration {
+    let template = Chirp::localization(setup);
+    let energy = |v: &[f64]| v.iter().map(|x| x * x).sum::<f64>();
+    let template_energy = energy(&template.samples().iter().map(|&v| f64::from(v)).collect::<Vec<_>>());
+    let speaker = setup
+        .speakers
+        .iter()
+        .enumerate()
+        .map(|(k, s)| {
+            let mut x: Vec<f64> = template.samples().iter().map(|&v| f64::from(v)).collect();
+            x.resize(PULSE_SAMPLES - PULSE_LEAD, 0.0);
+            if let Some(response) = rig.speaker(k) {
+                response.chain(setup.fs()).apply(&mut x);
+            }
+            if let Some(mic) = &rig.mic {
+                mic.chain(setup.fs()).apply(&mut x);
+            }
+            let scale = (template_energy / energy(&x)).sqrt();
+            let mut pulse = vec![0.0f32; PULSE_LEAD];
+            pulse.extend(x.iter().map(|v| (v * scale) as f32));
+            SpeakerPulse {
+                name: s.name.clone(),
+                chirps: 0,
+                pulse,
+            }
+        })
+        .collect();
+    PulseCalibration {
+        format: FORMAT.into(),
+        sample_rate_hz: setup.sample_rate_hz,
+        positions: PositionSource::Known,
+        recordings: 0,
+        lead_samples: PULSE_LEAD,
+        speaker,
+    }
 }
 
 /// A position drawn uniformly inside `tank`, [`CALIBRATION_MARGIN_M`] from its boundaries.
